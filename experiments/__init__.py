@@ -14,5 +14,5 @@ a Dask ``LocalCluster`` or a given scheduler, results cached per cell) and then 
 ``theta-vs-cmetric``      held-out SUMO humans on the risk map, class accuracy (claim 1)
 ========================  ==============================================================
 
-The command line is ``riskgame reproduce NAME|all`` (``service/cmd_reproduce.py``).
+The command line is ``riskgame reproduce NAME|all`` (``service/cli/reproduce.py``).
 """

@@ -49,8 +49,8 @@ from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
 from riskgame.planner.estimates import FixedTheta
 from riskgame.planner.history import History
 from riskgame.planner.lane_choice import LaneChooser
-from riskgame.service.roads import road_from_geometry
-from riskgame.service.run_report import summarize_run
+from riskgame.sumo_scenarios.roads import road_from_geometry
+from riskgame.experiments.run_report import summarize_run
 from riskgame.solvers.ileq import IleqSettings
 from riskgame.sumo_scenarios import CoSimulation, make_scenario, read_events, read_trajectory_log, run_loop
 

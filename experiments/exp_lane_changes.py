@@ -36,7 +36,7 @@ from .truth import risk_map_spec
 NAME = "lane-changes"
 TITLE = "Lane changes against the ego's theta (highway, closed loop)"
 SCENARIO = {"lanes": 3, "humans": 20, "density": 30.0, "ego_in_highway": True}
-# lane decisions as in the calibration runs (service/calibrate.py): every 5 steps, compared over 6 s
+# lane decisions as in the calibration runs (experiments/calibration.py): every 5 steps, compared over 6 s
 LANE_CHOICE = {"decide_every": 5, "decision_horizon": 60}
 GRIDS = {
     "tiny": {"thetas": [-5.0, 5.0], "runs": 1, "duration_s": 15.0},

@@ -19,7 +19,7 @@ def compiled_kernels():
     from riskgame.planner.core import PlannerConfig, plan_step
     from riskgame.planner.estimates import FixedTheta
     from riskgame.planner.history import History
-    from riskgame.service.roads import road_for_scenario
+    from riskgame.sumo_scenarios.roads import road_for_scenario
     from riskgame.solvers.riccati import warm_up
 
     t0 = time.monotonic()

@@ -19,7 +19,7 @@ import time
 import pytest
 
 from riskgame.service import keys
-from riskgame.service.cmd_watch import PlanRecorder
+from riskgame.service.cli.watch import PlanRecorder
 from riskgame.service.zenoh_session import LivelinessWatch
 from riskgame.sumo_scenarios.runlog import read_events, read_run_json, read_trajectory_log
 

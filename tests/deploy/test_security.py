@@ -22,8 +22,8 @@ import zenoh
 
 from riskgame.models.scene import Plan, SolverReport, TrajectoryPoint
 from riskgame.service import keys
-from riskgame.service.cli import UserError
-from riskgame.service.cmd_router import add_planner_identities, planner_acl
+from riskgame.service.errors import UserError
+from riskgame.service.cli.router import add_planner_identities, planner_acl
 from riskgame.service.codec import decode_state, encode_plan
 from riskgame.service.zenoh_session import LivelinessWatch, ZenohConfigError, free_port, make_config
 from riskgame.sumo_scenarios.runlog import read_events

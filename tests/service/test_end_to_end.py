@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from riskgame.service import keys
-from riskgame.service.cmd_watch import PlanRecorder
+from riskgame.service.cli.watch import PlanRecorder
 from riskgame.service.zenoh_session import LivelinessWatch, free_port, make_config
 from riskgame.sumo_scenarios.runlog import read_events, read_run_json
 

@@ -23,7 +23,7 @@ Each cell is a pure task run in its own process (libsumo: one simulation per pro
 its result as one JSON file in the cache folder (atomically) and returns it; a cell whose file
 exists with the same settings is not run again, so an interrupted calibration resumes.
 
-Functions here are pure (no argument parsing, no printing); ``service/cmd_calibrate.py`` is the
+Functions here are pure (no argument parsing, no printing); ``service/cli/calibrate.py`` is the
 command. Results and what they mean: ``docs/calibration.md``.
 """
 
@@ -219,7 +219,7 @@ def run_cell(cell: Cell, settings: CellSettings = CellSettings(), *, keep_dir: s
     from riskgame.solvers.riccati import warm_up
     from riskgame.sumo_scenarios import CoSimulation, make_scenario, run_loop
 
-    from .roads import road_from_geometry
+    from riskgame.sumo_scenarios.roads import road_from_geometry
 
     warm_up()
     t0 = time.perf_counter()
@@ -498,7 +498,7 @@ def fit_calibration(records: Sequence[dict], test_seeds: Iterable[int] = (), *, 
         "test": test_stats, "by_theta": by_theta, "by_condition": by_condition,
         "dzeta_dtheta_within_conditions": within, "flat_conditions": int(flat), "warnings": warnings,
     }
-    note = ("Calibration (service/calibrate.py): the planner drove the ego on 'highway' with a fixed theta per run; "
+    note = ("Calibration (experiments/calibration.py): the planner drove the ego on 'highway' with a fixed theta per run; "
             "zeta is the ego's windowed-mean CMetric over the run; humans neutral (theta 0) in the planner's game. "
             + ("Lane choice: on (planner/lane_choice.py). " if (grid or {}).get("settings", {}).get("lane_choice", True)
                else "Lane choice: off (the ego keeps its lane). "))

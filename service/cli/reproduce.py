@@ -5,7 +5,7 @@ from __future__ import annotations
 import shlex
 import sys
 
-from .errors import UserError
+from riskgame.service.errors import UserError
 
 
 def add_parser(sub) -> None:

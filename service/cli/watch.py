@@ -7,7 +7,7 @@ import signal
 import sys
 import threading
 
-from .cmd_common import add_zenoh_args, open_session, zenoh_config
+from .common import add_zenoh_args, open_session, zenoh_config
 
 
 def add_parser(sub) -> None:
@@ -41,10 +41,10 @@ class PlanRecorder:
     """Collects plan summaries from a Zenoh session (used by ``watch`` and the demo)."""
 
     def __init__(self, session, world: str, on_plan=None):
-        from . import keys
-        from .codec import decode_plan
-        from .counters import RejectCounter
-        from .zenoh_session import declare_decoding_subscriber
+        from riskgame.service import keys
+        from riskgame.service.codec import decode_plan
+        from riskgame.service.counters import RejectCounter
+        from riskgame.service.zenoh_session import declare_decoding_subscriber
 
         self.summaries: list[dict] = []
         self.rejects = RejectCounter()

@@ -1,4 +1,4 @@
-"""The calibration pipeline (service/calibrate.py, riskgame calibrate): end to end on a tiny grid,
+"""The calibration pipeline (experiments/calibration.py, riskgame calibrate): end to end on a tiny grid,
 the cache, the fit and its warnings."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from riskgame.models.risk_map import load_risk_map
-from riskgame.service.calibrate import (GRIDS, Cell, CellSettings, cell_file, fit_calibration, load_cached,
+from riskgame.experiments.calibration import (GRIDS, Cell, CellSettings, cell_file, fit_calibration, load_cached,
                                         run_grid)
 from riskgame.service.cli import main
 

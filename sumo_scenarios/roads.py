@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from riskgame.models.road import RoadModel
 
-from .errors import UserError
-
 
 def road_from_geometry(geom) -> RoadModel:
     """``sumo_scenarios.geometry.ScenarioGeometry`` -> ``RoadModel``."""
@@ -19,9 +17,10 @@ def road_from_geometry(geom) -> RoadModel:
 
 
 def road_for_scenario(name: str, lanes: int | None = None) -> RoadModel:
+    """The road of scenario ``name`` (ValueError naming the problem for an unknown name or bad lanes)."""
     import tempfile
 
-    from riskgame.sumo_scenarios.scenarios import make_scenario
+    from .scenarios import make_scenario
 
     params = {} if lanes is None else {"lanes": lanes}
     try:
@@ -29,5 +28,5 @@ def road_for_scenario(name: str, lanes: int | None = None) -> RoadModel:
             from pathlib import Path
             scenario = make_scenario(name, 0, out_dir=Path(tmp), **params)
     except (ValueError, TypeError) as exc:
-        raise UserError(str(exc)) from None
+        raise ValueError(str(exc)) from None
     return road_from_geometry(scenario.geometry)

@@ -14,7 +14,7 @@ Also per run (within one traffic scene) the Spearman rho, whose mean says how mu
 figure is lost to differences between scenes. Seeds default to 100.. so that they are held out
 from the calibration (seeds 0..7).
 
-Pure functions; ``service/cmd_validate.py`` is the command.
+Pure functions; ``service/cli/validate.py`` is the command.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .errors import UserError
+from riskgame.service.errors import UserError
 
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
@@ -21,8 +21,8 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
 
 def zenoh_config(args):
     """A zenoh.Config from the shared arguments; one-line ``UserError`` when they are wrong."""
-    from .keys import InvalidKeyChunk, validate_chunk
-    from .zenoh_session import ZenohConfigError, make_config
+    from riskgame.service.keys import InvalidKeyChunk, validate_chunk
+    from riskgame.service.zenoh_session import ZenohConfigError, make_config
 
     try:
         validate_chunk("world", args.world)
@@ -35,7 +35,7 @@ def zenoh_config(args):
 def open_session(conf):
     import zenoh
 
-    from .zenoh_session import _zenoh_message
+    from riskgame.service.zenoh_session import _zenoh_message
 
     try:
         return zenoh.open(conf)

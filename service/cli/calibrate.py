@@ -1,6 +1,6 @@
 """``riskgame calibrate``: regenerate the zeta -> theta map from planner-driven highway runs.
 
-Runs the grid of ``service/calibrate.py`` (each run in its own process, ``--jobs`` at a time,
+Runs the grid of ``experiments/calibration.py`` (each run in its own process, ``--jobs`` at a time,
 cached per run in ``--cache`` so an interrupted calibration resumes), fits the map, writes it with
 its provenance, a Fig. 3a-like PNG (training runs hollow, held-out seeds filled) and a JSON of
 every point, and prints slope, intercept, R^2 and the class boundaries.
@@ -13,7 +13,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from .cli import UserError
+from riskgame.service.errors import UserError
 
 
 def _default_map_path() -> Path:
@@ -54,7 +54,7 @@ def add_parser(sub) -> None:
 def _grid(args):
     import dataclasses
 
-    from .calibrate import GRIDS
+    from riskgame.experiments.calibration import GRIDS
 
     grid = GRIDS[args.grid]
     settings = grid.settings
@@ -147,8 +147,8 @@ def format_result(cal, run, out: Path, figure: Path, points: Path) -> str:
 def run(args) -> int:
     import numpy as np
 
-    from .calibrate import fit_calibration, run_grid
-    from .figures import plot_risk_map
+    from riskgame.experiments.calibration import fit_calibration, run_grid
+    from riskgame.experiments.figures import plot_risk_map
 
     if args.jobs < 1:
         raise UserError("--jobs must be at least 1")

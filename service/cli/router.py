@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 
-from .errors import UserError
+from riskgame.service.errors import UserError
 
 _LOG = logging.getLogger("riskgame.router")
 
@@ -63,7 +63,7 @@ def planner_acl(ego: str) -> dict[str, list[dict]]:
     every planner may do (the shared rules ``receive``, ``answer-status-queries`` and
     ``planner-subscribe-states`` of the deployment file).
     """
-    from .keys import validate_chunk
+    from riskgame.service.keys import validate_chunk
 
     validate_chunk("ego", ego)
     ident = f"planner-{ego}"
@@ -89,7 +89,7 @@ def add_planner_identities(conf, egos) -> list[str]:
     """
     import zenoh
 
-    from .keys import InvalidKeyChunk
+    from riskgame.service.keys import InvalidKeyChunk
 
     if not egos:
         return []
@@ -153,8 +153,8 @@ class RouterStatus:
     """The router's ``riskgame.status/1``: its security settings, links, live tokens per world."""
 
     def __init__(self, session, worlds, config: dict):
-        from . import keys
-        from .zenoh_session import LivelinessWatch, status_queryable
+        from riskgame.service import keys
+        from riskgame.service.zenoh_session import LivelinessWatch, status_queryable
 
         self._session, self._config = session, config
         self._started = time.monotonic()
@@ -196,9 +196,9 @@ def describe_link(link) -> str:
 def run(args) -> int:
     import zenoh
 
-    from .cmd_common import open_session
-    from .keys import InvalidKeyChunk, validate_chunk
-    from .zenoh_session import ZenohConfigError, make_config
+    from .common import open_session
+    from riskgame.service.keys import InvalidKeyChunk, validate_chunk
+    from riskgame.service.zenoh_session import ZenohConfigError, make_config
 
     worlds = list(dict.fromkeys(args.world or ["default"]))
     try:

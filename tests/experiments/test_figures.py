@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from riskgame.models.risk_map import default_risk_map
-from riskgame.service.figures import plot_risk_map
+from riskgame.experiments.figures import plot_risk_map
 
 
 def test_plot_risk_map_writes_a_png(tmp_path):

@@ -1,4 +1,4 @@
-"""CMetric validation against known aggressiveness (service/validation.py, riskgame validate-cmetric)."""
+"""CMetric validation against known aggressiveness (experiments/cmetric_validation.py, riskgame validate-cmetric)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from riskgame.service.cli import main
-from riskgame.service.validation import ValidationRun, evaluate, plan_runs
+from riskgame.experiments.cmetric_validation import ValidationRun, evaluate, plan_runs
 
 
 def _records(rng, n_runs=3, n=11, noise=0.05):

@@ -1,7 +1,7 @@
 """``riskgame validate-cmetric``: CMetric against SUMO humans whose aggressiveness is known.
 
 Spearman rho between true aggressiveness and zeta, and the ROC AUC separating the most and least
-aggressive thirds, over SUMO-only highway runs (``service/validation.py``). Writes a JSON of every
+aggressive thirds, over SUMO-only highway runs (``experiments/cmetric_validation.py``). Writes a JSON of every
 human's point, a scatter PNG and a short markdown report.
 """
 
@@ -12,7 +12,7 @@ import shlex
 import time
 from pathlib import Path
 
-from .cli import UserError
+from riskgame.service.errors import UserError
 
 HAND_WRITTEN = "<!-- hand-written: kept when the report is regenerated -->"
 
@@ -54,7 +54,7 @@ def run(args) -> int:
     import os
     from dataclasses import asdict
 
-    from .validation import ValidationSettings, evaluate, plan_runs, plot_validation, report_markdown, run_all
+    from riskgame.experiments.cmetric_validation import ValidationSettings, evaluate, plan_runs, plot_validation, report_markdown, run_all
 
     if args.jobs < 1:
         raise UserError("--jobs must be at least 1")

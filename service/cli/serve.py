@@ -6,8 +6,8 @@ import logging
 import signal
 import threading
 
-from .errors import UserError
-from .cmd_common import add_zenoh_args, open_session, zenoh_config
+from riskgame.service.errors import UserError
+from .common import add_zenoh_args, open_session, zenoh_config
 
 _LOG = logging.getLogger("riskgame.serve")
 
@@ -38,11 +38,14 @@ def build_service_parts(args):
     from riskgame.planner.core import PlannerConfig
     from riskgame.planner.estimates import FixedTheta
 
-    from .roads import road_for_scenario
+    from riskgame.sumo_scenarios.roads import road_for_scenario
 
     if args.horizon < 1 or args.max_humans < 0 or args.radius <= 0 or args.verify_every < 0:
         raise UserError("--horizon must be >= 1, --max-humans >= 0, --radius > 0, --verify-every >= 0")
-    road = road_for_scenario(args.scenario, args.lanes)
+    try:
+        road = road_for_scenario(args.scenario, args.lanes)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     target = args.target_lane
     if target is None and args.scenario == "merge":
         target = 0
@@ -53,14 +56,14 @@ def build_service_parts(args):
     if args.theta_human is not None:
         source = FixedTheta(args.theta_human)
     else:
-        from .theta_sources import default_theta_source
-        source = default_theta_source()
+        from riskgame.planner.cmetric_source import CMetricTheta
+        source = CMetricTheta.default()
     return road, cfg, source
 
 
 def run(args) -> int:
-    from .keys import InvalidKeyChunk
-    from .planner_node import PlannerService, ServiceConfig
+    from riskgame.service.keys import InvalidKeyChunk
+    from riskgame.service.planner_node import PlannerService, ServiceConfig
 
     road, cfg, source = build_service_parts(args)
     conf = zenoh_config(args)

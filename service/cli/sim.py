@@ -8,8 +8,8 @@ import sys
 import threading
 from pathlib import Path
 
-from .errors import UserError
-from .cmd_common import add_zenoh_args, open_session, zenoh_config
+from riskgame.service.errors import UserError
+from .common import add_zenoh_args, open_session, zenoh_config
 
 
 def add_parser(sub) -> None:
@@ -59,7 +59,7 @@ def run(args) -> int:
     from riskgame.sumo_scenarios.bridge import BridgeConfig, CoSimulation
     from riskgame.sumo_scenarios.scenarios import make_scenario
 
-    from .bridge_node import BridgeNode, PacingConfig
+    from riskgame.service.bridge_node import BridgeNode, PacingConfig
 
     if args.steps is not None and args.steps < 1:
         raise UserError("--steps must be at least 1")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from .cmd_common import add_zenoh_args, open_session, zenoh_config
+from .common import add_zenoh_args, open_session, zenoh_config
 
 
 def add_parser(sub) -> None:
@@ -19,14 +19,14 @@ def add_parser(sub) -> None:
 
 
 def status_key(world: str) -> str:
-    from . import keys
+    from riskgame.service import keys
 
     return f"{keys.PREFIX}/{keys.validate_chunk('world', world)}/**/status"
 
 
 def collect(session, world: str, timeout: float) -> tuple[list[dict], list[str]]:
     """(decoded statuses, one-line errors) from every queryable under ``status_key(world)``."""
-    from .codec import MessageError, decode_status
+    from riskgame.service.codec import MessageError, decode_status
 
     statuses, errors = [], []
     for reply in session.get(status_key(world), timeout=timeout):
@@ -73,7 +73,7 @@ def format_status(s: dict) -> str:
 
 
 def run(args) -> int:
-    from .errors import UserError
+    from riskgame.service.errors import UserError
 
     if not args.timeout > 0:
         raise UserError("--timeout must be positive")

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import UserError
+from riskgame.service.errors import UserError
 
 
 def add_parser(sub) -> None:
@@ -37,11 +37,11 @@ def _cli(*args: str) -> list[str]:
 
 
 def run(args) -> int:
-    from . import run_report
-    from .cmd_watch import PlanRecorder
-    from .zenoh_session import free_port, make_config
-    from .keys import planner_alive_key
-    from .zenoh_session import wait_for_liveliness
+    from riskgame.experiments import run_report
+    from .watch import PlanRecorder
+    from riskgame.service.zenoh_session import free_port, make_config
+    from riskgame.service.keys import planner_alive_key
+    from riskgame.service.zenoh_session import wait_for_liveliness
 
     import zenoh
 

@@ -15,17 +15,17 @@ from riskgame.service.errors import UserError
 
 # subcommand modules, in the order ``--help`` lists them
 COMMANDS = (
-    "riskgame.service.cmd_game",  # solve, verify
-    "riskgame.service.cmd_demo",  # demo
-    "riskgame.service.cmd_sim",  # sim
-    "riskgame.service.cmd_serve",  # serve
-    "riskgame.service.cmd_watch",  # watch
-    "riskgame.service.cmd_status",  # status
-    "riskgame.service.cmd_router",  # router
-    "riskgame.service.cmd_cmetric",  # cmetric
-    "riskgame.service.cmd_calibrate",  # calibrate
-    "riskgame.service.cmd_validate",  # validate-cmetric
-    "riskgame.service.cmd_reproduce",  # reproduce
+    "riskgame.service.cli.game",  # solve, verify
+    "riskgame.service.cli.demo",  # demo
+    "riskgame.service.cli.sim",  # sim
+    "riskgame.service.cli.serve",  # serve
+    "riskgame.service.cli.watch",  # watch
+    "riskgame.service.cli.status",  # status
+    "riskgame.service.cli.router",  # router
+    "riskgame.service.cli.cmetric",  # cmetric
+    "riskgame.service.cli.calibrate",  # calibrate
+    "riskgame.service.cli.validate",  # validate-cmetric
+    "riskgame.service.cli.reproduce",  # reproduce
 )
 
 

@@ -1,0 +1,7 @@
+"""``python -m riskgame.service.cli``: the ``riskgame`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
