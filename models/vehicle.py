@@ -1,0 +1,61 @@
+"""What a car can do: one vehicle profile for the game's bounds, the safety shield's braking
+assumptions and the run reports' feasibility figures.
+
+Defaults are a passenger car. Physical limits are what the car can do at all; comfort limits are
+what a planner should stay within in normal driving. Sources:
+
+* ``a_max`` 2.6 m/s2, ``b_max`` 4.5 m/s2, ``b_emergency`` 9.0 m/s2: SUMO's passenger-car vType
+  defaults (``accel``, ``decel``, ``emergencyDecel``).
+* ``b_comfort`` 3.5 m/s2 and ``jerk_comfort`` 2.5 m/s3: ISO 15622 (adaptive cruise control: mean
+  deceleration at most 3.5 m/s2 over 2 s, jerk at most 2.5 m/s3).
+* ``a_lat_comfort`` 2.0 m/s2: comfort studies of lane changes (about 1-2 m/s2).
+* ``a_lat_max`` 4.0 m/s2: well inside a car's tyre limit (about 8 m/s2 on dry asphalt) for lane
+  keeping and lane changes on a highway.
+* ``jerk_max`` 10 m/s3: a firm brake application (emergency braking builds up within about
+  0.5-1 s); longer rises are a comfort question, not a physical one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+
+@dataclass(frozen=True)
+class VehicleProfile:
+    """Limits of one vehicle (units in the comments); every value positive."""
+
+    a_max: float = 2.6  # [m/s2] largest forward acceleration
+    b_max: float = 4.5  # [m/s2] braking a driver applies when it must (SUMO ``decel``)
+    b_emergency: float = 9.0  # [m/s2] largest braking the car can do at all
+    b_comfort: float = 3.5  # [m/s2] comfortable braking (ISO 15622)
+    jerk_max: float = 10.0  # [m/s3] largest change of acceleration the car can make
+    jerk_comfort: float = 2.5  # [m/s3] comfortable jerk (ISO 15622)
+    a_lat_max: float = 4.0  # [m/s2] largest lateral acceleration planned at all
+    a_lat_comfort: float = 2.0  # [m/s2] comfortable lateral acceleration
+    v_max: float = 50.0  # [m/s] top speed planned
+    length: float = 5.0  # [m]
+    width: float = 1.8  # [m]
+
+    def __post_init__(self):
+        for name, value in self.__dict__.items():
+            if not (isinstance(value, (int, float)) and value > 0 and value == value and value != float("inf")):
+                raise ValueError(f"vehicle profile: {name} must be a positive finite number, got {value!r}")
+        if self.b_comfort > self.b_max or self.b_max > self.b_emergency:
+            raise ValueError("vehicle profile: need b_comfort <= b_max <= b_emergency")
+        if self.jerk_comfort > self.jerk_max or self.a_lat_comfort > self.a_lat_max:
+            raise ValueError("vehicle profile: comfort limits must not exceed the physical ones")
+
+    @classmethod
+    def from_sumo_vtype(cls, accel: float | None = None, decel: float | None = None,
+                        emergency_decel: float | None = None, max_speed: float | None = None,
+                        length: float | None = None, width: float | None = None,
+                        base: "VehicleProfile | None" = None) -> "VehicleProfile":
+        """The profile of a SUMO vType (``accel``, ``decel``, ``emergencyDecel``, ``maxSpeed``,
+        ``length``, ``width``); values not given keep ``base`` (the passenger car)."""
+        p = base or cls()
+        given = {"a_max": accel, "b_max": decel, "b_emergency": emergency_decel, "v_max": max_speed,
+                 "length": length, "width": width}
+        p = replace(p, **{k: float(v) for k, v in given.items() if v is not None})
+        if p.b_comfort > p.b_max:
+            p = replace(p, b_comfort=p.b_max)
+        return p
