@@ -55,7 +55,7 @@ class VehicleProfile:
         p = base or cls()
         given = {"a_max": accel, "b_max": decel, "b_emergency": emergency_decel, "v_max": max_speed,
                  "length": length, "width": width}
-        p = replace(p, **{k: float(v) for k, v in given.items() if v is not None})
-        if p.b_comfort > p.b_max:
-            p = replace(p, b_comfort=p.b_max)
-        return p
+        values = {k: float(v) for k, v in given.items() if v is not None}
+        b_max = values.get("b_max", p.b_max)
+        values["b_comfort"] = min(p.b_comfort, b_max)
+        return replace(p, **values)
