@@ -1,6 +1,6 @@
 """``baseline``: what assuming a neutral human (theta = 0) costs, against using the estimate.
 
-Claim 5 of DESIGN.md (the paper's Fig. 6: assuming theta = 0 for the human instead of its
+Claim 5 of the paper (docs/results/index.md) (the paper's Fig. 6: assuming theta = 0 for the human instead of its
 estimated theta errs in the minimum relative distance by at most 0.0425 m RMSE, about 10 %).
 
 The merge of ``merge-distance`` (one human, same per-run noise: SUMO seed and start offset

@@ -1,6 +1,6 @@
 """``lane-changes``: does a risk-seeking ego change lanes more often than a risk-averse one?
 
-Claim 2 of DESIGN.md ("aggressive drivers, theta < 0, produce more lane changes than conservative
+Claim 2 of the paper (docs/results/index.md) ("aggressive drivers, theta < 0, produce more lane changes than conservative
 ones"), in closed loop: the planned ego (``planner.lane_choice``: every 0.5 s it plays the game for
 its lane and the adjacent ones over a 6 s decision horizon and keeps the lane with the lowest
 risk-sensitive criterion for itself, as the calibration runs do) drives in SUMO ``highway``

@@ -41,7 +41,7 @@ __all__ = ["CLASS_NAMES", "SCHEMA", "RiskMap", "fit_risk_map", "load_risk_map", 
 SCHEMA = "riskgame.risk_map/1"
 CLASS_NAMES = ("very conservative", "conservative", "aggressive", "very aggressive")  # ascending zeta
 DEFAULT_MAP_RESOURCE = "data/risk_map_default.json"
-THETA_RANGE = (-5.0, 5.0)  # [-] theta the calibration drives with (DESIGN.md), the default solvable range
+THETA_RANGE = (-5.0, 5.0)  # [-] theta the calibration drives with (the paper's range), the default solvable range
 
 
 def _package_version() -> str:

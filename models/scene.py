@@ -1,6 +1,6 @@
 """Scene and trajectory types shared by the co-simulation, the planner and the codec.
 
-These mirror ``riskgame.state/1`` and ``riskgame.plan/1`` in ``shared/contracts/messages.md``.
+These mirror ``riskgame.state/1`` and ``riskgame.plan/1`` in ``docs/contracts/messages.md``.
 Units SI; positions in the SUMO network's x/y [m]; heading [rad] counter-clockwise from +x;
 times in simulation seconds.
 """

@@ -1,4 +1,4 @@
-"""JSON codec of the messages in ``shared/contracts/messages.md``.
+"""JSON codec of the messages in ``docs/contracts/messages.md``.
 
 Every payload is one UTF-8 JSON object with ``"schema": "<name>/<major>[.<minor>]"``. Encoders
 write floats by ``repr`` (so ``decode(encode(x)) == x`` exactly), ASCII only, compact. Decoders

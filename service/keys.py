@@ -1,4 +1,4 @@
-"""Zenoh key expressions of ``shared/contracts/messages.md``.
+"""Zenoh key expressions of ``docs/contracts/messages.md``.
 
 Every id placed in a key (a world, an ego, a vehicle) is one key chunk: :func:`validate_chunk`
 refuses what would change the key's meaning (``/`` splits chunks; ``*``, ``$``, ``?``, ``#`` are

@@ -1,6 +1,6 @@
 """Game and solution files (``riskgame.lq_game/1``, ``riskgame.lq_solution/1``).
 
-See ``shared/contracts/lq_game.md``. A 3-D array (2-D for vectors) whose first axis has length T is
+See ``docs/contracts/lq_game.md``. A 3-D array (2-D for vectors) whose first axis has length T is
 time-varying, anything else is constant over t. Every malformed input raises ``GameInputError``
 with a one-line message naming the key (and player).
 """

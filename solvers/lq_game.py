@@ -1,6 +1,6 @@
 """The N-player LEQ game: frozen problem data, strategies and solutions.
 
-Conventions follow ``shared/contracts/lq_game.md``; time is the first axis everywhere.
+Conventions follow ``docs/contracts/lq_game.md``; time is the first axis everywhere.
 
 * ``x_{t+1} = A_t x_t + sum_j B^j_t u^j_t + w_t``, ``w_t ~ N(0, W_t)``
 * ``Psi^i = sum_{t<T} [1/2 x_t' Q^i_t x_t + l^i_t' x_t + 1/2 sum_j u^j_t' R^{ij}_t u^j_t]

@@ -2,7 +2,7 @@
 
 Wang, Mehr, Gaidon, Schwager (IROS 2020), Lemma 4.1; at theta = 0 it is the risk-neutral
 feedback Nash recursion of Basar & Olsder (1999), Cor. 6.1. The recursion and the one-step risk
-identity are written out in ``shared/contracts/lq_game.md``; the compiled loop lives in
+identity are written out in ``docs/contracts/lq_game.md``; the compiled loop lives in
 ``_kernels.py``.
 
 Public functions take an ``LQGame`` and return frozen results:

@@ -1,7 +1,7 @@
 """``riskgame solve`` and ``riskgame verify``: LQ game files in, solutions and comparisons out.
 
 Exit status of ``verify``: 0 within tolerance, 1 not, 2 input error, 3 breakdown (or a
-non-unique equilibrium), as in ``shared/contracts/lq_game.md``.
+non-unique equilibrium), as in ``docs/contracts/lq_game.md``.
 """
 
 from __future__ import annotations
