@@ -19,6 +19,7 @@ COMMANDS = (
     "riskgame.service.cli.demo",  # demo
     "riskgame.service.cli.sim",  # sim
     "riskgame.service.cli.serve",  # serve
+    "riskgame.service.cli.config",  # config
     "riskgame.service.cli.watch",  # watch
     "riskgame.service.cli.status",  # status
     "riskgame.service.cli.router",  # router

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from riskgame.service.errors import UserError
 
@@ -13,7 +14,8 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                    help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:0")
-    p.add_argument("--zenoh-config", metavar="FILE", help="zenoh json5 config file (deploy/); "
+    p.add_argument("--zenoh-config", metavar="FILE", default=os.environ.get("ZENOH_CONFIG") or None,
+                   help="zenoh json5 config file (deploy/); default $ZENOH_CONFIG; "
                    "--connect/--listen override its endpoints")
     p.add_argument("--mode", choices=("peer", "client"), default=None,
                    help="zenoh mode (default peer, or the config file's)")

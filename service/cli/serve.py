@@ -20,14 +20,17 @@ def add_parser(sub) -> None:
     p.add_argument("--ego", default="ego", help="the ego's SUMO vehicle id (default 'ego')")
     p.add_argument("--scenario", default="merge", help="scenario whose road the planner models (default merge)")
     p.add_argument("--lanes", type=int, default=None, help="lanes of the highway scenario")
-    p.add_argument("--theta-ego", type=float, default=0.0, help="the ego's risk parameter (default 0)")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="planner settings (TOML; `riskgame config --defaults` prints every key); "
+                        "the options below override it")
+    p.add_argument("--theta-ego", type=float, default=None, help="the ego's risk parameter (default 0)")
     p.add_argument("--theta-human", type=float, default=None,
                    help="a fixed theta for every human instead of the CMetric estimate")
     p.add_argument("--target-lane", type=int, default=None,
                    help="lane the ego should reach (default: 0 in merge, keep lane otherwise)")
-    p.add_argument("--max-humans", type=int, default=3, help="nearest humans in the game (default 3)")
-    p.add_argument("--radius", type=float, default=80.0, help="[m] humans within this radius (default 80)")
-    p.add_argument("--horizon", type=int, default=30, help="planning horizon in 0.1 s steps (default 30)")
+    p.add_argument("--max-humans", type=int, default=None, help="humans in the game (default 3)")
+    p.add_argument("--radius", type=float, default=None, help="[m] humans within this radius (default 80)")
+    p.add_argument("--horizon", type=int, default=None, help="planning horizon in 0.1 s steps (default 30)")
     p.add_argument("--verify-every", type=int, default=0,
                    help="CasADi cross-check every k-th plan (default 0: never)")
     p.set_defaults(func=run)
@@ -35,24 +38,33 @@ def add_parser(sub) -> None:
 
 def build_service_parts(args):
     """(road, planner config, theta source) from the arguments."""
+    from dataclasses import replace
+
+    from riskgame.planner.config import ConfigError, load_config
     from riskgame.planner.core import PlannerConfig
     from riskgame.planner.estimates import FixedTheta
-
     from riskgame.sumo_scenarios.roads import road_for_scenario
 
-    if args.horizon < 1 or args.max_humans < 0 or args.radius <= 0 or args.verify_every < 0:
+    try:
+        base = load_config(args.config) if args.config else PlannerConfig()
+    except ConfigError as exc:
+        raise UserError(str(exc)) from None
+    given = {"horizon": args.horizon, "max_humans": args.max_humans, "radius_m": args.radius,
+             "theta_ego": args.theta_ego}
+    given = {k: v for k, v in given.items() if v is not None}
+    if given.get("horizon", 1) < 1 or given.get("max_humans", 0) < 0 or given.get("radius_m", 1.0) <= 0 \
+            or args.verify_every < 0:
         raise UserError("--horizon must be >= 1, --max-humans >= 0, --radius > 0, --verify-every >= 0")
     try:
         road = road_for_scenario(args.scenario, args.lanes)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    target = args.target_lane
+    target = args.target_lane if args.target_lane is not None else base.target_lane
     if target is None and args.scenario == "merge":
         target = 0
     if target is not None and not 0 <= target < len(road.lane_y):
         raise UserError(f"--target-lane {target}: the road has lanes 0..{len(road.lane_y) - 1}")
-    cfg = PlannerConfig(horizon=args.horizon, radius_m=args.radius, max_humans=args.max_humans,
-                        theta_ego=args.theta_ego, target_lane=target, v_ref=None)
+    cfg = replace(base, target_lane=target, **given)
     if args.theta_human is not None:
         source = FixedTheta(args.theta_human)
     else:
