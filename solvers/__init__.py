@@ -1,1 +1,15 @@
-"""riskgame.solvers"""
+"""riskgame.solvers: the LQ/LEQ game carriers, the Riccati core, the iterative LEQ game and the
+CasADi best-response verifier.
+
+The compiled kernels (numba) are cached in the user's cache directory
+(``$XDG_CACHE_HOME/riskgame/numba``, default ``~/.cache/riskgame/numba``), not in the source tree;
+``NUMBA_CACHE_DIR`` set in the environment wins.
+"""
+
+import os as _os
+from pathlib import Path as _Path
+
+_os.environ.setdefault(
+    "NUMBA_CACHE_DIR",
+    str(_Path(_os.environ.get("XDG_CACHE_HOME") or _Path.home() / ".cache") / "riskgame" / "numba"),
+)
