@@ -12,6 +12,8 @@ a Dask ``LocalCluster`` or a given scheduler, results cached per cell) and then 
 ``baseline``              neutral vs estimated theta for the human, min-distance RMSE (claim 5)
 ``trajectories``          a risk-seeking and a risk-averse ego in the same traffic
 ``theta-vs-cmetric``      held-out SUMO humans on the risk map, class accuracy (claim 1)
+``equilibrium-merge``     both agents at the feedback equilibrium, noise sampled: claims 3, 4
+``equilibrium-baseline``  the same setting, neutral vs true theta for the human (claim 5)
 ========================  ==============================================================
 
 The command line is ``riskgame reproduce NAME|all`` (``service/cli/reproduce.py``).

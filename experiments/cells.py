@@ -26,11 +26,12 @@ _LOCK = threading.Lock()
 
 def _runners() -> dict:
     from .closed_loop import run_closed_loop, run_sumo_only
+    from .exp_equilibrium import run_cell as run_equilibrium
 
-    return {"closed_loop": run_closed_loop, "sumo_only": run_sumo_only}
+    return {"closed_loop": run_closed_loop, "sumo_only": run_sumo_only, "equilibrium": run_equilibrium}
 
 
-KINDS = ("closed_loop", "sumo_only")
+KINDS = ("closed_loop", "sumo_only", "equilibrium")
 
 
 def canonical(obj) -> str:

@@ -15,12 +15,13 @@ class Experiment:
     name: str
     module: str  # under riskgame.experiments
     analyse: str  # function name in the module
+    cells_fn: str = "cells"  # the module's function listing the cells
 
     def _mod(self):
         return importlib.import_module(f"riskgame.experiments.{self.module}")
 
     def cells(self, grid: str, runs: int | None, risk_map):
-        return self._mod().cells(grid, runs, risk_map)
+        return getattr(self._mod(), self.cells_fn)(grid, runs, risk_map)
 
     def grids(self) -> dict:
         return self._mod().GRIDS
@@ -36,6 +37,8 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("baseline", "exp_baseline", "analyse"),
     Experiment("trajectories", "exp_trajectories", "analyse"),
     Experiment("theta-vs-cmetric", "exp_theta_cmetric", "analyse"),
+    Experiment("equilibrium-merge", "exp_equilibrium", "analyse_merge"),
+    Experiment("equilibrium-baseline", "exp_equilibrium", "analyse_baseline", "baseline_cells"),
 )}
 GRID_NAMES = ("tiny", "full")
 
