@@ -14,6 +14,7 @@ a Dask ``LocalCluster`` or a given scheduler, results cached per cell) and then 
 ``theta-vs-cmetric``      held-out SUMO humans on the risk map, class accuracy (claim 1)
 ``equilibrium-merge``     both agents at the feedback equilibrium, noise sampled: claims 3, 4
 ``equilibrium-baseline``  the same setting, neutral vs true theta for the human (claim 5)
+``two-egos-merge``        the SUMO merge with both agents planned, each its own theta (claims 3, 4)
 ========================  ==============================================================
 
 The command line is ``riskgame reproduce NAME|all`` (``service/cli/reproduce.py``).

@@ -23,7 +23,10 @@ from . import report as R
 from .cells import Cell
 from .metrics import eta_squared, mean_ci, proportion_ci, proportion_diff_ci, rmse, welch
 
-NAMES = ("equilibrium-merge", "equilibrium-baseline")
+NAMES = ("equilibrium-merge", "equilibrium-baseline", "two-egos-merge")
+TWO_EGO_SETUP = ("SUMO merge: agent 1 (`ego`) on the ramp, agent 2 (`ego2`) in lane 0 in the human's place, each "
+                 "planned in lock-step by its own planning loop (`plan_step`, default `PlannerConfig`, target lane 0) "
+                 "with its own theta and the other's true theta as its estimate. Figure: `two_egos_merge.png`.")
 OFFSET_RANGE = (-12.0, 12.0)  # [m] agent 2's start relative to agent 1: where the merge is contested
 OFFSET_SEED = 20200601
 GRIDS = {
@@ -54,6 +57,21 @@ def baseline_cells(grid: str, runs: int | None, risk_map=None) -> list[Cell]:
     n = g["runs"] if runs is None else runs
     return [_cell(BASELINE_THETA_1, b, r, g["duration_s"], belief) for b in g["thetas"] for r in range(n)
             for belief in (0.0, b)]
+
+
+def two_ego_cells(grid: str, runs: int | None, risk_map=None) -> list[Cell]:
+    """The same grid in SUMO with both merge agents planned (``experiments.two_egos``): agent 2's
+    start offset per run as in the SUMO merge experiments (``exp_merge.offset``)."""
+    from .exp_merge import offset as sumo_offset
+
+    g = GRIDS[grid]
+    n = g["runs"] if runs is None else runs
+    return [Cell("two_egos", {"theta_1": a, "theta_2": b, "belief_2": None, "seed": r, "human_offset_m": sumo_offset(r),
+                              "duration_s": TWO_EGO_DURATION_S[grid]})
+            for a in g["thetas"] for b in g["thetas"] for r in range(n)]
+
+
+TWO_EGO_DURATION_S = {"tiny": 10.0, "full": 25.0}  # [s] full: the ramp and the merge; tiny: the pipeline only
 
 
 def run_cell(params: dict) -> dict:
@@ -100,7 +118,12 @@ def _heat(ax, plt, axis, M, title, label, fmt):
     plt.colorbar(im, ax=ax, label=label)
 
 
-def analyse_merge(cells_, results, out: Path, context: dict) -> dict:
+def analyse_two_egos(cells_, results, out: Path, context: dict) -> dict:
+    """``analyse_merge`` on the SUMO runs with both agents planned."""
+    return analyse_merge(cells_, results, out, context, setting="two_egos")
+
+
+def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equilibrium") -> dict:
     rows = _rows(cells_, results)
     R.write_csv(out / "runs.csv", rows, list(rows[0]))
     axis = sorted({r["theta_1"] for r in rows})
@@ -120,9 +143,10 @@ def analyse_merge(cells_, results, out: Path, context: dict) -> dict:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.6))
     _heat(a1, plt, axis, dist, "mean minimum box distance [m]", "m", "{:.2f}")
     _heat(a2, plt, axis, yld, "P(agent 1 yields: agent 2 passes the merge point first)", "probability", "{:.2f}")
-    fig.suptitle("merge, both agents at the feedback equilibrium (noise sampled)")
+    fig.suptitle("merge, both agents at the feedback equilibrium (noise sampled)" if setting == "equilibrium"
+                 else "SUMO merge, both agents planned by their own planner (two egos)")
     fig.tight_layout()
-    fig.savefig(out / "equilibrium_merge.png", dpi=110)
+    fig.savefig(out / f"{setting}_merge.png", dpi=110)
     plt.close(fig)
 
     d = [_num(r["min_box_distance_m"]) for r in rows]
@@ -152,13 +176,13 @@ def analyse_merge(cells_, results, out: Path, context: dict) -> dict:
     ]
     sections = [("Per cell", R.md_table(("theta_1", "theta_2", "runs", "min box distance [m]", "95 % CI", "P(agent 1 yields)",
                                          "95 % CI", "runs with contact", "theta-shrink steps"), table)),
-                ("Set-up", "Each agent solves the scene's game from its own side every 0.1 s (the planner's "
+                ("Set-up", TWO_EGO_SETUP if setting == "two_egos" else "Each agent solves the scene's game from its own side every 0.1 s (the planner's "
                            "`plan_step`, default `PlannerConfig`), applies its first equilibrium control plus a sampled "
                            "unmodelled acceleration (the game's noise), and the double integrator steps. Agent 1 starts "
                            f"at x = 420 m on the acceleration lane at 20 m/s, agent 2 in lane 0 at 22 m/s, offset uniform "
                            f"on {OFFSET_RANGE} m per run. Figure: `equilibrium_merge.png`.")]
-    R.write_report(out / "report.md", "Merge at the feedback equilibrium: distance and yielding over theta_1 x theta_2",
-                   claims, sections, context)
+    title = ("Merge at the feedback equilibrium" if setting == "equilibrium" else "SUMO merge with two egos")
+    R.write_report(out / "report.md", f"{title}: distance and yielding over theta_1 x theta_2", claims, sections, context)
     return {"verdict_claim3": v3, "claim3_diff": w["diff"], "claim3_low": w["low"], "claim3_high": w["high"],
             "verdict_claim4": v4, "claim4_diff": pd["diff"], "claim4_low": pd["low"], "claim4_high": pd["high"],
             "variance_explained_by_thetas": share, "runs_with_contact": sum(bool(r["contact"]) for r in rows),

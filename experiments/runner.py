@@ -39,6 +39,7 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("theta-vs-cmetric", "exp_theta_cmetric", "analyse"),
     Experiment("equilibrium-merge", "exp_equilibrium", "analyse_merge"),
     Experiment("equilibrium-baseline", "exp_equilibrium", "analyse_baseline", "baseline_cells"),
+    Experiment("two-egos-merge", "exp_equilibrium", "analyse_two_egos", "two_ego_cells"),
 )}
 GRID_NAMES = ("tiny", "full")
 

@@ -246,6 +246,7 @@ def merge(
     density: float = 12.0,
     duration_s: float = 40.0,
     ego_ids: Sequence[str] = ("ego",),
+    lane_ego: str | None = None,
     out_dir: Path | None = None,
 ) -> Scenario:
     """The paper's scene: the ego merges from an on-ramp into a lane where a human drives.
@@ -270,10 +271,18 @@ def merge(
         [s] Suggested run length.
     ego_ids
         One or two ego ids; all start on the ramp (``ego`` 30 m along it, a second 25 m behind).
+    lane_ego
+        An ego id that takes ``h0``'s place in the target lane (same start, at the road's speed
+        limit): both merge agents are planned (the two-egos experiment). ``humans`` still counts
+        that slot, so ``humans - 1`` SUMO humans remain (the background).
     out_dir
         Run directory for the generated files (default: a fresh temporary directory).
     """
     egos = _check_ids(ego_ids)
+    if lane_ego is not None:
+        lane_ego = _check_ids((lane_ego,))[0]
+        if lane_ego in egos:
+            raise ValueError(f"lane_ego {lane_ego!r} is also a ramp ego")
     if not 1 <= len(egos) <= 2:
         raise ValueError(f"merge takes one or two egos, got {len(egos)}")
     if humans < 1:
@@ -297,7 +306,10 @@ def merge(
     lane_len_in = read_lanes(net)["hw_in"][0]["shape"][-1][0]  # hw_in's lanes start at x = 0
     v0 = geom.speed_limit * driver_params(agg[0]).speed_factor  # h0's desired speed [m/s]
     x_h0 = float(np.clip(MERGE_MEET_X - v0 * t_meet + human_offset_m, 10.0, lane_len_in - 5.0))
-    vehicles.append(VehicleSpec("h0", ROLE_HUMAN, MERGE_MAIN_ROUTE, 0, x_h0, round(v0, 2), agg[0]))
+    if lane_ego is None:
+        vehicles.append(VehicleSpec("h0", ROLE_HUMAN, MERGE_MAIN_ROUTE, 0, x_h0, round(v0, 2), agg[0]))
+    else:
+        vehicles.append(VehicleSpec(lane_ego, ROLE_EGO, MERGE_MAIN_ROUTE, 0, x_h0, round(geom.speed_limit, 2), None))
 
     if humans > 1:
         spacing = 1000.0 / density
@@ -323,6 +335,7 @@ def merge(
         "density": density,
         "duration_s": duration_s,
         "ego_ids": list(egos),
+        "lane_ego": lane_ego,
     }
     return Scenario("merge", seed, params, geom, tuple(vehicles), files, float(duration_s))
 

@@ -16,10 +16,11 @@ def add_parser(sub) -> None:
                                    "default), cache each run's metrics, and write CSV, PNG and report.md to "
                                    "OUT/NAME/. Experiments: " + ", ".join(EXPERIMENTS) + ".")
     p.add_argument("name", metavar="NAME", choices=list(EXPERIMENTS) + ["all"], help="experiment, or 'all'")
-    p.add_argument("--mode", choices=("closed-loop", "equilibrium"), default="closed-loop",
+    p.add_argument("--mode", choices=("closed-loop", "equilibrium", "two-egos"), default="closed-loop",
                    help="closed-loop: the ego among SUMO's humans (default); equilibrium: both merge agents follow "
                         "the game's feedback equilibrium, noise sampled (the paper's setting): merge-distance and "
-                        "merge-yield become equilibrium-merge, baseline becomes equilibrium-baseline")
+                        "merge-yield become equilibrium-merge, baseline becomes equilibrium-baseline; two-egos: the "
+                        "SUMO merge with both agents planned (merge-distance, merge-yield -> two-egos-merge)")
     p.add_argument("--grid", choices=GRID_NAMES, default="tiny", help="grid size (default tiny)")
     p.add_argument("--runs", type=int, default=None, metavar="N", help="runs per cell (default: the grid's)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786 (default: a local "
@@ -35,9 +36,13 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-EQUILIBRIUM_NAMES = {"merge-distance": "equilibrium-merge", "merge-yield": "equilibrium-merge",
-                     "baseline": "equilibrium-baseline", "equilibrium-merge": "equilibrium-merge",
-                     "equilibrium-baseline": "equilibrium-baseline"}
+MODE_NAMES = {  # --mode: the closed-loop experiment's name -> the experiment run in that mode
+    "equilibrium": {"merge-distance": "equilibrium-merge", "merge-yield": "equilibrium-merge",
+                    "baseline": "equilibrium-baseline", "equilibrium-merge": "equilibrium-merge",
+                    "equilibrium-baseline": "equilibrium-baseline"},
+    "two-egos": {"merge-distance": "two-egos-merge", "merge-yield": "two-egos-merge",
+                 "two-egos-merge": "two-egos-merge"},
+}
 
 
 def run(args) -> int:
@@ -67,15 +72,15 @@ def run(args) -> int:
         except (OSError, ValueError) as exc:
             raise UserError(f"--map {args.map}: {' '.join(str(exc).split())}") from None
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
-    if args.mode == "equilibrium":
+    if args.mode != "closed-loop":
+        table = MODE_NAMES[args.mode]
         if args.name == "all":
-            names = ["equilibrium-merge", "equilibrium-baseline"]
+            names = sorted(set(table.values()))
+        elif args.name in table:
+            names = [table[args.name]]
         else:
-            mapped = EQUILIBRIUM_NAMES.get(args.name, args.name)
-            if mapped not in EQUILIBRIUM_NAMES.values():
-                raise UserError(f"--mode equilibrium: {args.name!r} has no equilibrium form; "
-                                f"use one of {', '.join(sorted(set(EQUILIBRIUM_NAMES)))}")
-            names = [mapped]
+            raise UserError(f"--mode {args.mode}: {args.name!r} has no {args.mode} form; "
+                            f"use one of {', '.join(sorted(table))}")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

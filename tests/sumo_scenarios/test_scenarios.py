@@ -130,3 +130,14 @@ def test_import_needs_no_sumo_home():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "merge" in out.stdout
+
+
+def test_merge_lane_ego_takes_h0s_place():
+    from riskgame.sumo_scenarios import make_scenario
+
+    sc = make_scenario("merge", 0, lane_ego="ego2", humans=3)
+    roles = {v.id: v.role for v in sc.vehicles}
+    assert roles["ego"] == roles["ego2"] == "ego" and "h0" not in roles
+    assert set(sc.true_aggressiveness()) == {"h1", "h2"}
+    with pytest.raises(ValueError, match="also a ramp ego"):
+        make_scenario("merge", 0, lane_ego="ego")
