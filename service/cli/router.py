@@ -2,8 +2,11 @@
 
 Opens a session in mode ``router`` from a json5 file (deployments: ``deploy/zenoh/router.json5``:
 TLS with client certificates, user/password authentication, access control), prints the
-endpoints it listens on, logs each client link that comes and goes (with the identity it
-authenticated as), answers ``riskgame/<world>/router/status`` and runs until SIGINT/SIGTERM.
+endpoints it listens on, logs each client link that comes and goes (with its certificate's common
+name), answers ``riskgame/<world>/router/status`` and runs until SIGINT/SIGTERM. Zenoh's own log
+goes through :class:`~riskgame.service.cli.router_log.RouterLog`: with ``--log-acl`` it reports the
+messages the access control really denied (not the permission tables zenoh logs when a client
+declares a key), and a client that matches no access-control identity is one WARNING line.
 
 ``--planner-ego EGO`` adds the access-control identity ``planner-EGO`` (certificate common name
 and user name), which may publish the plans and cross-checks of EGO only: the same three rules,
@@ -17,17 +20,18 @@ import json
 import logging
 import os
 import signal
-import sys
 import threading
 import time
 
 from riskgame.service.errors import UserError
 
+from .router_log import RouterLog, StdoutFilter, link_line
+
 _LOG = logging.getLogger("riskgame.router")
 
-# zenoh's own log: INFO shows the listen address, ACL subjects that match nobody, TLS failures
+# zenoh's own log: INFO shows the listen address, clients that match no ACL subject, TLS failures
 ZENOH_LOG = "info"
-# --log-acl: every message the access control denies, one line each (zenoh's TRACE level)
+# --log-acl: the access control's decisions (zenoh's TRACE level); RouterLog keeps the real denials
 ZENOH_ACL_LOG = "info,zenoh::net::routing::interceptor::access_control=trace"
 
 
@@ -47,7 +51,8 @@ def add_parser(sub) -> None:
     p.add_argument("--planner-ego", action="append", default=[], metavar="EGO",
                    help="admit the identity planner-EGO, which may publish EGO's plans (repeatable)")
     p.add_argument("--log-acl", action="store_true",
-                   help="log every message the access control denies (zenoh trace; RUST_LOG overrides)")
+                   help="log every message the access control denies: one line per client, message and key "
+                        "every 10 s, with a count (zenoh trace, filtered; RUST_LOG overrides the levels)")
     p.set_defaults(func=run)
 
 
@@ -152,7 +157,7 @@ def listening_on(session, configured: list[str]) -> list[str]:
 class RouterStatus:
     """The router's ``riskgame.status/1``: its security settings, links, live tokens per world."""
 
-    def __init__(self, session, worlds, config: dict):
+    def __init__(self, session, worlds, config: dict, log_counters: dict | None = None):
         from riskgame.service import keys
         from riskgame.service.zenoh_session import LivelinessWatch, status_queryable
 
@@ -160,6 +165,7 @@ class RouterStatus:
         self._started = time.monotonic()
         self._lock = threading.Lock()
         self.counters = {"links_opened": 0, "links_closed": 0}
+        self._log_counters = log_counters if log_counters is not None else {}
         self._watches = {w: LivelinessWatch(session, f"{keys.PREFIX}/{w}/**") for w in worlds}
         self._queryables = [status_queryable(session, f"{keys.PREFIX}/{w}/router/status",
                                              lambda w=w: self.status(w)) for w in worlds]
@@ -175,6 +181,8 @@ class RouterStatus:
                           "interfaces": list(link.interfaces)})
         with self._lock:
             counters = dict(self.counters)
+        # from RouterLog: denied messages seen (--log-acl), clients of no identity, withdrawn unknown tokens
+        counters.update({f"log_{k}": v for k, v in dict(self._log_counters).items()})
         counters["links"] = len(links)
         counters["clients"] = links
         counters["alive"] = sorted(self._watches[world].alive)
@@ -188,15 +196,14 @@ class RouterStatus:
             w.close()
 
 
-def describe_link(link) -> str:
-    who = link.auth_identifier or "unauthenticated"
-    return f"{who} (zid {link.zid}) from {link.dst}"
+def describe_link(link, opened: bool) -> str:
+    """The router's line for a client link (its certificate common name, zid, remote address)."""
+    return link_line(opened, link.auth_identifier or "unauthenticated", str(link.zid), str(link.dst))
 
 
 def run(args) -> int:
     import zenoh
 
-    from .common import open_session
     from riskgame.service.keys import InvalidKeyChunk, validate_chunk
     from riskgame.service.zenoh_session import ZenohConfigError, make_config
 
@@ -213,12 +220,24 @@ def run(args) -> int:
     if isinstance(configured, dict):  # zenoh's per-mode form {router: [...], peer: [...]}
         configured = configured.get("router", [])
 
-    if not sys.stderr.isatty():
-        os.environ.setdefault("NO_COLOR", "1")  # zenoh's log lines without colour codes (journald, files)
-    zenoh.init_log_from_env_or(ZENOH_ACL_LOG if args.log_acl else ZENOH_LOG)
+    os.environ.setdefault("NO_COLOR", "1")  # zenoh's log lines without colour codes: RouterLog reads them
+    router_log = RouterLog(json.loads(conf.get_json("access_control")).get("subjects") or [])
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    # zenoh logs to file descriptor 1: through RouterLog from here on
+    with StdoutFilter(router_log) as output:
+        zenoh.init_log_from_env_or(ZENOH_ACL_LOG if args.log_acl else ZENOH_LOG)
+        _serve(conf=conf, args=args, worlds=worlds, added=added, security=security, configured=configured,
+               router_log=router_log, output=output, stop=stop)
+    return 0
+
+
+def _serve(*, conf, args, worlds, added, security, configured, router_log, output, stop) -> None:
+    """Open the router session, report it, serve until ``stop`` is set."""
+    import zenoh
+
+    from .common import open_session
 
     with open_session(conf) as session:
         for endpoint in listening_on(session, configured):
@@ -232,19 +251,19 @@ def run(args) -> int:
         print(f"riskgame router: tls client certificates {'required' if security['tls_client_certificates'] else 'not required'}, "
               f"user/password {'required' if security['usrpwd'] else 'not required'}", flush=True)
         config = {"config_file": args.config, "listen": configured, "connect": args.connect, **security}
-        status = RouterStatus(session, worlds, config)
+        status = RouterStatus(session, worlds, config, router_log.counters)
 
         def on_link(event) -> None:
             opened = event.kind == zenoh.SampleKind.PUT
             status.link_event(opened)
-            print(f"riskgame router: link {'up' if opened else 'down'}: {describe_link(event.link)}", flush=True)
+            print(describe_link(event.link, opened), flush=True)  # RouterLog adds a WARNING for a client of no identity
 
         listener = session.info.declare_link_events_listener(on_link, history=True)  # and links already up
         print(f"riskgame router: zid {session.zid()}, status on "
               + ", ".join(f"riskgame/{w}/router/status" for w in worlds) + "; ready", flush=True)
         started = time.monotonic()
-        stop.wait()
+        while not stop.wait(1.0):
+            output.tick()
         listener.undeclare()
         status.close()
     print(f"riskgame router: stopped after {time.monotonic() - started:.0f} s", flush=True)
-    return 0
