@@ -215,3 +215,20 @@ class Deployment:
 
 def planner_ready(proc: Proc, timeout: float = 120.0) -> None:
     proc.wait_for(r"riskgame serve: planning for ego", timeout)
+
+
+# `riskgame router --log-acl`: one real denial (service/cli/router_log.py), the whole line
+DENIED = re.compile(r"^riskgame router: DENIED (?P<who>.+?) \(zid (?P<zid>[0-9a-f]+)\): (?P<message>\w+) "
+                    r"on (?P<key>\S+) \[(?P<n>\d+) so far\]$")
+
+
+def denied_line(who: str, zid, message: str, key: str) -> str:
+    """A regex for the router's DENIED line of exactly this identity, session, message and key
+    (anchored: riskgame/default/plan/ego does not match plan/ego2)."""
+    return (rf"^riskgame router: DENIED {re.escape(who)} \(zid {zid}\): {re.escape(message)} on {re.escape(key)} "
+            r"\[\d+ so far\]$")
+
+
+def denials(proc: Proc) -> set[tuple[str, str, str, str]]:
+    """Every (identity, zid, message, key) the router reported denied."""
+    return {(m["who"], m["zid"], m["message"], m["key"]) for m in map(DENIED.match, proc.lines) if m}

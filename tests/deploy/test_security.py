@@ -28,7 +28,16 @@ from riskgame.service.codec import decode_state, encode_plan
 from riskgame.service.zenoh_session import LivelinessWatch, ZenohConfigError, free_port, make_config
 from riskgame.sumo_scenarios.runlog import read_events
 
-from deploy_harness import CLIENT_CONFIG, MAKE_CERTS, ROUTER_CONFIG, Deployment, cli, planner_ready
+from deploy_harness import (
+    CLIENT_CONFIG,
+    MAKE_CERTS,
+    ROUTER_CONFIG,
+    Deployment,
+    cli,
+    denials,
+    denied_line,
+    planner_ready,
+)
 
 TIMEOUT = 10.0
 
@@ -264,20 +273,31 @@ def test_only_a_planner_puts_its_own_egos_plans_and_only_the_bridge_puts_states(
                                   marker("planner-ego2", "riskgame/default/plan/ego2")}
     at_planner.drain(0.2)
     assert set(at_planner.got) == {marker("bridge", "riskgame/default/state")}
-    # the router's ACL log names the offending sessions (by zid)
-    for who, key in [("viewer", "riskgame/default/plan/ego"), ("planner-ego2", "riskgame/default/plan/ego"),
-                     ("bridge", "riskgame/default/plan/ego")]:
-        router.wait_for(rf"{senders[who].zid()} on .* is unauthorized to Put \(ingress\) on {key}", TIMEOUT)
-    router.wait_for(r"did not match any configured ACL subject", TIMEOUT)  # the mixed client
+    # the router reports each denied put once, naming the sender and the key, and nothing else: the
+    # subscriptions (the table zenoh logs for them reads "unauthorized to Put") are no denial. The
+    # mixed client's puts are not among them: zenoh logs no decision for a client of no identity
+    # (its WARNING line says all is denied)
+    expected = {(who, str(senders[who].zid()), "put", key) for who, key in denied if who != "mixed"}
+    for who, zid, message, key in expected:
+        router.wait_for(denied_line(who, zid, message, key), TIMEOUT)
+    time.sleep(0.5)
+    assert denials(router) == expected
+    router.wait_for(rf"^riskgame router: WARNING: planner-ego2 \(zid {senders['mixed'].zid()}\) from \S+ matches no "
+                    r"access-control identity: its certificate is planner-ego2 but its user name is not planner-ego2 ",
+                    TIMEOUT)
+    assert router.count("WARNING: .* matches no access-control identity") == 1
+    assert router.count("is unauthorized to") == 0 and router.count("did not match any configured ACL subject") == 0
 
 
 def test_a_viewer_cannot_fake_a_planners_liveliness_or_answer_a_status_query(deployment):
     """Liveliness tokens and status queryables are access-controlled too: a viewer's token on
     riskgame/default/planner/ego/alive (which would make the bridge wait for it) and its queryable
     on the bridge's status key never reach other clients; the real planner's and bridge's do
-    (positive control). A viewer's status query reaches the router, bridge and planner."""
+    (positive control). A viewer's status query reaches the router, bridge and planner.
+    The router reports exactly the denied attempts (each token, the queryable, the planner's query,
+    with identity and key), and the withdrawal of a denied token is one explained line, no ERROR."""
     dep = deployment
-    dep.start_router()
+    router = dep.start_router()
     bridge, planner, viewer = dep.session("bridge"), dep.session("planner-ego"), dep.session("viewer")
     alive_key = keys.planner_alive_key("default", "ego")
     with LivelinessWatch(bridge, keys.planner_alive_wildcard("default")) as watch:
@@ -294,6 +314,8 @@ def test_a_viewer_cannot_fake_a_planners_liveliness_or_answer_a_status_query(dep
         time.sleep(0.5)
         assert watch.alive == frozenset()  # the viewer's token was never there
         fake_token.undeclare(), other_token.undeclare()
+    router.wait_for(r"^riskgame router: a client withdrew a liveliness token the router never registered "
+                    r"\(zenoh: Unknown token id=\d+\)", TIMEOUT)
 
     status_key = keys.bridge_status_key("default")
     bridge.declare_queryable(status_key, lambda q: q.reply(status_key, b"bridge"))
@@ -309,6 +331,21 @@ def test_a_viewer_cannot_fake_a_planners_liveliness_or_answer_a_status_query(dep
     # a planner may not query status (only viewers do)
     answers = [r.ok.payload.to_bytes() for r in planner.get(status_key, timeout=2.0) if r.ok is not None]
     assert answers == []
+    expected = {("viewer", str(viewer.zid()), "liveliness_token", alive_key),
+                ("planner-ego", str(planner.zid()), "liveliness_token", keys.planner_alive_key("default", "ego2")),
+                ("viewer", str(viewer.zid()), "declare_queryable", status_key),
+                ("planner-ego", str(planner.zid()), "query", status_key)}
+    for entry in expected:
+        router.wait_for(denied_line(*entry), TIMEOUT)
+    time.sleep(0.5)
+    assert denials(router) == expected
+    assert router.count(r"^riskgame router: a client withdrew a liveliness token") == 2
+    assert router.count("ERROR") == 0 and router.count("is unauthorized to") == 0
+    # the router's status counts them (riskgame status --json)
+    [reply] = [r for r in asker.get("riskgame/default/router/status", timeout=3.0) if r.ok is not None]
+    counters = json.loads(reply.ok.payload.to_bytes())["counters"]
+    assert counters["log_denied"] >= len(expected) and counters["log_unknown_tokens"] == 2
+    assert counters["log_unmatched_clients"] == 0
 
 
 def _forged_plan(step: int, time_s: float) -> bytes:
@@ -368,10 +405,8 @@ def test_forged_plans_from_other_identities_never_reach_a_running_lockstep_bridg
     assert bridge_status["plans_applied"] == steps - 1 and bridge_status["fallback_steps"] == 0
     assert bridge_status["collisions"] == 0
     assert [e.kind for e in read_events(log_dir) if e.vehicle == "ego"] == ["departure", "resume"]
-    router.wait_for(rf"{attackers['viewer'].zid()} on .* is unauthorized to Put \(ingress\) on riskgame/default/plan/ego",
-                    TIMEOUT)
-    router.wait_for(rf"{attackers['planner-ego2'].zid()} on .* is unauthorized to Put \(ingress\) on "
-                    r"riskgame/default/plan/ego", TIMEOUT)
+    for who, session in attackers.items():
+        router.wait_for(denied_line(who, session.zid(), "put", "riskgame/default/plan/ego"), TIMEOUT)
 
 
 # ------------------------------------------------------------------------------ identifiers
