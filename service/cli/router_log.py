@@ -49,7 +49,7 @@ _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _LINE = re.compile(r"^\S+\s+(?P<level>TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:(?P<tname>\S+)\s+)?ThreadId\((?P<tid>\d+)\)\s+"
                    r"(?P<target>[\w:]+): (?P<msg>.*)$")
 _TABLE = re.compile(r"^ACL \((?P<flow>ingress|egress)\): caching permissions for `(?P<key>[^`]*)`")
-_DIRECT = re.compile(r"^(?P<zid>[0-9a-f]+) on (?P<subject>\S+) is (?P<un>un)?authorized to (?P<action>.+?) "
+_DIRECT = re.compile(r"^(?P<zid>[0-9a-f]+) on (?P<subject>.+?) is (?P<un>un)?authorized to (?P<action>.+?) "
                      r"\((?P<flow>ingress|egress)\) on (?P<key>\S+)$")
 _CACHED = re.compile(r"^Using cached result: (?P<zid>[0-9a-f]+) is (?P<un>un)?authorized to (?P<action>.+?) "
                      r"\((?P<flow>ingress|egress)\) on (?P<key>\S+)$")

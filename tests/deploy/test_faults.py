@@ -225,8 +225,8 @@ def test_router_restarted_mid_run_every_client_reconnects_and_plans_resume(deplo
     t0 = time.monotonic()
     router = dep.restart_router(down_s=1.0)
     n_at_restart = watch.count()
-    router.wait_for(r"link up: planner-ego", WAIT)
-    router.wait_for(r"link up: bridge", WAIT)
+    router.wait_for(r"link up: planner-ego \(zid ", WAIT)
+    router.wait_for(r"link up: bridge \(zid ", WAIT)
     t_back = time.monotonic() - t0
     counts = check_complete_run(sim, log_dir)
     fb, rs = check_fell_back_and_resumed(log_dir, down_step)

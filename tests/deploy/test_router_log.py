@@ -184,3 +184,10 @@ def test_message_names_are_the_acl_configurations():
         "liveliness_query", "declare_liveliness_subscriber"]
     assert message_name("Declare Subscriber") == "declare_subscriber"
     assert message_name("Liveliness Token") == "liveliness_token"
+
+
+def test_a_certificate_name_with_a_space_and_differing_user_name_are_shown_as_zenoh_saw_them():
+    """Production certificates may carry any common name; the subject text is read up to ' is '."""
+    log = RouterLog(SUBJECTS)
+    out = log.feed(acl(f"{VIEWER} on {subject(VIEWER, 'viewer one', 'viewer')} is unauthorized to Put (ingress) on k"))
+    assert out == [f"riskgame router: DENIED certificate viewer one with user viewer (zid {VIEWER}): put on k [1 so far]"]
