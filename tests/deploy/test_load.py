@@ -63,9 +63,15 @@ def check_load(result: dict, steps: int, humans: int) -> None:
     # nothing dropped: every state reached every planner, every plan reached the bridge
     assert bridge["states_published"] == steps
     for ego, c in planners.items():
-        received = c["states"] + sum(c["rejected"].values())
+        # step 0 comes before the ego departs: a planner that counts that apart (ego_absent) rejects
+        # nothing; before that counter existed it was the one rejection unknown_ego
+        if "ego_absent" in c:
+            absent = {"ego_absent": 1, "rejected": {}}
+        else:
+            absent = {"ego_absent": 0, "rejected": {"unknown_ego": 1}}
+        assert {"ego_absent": c.get("ego_absent", 0), "rejected": c["rejected"]} == absent, (ego, c)
+        received = c["states"] + sum(c["rejected"].values()) + c.get("ego_absent", 0)
         assert received == steps, (ego, c)
-        assert c["rejected"] == {"unknown_ego": 1}, (ego, c["rejected"])  # step 0: not departed yet
         assert c["superseded"] == 0 and c["plan_failed"] == 0 and c["plans"] == steps - 1, (ego, c)
     assert bridge["plans_received"] == sum(c["plans"] for c in planners.values())
     solve = sorted(c["solve_ms_median"] for c in planners.values())
