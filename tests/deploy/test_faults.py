@@ -8,6 +8,8 @@ trajectory log holds every step. The bridge runs lock-step with ``--max-rate 4``
 real time: 300 steps take >= 7.5 s), so a fault injected after ~60 plans lands mid-run.
 
 Each test prints one ``FAULT`` line (run with ``-s``): the figures of the table in deploy/README.md.
+Those runs take 20-30 s each and are marked ``slow``; CI runs the two ``test_ci_...`` versions (a
+frozen planner, a restarted router) on a 150-step run.
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ def report(fault: str, **figures) -> None:
 # ------------------------------------------------------------------------------------ planner
 
 
+@pytest.mark.slow
 def test_planner_killed_mid_run_ego_falls_back_to_sumo_and_a_restarted_planner_resumes_it(deployment, tmp_path):
     """kill -9 the planner after ~60 plans and start a new one at once (what systemd's
     Restart=always does): the bridge stops waiting for the dead planner (its liveliness token
@@ -132,6 +135,7 @@ def test_planner_killed_mid_run_ego_falls_back_to_sumo_and_a_restarted_planner_r
     watch.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plan_timeout", [1.0, 0.25])
 def test_planner_frozen_for_3_s_the_bridge_times_out_and_drives_on_the_last_plan_or_falls_back(
         deployment, tmp_path, plan_timeout):
@@ -169,6 +173,7 @@ def test_planner_frozen_for_3_s_the_bridge_times_out_and_drives_on_the_last_plan
 # ------------------------------------------------------------------------------------- bridge
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
 def test_bridge_stopped_mid_run_keeps_its_log_and_a_restarted_bridge_runs_a_full_planned_run(deployment, tmp_path, sig):
     """Stop the bridge after ~100 plans. SIGTERM: it closes the run cleanly (log complete up to
@@ -209,6 +214,7 @@ def test_bridge_stopped_mid_run_keeps_its_log_and_a_restarted_bridge_runs_a_full
 # ------------------------------------------------------------------------------------- router
 
 
+@pytest.mark.slow
 def test_router_restarted_mid_run_every_client_reconnects_and_plans_resume(deployment, tmp_path):
     """SIGTERM the router after ~60 plans and start it again 1 s later on the same port: the
     bridge sees the planner's token go and lets SUMO drive, every client (bridge, planner,
@@ -260,6 +266,7 @@ def _start_relayed_run(dep, relay, tmp_path, plan_timeout=1.0):
     return planner, watch, log_dir, sim
 
 
+@pytest.mark.slow
 def test_a_50_ms_delay_on_the_planners_link_slows_lockstep_but_loses_no_plan(relayed, tmp_path):
     """50 ms added each way between planner and router for ~50 steps: every state is still
     answered within the 1 s plan timeout, so the ego never falls back; the bridge's measured
@@ -280,6 +287,7 @@ def test_a_50_ms_delay_on_the_planners_link_slows_lockstep_but_loses_no_plan(rel
     watch.close()
 
 
+@pytest.mark.slow
 def test_a_3_s_stall_on_the_planners_link_times_out_steps_then_plans_resume(relayed, tmp_path):
     """The relay forwards nothing for 3 s (within zenoh's 10 s lease, so the link survives):
     the bridge times out (0.25 s) on each stalled step, the last plan goes stale and SUMO drives;
@@ -300,6 +308,7 @@ def test_a_3_s_stall_on_the_planners_link_times_out_steps_then_plans_resume(rela
     watch.close()
 
 
+@pytest.mark.slow
 def test_the_planners_connection_cut_and_refused_for_2_s_ego_falls_back_and_resumes_on_reconnect(relayed, tmp_path):
     """The relay closes the planner's connection and refuses new ones for 2 s (router
     unreachable): the planner's token goes, SUMO drives the ego; zenoh's client reconnects by
@@ -321,4 +330,53 @@ def test_the_planners_connection_cut_and_refused_for_2_s_ego_falls_back_and_resu
     report("connection cut + refused 2 s, planner link", cut_at_step=cut_step, reconnected_after_s=round(t_back, 2),
            refused_attempts=relay.refused, fallback_step=fb, resume_step=rs,
            fallback_ego_steps=counts["fallback_steps"], collisions=0)
+    watch.close()
+
+
+# ------------------------------------------------------------------------------ CI versions
+
+CI_STEPS = 150  # [steps] >= 3.75 s at --max-rate 4: the fault after ~40 plans lands mid-run
+
+
+def test_ci_planner_frozen_the_ego_falls_back_and_resumes(deployment, tmp_path):
+    """Short version of the frozen-planner run: SIGSTOP 3 s with a 0.25 s plan timeout, so
+    the last plan goes stale (fallback), then plans resume; the run completes, no collision."""
+    dep = deployment
+    dep.start_router(log_acl=False)
+    planner = dep.serve("ego")
+    planner_ready(planner)
+    watch = Watcher(dep)
+    log_dir = tmp_path / "run"
+    sim = start_merge(dep, log_dir, steps=CI_STEPS, plan_timeout=0.25)
+    watch.wait_plans(40)
+    stop_step = watch.last_step()
+    planner.signal(signal.SIGSTOP)
+    time.sleep(3.0)
+    planner.signal(signal.SIGCONT)
+    counts = check_complete_run(sim, log_dir, steps=CI_STEPS)
+    fb, rs = check_fell_back_and_resumed(log_dir, stop_step)
+    assert bridge_counters(log_dir)["plan_timeouts"] >= 2 and counts["fallback_steps"] >= rs - fb
+    watch.close()
+
+
+def test_ci_router_restarted_every_client_reconnects_and_plans_resume(deployment, tmp_path):
+    """Short version of the router restart: SIGTERM after ~40 plans, back 1 s later; the planner,
+    the bridge and the viewer reconnect by themselves, plans resume, the run completes."""
+    dep = deployment
+    dep.start_router(log_acl=False)
+    planner = dep.serve("ego")
+    planner_ready(planner)
+    watch = Watcher(dep)
+    log_dir = tmp_path / "run"
+    sim = start_merge(dep, log_dir, steps=CI_STEPS)
+    watch.wait_plans(40)
+    down_step = watch.last_step()
+    router = dep.restart_router(down_s=1.0)
+    n_at_restart = watch.count()
+    router.wait_for(r"link up: planner-ego \(zid ", WAIT)
+    router.wait_for(r"link up: bridge \(zid ", WAIT)
+    check_complete_run(sim, log_dir, steps=CI_STEPS)
+    check_fell_back_and_resumed(log_dir, down_step)
+    assert watch.count() > n_at_restart + 10  # the viewer reconnected too
+    assert planner.popen.poll() is None
     watch.close()

@@ -83,8 +83,15 @@ def check_load(result: dict, steps: int, humans: int) -> None:
           flush=True)
 
 
+def test_ci_two_egos_with_their_own_planners_among_10_humans_each_get_a_plan_every_step_none_dropped(tmp_path):
+    """CI-sized load: 2 egos (2 planner processes), 10 humans, 30 lock-step steps."""
+    result = run_load(tmp_path, n_egos=2, humans=10, steps=30)
+    check_load(result, steps=30, humans=10)
+
+
+@pytest.mark.slow
 def test_three_egos_with_their_own_planners_among_30_humans_each_get_a_plan_every_step_none_dropped(tmp_path):
-    """CI-sized load: 3 egos (3 planner processes), 30 humans, 100 lock-step steps."""
+    """3 egos (3 planner processes), 30 humans, 100 lock-step steps (deploy/README.md's Load table)."""
     result = run_load(tmp_path, n_egos=3, humans=30, steps=100)
     check_load(result, steps=100, humans=30)
 
