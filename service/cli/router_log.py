@@ -20,11 +20,13 @@ when read as they come, so :class:`RouterLog` rewrites them; every other line pa
   password with planner-ego2's certificate).
 * **``ERROR ... Unknown token id=N``**: the router got the withdrawal of a liveliness token it
   never registered, which is what happens when the access control denied the token's declaration
-  and the client later undeclares it (a process stopping cleanly does). It becomes one line saying
-  so, without ERROR.
+  and the client later undeclares it (explicitly, or by dropping the token as it stops). It becomes
+  one line saying so, without ERROR: explained rather than dropped, since it is the trace of a
+  refused token, the only one without ``--log-acl``.
 
 The riskgame router's own ``link up``/``link down`` lines go through the same stream (they are
 printed to the same standard output), so they come after zenoh's lines about the same client.
+A router killed with SIGKILL loses what was still in the pipe (its last lines at most).
 """
 
 from __future__ import annotations
