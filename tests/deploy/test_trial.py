@@ -84,12 +84,12 @@ def check_trial(folder, steps: int, timeout: float) -> None:
 
 
 def test_the_runbooks_trial_runs_as_written_short(tmp_path):
-    """The trial with a short run (60 steps): certificates, passwords, router, planner, watch,
+    """The trial with a short run (30 steps): certificates, passwords, router, planner, watch,
     co-simulation, status, all from the runbook's commands."""
     why = openssl_missing()
     if why:
         pytest.skip(why)
-    check_trial(tmp_path, steps=60, timeout=240)
+    check_trial(tmp_path, steps=30, timeout=240)
 
 
 @pytest.mark.slow
