@@ -129,16 +129,17 @@ def test_a_client_of_no_identity_is_one_warning_line_after_its_link_line_saying_
     line, with the certificate name and the reason; its denials say it has no identity."""
     log = RouterLog(SUBJECTS)
     up = link_line(True, "planner-ego2", MIXED, "tls/127.0.0.1:54090")
-    out = feed(log, [f"{T}  INFO acc-0 ThreadId(05) {ACL}: {MIXED} did not match any configured ACL subject. "
-                     "Default permission `Deny` will be applied on all messages", up])
-    assert out == [up, f"riskgame router: WARNING: planner-ego2 (zid {MIXED}) from tls/127.0.0.1:54090 matches no "
-                       "access-control identity: its certificate is planner-ego2 but its user name is not "
-                       "planner-ego2 (a client's user name must be its certificate's common name); everything it "
-                       "sends is denied"]
+    info = (f"{T}  INFO acc-0 ThreadId(05) {ACL}: {MIXED} did not match any configured ACL subject. "
+            "Default permission `Deny` will be applied on all messages")
+    warning = (f"riskgame router: WARNING: planner-ego2 (zid {MIXED}) from tls/127.0.0.1:54090 matches no "
+               "access-control identity: its certificate is planner-ego2 but its user name is not planner-ego2 "
+               "(a client's user name must be its certificate's common name); everything it sends is denied")
+    assert feed(log, [info, up]) == [up, warning]
     out = log.feed(acl(f"Using cached result: {MIXED} is unauthorized to Liveliness Token (ingress) on "
                        "riskgame/default/planner/ego/alive"))
-    assert out == [f"riskgame router: DENIED planner-ego2 (no identity) (zid {MIXED}): liveliness_token on "
-                   "riskgame/default/planner/ego/alive [1 so far]"]
+    denied = (f"riskgame router: DENIED planner-ego2 (no identity) (zid {MIXED}): liveliness_token on "
+              "riskgame/default/planner/ego/alive [1 so far]")
+    assert out == [denied]
     assert log.counters["unmatched_clients"] == 1
 
 
@@ -148,8 +149,8 @@ def test_a_client_of_no_identity_whose_link_never_comes_is_still_reported():
     assert log.feed(f"{T}  INFO acc-0 ThreadId(05) {ACL}: {MIXED} did not match any configured ACL subject. x") == []
     assert log.tick() == []
     clock.t += UNMATCHED_WAIT_S
-    assert log.tick() == [f"riskgame router: WARNING: a client (zid {MIXED}) matches no access-control identity; "
-                          "everything it sends is denied"]
+    warning = f"riskgame router: WARNING: a client (zid {MIXED}) matches no access-control identity; everything it"
+    assert log.tick() == [warning + " sends is denied"]
     assert log.tick() == []
 
 
@@ -165,12 +166,10 @@ def test_unknown_token_error_becomes_an_explained_line_and_other_lines_pass_unch
                    "Unknown token id=2")
     assert len(out) == 1 and "ERROR" not in out[0] and "Unknown token id=2" in out[0]
     assert log.counters["unknown_tokens"] == 1
-    for line in ["2026-12-16T04:06:40.172019Z  INFO ThreadId(01) zenoh::net::runtime::orchestrator: Zenoh can be "
-                 "reached at: tls/127.0.0.1:47591",
-                 "2026-12-16T04:06:40.172019Z  WARN ThreadId(03) zenoh_link_tls::unicast: invalid peer certificate: "
-                 "UnknownIssuer",
-                 "2026-12-16T04:06:40.172019Z ERROR rx-0 ThreadId(12) zenoh::net::routing::hat::broker::token: other",
-                 "riskgame router: listening on tls/127.0.0.1:7447", "not a log line at all"]:
+    reached = f"{T}  INFO ThreadId(01) zenoh::net::runtime::orchestrator: Zenoh can be reached at: tls/127.0.0.1:1"
+    tls = f"{T}  WARN ThreadId(03) zenoh_link_tls::unicast: invalid peer certificate: UnknownIssuer"
+    other_error = f"{T} ERROR rx-0 ThreadId(12) zenoh::net::routing::hat::broker::token: other"
+    for line in [reached, tls, other_error, "riskgame router: listening on tls/127.0.0.1:7447", "not a log line"]:
         assert log.feed(line) == [line]
     # colour codes (a terminal without NO_COLOR) are no obstacle
     coloured = ("\x1b[2m2026-12-16T04:06:40Z\x1b[0m \x1b[35mTRACE\x1b[0m rx-1 ThreadId(12) \x1b[2m" + ACL

@@ -11,10 +11,8 @@ import stat
 import subprocess
 
 import pytest
-
-from riskgame.service.zenoh_session import free_port
-
 from deploy_harness import DEPLOY, REPO, openssl_missing
+from riskgame.service.zenoh_session import free_port
 
 README = DEPLOY / "README.md"
 
@@ -22,16 +20,16 @@ README = DEPLOY / "README.md"
 def trial_script() -> str:
     """The shell block of the runbook's trial, exactly as the runbook shows it."""
     text = README.read_text()
-    m = re.search(r"<!-- trial -->\n```sh\n(?P<script>.*?)```\n<!-- /trial -->", text, re.S)
+    m = re.search(r"<!-- trial -->\n```sh\n(?P<script>.*?)```\n<!-- /trial -->", text, re.DOTALL)
     assert m, f"{README}: no ```sh block between <!-- trial --> and <!-- /trial -->"
     return m.group("script")
 
 
-def run_trial(folder, steps: int, timeout: float) -> subprocess.CompletedProcess:
-    """``sh -eu`` on the trial in ``folder`` (its own process group: whatever it leaves running
-    is stopped afterwards)."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RISKGAME")}
-    env.update(RISKGAME=str(REPO), PORT=str(free_port()), STEPS=str(steps), PYTHONUNBUFFERED="1")
+def run_trial(folder, timeout: float) -> subprocess.CompletedProcess:
+    """``sh -eu`` on the trial in ``folder``, with this checkout as RISKGAME and a free PORT (its
+    own process group: whatever it leaves running is stopped afterwards)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RISKGAME") and k not in ("PORT", "STEPS")}
+    env.update(RISKGAME=str(REPO), PORT=str(free_port()), PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(["sh", "-eu", "-c", trial_script()], cwd=folder, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
@@ -49,7 +47,8 @@ def run_trial(folder, steps: int, timeout: float) -> subprocess.CompletedProcess
 
 
 def check_trial(folder, steps: int, timeout: float) -> None:
-    res = run_trial(folder, steps, timeout)
+    """Run the trial and check what the runbook says one sees (``steps``: the run's length)."""
+    res = run_trial(folder, timeout)
     trial = folder / "riskgame-trial"
     logs = {p.name: p.read_text() for p in trial.glob("*.log")}
     assert res.returncode == 0, res.stdout[-4000:] + "\n".join(f"--- {k}\n{v[-2000:]}" for k, v in logs.items())
@@ -67,35 +66,26 @@ def check_trial(folder, steps: int, timeout: float) -> None:
     assert stat.S_IMODE((trial / "zenoh-users.txt").stat().st_mode) == 0o600
 
     # the co-simulation ran to its end, planned by the planner, watched by the viewer
-    assert re.search(rf"^riskgame sim: done: {steps} steps, ", out, re.M), out[-3000:]
-    assert len(re.findall(r"^ego step +\d+ ", logs["watch.log"], re.M)) == 5, logs["watch.log"]
+    assert re.search(rf"^riskgame sim: done: {steps} steps, ", out, re.MULTILINE), out[-3000:]
+    assert len(re.findall(r"^ego step +\d+ ", logs["watch.log"], re.MULTILINE)) == 5, logs["watch.log"]
     bridge = json.loads((trial / "run" / "bridge_status.json").read_text())["counters"]
     assert bridge["plans_received"] == steps - 1 and bridge["fallback_steps"] == 0, bridge
     # `riskgame status` as the viewer: the router and the planner answered
-    assert re.search(r"^router +\S+ +up .* links \(", out, re.M), out[-3000:]
-    assert re.search(rf"^planner +ego +up .* states, {steps - 1} plans \(0 fallback\)", out, re.M), out[-3000:]
+    assert re.search(r"^router +\S+ +up .* links \(", out, re.MULTILINE), out[-3000:]
+    assert re.search(rf"^planner +ego +up .* states, {steps - 1} plans \(0 fallback\)", out, re.MULTILINE), out[-3000:]
 
     # the router saw each process by its identity, and nothing denied, nothing of no identity
     router = logs["router.log"]
     for ident in ("planner-ego", "viewer", "bridge"):
         assert re.search(rf"^riskgame router: link up: {ident} \(zid [0-9a-f]+\) from tls/127\.0\.0\.1:\d+$",
-                         router, re.M), router
+                         router, re.MULTILINE), router
     assert "DENIED" not in router and "WARNING" not in router and "ERROR" not in router, router
 
 
-def test_the_runbooks_trial_runs_as_written_short(tmp_path):
-    """The trial with a short run (30 steps): certificates, passwords, router, planner, watch,
-    co-simulation, status, all from the runbook's commands."""
+def test_the_runbooks_trial_runs_as_written(tmp_path):
+    """The trial as the runbook shows it, its run length (200 steps) included: certificates,
+    passwords, router, planner, watch, co-simulation, status (10-20 s)."""
     why = openssl_missing()
     if why:
         pytest.skip(why)
-    check_trial(tmp_path, steps=30, timeout=240)
-
-
-@pytest.mark.slow
-def test_the_runbooks_trial_runs_as_written_full_length(tmp_path):
-    """The same trial with the runbook's own run length (200 steps)."""
-    why = openssl_missing()
-    if why:
-        pytest.skip(why)
-    check_trial(tmp_path, steps=200, timeout=400)
+    check_trial(tmp_path, steps=200, timeout=300)
