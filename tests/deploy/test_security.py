@@ -29,6 +29,7 @@ from riskgame.service.zenoh_session import LivelinessWatch, ZenohConfigError, fr
 from riskgame.sumo_scenarios.runlog import read_events
 
 from deploy_harness import (
+    BASE_IDENTITIES,
     CLIENT_CONFIG,
     MAKE_CERTS,
     ROUTER_CONFIG,
@@ -36,6 +37,8 @@ from deploy_harness import (
     cli,
     denials,
     denied_line,
+    make_certs,
+    openssl_missing,
     planner_ready,
 )
 
@@ -287,6 +290,34 @@ def test_only_a_planner_puts_its_own_egos_plans_and_only_the_bridge_puts_states(
                     TIMEOUT)
     assert router.count("WARNING: .* matches no access-control identity") == 1
     assert router.count("is unauthorized to") == 0 and router.count("did not match any configured ACL subject") == 0
+
+
+def test_a_client_whose_certificate_names_no_identity_is_one_warning_line_and_reaches_nobody(tmp_path):
+    """A certificate of the deployment's CA for "intruder", with a user "intruder" and its password
+    in the dictionary: it connects (TLS, certificate and password all pass) but is no identity of
+    the access control. The router says so on one WARNING line naming the certificate, and its
+    put reaches nobody, while the bridge's state does (positive control)."""
+    why = openssl_missing()
+    if why:
+        pytest.skip(why)
+    identities = (*BASE_IDENTITIES, "intruder")
+    dep = Deployment(tmp_path, make_certs(tmp_path / "pki", identities), identities)
+    try:
+        router = dep.start_router()
+        intruder, bridge = dep.session("intruder"), dep.session("bridge")
+        seen = Inbox(dep.session("viewer"), "riskgame/**")
+        router.wait_for(rf"^riskgame router: WARNING: intruder \(zid {intruder.zid()}\) from tls/127\.0\.0\.1:\d+ "
+                        r"matches no access-control identity: no identity has the certificate common name intruder; "
+                        r"everything it sends is denied$", TIMEOUT)
+        time.sleep(0.5)  # the viewer's subscription propagates through the router
+        intruder.put(keys.state_key("default"), b"intruder")
+        bridge.put(keys.state_key("default"), b"bridge")
+        seen.wait_for([b"bridge"], TIMEOUT)
+        seen.drain(0.5)
+        assert set(seen.got) == {b"bridge"}
+        assert router.count("matches no access-control identity") == 1
+    finally:
+        dep.close()
 
 
 def test_a_viewer_cannot_fake_a_planners_liveliness_or_answer_a_status_query(deployment):
