@@ -190,3 +190,20 @@ def test_a_certificate_name_with_a_space_and_differing_user_name_are_shown_as_ze
     log = RouterLog(SUBJECTS)
     out = log.feed(acl(f"{VIEWER} on {subject(VIEWER, 'viewer one', 'viewer')} is unauthorized to Put (ingress) on k"))
     assert out == [f"riskgame router: DENIED certificate viewer one with user viewer (zid {VIEWER}): put on k [1 so far]"]
+
+
+def test_the_deploy_tests_denial_pattern_is_anchored_plan_ego_does_not_match_plan_ego2():
+    """tests/deploy's `denied_line` matches one whole DENIED line: the key riskgame/default/plan/ego
+    does not match a denial on plan/ego2 (nor another identity's, nor a prefix of the zid)."""
+    import re
+
+    from deploy_harness import denied_line
+
+    log = RouterLog(SUBJECTS)
+    log.feed(link_line(True, "viewer", VIEWER, "tls/127.0.0.1:1"))
+    [ego2] = log.feed(acl(f"Using cached result: {VIEWER} is unauthorized to Put (ingress) on riskgame/default/plan/ego2"))
+    [ego] = log.feed(acl(f"Using cached result: {VIEWER} is unauthorized to Put (ingress) on riskgame/default/plan/ego"))
+    pattern = denied_line("viewer", VIEWER, "put", "riskgame/default/plan/ego")
+    assert re.search(pattern, ego) and not re.search(pattern, ego2)
+    assert not re.search(denied_line("viewer", VIEWER[:-1], "put", "riskgame/default/plan/ego"), ego)
+    assert not re.search(denied_line("view", VIEWER, "put", "riskgame/default/plan/ego"), ego)
