@@ -64,6 +64,10 @@ def check_trial(folder, steps: int, timeout: float) -> None:
         for secret in (trial / f"{ident}.env", trial / "tls" / f"{ident}-key.pem"):
             assert stat.S_IMODE(secret.stat().st_mode) == 0o600, secret
     assert stat.S_IMODE((trial / "zenoh-users.txt").stat().st_mode) == 0o600
+    # the installed viewer.env (deploy/systemd/env/viewer.env.example) names the same two variables
+    example = dict(line.split("=", 1) for line in (DEPLOY / "systemd" / "env" / "viewer.env.example").read_text()
+                   .splitlines() if line and not line.startswith("#"))
+    assert set(example) == {"RISKGAME_IDENTITY", "RISKGAME_ZENOH_PASSWORD"} and example["RISKGAME_IDENTITY"] == "viewer"
 
     # the co-simulation ran to its end, planned by the planner, watched by the viewer
     assert re.search(rf"^riskgame sim: done: {steps} steps, ", out, re.MULTILINE), out[-3000:]
