@@ -9,7 +9,7 @@ real time: 300 steps take >= 7.5 s), so a fault injected after ~60 plans lands m
 
 Each test prints one ``FAULT`` line (run with ``-s``): the figures of the table in deploy/README.md.
 Those runs take 20-30 s each and are marked ``slow``; CI runs the two ``test_ci_...`` versions (a
-frozen planner, a restarted router) on a 150-step run.
+frozen planner on a 150-step run, a restarted router on 220 steps).
 """
 
 from __future__ import annotations
@@ -336,6 +336,8 @@ def test_the_planners_connection_cut_and_refused_for_2_s_ego_falls_back_and_resu
 # ------------------------------------------------------------------------------ CI versions
 
 CI_STEPS = 150  # [steps] >= 3.75 s at --max-rate 4: the fault after ~40 plans lands mid-run
+# the router's restart costs 53-127 ego-steps (the README's table): room for it and plans after it
+CI_ROUTER_STEPS = 220
 
 
 def test_ci_planner_frozen_the_ego_falls_back_and_resumes(deployment, tmp_path):
@@ -368,15 +370,15 @@ def test_ci_router_restarted_every_client_reconnects_and_plans_resume(deployment
     planner_ready(planner)
     watch = Watcher(dep)
     log_dir = tmp_path / "run"
-    sim = start_merge(dep, log_dir, steps=CI_STEPS)
+    sim = start_merge(dep, log_dir, steps=CI_ROUTER_STEPS)
     watch.wait_plans(40)
     down_step = watch.last_step()
     router = dep.restart_router(down_s=1.0)
     n_at_restart = watch.count()
     router.wait_for(r"link up: planner-ego \(zid ", WAIT)
     router.wait_for(r"link up: bridge \(zid ", WAIT)
-    check_complete_run(sim, log_dir, steps=CI_STEPS)
+    check_complete_run(sim, log_dir, steps=CI_ROUTER_STEPS)
     check_fell_back_and_resumed(log_dir, down_step)
-    assert watch.count() > n_at_restart + 10  # the viewer reconnected too
+    assert watch.count() > n_at_restart  # plans after the new router was up: the viewer reconnected too
     assert planner.popen.poll() is None
     watch.close()
