@@ -256,6 +256,8 @@ class StdoutFilter:
     to the original standard output. :meth:`close` puts fd 1 back and writes what is left.
 
     A line the filter fails on is written unchanged: the filter never loses the router's output.
+    If the original standard output goes away (a closed pipe), the thread keeps reading and drops
+    the lines, so that no zenoh thread ever blocks on a full pipe.
     """
 
     def __init__(self, log: RouterLog):
@@ -273,7 +275,12 @@ class StdoutFilter:
     def _write(self, lines: list[str]) -> None:
         if lines:
             with self._write_lock:
-                self._out.write("".join(line + "\n" for line in lines))
+                if self._out is None:
+                    return
+                try:
+                    self._out.write("".join(line + "\n" for line in lines))
+                except (OSError, ValueError):  # the reader of our output went away: keep draining the pipe,
+                    self._out = None  # or zenoh's threads would block on a full one
 
     def _pump(self, read_fd: int) -> None:
         with os.fdopen(read_fd, "r", encoding="utf-8", errors="replace", newline="\n") as stream:
@@ -298,4 +305,10 @@ class StdoutFilter:
         os.dup2(self._saved, 1)  # the pipe's last write end closes: the thread reads to its end
         os.close(self._saved)
         self._thread.join(timeout=5)
-        self._out.close()
+        with self._write_lock:
+            if self._out is not None:
+                try:
+                    self._out.close()
+                except OSError:
+                    pass
+                self._out = None

@@ -39,3 +39,29 @@ def test_status_exits_1_with_one_line_when_nothing_answers():
     assert res.returncode == 1 and res.stdout == ""
     assert res.stderr.strip().splitlines() == ["riskgame status: nothing answered on riskgame/nobody-here/**/status "
                                                "within 0.5 s"]
+
+
+def test_router_keeps_serving_when_whoever_reads_its_output_goes_away(tmp_path):
+    """`riskgame router | head`-like: the reader of its standard output closes it. The router
+    (zenoh's log runs through a pipe in the process) keeps answering clients, writes no
+    traceback, and stops cleanly on SIGTERM."""
+    import signal
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open(tmp_path / "stderr.txt", "w") as err:
+        router = subprocess.Popen(cli("router", "--listen", endpoint), stdout=subprocess.PIPE, stderr=err, text=True)
+        try:
+            for line in router.stdout:
+                if "; ready" in line:
+                    break
+            router.stdout.close()
+            for _ in range(3):  # each one a link up and down to write to the closed output
+                res = subprocess.run(cli("status", "--connect", endpoint, "--json"), capture_output=True, text=True,
+                                     timeout=60)
+                assert res.returncode == 0, res.stderr
+                assert json.loads(res.stdout)[0]["counters"]["links_opened"] >= 1
+        finally:
+            router.send_signal(signal.SIGTERM)
+            rc = router.wait(timeout=30)
+    assert rc == 0
+    assert "Traceback" not in (tmp_path / "stderr.txt").read_text()
