@@ -56,8 +56,8 @@ def test_router_keeps_serving_when_whoever_reads_its_output_goes_away(tmp_path):
                     break
             router.stdout.close()
             for _ in range(3):  # each one a link up and down to write to the closed output
-                res = subprocess.run(cli("status", "--connect", endpoint, "--json"), capture_output=True, text=True, check=False,
-                                     timeout=60)
+                res = subprocess.run(cli("status", "--connect", endpoint, "--json"), capture_output=True, text=True,
+                                     check=False, timeout=60)
                 assert res.returncode == 0, res.stderr
                 assert json.loads(res.stdout)[0]["counters"]["links_opened"] >= 1
         finally:
