@@ -63,9 +63,15 @@ def check_load(result: dict, steps: int, humans: int) -> None:
     # nothing dropped: every state reached every planner, every plan reached the bridge
     assert bridge["states_published"] == steps
     for ego, c in planners.items():
-        received = c["states"] + sum(c["rejected"].values())
+        # step 0 comes before the ego departs: a planner that counts that apart (ego_absent) rejects
+        # nothing; before that counter existed it was the one rejection unknown_ego
+        if "ego_absent" in c:
+            absent = {"ego_absent": 1, "rejected": {}}
+        else:
+            absent = {"ego_absent": 0, "rejected": {"unknown_ego": 1}}
+        assert {"ego_absent": c.get("ego_absent", 0), "rejected": c["rejected"]} == absent, (ego, c)
+        received = c["states"] + sum(c["rejected"].values()) + c.get("ego_absent", 0)
         assert received == steps, (ego, c)
-        assert c["rejected"] == {"unknown_ego": 1}, (ego, c["rejected"])  # step 0: not departed yet
         assert c["superseded"] == 0 and c["plan_failed"] == 0 and c["plans"] == steps - 1, (ego, c)
     assert bridge["plans_received"] == sum(c["plans"] for c in planners.values())
     solve = sorted(c["solve_ms_median"] for c in planners.values())
@@ -77,8 +83,15 @@ def check_load(result: dict, steps: int, humans: int) -> None:
           flush=True)
 
 
+def test_ci_two_egos_with_their_own_planners_among_10_humans_each_get_a_plan_every_step_none_dropped(tmp_path):
+    """CI-sized load: 2 egos (2 planner processes), 10 humans, 30 lock-step steps."""
+    result = run_load(tmp_path, n_egos=2, humans=10, steps=30)
+    check_load(result, steps=30, humans=10)
+
+
+@pytest.mark.slow
 def test_three_egos_with_their_own_planners_among_30_humans_each_get_a_plan_every_step_none_dropped(tmp_path):
-    """CI-sized load: 3 egos (3 planner processes), 30 humans, 100 lock-step steps."""
+    """3 egos (3 planner processes), 30 humans, 100 lock-step steps (deploy/README.md's Load table)."""
     result = run_load(tmp_path, n_egos=3, humans=30, steps=100)
     check_load(result, steps=100, humans=30)
 
