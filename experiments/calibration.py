@@ -33,6 +33,7 @@ import dataclasses
 import datetime as _dt
 import hashlib
 import json
+import logging
 import math
 import os
 import shutil
@@ -47,6 +48,7 @@ import numpy as np
 CELL_SCHEMA = "riskgame.calibration_cell/1"
 SCENARIO = "highway"
 EGO = "ego"
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, order=True)
@@ -134,12 +136,15 @@ GRIDS = {
 
 
 class CalibrationController:
-    """The bridge controller of one cell: the planning core (optionally with lane choice) for the
-    ego, neutral thetas for the humans. Collects planner statistics."""
+    """The bridge controller of one cell: the planning loop (``planner.loop.PlannerLoop``,
+    optionally with lane choice) for the ego, the neutral theta for every human. Collects planner
+    statistics."""
 
     def __init__(self, road, theta: float, settings: CellSettings):
         from riskgame.planner.core import PlannerConfig
+        from riskgame.planner.estimates import FixedTheta
         from riskgame.planner.lane_choice import LaneChooser
+        from riskgame.planner.loop import PlannerLoop
         from riskgame.solvers.ileq import IleqSettings
 
         self.config = PlannerConfig(theta_ego=float(theta), target_lane=None,
@@ -147,21 +152,22 @@ class CalibrationController:
         self.road = road
         self.chooser = LaneChooser(EGO, road, self.config, decide_every=settings.decide_every,
                                    decision_horizon=settings.decision_horizon) if settings.lane_choice else None
-        self._warm = None
+        self.loop = PlannerLoop(EGO, road, self.config, FixedTheta(0.0), history_s=settings.window_s,
+                                chooser=self.chooser)
         self.stats = {"plans": 0, "fallback_plans": 0, "not_converged": 0, "breakdown_shrinks": 0,
                       "theta_ego_used_min": float(theta), "solve_ms": []}
 
     def __call__(self, ws):
-        from riskgame.planner.core import plan_step
+        from riskgame.planner.loop import StateRefused
 
-        if EGO not in ws.by_id():
+        if not self.loop.has_ego(ws):
             return {}
-        if self.chooser is not None:
-            out = self.chooser(ws, {})
-        else:
-            warm = self._warm if self._warm is not None and self._warm.step == ws.step - 1 else None
-            out = plan_step(ws, EGO, self.road, self.config, {}, warm)
-            self._warm = out.warm
+        try:
+            out = self.loop.step(ws)
+        except StateRefused as exc:  # an implausible state: no plan, SUMO drives this step
+            self.stats["refused"] = self.stats.get("refused", 0) + 1
+            _LOG.warning("step %d: no plan: %s", ws.step, exc)
+            return {}
         s = out.plan.solver
         st = self.stats
         st["plans"] += 1

@@ -35,6 +35,7 @@ so a run does not depend on the machine's load: the same cell gives the same num
 
 from __future__ import annotations
 
+import logging
 import math
 import tempfile
 import time
@@ -44,11 +45,11 @@ from pathlib import Path
 import numpy as np
 
 from riskgame.models.scene import HumanEstimate, WorldState
-from riskgame.planner.cmetric_source import NOT_ENOUGH, CMetricTheta
-from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
-from riskgame.planner.estimates import FixedTheta
-from riskgame.planner.history import History
+from riskgame.planner.cmetric_source import CMetricTheta
+from riskgame.planner.core import PlannerConfig
+from riskgame.planner.estimates import FixedTheta, is_neutral_fallback
 from riskgame.planner.lane_choice import LaneChooser
+from riskgame.planner.loop import PlannerLoop, StateRefused
 from riskgame.sumo_scenarios.roads import road_from_geometry
 from riskgame.experiments.run_report import summarize_run
 from riskgame.solvers.ileq import IleqSettings
@@ -60,6 +61,7 @@ from .truth import risk_map_from_spec
 EGO = "ego"
 HISTORY_S = 5.0  # [s] the CMetric window (as the planner service keeps)
 ILEQ = IleqSettings(time_budget_s=3600.0)  # the iteration cap binds, never the clock
+_LOG = logging.getLogger(__name__)
 
 
 def _theta_source(spec: dict):
@@ -72,40 +74,45 @@ def _theta_source(spec: dict):
 
 @dataclass
 class PlannerController:
-    """``controller(WorldState) -> {ego: Plan}`` for ``run_loop``, recording what the planner did."""
+    """``controller(WorldState) -> {ego: Plan}`` for ``run_loop``, recording what the planner did.
+
+    The planning itself is ``planner.loop.PlannerLoop`` (history, thetas, warm start); a state
+    without the ego gets no plan, and so does an implausible one (logged, counted)."""
 
     road: object
     config: PlannerConfig
     source: object
     chooser: LaneChooser | None = None
-    history: History = field(default_factory=lambda: History(int(round(HISTORY_S / 0.1)) + 1))
-    warm: WarmStart | None = None
+    loop: PlannerLoop | None = None
     plans: int = 0
     fallback_plans: int = 0
+    refused: int = 0  # implausible states (no plan: the ego drives as SUMO does)
     ego_shrinks: int = 0  # plans in which the ego's theta was shrunk (breakdown)
     theta_ego_used: list = field(default_factory=list)  # the ego's theta after any shrinking, per plan
     leader_theta: list = field(default_factory=list)  # estimated theta of the human ahead in the lane
     last_estimates: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        if self.loop is None:
+            self.loop = PlannerLoop(EGO, self.road, self.config, self.source, history_s=HISTORY_S,
+                                    chooser=self.chooser)
+
     def __call__(self, ws: WorldState) -> dict:
-        vehicles = ws.by_id()
-        if EGO not in vehicles:
+        if not self.loop.has_ego(ws):
             return {}
-        self.history.push(ws)
-        humans = [v.id for v in ws.vehicles if v.id != EGO]
-        est = self.source(self.history, humans)
-        warm = self.warm if self.warm is not None and self.warm.step == ws.step - 1 else None
-        if self.chooser is not None:
-            out = self.chooser(ws, est)  # it keeps its own warm starts, per candidate lane
-        else:
-            out = plan_step(ws, EGO, self.road, self.config, est, warm)
-        self.warm = out.warm
+        try:
+            out = self.loop.step(ws)
+        except StateRefused as exc:
+            self.refused += 1
+            _LOG.warning("step %d: no plan: %s", ws.step, exc)
+            return {}
+        est = self.loop.estimates
         s = out.plan.solver
         self.plans += 1
         self.fallback_plans += int(s.fallback)
         self.ego_shrinks += int(EGO in s.breakdown_clamped)
         self.theta_ego_used.append(out.plan.theta_ego)
-        self._record_leader(ws, vehicles, est)
+        self._record_leader(ws, ws.by_id(), est)
         self.last_estimates = est
         return {EGO: out.plan}
 
@@ -116,7 +123,7 @@ class PlannerController:
                  if v.id != EGO and abs(v.y - ego.y) < half and 0 < v.x - ego.x <= self.config.radius_m]
         if ahead:
             e = est.get(min(ahead)[1])
-            if e is not None and e.cls != NOT_ENOUGH:
+            if e is not None and not is_neutral_fallback(e):
                 self.leader_theta.append(e.theta)
 
 

@@ -5,20 +5,37 @@ vehicles the planner sees, theta = M(zeta) (``models.risk_map``), clamped to the
 solves. Scores are recomputed every ``every_steps`` steps (CMetric of all vehicles is one
 vectorised call) and reused in between. A human without enough history gets the neutral theta,
 flagged with class ``"neutral (not enough history)"``.
+
+Fault isolation: a failure is kept with the humans it concerns, never raised into the plan.
+
+* A human whose score or theta cannot be had (``risk_map`` raising, a non-finite zeta or theta)
+  gets ``planner.estimates.neutral`` with the reason; the others keep theirs.
+* CMetric scores all vehicles of the window in one call (a human's score depends on the others
+  around it). If that call raises, the vehicles with a non-finite value in the window are left
+  out and it is tried once more; those vehicles get the neutral theta with the reason. If it
+  still fails, every human gets the neutral theta with the reason, until the next rescoring.
+  (The planning loop keeps implausible states out of the history, ``planner.loop``, so this is
+  the last line, not the first.)
 """
 
 from __future__ import annotations
 
+import logging
+import math
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from riskgame.models.cmetric import CMetricParams, cmetric
 from riskgame.models.risk_map import RiskMap, default_risk_map
 from riskgame.models.scene import HumanEstimate
 from riskgame.models.trajectory import TrajectoryWindow
 
+from .estimates import neutral
 from .history import History
 
 NOT_ENOUGH = "neutral (not enough history)"
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass
@@ -30,6 +47,8 @@ class CMetricTheta:
     every_steps: int = 10
     _cache: dict = field(default_factory=dict, repr=False)
     _scored_at: int | None = field(default=None, repr=False)
+    _failed: dict = field(default_factory=dict, repr=False)  # id -> why its estimate failed
+    _all_failed: str | None = field(default=None, repr=False)  # why the last rescoring failed for all
 
     @classmethod
     def default(cls) -> "CMetricTheta":
@@ -38,26 +57,74 @@ class CMetricTheta:
 
     def _rescore(self, history: History) -> None:
         cols = history.long_arrays()
+        self._failed = {}
         if cols["step"].size == 0:
             self._cache = {}
             return
-        window = TrajectoryWindow.from_long(cols["step"], cols["id"], cols["x"], cols["y"], cols["speed"],
-                                            lane=cols["lane"], road=cols["road"], dt=history.dt)
-        span = window.n_frames * window.dt
+        try:
+            scores, span = self._scores(cols, history.dt)
+        except Exception as exc:  # noqa: BLE001 - isolate: leave out the vehicles with broken rows
+            bad = _non_finite_ids(cols)
+            first = f"CMetric failed: {type(exc).__name__}: {exc}"
+            if not bad:
+                self._fail_all(first)
+                return
+            keep = ~np.isin(cols["id"], sorted(bad))
+            self._failed = {vid: f"non-finite values in its window ({first})" for vid in bad}
+            try:
+                scores, span = self._scores({k: v[keep] for k, v in cols.items()}, history.dt)
+            except Exception as exc2:  # noqa: BLE001
+                self._fail_all(f"CMetric failed: {type(exc2).__name__}: {exc2}")
+                return
         out = {}
-        for vid, score in cmetric(window, self.params).items():
+        for vid, score in scores.items():
             if not score.enough_history or score.zeta is None:
                 continue
-            theta, _clamped = self.risk_map.theta(score.zeta)
-            out[vid] = HumanEstimate(cmetric=float(score.zeta), theta=float(theta),
-                                     cls=self.risk_map.classify(score.zeta), window_s=span)
+            try:
+                zeta = float(score.zeta)
+                if not math.isfinite(zeta):
+                    raise ArithmeticError(f"CMetric {zeta!r} is not finite")
+                theta, _clamped = self.risk_map.theta(zeta)
+                if not math.isfinite(theta):
+                    raise ArithmeticError(f"theta {theta!r} of CMetric {zeta!r} is not finite")
+                out[vid] = HumanEstimate(cmetric=zeta, theta=float(theta), cls=self.risk_map.classify(zeta),
+                                         window_s=span)
+            except Exception as exc:  # noqa: BLE001 - this human only
+                self._failed[vid] = f"estimate failed: {type(exc).__name__}: {exc}"
         self._cache = out
+
+    def _scores(self, cols: dict, dt: float) -> tuple[dict, float]:
+        if cols["step"].size == 0:
+            return {}, 0.0
+        window = TrajectoryWindow.from_long(cols["step"], cols["id"], cols["x"], cols["y"], cols["speed"],
+                                            lane=cols["lane"], road=cols["road"], dt=dt)
+        return cmetric(window, self.params), window.n_frames * window.dt
+
+    def _fail_all(self, reason: str) -> None:
+        _LOG.warning("%s; every human gets the neutral theta until the next rescoring", reason)
+        self._cache = {}
+        self._all_failed = reason
 
     def __call__(self, history: History, human_ids: list[str]) -> dict[str, HumanEstimate]:
         step = history.last_step
         if step is not None and (self._scored_at is None or step - self._scored_at >= self.every_steps
                                  or step < self._scored_at):
+            self._all_failed = None
             self._rescore(history)
             self._scored_at = step
-        neutral = HumanEstimate(cmetric=None, theta=0.0, cls=NOT_ENOUGH, window_s=history.span_s)
-        return {h: self._cache.get(h, neutral) for h in human_ids}
+        span = history.span_s
+        out = {}
+        for h in human_ids:
+            if h in self._cache:
+                out[h] = self._cache[h]
+            elif self._all_failed is not None or h in self._failed:
+                out[h] = neutral(self._all_failed or self._failed[h], span)
+            else:
+                out[h] = HumanEstimate(cmetric=None, theta=0.0, cls=NOT_ENOUGH, window_s=span)
+        return out
+
+
+def _non_finite_ids(cols: dict) -> set[str]:
+    """Ids of the vehicles with a non-finite x, y or speed anywhere in the long columns."""
+    bad = ~(np.isfinite(cols["x"]) & np.isfinite(cols["y"]) & np.isfinite(cols["speed"]))
+    return {str(v) for v in np.unique(cols["id"][bad])}

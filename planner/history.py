@@ -2,6 +2,12 @@
 
 A bounded deque of ``WorldState``; ``long_arrays`` gives the long format
 (step, id, x, y, speed, lane) that ``models.cmetric`` windows are built from.
+
+The kept frames always lie within the last ``max_frames`` *steps* (not only the last
+``max_frames`` states): a step far ahead of the others drops them, so the dense window built
+from the history (``F`` frames x ``V`` vehicles) never spans more than ``max_frames`` steps,
+whatever steps arrive. What enters the history is the caller's check (``planner.loop``
+refuses implausible states before they get here).
 """
 
 from __future__ import annotations
@@ -23,10 +29,19 @@ class History:
 
     def push(self, state: WorldState) -> None:
         """Append a state; a state not newer than the last one resets the history (a restarted
-        simulation), so the window never mixes two runs."""
-        if self._frames and state.step <= self._frames[-1].step:
-            self._frames.clear()
-        self._frames.append(state)
+        simulation), so the window never mixes two runs; frames ``max_frames`` or more steps
+        older than ``state`` leave it."""
+        frames = self._frames
+        if frames and state.step <= frames[-1].step:
+            frames.clear()
+        oldest = state.step - frames.maxlen + 1
+        while frames and frames[0].step < oldest:
+            frames.popleft()
+        frames.append(state)
+
+    def clear(self) -> None:
+        """Forget every frame (a new run)."""
+        self._frames.clear()
 
     def __len__(self) -> int:
         return len(self._frames)

@@ -1,4 +1,4 @@
-"""JSON codec of the messages in ``shared/contracts/messages.md``.
+"""JSON codec of the messages in ``docs/contracts/messages.md``.
 
 Every payload is one UTF-8 JSON object with ``"schema": "<name>/<major>[.<minor>]"``. Encoders
 write floats by ``repr`` (so ``decode(encode(x)) == x`` exactly), ASCII only, compact. Decoders
@@ -14,11 +14,19 @@ are strict and raise only :class:`MessageError`:
   trajectory times strictly increasing, counts and durations non-negative, ``dt`` positive.
 
 Unknown fields are ignored, so a minor version may add fields. Encoders run the decoder on their
-own output (``check=True``), so a sender cannot emit what a receiver would drop.
+own output (``check=True``), so a sender cannot emit what a receiver would drop for its form.
+
+Plausibility (``decode_state(payload, limits=...)``, a receiver's choice): with
+``planner.plausibility.StateLimits`` given, a well-formed state is also checked against them
+(positions within the network's extent plus a margin or a configured bound, speeds,
+accelerations, dimensions, headings, lane fields within physical limits, ``time`` = ``step * dt``,
+a bounded number of vehicles) and refused as ``implausible`` naming the first value outside. The
+planner service decodes with the bounds of its road. Encoders check the form only: a bridge
+reports what SUMO has, and each receiver judges it.
 
 Rejection reasons (``MessageError.reason``), stable tokens for counters and tests:
 ``too_large``, ``not_json``, ``duplicate_key``, ``non_finite``, ``bad_schema``, ``missing_field``,
-``bad_type``, ``bad_value``, ``bad_id``, ``duplicate_id``, ``non_monotone``.
+``bad_type``, ``bad_value``, ``bad_id``, ``duplicate_id``, ``non_monotone``, ``implausible``.
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ from riskgame.models.scene import (
     VehicleState,
     WorldState,
 )
+from riskgame.planner.plausibility import StateLimits, state_problem
 from riskgame.service.keys import InvalidKeyChunk, is_valid_chunk, validate_chunk
 
 STATE_SCHEMA = "riskgame.state/1"
@@ -66,6 +75,7 @@ REASONS = (
     "bad_id",
     "duplicate_id",
     "non_monotone",
+    "implausible",
 )
 
 
@@ -377,8 +387,11 @@ def _non_finite_path(obj: object, path: str = "") -> str:
 # ---------------------------------------------------------------------------------- decoders
 
 
-def decode_state(payload: bytes) -> WorldState:
-    """The :class:`WorldState` in a ``riskgame.state/1`` payload; raises :class:`MessageError`."""
+def decode_state(payload: bytes, limits: StateLimits | None = None) -> WorldState:
+    """The :class:`WorldState` in a ``riskgame.state/1`` payload; raises :class:`MessageError`.
+
+    ``limits``: also refuse a well-formed state outside these plausibility bounds (reason
+    ``implausible``, the detail naming the value and the bound); None: the form only."""
     obj = _load(payload, STATE_SCHEMA)
     world = _id(obj, "world", "")
     step = _int(obj, "step", "")
@@ -391,7 +404,12 @@ def decode_state(payload: bytes) -> WorldState:
         if v.id in seen:
             raise MessageError("duplicate_id", f"vehicles[{i}].id: {_show(v.id)} appears twice")
         seen.add(v.id)
-    return WorldState(world=world, step=step, time=time, dt=dt, vehicles=vehicles)
+    state = WorldState(world=world, step=step, time=time, dt=dt, vehicles=vehicles)
+    if limits is not None:
+        problem = state_problem(state, limits)
+        if problem is not None:
+            raise MessageError("implausible", problem)
+    return state
 
 
 def decode_plan(payload: bytes) -> Plan:

@@ -4,10 +4,15 @@ Subscribes to ``riskgame/<world>/state``, plans for its ego on every valid state
 ``riskgame.plan/1`` on ``riskgame/<world>/plan/<ego>`` (and, at a configured rate, the CasADi
 cross-check ``riskgame.verify/1``), answers its status queryable and holds its liveliness token.
 
-Every incoming state is validated beyond the codec: the right world, steps increasing (a state
-at step 0 starts a new run), the ego present. Anything else is dropped and counted by reason;
-the service never stops for bad input. Planning runs on its own thread; the Zenoh callback only
-validates and hands over the latest state (an older state still waiting is superseded and counted).
+Every incoming state is decoded with the plausibility bounds of the planner's road
+(``planner.plausibility``; reason ``implausible``) and validated beyond the codec: the right
+world, steps increasing (a state at step 0 starts a new run). Anything else is dropped and counted
+by reason; the service never stops for bad input. A state without the ego before the ego has
+appeared in the run is expected (it has not departed yet): one INFO line per run and the counter
+``ego_absent``, not a rejection; an ego that vanishes after it was seen is rejected as
+``unknown_ego``. Planning (``planner.loop.PlannerLoop``) runs on its own thread; the Zenoh
+callback only validates and hands over the latest state (an older state still waiting is
+superseded and counted).
 """
 
 from __future__ import annotations
@@ -16,15 +21,17 @@ import logging
 import threading
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 
 import numpy as np
 import zenoh
 
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import WorldState
-from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
+from riskgame.planner.core import PlannerConfig
 from riskgame.planner.estimates import FixedTheta, ThetaSource
-from riskgame.planner.history import History
+from riskgame.planner.loop import PlannerLoop, StateRefused
+from riskgame.planner.plausibility import StateLimits
 
 from . import keys
 from .codec import VerifyReport, decode_state, encode_plan, encode_verify
@@ -43,6 +50,7 @@ class ServiceConfig:
     verify_every: int = 0  # cross-check every k-th plan with CasADi (0: never)
     verify_max_states: int = 8  # skip the check for larger games (IPOPT's NLP grows as n^2 T)
     history_s: float = 5.0  # [s] of history kept per vehicle (the CMetric window)
+    limits: StateLimits | None = None  # plausibility bounds of a state; None: from the road (StateLimits.for_road)
 
 
 class PlannerService:
@@ -58,22 +66,24 @@ class PlannerService:
         self._cond = threading.Condition(self._lock)
         self._pending: WorldState | None = None
         self._last_step: int | None = None
-        self._warm: WarmStart | None = None
-        self._history_frames = max(2, int(round(config.history_s / planner.dt)) + 1)
-        self._history = History(self._history_frames)
+        self.loop = PlannerLoop(config.ego, road, planner, theta_source, history_s=config.history_s,
+                                limits=config.limits)
         self._new_run = False
+        self._ego_seen = False  # the ego was in a state of this run
+        self._absent_logged = False  # the INFO line of an ego not yet in this run's world
         self._started = time.monotonic()
         self._solve_ms: list[float] = []
         self.counters = {"states": 0, "plans": 0, "fallback_plans": 0, "not_converged": 0,
                          "breakdown_shrinks": 0, "superseded": 0, "verified": 0, "verify_failed": 0,
-                         "verify_skipped": 0, "plan_failed": 0}
+                         "verify_skipped": 0, "plan_failed": 0, "ego_absent": 0, "estimate_failures": 0}
         self._plan_failures = RejectCounter(logger=_LOG)  # rate-limited log of planning failures
         self._verify_thread: threading.Thread | None = None
         w, e = config.world, config.ego
         self._session = session
         self._plan_pub = declare_json_publisher(session, keys.plan_key(w, e))
         self._verify_pub = declare_json_publisher(session, keys.verify_key(w, e))
-        self._sub = declare_decoding_subscriber(session, keys.state_key(w), decode_state, self._on_state,
+        self._sub = declare_decoding_subscriber(session, keys.state_key(w),
+                                                partial(decode_state, limits=self.loop.limits), self._on_state,
                                                 self.rejects)
         self._status = status_queryable(session, keys.planner_status_key(w, e), self.status)
         from riskgame.solvers.riccati import warm_up
@@ -97,13 +107,21 @@ class PlannerService:
                     return
                 _LOG.info("state at step 0 after step %d: a new run, history and warm start reset",
                           self._last_step)
-                self._warm = None
-                self._new_run = True  # the planning thread replaces the history
+                self._new_run = True  # the planning thread resets its loop
+                self._ego_seen = self._absent_logged = False
             self._last_step = state.step
-            if not any(v.id == self.config.ego for v in state.vehicles):
-                self.rejects.reject("unknown_ego", f"step {state.step}: ego {self.config.ego!r} not in the state",
-                                    key=where)
+            if not self.loop.has_ego(state):
+                if self._ego_seen:  # it was there in this run and has gone
+                    self.rejects.reject("unknown_ego", f"step {state.step}: ego {self.config.ego!r} not in the state",
+                                        key=where)
+                    return
+                self.counters["ego_absent"] += 1
+                if not self._absent_logged:
+                    self._absent_logged = True
+                    _LOG.info("step %d: ego %r not in the world yet; planning starts when it appears",
+                              state.step, self.config.ego)
                 return
+            self._ego_seen = True
             if self._pending is not None:
                 self.counters["superseded"] += 1
             self._pending = state
@@ -135,17 +153,18 @@ class PlannerService:
         with self._lock:
             new_run, self._new_run = self._new_run, False
         if new_run:
-            self._history = History(self._history_frames)
-        self._history.push(state)
-        humans = [v.id for v in state.vehicles if v.id != self.config.ego]
-        estimates = self.theta_source(self._history, humans)
-        warm = self._warm if self._warm is not None and self._warm.step == state.step - 1 else None
-        out = plan_step(state, self.config.ego, self.road, self.planner, estimates, warm)
-        self._warm = out.warm
+            self.loop.reset()
+        failures = self.loop.counters.estimate_failures
+        try:
+            out = self.loop.step(state)
+        except StateRefused as err:  # the callback checked both; counted like a rejection all the same
+            self.rejects.reject(err.reason, err.detail)
+            return
         plan = out.plan
         s = plan.solver
         payload = encode_plan(plan)
         with self._lock:
+            self.counters["estimate_failures"] += self.loop.counters.estimate_failures - failures
             self.counters["plans"] += 1
             self.counters["fallback_plans"] += int(s.fallback)
             self.counters["not_converged"] += int(not s.converged and not s.fallback)

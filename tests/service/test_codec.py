@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from functools import partial
 import json
 import math
 import struct
@@ -12,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from riskgame.models.scene import Plan, SolverReport, TrajectoryPoint, VehicleState, WorldState
+from riskgame.planner.plausibility import StateLimits
 from riskgame.service import codec
 from riskgame.service.codec import (
     MAX_POINTS,
@@ -254,6 +256,11 @@ REJECTIONS = [
     ("duplicate_id", decode_state, _dump(_set(_state_obj(), ("vehicles", 2, "id"), "ego")), "vehicles[2].id"),
     ("non_monotone", decode_plan, _dump(_set(_plan_obj(), ("trajectory", 4, "t"), 12.0)), "trajectory[4].t"),
     ("non_monotone", decode_plan, _dump(_set(_plan_obj(), ("predictions", "h3"), _points(3, step=0.0))), "predictions['h3'][1].t"),
+    # plausibility, when the receiver asks for it (the planner service does, with its road's extent)
+    ("implausible", partial(decode_state, limits=StateLimits()), _dump(_set(_state_obj(), ("vehicles", 1, "y"), 1e308)),
+     "vehicles[1] ('h3').y: 1e+308 outside"),
+    ("implausible", partial(decode_state, limits=StateLimits()), _dump(_set(_state_obj(), ("time",), 99.0)),
+     "time: 99.0 is not step * dt"),
 ]
 
 

@@ -121,4 +121,36 @@ def test_a_restarted_bridge_whose_step_zero_lacks_the_ego_starts_a_new_run(netwo
     put_json(pub, None, encode_state(no_ego))
     put_json(pub, None, encode_state(state(1)))
     assert plans.get(timeout=5).step == 1
-    assert svc.rejects.snapshot() == {"unknown_ego": 1}
+    assert svc.rejects.snapshot() == {}  # an ego not departed yet is expected, not a rejection
+    assert svc.status()["counters"]["ego_absent"] == 1
+
+
+def test_an_ego_not_in_the_world_yet_is_one_info_line_and_a_counter_not_a_rejection(network, caplog):
+    """Issue 15: every start of a planner used to log a WARNING "rejected message ... unknown_ego"
+    because the ego had not departed yet. Now: one INFO line per run and the counter ego_absent;
+    an ego that vanishes after it was seen is still a rejection (unknown_ego), so the counters
+    tell the cases apart."""
+    import logging
+
+    svc, _, pub, plans = network
+    _publish_until_answered(pub, encode_state(state(1)), plans, 1)  # the subscription is up
+
+    def humans_only(step):
+        return WorldState("default", step, step * 0.1, 0.1, (VehicleState("h1", "human", 400.0 + step, -1.6, 28.0, 0.0),))
+
+    with caplog.at_level(logging.INFO, logger="riskgame.planner"):
+        for k in range(0, 6):  # a new run (step 0) whose ego departs at step 6
+            put_json(pub, None, encode_state(humans_only(k)))
+        put_json(pub, None, encode_state(state(6)))
+        while plans.get(timeout=5).step < 6:
+            pass
+    absent = [r for r in caplog.records if "not in the world yet" in r.getMessage()]
+    assert len(absent) == 1 and absent[0].levelno == logging.INFO, [r.getMessage() for r in caplog.records]
+    c = svc.status()["counters"]
+    assert c["ego_absent"] == 6 and c["rejected"] == {}, c
+    put_json(pub, None, encode_state(humans_only(7)))  # the ego has gone: a fault, not a late departure
+    put_json(pub, None, encode_state(state(8)))
+    while plans.get(timeout=5).step < 8:
+        pass
+    c = svc.status()["counters"]
+    assert c["ego_absent"] == 6 and c["rejected"] == {"unknown_ego": 1}, c
