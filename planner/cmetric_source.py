@@ -10,12 +10,13 @@ Fault isolation: a failure is kept with the humans it concerns, never raised int
 
 * A human whose score or theta cannot be had (``risk_map`` raising, a non-finite zeta or theta)
   gets ``planner.estimates.neutral`` with the reason; the others keep theirs.
+* A vehicle with a non-finite or implausible position or speed anywhere in the window is left
+  out of the window before scoring and gets the neutral theta with the reason; the others are
+  scored without it. (The planning loop keeps implausible states out of the history,
+  ``planner.loop``, so this is the last line, not the first.)
 * CMetric scores all vehicles of the window in one call (a human's score depends on the others
-  around it). If that call raises, the vehicles with a non-finite value in the window are left
-  out and it is tried once more; those vehicles get the neutral theta with the reason. If it
-  still fails, every human gets the neutral theta with the reason, until the next rescoring.
-  (The planning loop keeps implausible states out of the history, ``planner.loop``, so this is
-  the last line, not the first.)
+  around it), so a failure of that call cannot be pinned on one human: every human gets the
+  neutral theta with the reason, until the next rescoring; the plan is computed all the same.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from riskgame.models.trajectory import TrajectoryWindow
 
 from .estimates import neutral
 from .history import History
+from .plausibility import POSITION_BOUND_M, StateLimits
 
 NOT_ENOUGH = "neutral (not enough history)"
 _LOG = logging.getLogger(__name__)
@@ -57,25 +59,19 @@ class CMetricTheta:
 
     def _rescore(self, history: History) -> None:
         cols = history.long_arrays()
-        self._failed = {}
+        bad = _broken_ids(cols)
+        self._failed = {vid: "non-finite or implausible values in its window" for vid in bad}
+        if bad:
+            keep = ~np.isin(cols["id"], sorted(bad))
+            cols = {k: v[keep] for k, v in cols.items()}
         if cols["step"].size == 0:
             self._cache = {}
             return
         try:
             scores, span = self._scores(cols, history.dt)
-        except Exception as exc:  # noqa: BLE001 - isolate: leave out the vehicles with broken rows
-            bad = _non_finite_ids(cols)
-            first = f"CMetric failed: {type(exc).__name__}: {exc}"
-            if not bad:
-                self._fail_all(first)
-                return
-            keep = ~np.isin(cols["id"], sorted(bad))
-            self._failed = {vid: f"non-finite values in its window ({first})" for vid in bad}
-            try:
-                scores, span = self._scores({k: v[keep] for k, v in cols.items()}, history.dt)
-            except Exception as exc2:  # noqa: BLE001
-                self._fail_all(f"CMetric failed: {type(exc2).__name__}: {exc2}")
-                return
+        except Exception as exc:  # noqa: BLE001 - a failure of CMetric stays with the estimates
+            self._fail_all(f"CMetric failed: {type(exc).__name__}: {exc}")
+            return
         out = {}
         for vid, score in scores.items():
             if not score.enough_history or score.zeta is None:
@@ -94,8 +90,6 @@ class CMetricTheta:
         self._cache = out
 
     def _scores(self, cols: dict, dt: float) -> tuple[dict, float]:
-        if cols["step"].size == 0:
-            return {}, 0.0
         window = TrajectoryWindow.from_long(cols["step"], cols["id"], cols["x"], cols["y"], cols["speed"],
                                             lane=cols["lane"], road=cols["road"], dt=dt)
         return cmetric(window, self.params), window.n_frames * window.dt
@@ -124,7 +118,10 @@ class CMetricTheta:
         return out
 
 
-def _non_finite_ids(cols: dict) -> set[str]:
-    """Ids of the vehicles with a non-finite x, y or speed anywhere in the long columns."""
-    bad = ~(np.isfinite(cols["x"]) & np.isfinite(cols["y"]) & np.isfinite(cols["speed"]))
-    return {str(v) for v in np.unique(cols["id"][bad])}
+def _broken_ids(cols: dict) -> set[str]:
+    """Ids of the vehicles with a non-finite or implausible x, y or speed anywhere in the long
+    columns (beyond ``POSITION_BOUND_M`` or the default speed bound of ``StateLimits``)."""
+    speed_max = StateLimits().speed_max
+    ok = (np.abs(cols["x"]) <= POSITION_BOUND_M) & (np.abs(cols["y"]) <= POSITION_BOUND_M)
+    ok &= np.abs(cols["speed"]) <= speed_max  # NaN fails every comparison
+    return {str(v) for v in np.unique(cols["id"][~ok])}
