@@ -6,8 +6,10 @@ cross-check ``riskgame.verify/1``), answers its status queryable and holds its l
 
 Every incoming state is decoded with the plausibility bounds of the planner's road
 (``planner.plausibility``; reason ``implausible``) and validated beyond the codec: the right
-world, steps increasing (a state at step 0 starts a new run). Anything else is dropped and counted
-by reason; the service never stops for bad input. A state without the ego before the ego has
+world, steps increasing (a state at step 0 starts a new run; a state more than
+``max_step_gap`` steps ahead is taken only once the next state follows it, reason
+``step_jump``). Anything else is dropped and counted by reason; the service never stops for
+bad input. A state without the ego before the ego has
 appeared in the run is expected (it has not departed yet): one INFO line per run and the counter
 ``ego_absent``, not a rejection; an ego that vanishes after it was seen is rejected as
 ``unknown_ego``. Planning (``planner.loop.PlannerLoop``) runs on its own thread; the Zenoh
@@ -51,6 +53,7 @@ class ServiceConfig:
     verify_max_states: int = 8  # skip the check for larger games (IPOPT's NLP grows as n^2 T)
     history_s: float = 5.0  # [s] of history kept per vehicle (the CMetric window)
     limits: StateLimits | None = None  # plausibility bounds of a state; None: from the road (StateLimits.for_road)
+    max_step_gap: int = 10  # [steps] a state further ahead of the last is taken only once another follows it
 
 
 class PlannerService:
@@ -60,12 +63,15 @@ class PlannerService:
                  planner: PlannerConfig = PlannerConfig(), theta_source: ThetaSource = FixedTheta()):
         keys.validate_chunk("world", config.world)
         keys.validate_chunk("ego", config.ego)
+        if config.max_step_gap < 1:
+            raise ValueError(f"max_step_gap must be at least 1, got {config.max_step_gap}")
         self.config, self.road, self.planner, self.theta_source = config, road, planner, theta_source
         self.rejects = RejectCounter()
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._pending: WorldState | None = None
         self._last_step: int | None = None
+        self._jump: int | None = None  # a step far ahead of the last, not yet followed by another
         self.loop = PlannerLoop(config.ego, road, planner, theta_source, history_s=config.history_s,
                                 limits=config.limits)
         self._new_run = False
@@ -100,15 +106,25 @@ class PlannerService:
         with self._cond:
             # the order is checked before the ego's presence: a restarted bridge's step 0 comes
             # before its ego departs, and must still start the new run
-            if self._last_step is not None and state.step <= self._last_step:
+            last, gap = self._last_step, self.config.max_step_gap
+            if last is not None and state.step <= last:
                 if state.step != 0:
-                    self.rejects.reject("out_of_order", f"step {state.step} after step {self._last_step}",
-                                        key=where)
+                    self.rejects.reject("out_of_order", f"step {state.step} after step {last}", key=where)
                     return
-                _LOG.info("state at step 0 after step %d: a new run, history and warm start reset",
-                          self._last_step)
+                _LOG.info("state at step 0 after step %d: a new run, history and warm start reset", last)
                 self._new_run = True  # the planning thread resets its loop
                 self._ego_seen = self._absent_logged = False
+            elif last is not None and state.step > last + gap:
+                jump = self._jump
+                if not (jump is not None and jump < state.step <= jump + gap):
+                    # one state far ahead would make every later state of the run out_of_order:
+                    # it is taken only once the next state follows it
+                    self._jump = state.step
+                    self.rejects.reject("step_jump", f"step {state.step} is {state.step - last} steps after step "
+                                        f"{last} (more than {gap}); taken once a state follows it", key=where)
+                    return
+                _LOG.info("steps resumed at %d after a gap from step %d", state.step, last)
+            self._jump = None
             self._last_step = state.step
             if not self.loop.has_ego(state):
                 if self._ego_seen:  # it was there in this run and has gone

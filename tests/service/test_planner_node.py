@@ -154,3 +154,22 @@ def test_an_ego_not_in_the_world_yet_is_one_info_line_and_a_counter_not_a_reject
         pass
     c = svc.status()["counters"]
     assert c["ego_absent"] == 6 and c["rejected"] == {"unknown_ego": 1}, c
+
+
+def test_one_state_far_ahead_cannot_make_the_run_out_of_order(network):
+    """A single well-formed state a million steps ahead (time consistent with it) used to become
+    the last step: every later state of the run was out_of_order. Now it is held back
+    (step_jump) and the run goes on; a jump that the next state confirms is taken (the stream
+    really moved on, e.g. after a long network outage)."""
+    svc, _, pub, plans = network
+    _publish_until_answered(pub, encode_state(state(10)), plans, 10)
+    far = WorldState("default", 10**6, 10**6 * 0.1, 0.1, state(11).vehicles)
+    put_json(pub, None, encode_state(far))
+    for k in (11, 12):
+        put_json(pub, None, encode_state(state(k)))
+        assert plans.get(timeout=5).step == k
+    assert svc.rejects.snapshot() == {"step_jump": 1}
+    put_json(pub, None, encode_state(state(500)))  # an outage: held back once...
+    put_json(pub, None, encode_state(state(501)))  # ...and taken when the next state follows it
+    assert plans.get(timeout=5).step == 501
+    assert svc.rejects.snapshot() == {"step_jump": 2}

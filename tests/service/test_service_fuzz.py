@@ -36,7 +36,7 @@ from service_samples import make_plan
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=600.0, speed_limit=25.0)
 TIMEOUT = 10.0
 # reasons the nodes add to the codec's: their own checks and the subscription's safety net
-NODE_REASONS = {"wrong_world", "unknown_ego", "out_of_order", "wrong_ego", "bad_id", "handler_error"}
+NODE_REASONS = {"wrong_world", "unknown_ego", "out_of_order", "step_jump", "wrong_ego", "bad_id", "handler_error"}
 SERVICE_FUZZ = settings(max_examples=150, deadline=None, derandomize=False,
                         suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
                                                HealthCheck.data_too_large])
@@ -169,7 +169,7 @@ def planner_network():
 
 def _planner_accounted(svc) -> int:
     with svc._lock:
-        states = svc.counters["states"]
+        states = svc.counters["states"] + svc.counters["ego_absent"]
     return states + svc.rejects.total
 
 
@@ -190,24 +190,34 @@ def test_random_payloads_on_the_state_key_never_stop_a_running_planner_and_each_
     assert set(svc.rejects.snapshot()) <= set(REASONS) | NODE_REASONS
 
 
-def test_a_state_the_planner_cannot_plan_for_is_counted_and_the_service_goes_on(planner_network):
+def test_a_state_the_planner_cannot_plan_for_is_refused_and_the_service_goes_on(planner_network):
     """Regression found by the fuzzing above: a well-formed state at time 1e300 made the plan's
     times equal (1e300 + 0.1 == 1e300), encode_plan refused it, and the exception ended the
     planning thread (the process stayed up, holding its liveliness token, planning nothing).
-    Now it is counted as plan_failed, no plan is sent, and the next state is planned."""
+    Then it was counted as plan_failed; now it never reaches the planner: its time is not
+    step * dt, so it is rejected as implausible, and the next state is planned."""
     net = planner_network
     svc, plans = net["svc"], net["plans"]
-    failed = svc.counters["plan_failed"]
-    bad = _state(net["sent"][0] + 1)
-    net["sent"][0] += 2
+    failed, implausible = svc.counters["plan_failed"], svc.rejects.snapshot().get("implausible", 0)
+    # steps right after the last one taken (the fuzzing above consumed step numbers; a state more
+    # than max_step_gap ahead would first be held back as a step_jump)
+    with svc._lock:
+        last = svc._last_step
+    bad = _state(last + 1)
+    net["sent"][0] = last + 2
     bad = WorldState(bad.world, bad.step, 1e300, bad.dt, bad.vehicles)
     put_json(net["pub"], None, encode_state(bad))
-    _wait(lambda: svc.counters["plan_failed"] == failed + 1, what="the failure to be counted")
+    _wait(lambda: svc.rejects.snapshot().get("implausible", 0) == implausible + 1, what="the rejection")
     put_json(net["pub"], None, encode_state(_state(net["sent"][0])))
-    plan = plans.get(timeout=TIMEOUT)
-    while plan.step < net["sent"][0]:  # a plan for an earlier state may still be on its way
+    try:
         plan = plans.get(timeout=TIMEOUT)
+        while plan.step < net["sent"][0]:  # a plan for an earlier state may still be on its way
+            plan = plans.get(timeout=TIMEOUT)
+    except queue.Empty:
+        raise AssertionError(f"no plan for step {net['sent'][0]}: last step {svc._last_step}, "
+                             f"{svc.status()['counters']}") from None
     assert plan.step == net["sent"][0] and net["worker"].is_alive()
+    assert svc.counters["plan_failed"] == failed
 
 
 def test_after_the_state_fuzzing_the_planner_still_plans_and_its_status_counts_every_rejection(planner_network):
@@ -326,3 +336,145 @@ def test_after_the_plan_fuzzing_the_bridge_still_steps_and_reports_every_rejecti
     status = json.loads((net["log_dir"] / "bridge_status.json").read_text())
     assert status["counters"]["steps"] >= c["steps"]
     assert not math.isnan(status["counters"]["sim_time"])
+
+
+# ---------------------------------------------------- valid states among hostile ones (issue 18)
+
+MERGE = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=596.0, speed_limit=25.0,
+                  ramp_shape=((200.0, -36.8), (360.0, -6.4), (401.48, -4.8)), ramp_speed_limit=20.0)
+VALID_STATES = 60
+
+
+def _scene(step: int, ego: bool = True) -> WorldState:
+    """The merge at ``step``: the ego on the acceleration lane, four humans on the highway."""
+    vs = [VehicleState(f"h{i}", "human", 360.0 + 25.0 * i + 26.0 * 0.1 * step, (-1.6, 1.6)[i % 2], 26.0, 0.0,
+                       0.0, "main1", i % 2, 100.0, 0.0, 4.5, 1.8) for i in range(4)]
+    if ego:
+        vs.insert(0, VehicleState("ego", "ego", 400.0 + 2.4 * step, -4.8, 24.0, 0.0, 0.0, "acc", 0, 10.0, 0.0))
+    return WorldState("default", step, step * 0.1, 0.1, tuple(vs))
+
+
+def _obj(step: int) -> dict:
+    return json.loads(encode_state(_scene(step)))
+
+
+def _with(step: int, path: tuple, value) -> bytes:
+    obj = _obj(step)
+    _set(obj, path, value)
+    return _dump(obj)
+
+
+def _flood(step: int, extra: int = 3000) -> bytes:
+    obj = _obj(step)
+    base = obj["vehicles"][1]
+    obj["vehicles"] += [{**base, "id": f"flood{i}", "x": 10.0 + 5.0 * i} for i in range(extra)]
+    return _dump(obj)
+
+
+def _duplicate_key(step: int) -> bytes:
+    raw = encode_state(_scene(step))
+    return raw.replace(b'"world":"default"', b'"world":"default","world":"default"', 1)
+
+
+# (expected reason, payload made from the valid state of the step about to be sent); each would,
+# if it were accepted, take that step and make the valid state after it out of order
+HOSTILE = [
+    ("not_json", lambda k: b"\xff\x00 not json at all"),
+    ("not_json", lambda k: encode_state(_scene(k))[:57]),
+    ("bad_type", lambda k: b"[1, 2, 3]"),
+    ("bad_type", lambda k: _with(k, ("step",), str(k))),
+    ("bad_type", lambda k: _with(k, ("vehicles", 1, "x"), "410.0")),
+    ("bad_type", lambda k: _with(k, ("vehicles", 2, "speed"), True)),
+    ("bad_type", lambda k: _with(k, ("vehicles",), {"ego": {}})),
+    ("non_finite", lambda k: _with(k, ("vehicles", 1, "y"), math.nan)),
+    ("non_finite", lambda k: _with(k, ("vehicles", 3, "speed"), math.inf)),
+    ("non_finite", lambda k: encode_state(_scene(k)).replace(b'"dt":0.1', b'"dt":1e400')),
+    ("implausible", lambda k: _with(k, ("vehicles", 1, "y"), 1e308)),  # the number of issue 18
+    ("implausible", lambda k: _with(k, ("vehicles", 2, "x"), -1e300)),
+    ("implausible", lambda k: _with(k, ("vehicles", 1, "y"), 400.0)),  # off the road's extent
+    ("implausible", lambda k: _with(k, ("vehicles", 0, "speed"), 1e9)),
+    ("implausible", lambda k: _with(k, ("vehicles", 4, "accel"), -1e5)),
+    ("implausible", lambda k: _with(k, ("vehicles", 3, "length"), 1e6)),
+    ("implausible", lambda k: _with(k, ("vehicles", 3, "heading"), 1e308)),
+    ("implausible", lambda k: _with(k, ("time",), 1e300)),
+    ("implausible", lambda k: _with(k, ("time",), k * 0.1 + 50.0)),
+    ("implausible", lambda k: _with(k, ("dt",), 1e-300)),
+    ("implausible", _flood),
+    ("duplicate_id", lambda k: _with(k, ("vehicles", 2, "id"), "h0")),
+    ("duplicate_key", _duplicate_key),
+    ("bad_id", lambda k: _with(k, ("vehicles", 1, "id"), "h/1")),
+    ("bad_id", lambda k: _with(k, ("world",), "a*b")),
+    ("bad_value", lambda k: _with(k, ("vehicles", 1, "role"), "robot")),
+    ("bad_value", lambda k: _with(k, ("step",), -k)),
+    ("bad_value", lambda k: _with(k, ("vehicles", 2, "length"), -4.5)),
+    ("bad_value", lambda k: _with(k, ("dt",), 0.0)),
+    ("bad_schema", lambda k: _with(k, ("schema",), "riskgame.state/2")),
+    ("missing_field", lambda k: _dump({key: v for key, v in _obj(k).items() if key != "vehicles"})),
+    ("too_large", lambda k: b"[" * 100_000),
+    ("wrong_world", lambda k: _with(k, ("world",), "other")),
+    ("step_jump", lambda k: _dump({**_obj(k), "step": k + 10**6, "time": (k + 10**6) * 0.1})),
+    ("out_of_order", lambda k: _dump({**_obj(k), "step": k - 2, "time": (k - 2) * 0.1})),
+]
+
+
+def test_every_valid_state_among_hostile_ones_gets_a_finite_plan_in_time(live_planner):
+    """Issue 18, live: a real PlannerService (CMetric thetas, as `riskgame serve` runs) on real
+    Zenoh is sent 60 valid states of one run, each preceded by 1-4 hostile messages (wrong types,
+    NaN and infinity, absurd finite values such as y = 1e308, a flood of 3,000 vehicles, duplicate
+    ids and keys, bad key chunks, non-JSON, a step far ahead, an older step). Every valid state is
+    answered by a finite plan within the bridge's lock-step wait for a plan (``plan_timeout_s``),
+    every hostile message is rejected under the reason it was sent for, the counters add up to what
+    was sent, and the planning thread never fails. Before: 12 of 60 got a plan."""
+    from collections import Counter
+    import random
+
+    from riskgame.planner.cmetric_source import CMetricTheta
+    from riskgame.planner.estimates import is_neutral_fallback
+    from riskgame.service.bridge_node import PacingConfig
+
+    budget = PacingConfig().plan_timeout_s
+    rng = random.Random(18)
+    with live_planner(MERGE, CMetricTheta.default(), first_state=_scene(1)) as net:
+        svc, pub, plans = net["svc"], net["pub"], net["plans"]
+        c0 = svc.status()["counters"]
+        put_json(pub, None, encode_state(_scene(0, ego=False)))  # a new run: the ego departs at step 1
+        sent: Counter = Counter()
+        late, bad_plans = [], []
+        order = list(range(len(HOSTILE)))
+        rng.shuffle(order)
+        cursor = 0
+        for k in range(1, VALID_STATES + 1):
+            for _ in range(rng.randint(1, 4)):
+                reason, make = HOSTILE[order[cursor % len(order)]]
+                cursor += 1
+                if reason == "out_of_order" and k < 3:
+                    continue  # no older step of this run yet (step 0 would start a new run)
+                put_json(pub, None, make(k))
+                sent[reason] += 1
+            t0 = time.monotonic()
+            put_json(pub, None, encode_state(_scene(k)))
+            try:
+                plan = plans.get(timeout=30.0)
+            except queue.Empty:
+                raise AssertionError(f"no plan for the valid state of step {k}; rejected: "
+                                     f"{svc.rejects.snapshot()}") from None
+            waited = time.monotonic() - t0
+            assert plan.step == k, (plan.step, k, svc.rejects.snapshot())
+            if waited > budget:
+                late.append((k, round(waited, 2)))
+            pts = plan.trajectory
+            if plan.solver.fallback or not all(math.isfinite(v) for p in pts for v in (p.t, p.x, p.y, p.speed)):
+                bad_plans.append((k, plan.solver.reason))
+        c = svc.status()["counters"]
+        assert net["worker"].is_alive()
+    assert cursor >= len(HOSTILE), "every hostile kind was sent"
+    assert not bad_plans, bad_plans
+    assert not late, f"plans later than the bridge waits ({budget} s): {late}"
+    delta = {key: c[key] - c0[key] for key in ("states", "plans", "fallback_plans", "plan_failed", "superseded",
+                                               "ego_absent", "estimate_failures")}
+    assert delta == {"states": VALID_STATES, "plans": VALID_STATES, "fallback_plans": 0, "plan_failed": 0,
+                     "superseded": 0, "ego_absent": 1, "estimate_failures": 0}, delta
+    assert c["rejected"] == dict(sent), (c["rejected"], dict(sent))
+    # the CMetric estimates survived the hostile frames: the humans have scores, none failed
+    assert any(e.cmetric is not None for e in plan.humans.values()), plan.humans
+    assert not any(is_neutral_fallback(e) and "fail" in e.cls for e in plan.humans.values()), plan.humans
