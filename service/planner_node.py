@@ -77,6 +77,7 @@ class PlannerService:
         self._new_run = False
         self._ego_seen = False  # the ego was in a state of this run
         self._absent_logged = False  # the INFO line of an ego not yet in this run's world
+        self._estimates_failing = False  # the last plan had human estimates that failed
         self._started = time.monotonic()
         self._solve_ms: list[float] = []
         self.counters = {"states": 0, "plans": 0, "fallback_plans": 0, "not_converged": 0,
@@ -178,9 +179,19 @@ class PlannerService:
             return
         plan = out.plan
         s = plan.solver
+        failed = self.loop.counters.estimate_failures - failures
+        with self._lock:
+            self.counters["estimate_failures"] += failed
+        if bool(failed) != self._estimates_failing:  # one line per streak, not one per step
+            self._estimates_failing = bool(failed)
+            if failed:
+                why = next((e.cls for e in self.loop.estimates.values() if e.cls.startswith("neutral (") and
+                            "history" not in e.cls), "")
+                _LOG.warning("step %d: %d human estimate(s) failed, neutral theta instead: %s", state.step, failed, why)
+            else:
+                _LOG.info("step %d: human estimates recovered", state.step)
         payload = encode_plan(plan)
         with self._lock:
-            self.counters["estimate_failures"] += self.loop.counters.estimate_failures - failures
             self.counters["plans"] += 1
             self.counters["fallback_plans"] += int(s.fallback)
             self.counters["not_converged"] += int(not s.converged and not s.fallback)
@@ -243,6 +254,7 @@ class PlannerService:
         counters["solve_ms_median"] = float(np.median(ms))
         counters["solve_ms_p99"] = float(np.percentile(ms, 99))
         cfg = asdict(self.config)
+        cfg["limits"] = asdict(self.loop.limits)  # the bounds in force (from the road unless configured)
         cfg["planner"] = {"horizon": self.planner.horizon, "dt": self.planner.dt,
                           "max_humans": self.planner.max_humans, "radius_m": self.planner.radius_m,
                           "theta_ego": self.planner.theta_ego, "target_lane": self.planner.target_lane}

@@ -173,3 +173,23 @@ def test_one_state_far_ahead_cannot_make_the_run_out_of_order(network):
     put_json(pub, None, encode_state(state(501)))  # ...and taken when the next state follows it
     assert plans.get(timeout=5).step == 501
     assert svc.rejects.snapshot() == {"step_jump": 2}
+
+
+def test_a_failing_estimator_costs_the_humans_their_theta_not_the_ego_its_plan(live_planner):
+    """Issue 18, fault isolation in the service: a theta source that raises (a broken reader, a
+    numerical error) gives every human the neutral theta with the reason in the plan's humans
+    entry and counts estimate_failures; the plan is computed and sent, nothing is rejected."""
+    class Broken:
+        def __call__(self, history, human_ids):
+            raise ValueError("Encountering floating point overflow")
+
+    with live_planner(ROAD, Broken(), first_state=state(1)) as net:
+        put_json(net["pub"], None, encode_state(state(2)))
+        plan = net["plans"].get(timeout=5)
+        while plan.step < 2:
+            plan = net["plans"].get(timeout=5)
+        c = net["svc"].status()["counters"]
+    assert not plan.solver.fallback and plan.trajectory
+    assert plan.humans["h1"].theta == 0.0
+    assert plan.humans["h1"].cls == "neutral (theta source failed: ValueError: Encountering floating point overflow)"
+    assert c["estimate_failures"] >= 2 and c["plan_failed"] == 0 and c["rejected"] == {}
