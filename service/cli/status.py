@@ -66,7 +66,8 @@ def format_status(s: dict) -> str:
                 f"{c.get('plans_applied', 0)} applied, {c.get('fallback_steps', 0)} fallback ego-steps, "
                 f"{c.get('plan_timeouts', 0)} timeouts, {c.get('collisions', 0)} collisions{lat}{_rejected(c)}")
     if s["role"] == "planner":
-        return (f"{head}  {c.get('states', 0)} states, {c.get('plans', 0)} plans "
+        absent = f", {c['ego_absent']} before the ego appeared" if c.get("ego_absent") else ""
+        return (f"{head}  {c.get('states', 0)} states{absent}, {c.get('plans', 0)} plans "
                 f"({c.get('fallback_plans', 0)} fallback), solve {c.get('solve_ms_median', 0.0):.1f}/"
                 f"{c.get('solve_ms_p99', 0.0):.1f} ms median/p99{_rejected(c)}")
     return f"{head}  {json.dumps(c, sort_keys=True)}"

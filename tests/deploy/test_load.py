@@ -63,9 +63,9 @@ def check_load(result: dict, steps: int, humans: int) -> None:
     # nothing dropped: every state reached every planner, every plan reached the bridge
     assert bridge["states_published"] == steps
     for ego, c in planners.items():
-        received = c["states"] + sum(c["rejected"].values())
+        received = c["states"] + c["ego_absent"] + sum(c["rejected"].values())
         assert received == steps, (ego, c)
-        assert c["rejected"] == {"unknown_ego": 1}, (ego, c["rejected"])  # step 0: not departed yet
+        assert c["rejected"] == {} and c["ego_absent"] == 1, (ego, c)  # step 0: not departed yet, not a fault
         assert c["superseded"] == 0 and c["plan_failed"] == 0 and c["plans"] == steps - 1, (ego, c)
     assert bridge["plans_received"] == sum(c["plans"] for c in planners.values())
     solve = sorted(c["solve_ms_median"] for c in planners.values())
