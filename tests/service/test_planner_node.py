@@ -121,4 +121,75 @@ def test_a_restarted_bridge_whose_step_zero_lacks_the_ego_starts_a_new_run(netwo
     put_json(pub, None, encode_state(no_ego))
     put_json(pub, None, encode_state(state(1)))
     assert plans.get(timeout=5).step == 1
-    assert svc.rejects.snapshot() == {"unknown_ego": 1}
+    assert svc.rejects.snapshot() == {}  # an ego not departed yet is expected, not a rejection
+    assert svc.status()["counters"]["ego_absent"] == 1
+
+
+def test_an_ego_not_in_the_world_yet_is_one_info_line_and_a_counter_not_a_rejection(network, caplog):
+    """Issue 15: every start of a planner used to log a WARNING "rejected message ... unknown_ego"
+    because the ego had not departed yet. Now: one INFO line per run and the counter ego_absent;
+    an ego that vanishes after it was seen is still a rejection (unknown_ego), so the counters
+    tell the cases apart."""
+    import logging
+
+    svc, _, pub, plans = network
+    _publish_until_answered(pub, encode_state(state(1)), plans, 1)  # the subscription is up
+
+    def humans_only(step):
+        return WorldState("default", step, step * 0.1, 0.1, (VehicleState("h1", "human", 400.0 + step, -1.6, 28.0, 0.0),))
+
+    with caplog.at_level(logging.INFO, logger="riskgame.planner"):
+        for k in range(0, 6):  # a new run (step 0) whose ego departs at step 6
+            put_json(pub, None, encode_state(humans_only(k)))
+        put_json(pub, None, encode_state(state(6)))
+        while plans.get(timeout=5).step < 6:
+            pass
+    absent = [r for r in caplog.records if "not in the world yet" in r.getMessage()]
+    assert len(absent) == 1 and absent[0].levelno == logging.INFO, [r.getMessage() for r in caplog.records]
+    c = svc.status()["counters"]
+    assert c["ego_absent"] == 6 and c["rejected"] == {}, c
+    put_json(pub, None, encode_state(humans_only(7)))  # the ego has gone: a fault, not a late departure
+    put_json(pub, None, encode_state(state(8)))
+    while plans.get(timeout=5).step < 8:
+        pass
+    c = svc.status()["counters"]
+    assert c["ego_absent"] == 6 and c["rejected"] == {"unknown_ego": 1}, c
+
+
+def test_one_state_far_ahead_cannot_make_the_run_out_of_order(network):
+    """A single well-formed state a million steps ahead (time consistent with it) used to become
+    the last step: every later state of the run was out_of_order. Now it is held back
+    (step_jump) and the run goes on; a jump that the next state confirms is taken (the stream
+    really moved on, e.g. after a long network outage)."""
+    svc, _, pub, plans = network
+    _publish_until_answered(pub, encode_state(state(10)), plans, 10)
+    far = WorldState("default", 10**6, 10**6 * 0.1, 0.1, state(11).vehicles)
+    put_json(pub, None, encode_state(far))
+    for k in (11, 12):
+        put_json(pub, None, encode_state(state(k)))
+        assert plans.get(timeout=5).step == k
+    assert svc.rejects.snapshot() == {"step_jump": 1}
+    put_json(pub, None, encode_state(state(500)))  # an outage: held back once...
+    put_json(pub, None, encode_state(state(501)))  # ...and taken when the next state follows it
+    assert plans.get(timeout=5).step == 501
+    assert svc.rejects.snapshot() == {"step_jump": 2}
+
+
+def test_a_failing_estimator_costs_the_humans_their_theta_not_the_ego_its_plan(live_planner):
+    """Issue 18, fault isolation in the service: a theta source that raises (a broken reader, a
+    numerical error) gives every human the neutral theta with the reason in the plan's humans
+    entry and counts estimate_failures; the plan is computed and sent, nothing is rejected."""
+    class Broken:
+        def __call__(self, history, human_ids):
+            raise ValueError("Encountering floating point overflow")
+
+    with live_planner(ROAD, Broken(), first_state=state(1)) as net:
+        put_json(net["pub"], None, encode_state(state(2)))
+        plan = net["plans"].get(timeout=5)
+        while plan.step < 2:
+            plan = net["plans"].get(timeout=5)
+        c = net["svc"].status()["counters"]
+    assert not plan.solver.fallback and plan.trajectory
+    assert plan.humans["h1"].theta == 0.0
+    assert plan.humans["h1"].cls == "neutral (theta source failed: ValueError: Encountering floating point overflow)"
+    assert c["estimate_failures"] >= 2 and c["plan_failed"] == 0 and c["rejected"] == {}
