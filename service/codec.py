@@ -85,16 +85,33 @@ class MessageError(ValueError):
 
 @dataclass(frozen=True)
 class VerifyReport:
-    """The CasADi cross-check of one plan (``riskgame.verify/1``)."""
+    """One attempt of the CasADi cross-check of a plan (``riskgame.verify/1``).
+
+    ``status`` says what happened: ``ok`` and ``disagree`` carry the figures (``disagree`` may
+    lack them when one route broke down and the other did not; ``reason`` says which),
+    ``failed`` and ``skipped`` carry a ``reason`` and no figures (``None``, ``()``).
+    """
 
     world: str
     ego: str
     step: int
-    max_abs_gain_diff: float  # max |P_riccati - P_casadi| over players, steps, entries
-    max_abs_traj_diff_m: float  # [m] max distance between the two equilibrium trajectories
+    max_abs_gain_diff: float | None  # max |P_riccati - P_casadi| over players, steps, entries
+    max_abs_traj_diff_m: float | None  # [m] max distance between the two equilibrium trajectories
     nash_gap: tuple[float, ...]  # per player: what it gains by deviating (>= 0 up to tolerance)
-    ibr_iterations: int  # iterated best-response rounds
-    ms: float  # [ms] wall time of the cross-check
+    ibr_iterations: int | None  # best-response rounds (sweeps over the players)
+    ms: float  # [ms] wall time of the attempt (0 when skipped)
+    status: str = "ok"  # ok | disagree | failed | skipped (see VERIFY_STATUSES)
+    reason: str | None = None  # one line: why not ok (what disagrees, the error, busy / too large)
+    nash_gap_rel: tuple[float, ...] = ()  # per player: nash_gap / (1 + |J^i|)
+    max_abs_offset_diff: float | None = None  # [m/s2] max |alpha_riccati - alpha_casadi|
+    risk_diff_rel: float | None = None  # max |J^i Riccati - J^i exact (numpy)| / (1 + |J^i|)
+    x0_cov_scale: float | None = None  # [m2, (m/s)2] s of the identification covariance s I
+    players: int = 0  # players N of the checked game (0: unknown)
+    states: int = 0  # states n of the checked game (0: unknown)
+
+
+#: what an attempt of the cross-check can end with
+VERIFY_STATUSES = ("ok", "disagree", "failed", "skipped")
 
 
 # ---------------------------------------------------------------------------------- encoders
@@ -291,18 +308,28 @@ def _enc_points(points) -> list:
 
 
 def encode_verify(report: VerifyReport, *, check: bool = True) -> bytes:
-    """``riskgame.verify/1`` bytes of ``report``; raises :class:`MessageError` if invalid."""
-    obj = {
-        "schema": VERIFY_SCHEMA,
-        "world": report.world,
-        "ego": report.ego,
-        "step": report.step,
+    """``riskgame.verify/1`` bytes of ``report``; raises :class:`MessageError` if invalid.
+
+    Absent figures (``None``) are left out of the message, so a receiver that predates ``status``
+    drops a ``failed`` or ``skipped`` report as incomplete instead of reading it as a success.
+    """
+    obj = {"schema": VERIFY_SCHEMA, "world": report.world, "ego": report.ego, "step": report.step,
+           "status": report.status}
+    optional = {
         "max_abs_gain_diff": report.max_abs_gain_diff,
         "max_abs_traj_diff_m": report.max_abs_traj_diff_m,
-        "nash_gap": list(report.nash_gap),
+        "nash_gap": list(report.nash_gap) if report.nash_gap else None,
         "ibr_iterations": report.ibr_iterations,
         "ms": report.ms,
+        "reason": report.reason,
+        "nash_gap_rel": list(report.nash_gap_rel) if report.nash_gap_rel else None,
+        "max_abs_offset_diff": report.max_abs_offset_diff,
+        "risk_diff_rel": report.risk_diff_rel,
+        "x0_cov_scale": report.x0_cov_scale,
+        "players": report.players or None,
+        "states": report.states or None,
     }
+    obj.update({k: v for k, v in optional.items() if v is not None})
     return _dump(obj, decode_verify if check else None)
 
 
@@ -437,19 +464,50 @@ def decode_plan(payload: bytes) -> Plan:
 
 
 def decode_verify(payload: bytes) -> VerifyReport:
-    """The :class:`VerifyReport` in a ``riskgame.verify/1`` payload; raises :class:`MessageError`."""
+    """The :class:`VerifyReport` in a ``riskgame.verify/1`` payload; raises :class:`MessageError`.
+
+    A message without ``status`` is an ``ok`` report (the original form): its figures are
+    required, as they are for every ``ok``; ``disagree`` may carry them, ``failed`` and
+    ``skipped`` need a ``reason``.
+    """
     obj = _load(payload, VERIFY_SCHEMA)
-    gaps = _list(obj, "nash_gap", "", MAX_VEHICLES)
+    status = _text(obj, "status", "", default="ok")
+    if status not in VERIFY_STATUSES:
+        raise MessageError("bad_value", f"status: {_show(status)} is not one of {', '.join(VERIFY_STATUSES)}")
+    need = status == "ok"
+    absent = None if not need else _MISSING
+
+    def opt_float(key):
+        return _float(obj, key, "", default=absent if key in _VERIFY_FIGURES else None, minimum=0.0)
+
+    gaps = _list(obj, "nash_gap", "", MAX_VEHICLES, required=need)
+    rel = _list(obj, "nash_gap_rel", "", MAX_VEHICLES, required=False)
+    reason = obj.get("reason")
+    reason = None if reason is None else _as_text(reason, "reason")
+    if status in ("failed", "skipped") and not reason:
+        raise MessageError("missing_field", f"reason: a {status} report needs one")
     return VerifyReport(
         world=_id(obj, "world", ""),
         ego=_id(obj, "ego", ""),
         step=_int(obj, "step", ""),
-        max_abs_gain_diff=_float(obj, "max_abs_gain_diff", "", minimum=0.0),
-        max_abs_traj_diff_m=_float(obj, "max_abs_traj_diff_m", "", minimum=0.0),
+        max_abs_gain_diff=opt_float("max_abs_gain_diff"),
+        max_abs_traj_diff_m=opt_float("max_abs_traj_diff_m"),
         nash_gap=tuple(_as_float(g, f"nash_gap[{i}]") for i, g in enumerate(gaps)),
-        ibr_iterations=_int(obj, "ibr_iterations", "", minimum=0),
-        ms=_float(obj, "ms", "", minimum=0.0),
+        ibr_iterations=_int(obj, "ibr_iterations", "", default=absent),
+        ms=_float(obj, "ms", "", default=absent if need else 0.0, minimum=0.0),
+        status=status,
+        reason=reason,
+        nash_gap_rel=tuple(_as_float(g, f"nash_gap_rel[{i}]") for i, g in enumerate(rel)),
+        max_abs_offset_diff=opt_float("max_abs_offset_diff"),
+        risk_diff_rel=opt_float("risk_diff_rel"),
+        x0_cov_scale=opt_float("x0_cov_scale"),
+        players=_int(obj, "players", "", default=0),
+        states=_int(obj, "states", "", default=0),
     )
+
+
+#: the figures an ``ok`` report must carry (the fields of the original message)
+_VERIFY_FIGURES = ("max_abs_gain_diff", "max_abs_traj_diff_m")
 
 
 def decode_status(payload: bytes) -> dict:

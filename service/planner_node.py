@@ -2,7 +2,8 @@
 
 Subscribes to ``riskgame/<world>/state``, plans for its ego on every valid state, publishes
 ``riskgame.plan/1`` on ``riskgame/<world>/plan/<ego>`` (and, at a configured rate, the CasADi
-cross-check ``riskgame.verify/1``), answers its status queryable and holds its liveliness token.
+cross-check ``riskgame.verify/1``, run by :mod:`riskgame.service.verify_worker` in a process of
+its own), answers its status queryable and holds its liveliness token.
 
 Every incoming state is validated beyond the codec: the right world, steps increasing (a state
 at step 0 starts a new run), the ego present. Anything else is dropped and counted by reason;
@@ -12,10 +13,11 @@ validates and hands over the latest state (an older state still waiting is super
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import zenoh
@@ -29,6 +31,7 @@ from riskgame.planner.history import History
 from . import keys
 from .codec import VerifyReport, decode_state, encode_plan, encode_verify
 from .counters import RejectCounter
+from .verify_worker import VerifySettings, VerifyWorker, job_from_outcome
 from .zenoh_session import declare_decoding_subscriber, declare_json_publisher, put_json, status_queryable
 
 _LOG = logging.getLogger("riskgame.planner")
@@ -41,7 +44,7 @@ class ServiceConfig:
     world: str = "default"
     ego: str = "ego"
     verify_every: int = 0  # cross-check every k-th plan with CasADi (0: never)
-    verify_max_states: int = 8  # skip the check for larger games (IPOPT's NLP grows as n^2 T)
+    verify: VerifySettings = field(default_factory=VerifySettings)  # size limit, time budget, tolerances
     history_s: float = 5.0  # [s] of history kept per vehicle (the CMetric window)
 
 
@@ -65,14 +68,13 @@ class PlannerService:
         self._started = time.monotonic()
         self._solve_ms: list[float] = []
         self.counters = {"states": 0, "plans": 0, "fallback_plans": 0, "not_converged": 0,
-                         "breakdown_shrinks": 0, "superseded": 0, "verified": 0, "verify_failed": 0,
-                         "verify_skipped": 0, "plan_failed": 0}
+                         "breakdown_shrinks": 0, "superseded": 0, "plan_failed": 0}
         self._plan_failures = RejectCounter(logger=_LOG)  # rate-limited log of planning failures
-        self._verify_thread: threading.Thread | None = None
         w, e = config.world, config.ego
         self._session = session
         self._plan_pub = declare_json_publisher(session, keys.plan_key(w, e))
         self._verify_pub = declare_json_publisher(session, keys.verify_key(w, e))
+        self._verifier = VerifyWorker(config.verify, self._publish_verify) if config.verify_every > 0 else None
         self._sub = declare_decoding_subscriber(session, keys.state_key(w), decode_state, self._on_state,
                                                 self.rejects)
         self._status = status_queryable(session, keys.planner_status_key(w, e), self.status)
@@ -157,47 +159,15 @@ class PlannerService:
             _LOG.warning("step %d: fallback plan (%s)", state.step, s.reason)
         elif s.breakdown_clamped:
             _LOG.info("step %d: breakdown, theta shrunk for %s", state.step, ", ".join(s.breakdown_clamped))
-        k = self.config.verify_every
-        if k > 0 and out.result is not None and self.counters["plans"] % k == 0:
-            self._start_verify(state, out)
+        if self._verifier is not None and self.counters["plans"] % self.config.verify_every == 0:
+            job = job_from_outcome(state.world, self.config.ego, state.step, out)
+            if job is None:
+                self._verifier.skip(state.world, self.config.ego, state.step, "no game solved (fallback plan)")
+            else:
+                self._verifier.submit(job)  # never waits for the check
 
-    def _start_verify(self, state: WorldState, out) -> None:
-        if self._verify_thread is not None and self._verify_thread.is_alive():
-            return  # one check at a time; planning never waits for it
-        if out.result.lq_game.n > self.config.verify_max_states:
-            with self._lock:
-                self.counters["verify_skipped"] += 1
-            return
-        self._verify_thread = threading.Thread(target=self._verify, args=(state, out), daemon=True)
-        self._verify_thread.start()
-
-    def _verify(self, state: WorldState, out) -> None:
-        from riskgame.solvers.ibr import iterated_best_response, nash_gap
-        from riskgame.solvers.riccati import solve_riccati
-
-        t0 = time.perf_counter()
-        try:
-            # gains do not depend on x0_cov; a small one makes every gain identifiable by IBR
-            game = out.result.lq_game.with_(x0_cov=1e-2 * np.eye(out.result.lq_game.n))
-            ric = solve_riccati(game)
-            # each player's IPOPT best response to the others, started at the Riccati answer: it
-            # moves only if the Riccati strategies are not a feedback Nash equilibrium
-            ibr = iterated_best_response(game, init=ric.strategy)
-            gap = nash_gap(game, ric.strategy)
-        except (ArithmeticError, ValueError, RuntimeError) as exc:
-            with self._lock:
-                self.counters["verify_failed"] += 1
-            _LOG.warning("step %d: cross-check failed: %s", state.step, exc)
-            return
-        pos = [c for k in range(len(out.spec.ids)) for c in (4 * k, 4 * k + 1)]
-        traj = float(np.max(np.abs(ric.x_mean[:, pos] - ibr.x_mean[:, pos])))
-        report = VerifyReport(world=state.world, ego=self.config.ego, step=state.step,
-                              max_abs_gain_diff=float(np.max(np.abs(ric.strategy.P - ibr.strategy.P))),
-                              max_abs_traj_diff_m=traj, nash_gap=tuple(float(g) for g in gap),
-                              ibr_iterations=int(ibr.iterations), ms=(time.perf_counter() - t0) * 1e3)
+    def _publish_verify(self, report: VerifyReport) -> None:
         put_json(self._verify_pub, None, encode_verify(report))
-        with self._lock:
-            self.counters["verified"] += 1
 
     # ------------------------------------------------------------------------------- status
     def status(self) -> dict:
@@ -205,6 +175,10 @@ class PlannerService:
             counters = dict(self.counters)
             ms = np.array(self._solve_ms) if self._solve_ms else np.zeros(1)
         counters["rejected"] = self.rejects.snapshot()
+        if self._verifier is not None:
+            counters.update({f"verify_{k}": v for k, v in self._verifier.counts().items()})
+            last = self._verifier.latest()
+            counters["verify_latest"] = None if last is None else json.loads(encode_verify(last))
         counters["solve_ms_median"] = float(np.median(ms))
         counters["solve_ms_p99"] = float(np.percentile(ms, 99))
         cfg = asdict(self.config)
@@ -215,6 +189,8 @@ class PlannerService:
                 "uptime_s": time.monotonic() - self._started, "config": cfg, "counters": counters}
 
     def close(self) -> None:
+        if self._verifier is not None:  # first: a cancelled check is still published
+            self._verifier.close()
         for ent in (self._token, self._status, self._sub, self._plan_pub, self._verify_pub):
             try:
                 ent.undeclare()

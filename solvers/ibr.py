@@ -117,6 +117,7 @@ __all__ = [
     "best_response",
     "exact_risk_sequential",
     "exact_risk_stacked",
+    "initial_cost_to_go",
     "iterated_best_response",
     "mean_path",
     "nash_gap",
@@ -351,6 +352,20 @@ def exact_risk_sequential(game: LQGame, strategy: Strategy) -> np.ndarray:
     """
     _check_strategy(game, strategy)
     return np.array([_policy_values(game, strategy, i)[3] for i in range(game.N)])
+
+
+def initial_cost_to_go(game: LQGame, strategy: Strategy) -> np.ndarray:
+    """Every player's quadratic cost-to-go ``Z^i_0`` [N, n, n] under fixed affine strategies.
+
+    ``V^i_0(x) = 1/2 x'Z^i_0 x + ...`` is the fixed-strategy value of eq. (3) at step 0 (all
+    noise ``w_0 .. w_{T-1}`` integrated), the matrix the last integration over ``xi_0`` sees:
+    that term is finite iff ``I - theta_i L_0' Z^i_0 L_0`` is positive definite
+    (``x0_cov = L_0 L_0'``), e.g. for ``x0_cov = s I`` iff ``theta_i s lam_max(Z^i_0) < 1``.
+    Raises BreakdownError like :func:`exact_risk_sequential` for a failure at a step t < T.
+    """
+    _check_strategy(game, strategy)
+    return np.stack([_policy_values(game.with_(x0_cov=np.zeros((game.n, game.n))), strategy, i)[0][0]
+                     for i in range(game.N)])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -106,7 +106,9 @@ class IleqResult:
 
     X [T+1, n], U [T, M]: the final nominal (mean) path; P [T, M, n]: feedback gains of the last
     LQ approximation; theta [N]: the thetas actually used (after any breakdown shrinking);
-    lq_game: the last LQ approximation (for cross-checks).
+    lq_game: the last LQ approximation the Riccati core solved, with the thetas it was solved
+    with (P and the plan come from it; for cross-checks); only when no approximation could be
+    solved, the approximation about the final path.
     """
 
     X: np.ndarray
@@ -137,7 +139,7 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
     halvings = np.zeros(theta.size, dtype=int)
     shrunk: set[int] = set()
     P = np.zeros((T, M, game.x0.size))
-    lq = None
+    lq = solved = None  # the last approximation tried / the last one solved
     moves: list[float] = []
     converged, reason, it = False, None, 0
     while it < settings.max_iter:
@@ -158,6 +160,7 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
             reason = str(exc)
             break
         it += 1
+        solved = lq
         d = a + np.einsum("tmn,tn->tm", P, X[:-1]) + U  # offset in deviation coordinates
         eps, accepted = 1.0, False
         for _ in range(settings.max_halvings + 1):
@@ -177,11 +180,11 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
             break
     else:
         reason = reason or "iteration limit"
-    if lq is None:
-        lq = game.lq_approximation(X, theta)
+    if solved is None:  # nothing solved: the approximation about the final path
+        solved = game.lq_approximation(X, theta)
     return IleqResult(X=X, U=U, P=P, theta=theta, converged=converged, iterations=it,
                       solve_time_s=time.perf_counter() - t_start, shrunk=tuple(sorted(shrunk)),
-                      reason=None if converged else reason, lq_game=lq, history=tuple(moves))
+                      reason=None if converged else reason, lq_game=solved, history=tuple(moves))
 
 
 def _rollout_feedback(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,

@@ -1,0 +1,150 @@
+"""The live cross-check (service/verify_worker.py): it checks exactly the game the planner solved,
+its verdicts (ok, disagree on a non-equilibrium or a one-route breakdown, failed, skipped), and
+the worker process (queue of one, time budget, cancel at close). IPOPT really solves."""
+
+from __future__ import annotations
+
+import queue
+import time
+
+import numpy as np
+import pytest
+
+from riskgame.models.road import RoadModel
+from riskgame.models.scene import VehicleState, WorldState
+from riskgame.planner.core import PlannerConfig, plan_step
+from riskgame.planner.estimates import FixedTheta
+from riskgame.solvers.ibr import exact_risk_sequential, initial_cost_to_go
+from riskgame.solvers.lq_game import BreakdownError, Strategy
+from riskgame.solvers.riccati import solve_riccati
+from riskgame.service.codec import decode_verify, encode_verify
+from riskgame.service.verify_worker import (VerifyJob, VerifySettings, VerifyWorker, check, cross_check,
+                                            identification_scale, job_from_outcome)
+
+ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=600.0, speed_limit=25.0)
+
+
+def merge_job(theta: float = 0.5, step: int = 1) -> VerifyJob:
+    """The planner's game of a merge scene: the ego on the ramp, one human 10 m ahead in lane 0."""
+    veh = (VehicleState("ego", "ego", 400.0, -4.8, 25.0, 0.0), VehicleState("h1", "human", 410.0, -1.6, 28.0, 0.0))
+    state = WorldState("default", step, step * 0.1, 0.1, veh)
+    out = plan_step(state, "ego", ROAD, PlannerConfig(theta_ego=theta), FixedTheta(theta)(None, ["h1"]), None)
+    job = job_from_outcome("default", "ego", step, out)
+    assert job is not None
+    return job
+
+
+@pytest.fixture(scope="module")
+def job() -> VerifyJob:
+    return merge_job()
+
+
+def test_the_planner_game_is_ok_where_the_former_identification_covariance_broke_down(job):
+    """The issue's fake finding: x0_cov = 1e-2 I breaks the initial-state term (step -1) of a game
+    the planner solved without breakdown; the scaled covariance checks the same game, ok."""
+    game = job.game
+    assert not np.any(game.x0_cov) and np.array_equal(game.theta, job.theta)
+    with pytest.raises(BreakdownError) as err:
+        solve_riccati(game.with_(x0_cov=1e-2 * np.eye(game.n)))
+    assert err.value.step == -1
+    rep = check(job)
+    assert rep.status == "ok", rep.reason
+    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1
+    assert rep.max_abs_gain_diff <= 1e-6 and rep.max_abs_offset_diff <= 1e-5 and rep.max_abs_traj_diff_m <= 1e-6
+    assert len(rep.nash_gap) == 2 and max(rep.nash_gap_rel) <= 1e-8 and rep.risk_diff_rel <= 1e-9
+    # the identification covariance stays a factor 100 inside the bound of that term
+    Z0 = initial_cost_to_go(game, solve_riccati(game).strategy)
+    lam = np.array([np.linalg.eigvalsh(z).max() for z in Z0])
+    assert np.max(game.theta * rep.x0_cov_scale * lam) <= 1e-2 * (1 + 1e-12)
+    assert decode_verify(encode_verify(rep)) == rep
+
+
+def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
+    """The negative case: one player's gain at one step moved by 1e-3; its risks are the true
+    ones, so only the best responses can tell."""
+    ric = solve_riccati(job.game)
+    P = ric.strategy.P.copy()
+    P[10, 2, 0] += 1e-3  # player h1, longitudinal control, on the ego's x
+    bad = Strategy(P, ric.strategy.alpha)
+    rep = cross_check(job.game, bad, exact_risk_sequential(job.game, bad), job.positions)
+    assert rep.status == "disagree"
+    assert "gain difference" in rep.reason and "Nash gap" in rep.reason
+    assert rep.max_abs_gain_diff > 1e-6 and max(rep.nash_gap_rel) > 1e-8 and rep.nash_gap[1] > 0
+
+
+def test_a_breakdown_only_one_route_reports_is_published_as_a_disagreement(job):
+    """The Riccati route claims finite risks; the exact evaluation breaks down: a real finding."""
+    game = job.game.with_theta([1e3, 1e3])
+    ric = solve_riccati(job.game)
+    rep = cross_check(game, ric.strategy, ric.risk_cost, job.positions)
+    assert rep.status == "disagree" and "breakdown only in the CasADi route" in rep.reason
+    assert rep.max_abs_gain_diff is None and rep.nash_gap == ()
+
+
+def test_a_game_other_than_the_solved_one_is_refused(job):
+    P = job.P.copy()
+    P[0, 0, 0] += 1e-6
+    rep = check(VerifyJob(job.world, job.ego, job.step, job.game, P, job.theta, job.positions))
+    assert rep.status == "failed" and "not the one the planner solved" in rep.reason
+    rep = check(VerifyJob(job.world, job.ego, job.step, job.game, job.P, job.theta / 2, job.positions))
+    assert rep.status == "failed" and "thetas" in rep.reason
+
+
+def test_identification_scale_stays_inside_the_bound():
+    Z0 = np.stack([np.diag([4.0, 1.0]), np.diag([2.0, 8.0])])
+    # player 1 is the binding one: theta s lam_max = 0.5 s 8 = rho
+    assert identification_scale(np.array([0.25, 0.5]), Z0, 1e-2, 1.0) == pytest.approx(1e-2 / 4.0)
+    # nobody can break down in that term: the largest scale
+    assert identification_scale(np.array([0.0, -2.0]), Z0, 1e-2, 1e-2) == 1e-2
+    assert identification_scale(np.array([1e-6, 0.0]), Z0, 1e-2, 1e-2) == 1e-2
+
+
+# ------------------------------------------------------------------------------ the worker process
+def _collect():
+    got: queue.Queue = queue.Queue()
+    return got, lambda rep: got.put(decode_verify(encode_verify(rep)))  # what a subscriber would decode
+
+
+def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(job):
+    got, publish = _collect()
+    with VerifyWorker(VerifySettings(max_states=8), publish) as worker:
+        t0 = time.perf_counter()
+        worker.submit(job)
+        worker.submit(VerifyJob("default", "ego", 2, job.game, job.P, job.theta, job.positions))
+        assert time.perf_counter() - t0 < 1.0  # never waits for the check
+        skipped = got.get(timeout=5)
+        assert (skipped.step, skipped.status) == (2, "skipped") and skipped.reason.startswith("busy")
+        first = got.get(timeout=300)
+        assert (first.step, first.status) == (1, "ok"), first.reason
+        counts = worker.counts()
+    assert counts == {"ok": 1, "disagree": 0, "failed": 0, "skipped": 1}
+    with VerifyWorker(VerifySettings(max_states=4), publish) as worker:
+        worker.submit(VerifyJob("default", "ego", 3, job.game, job.P, job.theta, job.positions))
+        rep = got.get(timeout=5)
+        assert rep.status == "skipped" and rep.reason.startswith("too large: 8 states > 4")
+        assert worker.counts()["skipped"] == 1
+
+
+def test_a_check_beyond_its_time_budget_is_cancelled_and_reported(job):
+    got, publish = _collect()
+    with VerifyWorker(VerifySettings(budget_s=0.3, stop_timeout_s=2.0), publish) as worker:
+        worker.submit(job)
+        rep = got.get(timeout=30)
+        assert rep.status == "failed" and "time budget of 0.3 s exceeded" in rep.reason
+        assert worker.counts()["failed"] == 1
+
+
+def test_close_mid_check_cancels_it_within_a_bound(job):
+    got, publish = _collect()
+    worker = VerifyWorker(VerifySettings(stop_timeout_s=2.0), publish)
+    worker.submit(job)
+    time.sleep(0.5)
+    proc = worker._proc
+    t0 = time.perf_counter()
+    worker.close()
+    assert time.perf_counter() - t0 < 3 * 2.0
+    rep = got.get(timeout=1)
+    assert rep.status == "failed" and rep.reason.startswith("cancelled")
+    assert not proc.is_alive()
+    worker.submit(job)  # after close: skipped, never queued
+    assert got.get(timeout=1).reason == "the service is stopping"
