@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+from dataclasses import replace
 
 from riskgame.service.errors import UserError
 from .common import add_zenoh_args, open_session, zenoh_config
@@ -30,6 +31,10 @@ def add_parser(sub) -> None:
     p.add_argument("--horizon", type=int, default=30, help="planning horizon in 0.1 s steps (default 30)")
     p.add_argument("--verify-every", type=int, default=0,
                    help="CasADi cross-check every k-th plan (default 0: never)")
+    p.add_argument("--verify-max-states", type=int, default=None, metavar="N",
+                   help="skip the cross-check of games with more states (default 12: up to 2 humans)")
+    p.add_argument("--verify-budget", type=float, default=None, metavar="SECONDS",
+                   help="cancel a cross-check running longer than this (default 120)")
     p.set_defaults(func=run)
 
 
@@ -70,8 +75,18 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    from riskgame.service.verify_worker import VerifySettings
+
+    verify = VerifySettings()
     try:
-        svc_cfg = ServiceConfig(world=args.world, ego=args.ego, verify_every=args.verify_every)
+        if args.verify_max_states is not None:
+            verify = replace(verify, max_states=args.verify_max_states)
+        if args.verify_budget is not None:
+            verify = replace(verify, budget_s=args.verify_budget)
+    except ValueError:
+        raise UserError("--verify-max-states must be >= 1 and --verify-budget > 0") from None
+    try:
+        svc_cfg = ServiceConfig(world=args.world, ego=args.ego, verify_every=args.verify_every, verify=verify)
     except InvalidKeyChunk as exc:
         raise UserError(str(exc)) from None
     with open_session(conf) as session:

@@ -50,6 +50,16 @@ def _rejected(c: dict) -> str:
     return ", rejected " + " ".join(f"{k}={v}" for k, v in sorted(rej.items())) if rej else ""
 
 
+def _verify(c: dict) -> str:
+    """The cross-check counts and the latest result, when the planner runs the check."""
+    if "verify_ok" not in c:
+        return ""
+    counts = "/".join(str(c.get(f"verify_{k}", 0)) for k in ("ok", "disagree", "failed", "skipped"))
+    last = c.get("verify_latest") or {}
+    latest = f", latest step {last['step']} {last.get('status', 'ok')}" if last else ""
+    return f", verify ok/disagree/failed/skipped {counts}{latest}"
+
+
 def format_status(s: dict) -> str:
     """One line for a person."""
     c = s["counters"]
@@ -68,7 +78,7 @@ def format_status(s: dict) -> str:
     if s["role"] == "planner":
         return (f"{head}  {c.get('states', 0)} states, {c.get('plans', 0)} plans "
                 f"({c.get('fallback_plans', 0)} fallback), solve {c.get('solve_ms_median', 0.0):.1f}/"
-                f"{c.get('solve_ms_p99', 0.0):.1f} ms median/p99{_rejected(c)}")
+                f"{c.get('solve_ms_p99', 0.0):.1f} ms median/p99{_verify(c)}{_rejected(c)}")
     return f"{head}  {json.dumps(c, sort_keys=True)}"
 
 

@@ -1,4 +1,6 @@
-"""``riskgame watch``: print the plans of a running world, for a person watching a run."""
+"""``riskgame watch``: print the plans of a running world, for a person watching a run, and each
+CasADi cross-check result (``riskgame.verify/1``) as it arrives: the latest one is the last
+``verify`` line."""
 
 from __future__ import annotations
 
@@ -11,8 +13,9 @@ from .common import add_zenoh_args, open_session, zenoh_config
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("watch", help="print live plans (theta per human, solve time, fallbacks)",
-                       description="Subscribe to every ego's plans in a world and print one line per plan.")
+    p = sub.add_parser("watch", help="print live plans (theta per human, solve time, fallbacks) and cross-checks",
+                       description="Subscribe to every ego's plans in a world and print one line per plan, "
+                                   "and one line per CasADi cross-check result (ok, disagree, failed, skipped).")
     add_zenoh_args(p)
     p.add_argument("--every", type=int, default=1, help="print every k-th plan per ego (default 1)")
     p.add_argument("--record", metavar="FILE", help="also append each plan's summary to FILE (JSON lines)")
@@ -35,6 +38,27 @@ def format_line(sm: dict) -> str:
     clamp = f" shrunk={','.join(sm['breakdown_clamped'])}" if sm["breakdown_clamped"] else ""
     return (f"{sm['ego']} step {sm['step']:5d} t={sm['time']:6.1f}s  {sm['solve_ms']:6.1f} ms "
             f"it={sm['iterations']:2d}  {hs}{clamp}{flag}")
+
+
+def verify_wildcard(world: str) -> str:
+    """``riskgame/<world>/verify/*``: every ego's cross-check results."""
+    from riskgame.service import keys
+
+    return f"{keys.PREFIX}/{keys.validate_chunk('world', world)}/verify/*"
+
+
+def format_verify(rep) -> str:
+    """One line for a cross-check result (a ``VerifyReport``)."""
+    size = f" N={rep.players} n={rep.states}" if rep.players else ""
+    head = f"{rep.ego} step {rep.step:5d} verify {rep.status.upper():8s}{size}"
+    figures = ""
+    if rep.max_abs_gain_diff is not None:
+        gap = max(rep.nash_gap_rel) if rep.nash_gap_rel else max(rep.nash_gap, default=0.0)
+        kind = "rel" if rep.nash_gap_rel else "abs"
+        figures = f"  gain diff {rep.max_abs_gain_diff:.1e}, Nash gap {gap:.1e} {kind}"
+    took = f", {rep.ms / 1e3:.1f} s" if rep.ms else ""
+    why = f"  ({rep.reason})" if rep.reason else ""
+    return f"{head}{figures}{took}{why}"
 
 
 class PlanRecorder:
@@ -85,10 +109,24 @@ def run(args) -> int:
         if args.count and seen["n"] >= args.count:
             stop.set()
 
+    from riskgame.service.codec import decode_verify
+    from riskgame.service.counters import RejectCounter
+    from riskgame.service.zenoh_session import declare_decoding_subscriber
+
+    def on_verify(rep, sample) -> None:
+        print(format_verify(rep), flush=True)
+        if record:
+            record.write(json.dumps({"verify": {"ego": rep.ego, "step": rep.step, "status": rep.status,
+                                                "reason": rep.reason, "max_abs_gain_diff": rep.max_abs_gain_diff,
+                                                "nash_gap_rel": list(rep.nash_gap_rel), "ms": rep.ms}}) + "\n")
+
     with open_session(conf) as session:
         rec = PlanRecorder(session, args.world, on_plan)
+        ver = declare_decoding_subscriber(session, verify_wildcard(args.world), decode_verify, on_verify,
+                                          RejectCounter())
         print(f"riskgame watch: world {args.world!r}, waiting for plans (Ctrl-C stops)", file=sys.stderr, flush=True)
         stop.wait()
+        ver.undeclare()
         rec.close()
     if record:
         record.close()

@@ -106,23 +106,38 @@ def _collect():
 
 
 def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(job):
+    """A second attempt while one is in flight is skipped (busy) at once, a game above the size
+    limit is skipped (too large), the one in flight is cancelled at close: four reports."""
     got, publish = _collect()
-    with VerifyWorker(VerifySettings(max_states=8), publish) as worker:
-        t0 = time.perf_counter()
-        worker.submit(job)
-        worker.submit(VerifyJob("default", "ego", 2, job.game, job.P, job.theta, job.positions))
-        assert time.perf_counter() - t0 < 1.0  # never waits for the check
-        skipped = got.get(timeout=5)
-        assert (skipped.step, skipped.status) == (2, "skipped") and skipped.reason.startswith("busy")
-        first = got.get(timeout=300)
-        assert (first.step, first.status) == (1, "ok"), first.reason
-        counts = worker.counts()
-    assert counts == {"ok": 1, "disagree": 0, "failed": 0, "skipped": 1}
-    with VerifyWorker(VerifySettings(max_states=4), publish) as worker:
-        worker.submit(VerifyJob("default", "ego", 3, job.game, job.P, job.theta, job.positions))
+    worker = VerifyWorker(VerifySettings(max_states=8), publish)
+    t0 = time.perf_counter()
+    worker.submit(job)
+    worker.submit(VerifyJob("default", "ego", 2, job.game, job.P, job.theta, job.positions))
+    assert time.perf_counter() - t0 < 1.0  # never waits for the check
+    skipped = got.get(timeout=5)
+    assert (skipped.step, skipped.status) == (2, "skipped") and skipped.reason.startswith("busy")
+    assert skipped.max_abs_gain_diff is None and (skipped.players, skipped.states) == (2, 8)
+    worker.close()
+    assert got.get(timeout=5).status == "failed"
+    assert worker.counts() == {"ok": 0, "disagree": 0, "failed": 1, "skipped": 1}
+    with VerifyWorker(VerifySettings(max_states=4), publish) as small:
+        small.submit(VerifyJob("default", "ego", 3, job.game, job.P, job.theta, job.positions))
         rep = got.get(timeout=5)
         assert rep.status == "skipped" and rep.reason.startswith("too large: 8 states > 4")
-        assert worker.counts()["skipped"] == 1
+        assert small.counts()["skipped"] == 1
+
+
+@pytest.mark.slow
+def test_the_worker_process_checks_a_game_and_takes_the_next_one(job):
+    """The check really runs in the child (IPOPT there), and the slot frees for the next job."""
+    got, publish = _collect()
+    with VerifyWorker(VerifySettings(), publish) as worker:
+        for step in (1, 2):
+            worker.submit(VerifyJob("default", "ego", step, job.game, job.P, job.theta, job.positions))
+            rep = got.get(timeout=300)
+            assert (rep.step, rep.status) == (step, "ok"), rep.reason
+            assert rep.max_abs_gain_diff <= 1e-6 and max(rep.nash_gap_rel) <= 1e-8
+        assert worker.counts() == {"ok": 2, "disagree": 0, "failed": 0, "skipped": 0}
 
 
 def test_a_check_beyond_its_time_budget_is_cancelled_and_reported(job):
