@@ -7,8 +7,8 @@ in a spawned process and publishes one ``riskgame.verify/1`` report per attempt:
   agreement, time); ``disagree`` names what is beyond tolerance, or which route alone broke down;
 * ``failed``: the check could not be carried out (IPOPT did not converge, the time budget ran out,
   the worker died, the service stopped mid-check), with the reason;
-* ``skipped``: not attempted, with the reason (``busy``: the previous check still runs, the queue
-  holds one; ``too large``: more states than the configured limit; no game: a fallback plan).
+* ``skipped``: not attempted, with the reason (``busy``: a check runs and the queue of one holds
+  the next; ``too large``: more states than the configured limit; no game: a fallback plan).
 
 What is checked (:func:`check`)
 -------------------------------
@@ -50,10 +50,11 @@ Verdict: ``ok`` when ``max |P_riccati - P_ipopt| <= gain_tol`` (1e-6), every
 The process
 -----------
 IPOPT holds the GIL for whole solves and crashed the interpreter at teardown when it ran in a
-daemon thread, so the check runs in a ``multiprocessing`` *spawn* child (lower CPU priority,
-SIGINT ignored: the parent decides when it stops). The parent never blocks the planning thread:
-:meth:`VerifyWorker.submit` only fills a slot of one; a dispatcher thread sends the job, waits
-for the answer within ``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT
+daemon thread, so the check runs in a ``multiprocessing`` *spawn* child (SIGINT ignored: the
+parent decides when it stops; its niceness is a setting). The parent never blocks the planning thread:
+:meth:`VerifyWorker.submit` only puts the job in a queue of one (full: ``skipped (busy)``); a
+dispatcher thread hands it to the child while none runs, waits for the answer within ``budget_s``
+and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT
 of ``riskgame serve``) a check in flight is cancelled by terminating the child (its report says
 ``failed: cancelled``), an idle child is asked to exit, and the wait for either is bounded.
 """
@@ -90,6 +91,8 @@ class VerifySettings:
     x0_rho: float = 1e-2  # identification covariance s I: theta_i s lam_max(Z^i_0) <= rho
     x0_cov_max: float = 1e-2  # [m2, (m/s)2] largest s (risk-neutral or risk-seeking players)
     stop_timeout_s: float = 3.0  # [s] at shutdown, wait this long for the worker process to end
+    nice: int = 0  # added to the worker process's niceness (> 0 yields the CPU to planning on a
+    #                one-core machine; on a loaded machine it starves the check: 10 took minutes)
 
     def __post_init__(self):
         if self.max_states < 1 or not self.budget_s > 0 or not 0 < self.x0_rho < 1:
@@ -227,14 +230,15 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
 
 
 # --------------------------------------------------------------------------------- the process
-def _worker_main(conn) -> None:
+def _worker_main(conn, nice: int) -> None:
     """The child: answer each (job, settings) with a report until told to stop (``None``) or the
-    parent is gone. Runs at lower priority; SIGINT is the parent's to handle."""
+    parent is gone. SIGINT is the parent's to handle (a Ctrl-C reaches the whole process group)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        os.nice(10)
-    except OSError:
-        pass
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
     from riskgame.solvers import ibr  # noqa: F401 -- import CasADi and load the kernels before the first job
     from riskgame.solvers.riccati import warm_up
 
@@ -271,7 +275,8 @@ class VerifyWorker:
         self._publish_cb = publish
         self._ctx = multiprocessing.get_context("spawn")
         self._lock = threading.Condition()
-        self._slot: VerifyJob | None = None  # the queue of one: waiting or in flight
+        self._waiting: VerifyJob | None = None  # the queue of one
+        self._running: VerifyJob | None = None  # in flight in the child
         self._stopping = False
         self._counts = {s: 0 for s in VERIFY_STATUSES}
         self._latest: VerifyReport | None = None
@@ -290,12 +295,12 @@ class VerifyWorker:
                       players=job.game.N, states=job.game.n)
             return
         with self._lock:
-            stopping, busy = self._stopping, self._slot is not None
+            stopping, busy = self._stopping, self._waiting is not None
             if not (stopping or busy):
-                self._slot = job
+                self._waiting = job
                 self._lock.notify_all()
         if stopping or busy:
-            why = "the service is stopping" if stopping else "busy: the previous check is still running"
+            why = "the service is stopping" if stopping else "busy: a check runs and another waits"
             self.skip(job.world, job.ego, job.step, why, players=job.game.N, states=job.game.n)
 
     def skip(self, world: str, ego: str, step: int, reason: str, players: int = 0, states: int = 0) -> None:
@@ -326,7 +331,7 @@ class VerifyWorker:
     # ------------------------------------------------------------------------------ process
     def _start_process(self) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_worker_main, args=(child,), name="riskgame-verify", daemon=True)
+        proc = self._ctx.Process(target=_worker_main, args=(child, self.settings.nice), name="riskgame-verify", daemon=True)
         proc.start()
         child.close()
         self._proc, self._conn = proc, parent
@@ -354,18 +359,18 @@ class VerifyWorker:
     def _dispatch(self) -> None:
         while True:
             with self._lock:
-                while self._slot is None and not self._stopping:
+                while self._waiting is None and not self._stopping:
                     self._lock.wait()
                 if self._stopping:
                     return
-                job = self._slot
+                job, self._running, self._waiting = self._waiting, self._waiting, None
             report = self._run(job)
             with self._lock:
                 if report is None or self._stopping:
                     return  # stopping: close() reports the job as cancelled
             self._publish(report)
             with self._lock:
-                self._slot = None
+                self._running = None
 
     def _run(self, job: VerifyJob) -> VerifyReport | None:
         """One job in the child; ``None`` if the service stopped meanwhile (close() reports it)."""
@@ -411,8 +416,12 @@ class VerifyWorker:
             self._lock.notify_all()
         self._thread.join(self.settings.stop_timeout_s)
         with self._lock:
-            in_flight = self._slot  # still set: the dispatcher gave up on it
+            in_flight, waiting = self._running, self._waiting  # running still set: the dispatcher gave up on it
+            self._waiting = None
         self._end_process(cancel=in_flight is not None)
+        if waiting is not None:
+            self.skip(waiting.world, waiting.ego, waiting.step, "the service is stopping",
+                      players=waiting.game.N, states=waiting.game.n)
         if in_flight is not None:
             self._publish(VerifyReport(in_flight.world, in_flight.ego, in_flight.step, None, None, (), None, 0.0,
                                        status="failed", reason="cancelled: the service is stopping",

@@ -106,22 +106,35 @@ def _collect():
 
 
 def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(job):
-    """A second attempt while one is in flight is skipped (busy) at once, a game above the size
-    limit is skipped (too large), the one in flight is cancelled at close: four reports."""
+    """While one check runs, one more waits; a third attempt is skipped (busy) at once; a game
+    above the size limit is skipped (too large); at close the running one is cancelled and the
+    waiting one skipped: every attempt gets its report."""
     got, publish = _collect()
     worker = VerifyWorker(VerifySettings(max_states=8), publish)
+
+    def attempt(step):
+        return VerifyJob("default", "ego", step, job.game, job.P, job.theta, job.positions)
+
     t0 = time.perf_counter()
-    worker.submit(job)
-    worker.submit(VerifyJob("default", "ego", 2, job.game, job.P, job.theta, job.positions))
-    assert time.perf_counter() - t0 < 1.0  # never waits for the check
+    worker.submit(attempt(1))
+    while worker._running is None:  # the dispatcher has handed it to the child
+        time.sleep(0.01)
+    worker.submit(attempt(2))
+    worker.submit(attempt(3))
+    assert time.perf_counter() - t0 < 2.0  # never waits for the check
     skipped = got.get(timeout=5)
-    assert (skipped.step, skipped.status) == (2, "skipped") and skipped.reason.startswith("busy")
+    assert (skipped.step, skipped.status) == (3, "skipped") and skipped.reason.startswith("busy")
     assert skipped.max_abs_gain_diff is None and (skipped.players, skipped.states) == (2, 8)
     worker.close()
-    assert got.get(timeout=5).status == "failed"
-    assert worker.counts() == {"ok": 0, "disagree": 0, "failed": 1, "skipped": 1}
+    rest = {}
+    for _ in range(2):
+        rep = got.get(timeout=5)
+        rest[rep.step] = rep
+    assert rest[1].status == "failed" and rest[1].reason.startswith("cancelled")
+    assert rest[2].status == "skipped" and rest[2].reason == "the service is stopping"
+    assert worker.counts() == {"ok": 0, "disagree": 0, "failed": 1, "skipped": 2}
     with VerifyWorker(VerifySettings(max_states=4), publish) as small:
-        small.submit(VerifyJob("default", "ego", 3, job.game, job.P, job.theta, job.positions))
+        small.submit(attempt(4))
         rep = got.get(timeout=5)
         assert rep.status == "skipped" and rep.reason.startswith("too large: 8 states > 4")
         assert small.counts()["skipped"] == 1
