@@ -43,6 +43,17 @@ so that term stays a factor 1/rho inside its breakdown bound. (The former check 
 initial-state term -- not the planner's game -- broke down, ``step -1``.) The Nash gap is reported
 in that game; it is zero at a feedback Nash equilibrium for every ``s``.
 
+IPOPT's tolerance. At an exact equilibrium the gradient of player i's best-response NLP is
+roundoff, about ``1e-16 |J^i|`` times the conditioning: 2.5e-12 in a merge game with
+``|J| ~ 3e4``, above the solver's default ``tol = 1e-12``, so IPOPT spent five Hessian
+evaluations (0.5 s each at n = 8) moving gains by roundoff before it stopped at its acceptable
+level. The check uses ``tol = 1e-11`` (``ipopt_tol``): an exact Riccati answer passes IPOPT's
+optimality test at once, and a strategy that is not a best response to this precision makes
+IPOPT move (tested: a gain changed by 1e-3 at one step is reported as a disagreement). The gains
+that only the identification covariance determines (``P^i_0``) are tested less sharply: a
+gradient below ``tol`` leaves room for errors up to about ``tol / (s lam_min(R^ii + B'ZB))``
+in them (a limitation of the small ``s`` the breakdown bound allows).
+
 Verdict: ``ok`` when ``max |P_riccati - P_ipopt| <= gain_tol`` (1e-6), every
 ``gap_i / (1 + |J^i|) <= gap_rtol`` (1e-8) and the two risk evaluations agree to ``risk_rtol``;
 ``disagree`` otherwise.
@@ -88,9 +99,11 @@ class VerifySettings:
     gain_tol: float = 1e-6  # ok needs max |P_riccati - P_ipopt| <= this (P in 1/s2 and 1/s)
     gap_rtol: float = 1e-8  # ok needs every Nash gap <= this * (1 + |J^i|)
     risk_rtol: float = 1e-9  # ok needs |J^i Riccati - J^i exact| <= this * (1 + |J^i|)
+    ipopt_tol: float = 1e-11  # IPOPT's tol (overall NLP error, absolute): see the module docstring
     x0_rho: float = 1e-2  # identification covariance s I: theta_i s lam_max(Z^i_0) <= rho
     x0_cov_max: float = 1e-2  # [m2, (m/s)2] largest s (risk-neutral or risk-seeking players)
     stop_timeout_s: float = 3.0  # [s] at shutdown, wait this long for the worker process to end
+    prebuild: tuple[tuple[int, int, int], ...] = ()  # (n, m_i, T) best-response NLPs to build while idle
     nice: int = 0  # added to the worker process's niceness (> 0 yields the CPU to planning on a
     #                one-core machine; on a loaded machine it starves the check: 10 took minutes)
 
@@ -194,7 +207,8 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
                                  settings.x0_rho, settings.x0_cov_max)
         gv = game.with_(x0_cov=game.x0_cov + s * np.eye(game.n))
         J = ibr.exact_risk_sequential(gv, strategy)
-        brs = [ibr.BestResponseSolver(gv, i)(strategy) for i in range(game.N)]
+        opts = {"tol": settings.ipopt_tol}
+        brs = [ibr.BestResponseSolver(gv, i, opts)(strategy) for i in range(game.N)]
     except BreakdownError as exc:
         return bare("disagree", f"breakdown only in the CasADi route (best responses): {exc}")
     except (ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
@@ -230,7 +244,20 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
 
 
 # --------------------------------------------------------------------------------- the process
-def _worker_main(conn, nice: int) -> None:
+def _build(n: int, m: int, T: int, ipopt_tol: float) -> None:
+    """Build (and cache in this process) the best-response NLP of one shape, as :func:`check`
+    will use it: a player with ``m`` of ``n + ...`` controls, ``n`` states, horizon ``T``."""
+    from riskgame.solvers import ibr
+
+    t0 = time.perf_counter()
+    game = LQGame(A=np.tile(np.eye(n), (T, 1, 1)), B=np.tile(np.eye(n, m), (T, 1, 1)), W=np.zeros((T, n, n)),
+                  Q=np.zeros((1, T + 1, n, n)), l=np.zeros((1, T + 1, n)), R=np.tile(np.eye(m), (1, T, 1, 1)),
+                  theta=np.zeros(1), x0=np.zeros(n), x0_cov=np.eye(n), m=(m,))
+    ibr.BestResponseSolver(game, 0, {"tol": ipopt_tol})
+    _LOG.info("best-response NLP n=%d m=%d T=%d built in %.1f s", n, m, T, time.perf_counter() - t0)
+
+
+def _worker_main(conn, nice: int, prebuild: tuple = (), ipopt_tol: float = 1e-11) -> None:
     """The child: answer each (job, settings) with a report until told to stop (``None``) or the
     parent is gone. SIGINT is the parent's to handle (a Ctrl-C reaches the whole process group)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -239,12 +266,14 @@ def _worker_main(conn, nice: int) -> None:
             os.nice(nice)
         except OSError:
             pass
-    from riskgame.solvers import ibr  # noqa: F401 -- import CasADi and load the kernels before the first job
     from riskgame.solvers.riccati import warm_up
 
-    warm_up()
+    warm_up()  # load the kernels and import CasADi before the first job
+    todo = list(prebuild)
     while True:
         try:
+            while todo and not conn.poll(0):  # idle: build the next NLP a job will need
+                _build(*todo.pop(0), ipopt_tol)
             msg = conn.recv()
         except (EOFError, OSError):
             return
@@ -331,7 +360,8 @@ class VerifyWorker:
     # ------------------------------------------------------------------------------ process
     def _start_process(self) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_worker_main, args=(child, self.settings.nice), name="riskgame-verify", daemon=True)
+        proc = self._ctx.Process(target=_worker_main, args=(child, self.settings.nice, self.settings.prebuild, self.settings.ipopt_tol),
+                                 name="riskgame-verify", daemon=True)
         proc.start()
         child.close()
         self._proc, self._conn = proc, parent

@@ -75,6 +75,7 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    from riskgame.models.dynamics import NU, NX
     from riskgame.service.verify_worker import VerifySettings
 
     verify = VerifySettings()
@@ -85,6 +86,9 @@ def run(args) -> int:
             verify = replace(verify, budget_s=args.verify_budget)
     except ValueError:
         raise UserError("--verify-max-states must be >= 1 and --verify-budget > 0") from None
+    # the worker builds the NLPs of the likely game sizes while idle: ego + 1 human first
+    players = [k for k in (2, 1, 3, 4) if k <= args.max_humans + 1 and NX * k <= verify.max_states]
+    verify = replace(verify, prebuild=tuple((NX * k, NU, cfg.horizon) for k in players))
     try:
         svc_cfg = ServiceConfig(world=args.world, ego=args.ego, verify_every=args.verify_every, verify=verify)
     except InvalidKeyChunk as exc:

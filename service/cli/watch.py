@@ -106,6 +106,7 @@ def run(args) -> int:
             print(format_line(sm), flush=True)
         if record:
             record.write(json.dumps(sm) + "\n")
+            record.flush()
         if args.count and seen["n"] >= args.count:
             stop.set()
 
@@ -118,7 +119,9 @@ def run(args) -> int:
         if record:
             record.write(json.dumps({"verify": {"ego": rep.ego, "step": rep.step, "status": rep.status,
                                                 "reason": rep.reason, "max_abs_gain_diff": rep.max_abs_gain_diff,
-                                                "nash_gap_rel": list(rep.nash_gap_rel), "ms": rep.ms}}) + "\n")
+                                                "nash_gap_rel": list(rep.nash_gap_rel), "ms": rep.ms,
+                                                "players": rep.players, "states": rep.states}}) + "\n")
+            record.flush()
 
     with open_session(conf) as session:
         rec = PlanRecorder(session, args.world, on_plan)
