@@ -99,7 +99,7 @@ def run(args) -> int:
     except ValueError:
         raise UserError("--verify-max-states must be >= 1 and --verify-budget > 0") from None
     # the worker builds the NLPs of the likely game sizes while idle: ego + 1 human first
-    players = [k for k in (2, 1, 3, 4) if k <= args.max_humans + 1 and NX * k <= verify.max_states]
+    players = [k for k in (2, 1, 3, 4) if k <= cfg.max_humans + 1 and NX * k <= verify.max_states]
     verify = replace(verify, prebuild=tuple((NX * k, NU, cfg.horizon) for k in players))
     try:
         svc_cfg = ServiceConfig(world=args.world, ego=args.ego, verify_every=args.verify_every, verify=verify)
