@@ -26,8 +26,18 @@ Closed-loop ``params``
     A human id: pair metrics of (ego, it) (``experiments.metrics``), and who was ahead at the merge.
 ``trajectories_every``
     Keep every k-th step of every vehicle's path in the result (0: none).
+``ego_driver``
+    ``"plan"`` (default, also when absent): the planner drives the ego; ``"sumo"``: the reference
+    ego, driven by SUMO's own models on the same seed (no planner runs; ``BridgeConfig.ego_driver``).
+``ssm``
+    True: SUMO's SSM device on the ego (min TTC, conflicts in the result); absent/False: off.
 ``tag``
     Free text naming the cell within its experiment (e.g. a baseline variant); not read here.
+
+Every result carries the safety and drivability figures of ``run_report.safety_figures``
+(collisions split into ego-caused, into the ego and others; SSM; headway; |a_x|, |a_y|, jerk)
+and ``shield_plans``: plans in which the planner's safety shield intervened (0 while the planner
+reports no shield).
 
 The planner's iteration budget is its iteration cap only (``time_budget_s`` is set out of reach),
 so a run does not depend on the machine's load: the same cell gives the same numbers anywhere.
@@ -50,9 +60,9 @@ from riskgame.planner.estimates import FixedTheta
 from riskgame.planner.history import History
 from riskgame.planner.lane_choice import LaneChooser
 from riskgame.sumo_scenarios.roads import road_from_geometry
-from riskgame.experiments.run_report import summarize_run
+from riskgame.experiments.run_report import safety_figures, summarize_run
 from riskgame.solvers.ileq import IleqSettings
-from riskgame.sumo_scenarios import CoSimulation, make_scenario, read_events, read_trajectory_log, run_loop
+from riskgame.sumo_scenarios import BridgeConfig, CoSimulation, make_scenario, read_trajectory_log, run_loop
 
 from . import metrics
 from .truth import risk_map_from_spec
@@ -86,6 +96,7 @@ class PlannerController:
     theta_ego_used: list = field(default_factory=list)  # the ego's theta after any shrinking, per plan
     leader_theta: list = field(default_factory=list)  # estimated theta of the human ahead in the lane
     last_estimates: dict = field(default_factory=dict)
+    shield_plans: int = 0  # plans in which the safety shield intervened (if the planner reports one)
 
     def __call__(self, ws: WorldState) -> dict:
         vehicles = ws.by_id()
@@ -104,6 +115,7 @@ class PlannerController:
         self.plans += 1
         self.fallback_plans += int(s.fallback)
         self.ego_shrinks += int(EGO in s.breakdown_clamped)
+        self.shield_plans += int(shield_intervened(out))
         self.theta_ego_used.append(out.plan.theta_ego)
         self._record_leader(ws, vehicles, est)
         self.last_estimates = est
@@ -118,6 +130,21 @@ class PlannerController:
             e = est.get(min(ahead)[1])
             if e is not None and e.cls != NOT_ENOUGH:
                 self.leader_theta.append(e.theta)
+
+
+def shield_intervened(outcome) -> bool:
+    """Did the planner's safety shield change this plan? Read defensively: the outcome's or the
+    plan's ``shield`` (an object or dict with ``intervened``/``active``), False when there is none."""
+    for owner in (outcome, getattr(outcome, "plan", None), getattr(getattr(outcome, "plan", None), "solver", None)):
+        info = getattr(owner, "shield", None)
+        if info is None:
+            continue
+        if isinstance(info, dict):
+            return bool(info.get("intervened", info.get("active", False)))
+        if isinstance(info, bool):
+            return info
+        return bool(getattr(info, "intervened", getattr(info, "active", False)))
+    return False
 
 
 def _trajectories(table, every: int) -> dict:
@@ -143,17 +170,24 @@ def run_closed_loop(params: dict) -> dict:
                             v_ref=params.get("v_ref"), ileq=ILEQ)
         lane_choice = params.get("lane_choice")
         chooser = LaneChooser(EGO, road, cfg, **lane_choice) if lane_choice else None
+        driver = params.get("ego_driver", "plan")
+        if driver not in ("plan", "sumo"):
+            raise ValueError(f"ego_driver must be 'plan' or 'sumo', got {driver!r}")
         ctrl = PlannerController(road, cfg, _theta_source(params["humans_theta"]), chooser)
-        with CoSimulation(sc, log_dir) as sim:
-            counters = run_loop(sim, ctrl, sc.steps)
+        bridge = BridgeConfig(ego_driver=driver, ssm=bool(params.get("ssm", False)))
+        with CoSimulation(sc, log_dir, bridge) as sim:
+            counters = run_loop(sim, ctrl if driver == "plan" else None, sc.steps)
         table = read_trajectory_log(log_dir)
         summary = summarize_run(log_dir, [], ego=EGO)
-        ego_collisions = sum(1 for e in read_events(log_dir) if e.kind == "collision" and EGO in e.detail.split()[:3])
+        safety = safety_figures(log_dir, EGO, table)
         ego = table.vehicle(EGO)
         res = {
             "steps": counters.steps,
+            **{k: v for k, v in safety.items() if k != "collision_list"},
             "collisions": counters.collisions,
-            "ego_collisions": ego_collisions,
+            "ego_collisions": safety["collisions_ego_caused"] + safety["collisions_into_ego"],
+            "ego_driver": driver,
+            "shield_plans": ctrl.shield_plans,
             "fallback_steps": counters.fallback_steps,
             "plans": ctrl.plans,
             "fallback_plans": ctrl.fallback_plans,

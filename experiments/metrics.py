@@ -135,3 +135,99 @@ def eta_squared(values, groups) -> float:
         x = np.array([p[0] for p in pairs if p[1] == g])
         between += x.size * (x.mean() - v.mean()) ** 2
     return float(between / total)
+
+
+# --------------------------------------------------------------------------------------------
+# headway and drivability of the ego, from its logged trajectory
+
+# The log's rounding (mm, mm/s) bounds how wrong a finite difference of it can be; a figure
+# beyond a physical bound by less than this is not counted as outside it.
+LOG_ROUNDING_M = 0.0005  # [m] and [m/s]: half a unit of the last logged digit
+
+
+def leader_headway(ego: TrajectoryTable, table: TrajectoryTable) -> tuple[np.ndarray, np.ndarray]:
+    """Per ego row: (bumper gap to its leader [m], time headway [s]); ``inf`` without a leader.
+
+    The leader at a step is the nearest vehicle ahead (larger x) whose box overlaps the ego's
+    across the road (``models.spacing.lateral_clearance < 0``); the gap is
+    ``models.spacing.bumper_gap``, the headway ``gap / v_ego`` (``models.spacing.time_headway``).
+    """
+    from riskgame.models.spacing import bumper_gap, lateral_clearance, time_headway
+
+    gaps = np.full(len(ego), np.inf)
+    others = table.select(table.id != ego.id[0]) if len(ego) else table
+    order = np.argsort(others.step, kind="stable")
+    steps = others.step[order]
+    for i in range(len(ego)):
+        lo, hi = np.searchsorted(steps, ego.step[i], "left"), np.searchsorted(steps, ego.step[i], "right")
+        if lo == hi:
+            continue
+        idx = order[lo:hi]
+        g = bumper_gap(others.x[idx], ego.x[i], others.length[idx], ego.length[i])
+        ahead = (others.x[idx] > ego.x[i]) & (lateral_clearance(others.y[idx], ego.y[i], others.width[idx], ego.width[i]) < 0)
+        if ahead.any():
+            gaps[i] = float(g[ahead].min())
+    return gaps, time_headway(gaps, ego.speed)
+
+
+def drivability(ego: TrajectoryTable, profile=None) -> dict:
+    """Comfort and feasibility of one vehicle's logged trajectory (rows in step order).
+
+    Finite differences of the trajectory as SUMO executed it, on runs of consecutive steps:
+
+    * ``a_x`` [m/s2]: longitudinal acceleration, central difference of the logged speed;
+    * ``jerk`` [m/s3]: longitudinal jerk, second difference of the logged speed;
+    * ``a_y`` [m/s2]: lateral acceleration, the component of the position's second difference
+      across the direction of travel (the central difference of the position; the logged
+      heading when nearly standing).
+
+    Bands from ``profile`` (``models.vehicle.VehicleProfile``, default the passenger car):
+    comfort is ``-b_comfort <= a_x <= a_max``, ``|a_y| <= a_lat_comfort``, ``|jerk| <=
+    jerk_comfort``; the physical bounds are ``-b_emergency <= a_x <= a_max``, ``|a_y| <=
+    a_lat_max``, ``|jerk| <= jerk_max``, ``0 <= v <= v_max``, each allowing the log's rounding
+    error of that difference. Returns max and p95 of ``|a_x|``, ``|a_y|``, ``|jerk|``, the time
+    outside the comfort band [s] and the steps outside the physical bounds (total and per bound).
+    """
+    from riskgame.models.vehicle import VehicleProfile
+
+    p = profile or VehicleProfile()
+    n = len(ego)
+    empty = {"drive_steps": 0, "ax_max": math.nan, "ax_p95": math.nan, "ay_max": math.nan, "ay_p95": math.nan,
+             "jerk_max": math.nan, "jerk_p95": math.nan, "accel_max": math.nan, "brake_max": math.nan,
+             "comfort_outside_s": 0.0, "bounds_outside_steps": 0, "bounds_outside": {}}
+    if n < 3:
+        return empty
+    dt = float(np.median(np.diff(ego.time))) if n > 1 else 0.1
+    ok = (ego.step[2:] - ego.step[1:-1] == 1) & (ego.step[1:-1] - ego.step[:-2] == 1)  # interior rows k = 1..n-2
+    v, x, y = ego.speed, ego.x, ego.y
+    ax = (v[2:] - v[:-2]) / (2 * dt)
+    jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / dt ** 2
+    dx, dy = x[2:] - x[:-2], y[2:] - y[:-2]
+    norm = np.hypot(dx, dy)
+    head = ego.heading[1:-1]
+    moving = norm > 2 * dt * 0.5  # faster than about 0.5 m/s: the direction of travel from the path
+    tx = np.where(moving, dx / np.where(moving, norm, 1.0), np.cos(head))
+    ty = np.where(moving, dy / np.where(moving, norm, 1.0), np.sin(head))
+    accx, accy = (x[2:] - 2 * x[1:-1] + x[:-2]) / dt ** 2, (y[2:] - 2 * y[1:-1] + y[:-2]) / dt ** 2
+    ay = tx * accy - ty * accx
+    ax, ay, jerk, vk = ax[ok], ay[ok], jerk[ok], v[1:-1][ok]
+    if ax.size == 0:
+        return empty
+    r = LOG_ROUNDING_M
+    tol_ax, tol_jerk, tol_ay = 2 * r / (2 * dt), 4 * r / dt ** 2, 4 * r / dt ** 2
+    comfort = (ax > p.a_max + tol_ax) | (ax < -p.b_comfort - tol_ax) | (np.abs(ay) > p.a_lat_comfort + tol_ay) | \
+        (np.abs(jerk) > p.jerk_comfort + tol_jerk)
+    bounds = {"accel": ax > p.a_max + tol_ax, "brake": ax < -p.b_emergency - tol_ax,
+              "lateral": np.abs(ay) > p.a_lat_max + tol_ay, "jerk": np.abs(jerk) > p.jerk_max + tol_jerk,
+              "speed": (vk < -r) | (vk > p.v_max + r)}
+    outside = np.zeros(ax.size, dtype=bool)
+    for m in bounds.values():
+        outside |= m
+    return {"drive_steps": int(ax.size),
+            "ax_max": float(np.abs(ax).max()), "ax_p95": float(np.percentile(np.abs(ax), 95)),
+            "ay_max": float(np.abs(ay).max()), "ay_p95": float(np.percentile(np.abs(ay), 95)),
+            "jerk_max": float(np.abs(jerk).max()), "jerk_p95": float(np.percentile(np.abs(jerk), 95)),
+            "accel_max": float(ax.max()), "brake_max": float(max(0.0, -ax.min())),
+            "comfort_outside_s": float(np.count_nonzero(comfort) * dt),
+            "bounds_outside_steps": int(np.count_nonzero(outside)),
+            "bounds_outside": {k: int(np.count_nonzero(m)) for k, m in bounds.items() if m.any()}}

@@ -1,4 +1,18 @@
-"""What happened in a co-simulation run: a summary from its log and plans, and a figure."""
+"""What happened in a co-simulation run: a summary from its log and plans, and a figure.
+
+``safety_figures(log_dir, ego)`` is the safety and drivability part every run summary and
+experiment result carries:
+
+* collisions split by who hit whom (``collisions.csv``, else the ``collision`` events):
+  ``collisions_ego_caused`` (this ego is the collider), ``collisions_into_ego`` (another vehicle
+  hits this ego), ``collisions_other`` (neither);
+* SUMO's SSM device (when the run had it, ``ssm.xml``): ``ssm_conflicts``, ``min_ttc_s``,
+  ``max_drac``, ``min_pet_s`` over the ego's conflicts (None without the device; ``min_ttc_s`` is
+  also None when no conflict had a TTC);
+* time headway to the leader (``experiments.metrics.leader_headway``, the one bumper gap):
+  ``headway_under_1s_share`` of the ego's steps, ``min_time_headway_s``;
+* ``mean_speed_m_s`` and the drivability figures of ``experiments.metrics.drivability``.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from riskgame.sumo_scenarios.runlog import read_events, read_run_json, read_trajectory_log
+from riskgame.sumo_scenarios.runlog import read_collisions, read_events, read_run_json, read_ssm, read_trajectory_log
+
+from . import metrics
+
+HEADWAY_LIMIT_S = 1.0  # [s] time headway below which a step counts as close following
 
 
 def _pairwise_min(ego, other) -> tuple[float, float]:
@@ -22,6 +40,55 @@ def _pairwise_min(ego, other) -> tuple[float, float]:
     gap = np.abs(dx) - 0.5 * (ego.length[ie] + other.length[io])
     gap = np.where(same_lane, gap, np.inf)
     return float(dist.min()), float(gap.min()) if np.isfinite(gap).any() else math.inf
+
+
+def collision_split(log_dir: str | Path, ego: str = "ego") -> dict:
+    """Collisions of a run split for ``ego``: ``collisions`` (all), ``collisions_ego_caused``,
+    ``collisions_into_ego``, ``collisions_other`` and the contacts as text."""
+    rows = read_collisions(log_dir)
+    if rows:
+        pairs = [(c.collider, c.victim, c.time, c.type, c.collider_speed, c.victim_speed) for c in rows]
+    else:  # a log without collisions.csv: the events name collider and victim ("A hit B (...)")
+        pairs = []
+        for ev in read_events(log_dir):
+            if ev.kind == "collision":
+                words = ev.detail.split()
+                if len(words) >= 3 and words[1] == "hit":
+                    pairs.append((words[0], words[2], ev.time, words[3].strip("();") if len(words) > 3 else "",
+                                  math.nan, math.nan))
+    caused = sum(1 for c, v, *_ in pairs if c == ego)
+    into = sum(1 for c, v, *_ in pairs if v == ego and c != ego)
+    return {"collisions": len(pairs), "collisions_ego_caused": caused, "collisions_into_ego": into,
+            "collisions_other": len(pairs) - caused - into,
+            "collision_list": [f"{t:.1f}s {c} hit {v} ({k})" + (f", {cs:.1f} into {vs:.1f} m/s" if math.isfinite(cs) else "")
+                               for c, v, t, k, cs, vs in pairs]}
+
+
+def safety_figures(log_dir: str | Path, ego: str = "ego", table=None, profile=None) -> dict:
+    """The safety and drivability figures of ``ego`` in a run (module docstring)."""
+    table = read_trajectory_log(log_dir) if table is None else table
+    e = table.vehicle(ego)
+    out = collision_split(log_dir, ego)
+    ssm_on = (Path(log_dir) / "ssm.xml").is_file()
+    mine = [c for c in read_ssm(log_dir) if c.ego == ego] if ssm_on else []
+    ttc = [c.min_ttc for c in mine if math.isfinite(c.min_ttc)]
+    drac = [c.max_drac for c in mine if math.isfinite(c.max_drac)]
+    pet = [c.pet for c in mine if math.isfinite(c.pet)]
+    out["ssm"] = ssm_on
+    out["ssm_conflicts"] = len(mine) if ssm_on else None
+    out["min_ttc_s"] = min(ttc) if ttc else None
+    out["max_drac"] = max(drac) if drac else None
+    out["min_pet_s"] = min(pet) if pet else None
+    if len(e):
+        gaps, thw = metrics.leader_headway(e, table)
+        out["headway_under_1s_share"] = float(np.mean(thw < HEADWAY_LIMIT_S))
+        out["min_time_headway_s"] = float(thw.min()) if np.isfinite(thw).any() else None
+        out["min_leader_gap_m"] = float(gaps.min()) if np.isfinite(gaps).any() else None
+        out["mean_speed_m_s"] = float(e.speed.mean())
+    else:
+        out.update(headway_under_1s_share=None, min_time_headway_s=None, min_leader_gap_m=None, mean_speed_m_s=None)
+    out.update(metrics.drivability(e, profile))
+    return out
 
 
 def summarize_run(log_dir: str | Path, plans: list[dict], ego: str = "ego") -> dict:
@@ -60,8 +127,10 @@ def summarize_run(log_dir: str | Path, plans: list[dict], ego: str = "ego") -> d
         humans[vid] = {"min_distance_m": dist, "min_gap_same_lane_m": gap}
         truth[vid] = float(h.aggressiveness[0])
     counts = meta["counts"]
+    out["ego_driver"] = meta.get("bridge", {}).get("ego_driver", "plan")
     out["collisions"] = int(counts["collisions"])
     out["collision_events"] = [f"{ev.time:.1f}s {ev.vehicle}: {ev.detail}" for ev in events if ev.kind == "collision"]
+    out["safety"] = safety_figures(log_dir, ego, table)
     out["fallback_steps"] = int(counts["fallback_steps"])
     out["plans_applied"] = int(counts["plans_applied"])
     mine = [p for p in plans if p["ego"] == ego]
@@ -82,7 +151,38 @@ def summarize_run(log_dir: str | Path, plans: list[dict], ego: str = "ego") -> d
     out["breakdown_shrinks"] = sum(len(p["breakdown_clamped"]) for p in mine)
     out["solve_ms_median"] = float(np.nanmedian(ms)) if np.isfinite(ms).any() else None
     out["solve_ms_p99"] = float(np.nanpercentile(ms, 99)) if np.isfinite(ms).any() else None
+    out["shield_plans"] = sum(1 for p in mine if _shield_intervened(p.get("shield")))
     return out
+
+
+def _shield_intervened(info) -> bool:
+    """Did a plan's ``shield`` entry (a plan summary's, if the planner reports one) intervene?"""
+    if not info:
+        return False
+    if isinstance(info, dict):
+        return bool(info.get("intervened", info.get("active", info.get("interventions", False))))
+    return bool(getattr(info, "intervened", getattr(info, "active", False)))
+
+
+def _fmt(v, unit: str = "", digits: int = 2) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}{unit}"
+
+
+def format_safety(f: dict, indent: str = "  ") -> list[str]:
+    """The safety and drivability lines of a summary (``safety_figures``)."""
+    lines = [f"{indent}collisions: {f['collisions']} ({f['collisions_ego_caused']} caused by the ego, "
+             f"{f['collisions_into_ego']} into the ego, {f['collisions_other']} others)"]
+    lines += [f"{indent}  {c}" for c in f["collision_list"]]
+    ssm = ("SSM device off" if not f["ssm"] else
+           f"SSM conflicts {f['ssm_conflicts']}, min TTC {_fmt(f['min_ttc_s'], ' s')}, max DRAC {_fmt(f['max_drac'], ' m/s2')}")
+    lines.append(f"{indent}safety: {ssm}; time headway < 1 s in {100 * (f['headway_under_1s_share'] or 0):.1f} % of "
+                 f"steps (min {_fmt(f['min_time_headway_s'], ' s')}); mean speed {_fmt(f['mean_speed_m_s'], ' m/s')}")
+    bounds = ", ".join(f"{k} {n}" for k, n in f["bounds_outside"].items())
+    lines.append(f"{indent}drivability: |a_x| max {_fmt(f['ax_max'])} p95 {_fmt(f['ax_p95'])} m/s2, |a_y| max "
+                 f"{_fmt(f['ay_max'])} p95 {_fmt(f['ay_p95'])} m/s2, |jerk| max {_fmt(f['jerk_max'])} p95 "
+                 f"{_fmt(f['jerk_p95'])} m/s3; {f['comfort_outside_s']:.1f} s outside the comfort band, "
+                 f"{f['bounds_outside_steps']} steps outside the physical bounds" + (f" ({bounds})" if bounds else ""))
+    return lines
 
 
 def format_summary(s: dict) -> str:
@@ -92,7 +192,7 @@ def format_summary(s: dict) -> str:
                      + (" (before the ramp's end)" if s["merge_before_ramp_end"] else " (after the ramp's end)"))
     else:
         lines.append("  merged: no")
-    lines.append(f"  collisions: {s['collisions']}" + "".join(f"\n    {c}" for c in s["collision_events"]))
+    lines += format_safety(s["safety"])
     for hid, h in s["humans"].items():
         th = "n/a" if h["theta"] is None else f"{h['theta']:+.2f} ({h['class']})"
         gap = "never in the same lane" if not math.isfinite(h["min_gap_same_lane_m"]) else f"{h['min_gap_same_lane_m']:.1f} m"
@@ -100,7 +200,8 @@ def format_summary(s: dict) -> str:
                      f"true aggressiveness {h['true_aggressiveness']:.2f}")
     lines.append(f"  plans: {s['plans']} received by the watcher, {s['plans_applied']} applied by the bridge, "
                  f"{s['fallback_plans']} fallback plans, {s['fallback_steps']} SUMO-driven ego steps, "
-                 f"{s['not_converged_plans']} not converged, {s['breakdown_shrinks']} theta shrinks")
+                 f"{s['not_converged_plans']} not converged, {s['breakdown_shrinks']} theta shrinks, "
+                 f"{s['shield_plans']} with a shield intervention")
     if s["solve_ms_median"] is not None:
         lines.append(f"  solve time: median {s['solve_ms_median']:.1f} ms, p99 {s['solve_ms_p99']:.1f} ms")
     return "\n".join(lines)

@@ -11,15 +11,17 @@ Population: :func:`driver_params`, :class:`DriverParams`, :data:`CONSERVATIVE`, 
 Bridge: :class:`CoSimulation`, :class:`BridgeConfig`, :class:`BridgeCounters`, :func:`run_loop`,
 :func:`run_headless`, :class:`RunResult`.
 Logs: :func:`read_trajectory_log`, :class:`TrajectoryTable`, :func:`read_events`, :class:`Event`,
-:func:`read_run_json`.
+:func:`read_collisions`, :class:`Collision`, :func:`read_ssm`, :class:`SsmConflict`, :func:`read_run_json`.
 """
 
 from .binaries import SumoNotFoundError, find_netconvert, find_sumo
-from .bridge import BridgeConfig, BridgeCounters, Controller, CoSimulation, RunResult, run_headless, run_loop, sumo_command
+from .bridge import (BridgeConfig, BridgeCounters, Controller, CoSimulation, NoDisplayError, RunResult, run_headless,
+                     run_loop, sumo_command)
 from .geometry import RampGeometry, ScenarioGeometry
 from .netbuild import NetBuildError, cache_dir
 from .population import AGGRESSIVE, CONSERVATIVE, DriverParams, driver_params
-from .runlog import Event, TrajectoryTable, read_events, read_run_json, read_trajectory_log
+from .runlog import (Collision, Event, SsmConflict, TrajectoryTable, read_collisions, read_events, read_run_json,
+                     read_ssm, read_trajectory_log)
 from .scenarios import SCENARIOS, Scenario, ScenarioFiles, ScenarioSpec, VehicleSpec, make_scenario
 
 __all__ = [
@@ -28,10 +30,12 @@ __all__ = [
     "BridgeCounters",
     "CONSERVATIVE",
     "CoSimulation",
+    "Collision",
     "Controller",
     "DriverParams",
     "Event",
     "NetBuildError",
+    "NoDisplayError",
     "RampGeometry",
     "RunResult",
     "SCENARIOS",
@@ -39,6 +43,7 @@ __all__ = [
     "ScenarioFiles",
     "ScenarioGeometry",
     "ScenarioSpec",
+    "SsmConflict",
     "SumoNotFoundError",
     "TrajectoryTable",
     "VehicleSpec",
@@ -47,8 +52,10 @@ __all__ = [
     "find_netconvert",
     "find_sumo",
     "make_scenario",
+    "read_collisions",
     "read_events",
     "read_run_json",
+    "read_ssm",
     "read_trajectory_log",
     "run_headless",
     "run_loop",

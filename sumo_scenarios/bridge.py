@@ -40,6 +40,29 @@ it was off-road). Each transition is one log line and one event:
 A malformed plan (non-finite values, negative speed, times not increasing, wrong ego, from the
 future, or older than the plan in use) is rejected in :meth:`CoSimulation.apply`, counted and
 logged; the previous plan stays.
+
+The reference ego
+-----------------
+``BridgeConfig(ego_driver="sumo")`` never drives the egos by plans: SUMO's own models (Krauss car
+following, LC2013 lane changing) drive them throughout with their ordinary passenger-car vType
+(``population.EGO_VTYPE``), no ``moveToXY``. Plans offered to ``apply()`` are counted as
+``plans_ignored``. Run on the same seed, this is the baseline for safety and progress.
+
+Collisions
+----------
+Each new contact (a pair colliding over consecutive steps counts once) is attributed from SUMO's
+``simulation.getCollisions()``: ``ego_caused`` when an ego is the collider, ``into_ego`` when a
+non-ego hits an ego, ``other`` otherwise. It is one ``collision`` event (``"<collider> hit
+<victim> (<type>) on <lane> at <pos> m; ..."``), one row of ``collisions.csv`` (who, roles,
+type, lane, position, both speeds) and a count in ``collisions_ego_caused``,
+``collisions_into_ego``, ``collisions_other`` (summing to ``collisions``).
+
+SUMO front ends
+---------------
+libsumo (in-process) by default; ``BridgeConfig(gui=True)`` runs ``sumo-gui`` through traci (the
+same API, a separate process; it needs a display: without one, :class:`NoDisplayError`), and
+``traci=True`` runs plain ``sumo`` through traci. ``ssm=True`` equips the egos with SUMO's SSM
+device (TTC, DRAC, PET; ``ssm.xml`` in the log dir); ``fcd_output`` writes SUMO's FCD output.
 """
 
 from __future__ import annotations
@@ -48,6 +71,8 @@ import bisect
 import dataclasses
 import logging
 import math
+import os
+import sys
 import threading
 import time as _time
 from collections.abc import Callable, Mapping
@@ -74,6 +99,32 @@ _INVALID = -1073741824  # libsumo's INVALID_INT_VALUE / INVALID_DOUBLE_VALUE
 Controller = Callable[[WorldState], Mapping[str, Plan | None]]
 
 
+class NoDisplayError(RuntimeError):
+    """sumo-gui was asked for but there is no display to open it on."""
+
+
+EGO_DRIVERS = ("plan", "sumo")
+SSM_FILE = "ssm.xml"
+
+
+def _attribution(collider_role: str, victim_role: str) -> str:
+    """``ego_caused`` (an ego is the collider), ``into_ego`` (a non-ego hits an ego) or ``other``."""
+    if collider_role == ROLE_EGO:
+        return "ego_caused"
+    if victim_role == ROLE_EGO:
+        return "into_ego"
+    return "other"
+
+
+def display_problem() -> str | None:
+    """Why sumo-gui cannot open a window here (None: it can, as far as the environment tells)."""
+    if sys.platform.startswith(("win", "darwin")):
+        return None
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    return "no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
+
+
 class _OrderChanged(Exception):
     """The subscribed vehicles changed since the cached order was made."""
 
@@ -83,6 +134,13 @@ def _libsumo():
     import libsumo
 
     return libsumo
+
+
+def _traci():
+    """Import traci lazily: the same API as libsumo, SUMO in a separate process (sumo-gui)."""
+    import traci
+
+    return traci
 
 
 @dataclass(frozen=True)
@@ -96,8 +154,21 @@ class BridgeConfig:
     check_junctions: bool = True  # SUMO --collision.check-junctions
     log_flush_every: int = 10  # [steps] flush the CSV logs this often
     extra_sumo_args: tuple[str, ...] = ()  # appended to SUMO's command line
+    ego_driver: str = "plan"  # "plan": plans drive the egos; "sumo": SUMO's own models (the reference ego)
+    ssm: bool = False  # equip the egos with SUMO's SSM device (ssm.xml in the log dir; needs a log dir)
+    ssm_thresholds: tuple[float, float, float] = (3.0, 3.0, 2.0)  # SSM conflict thresholds: TTC [s], DRAC [m/s2], PET [s] (SUMO's defaults)
+    ssm_range_m: float = 50.0  # [m] SSM device range (SUMO's default)
+    fcd_output: str | None = None  # path of SUMO's FCD output (--fcd-output), None: none
+    gui: bool = False  # run sumo-gui through traci instead of libsumo (needs a display)
+    traci: bool = False  # run SUMO through traci (a separate process) instead of libsumo; implied by gui
 
     def __post_init__(self):
+        if self.ego_driver not in EGO_DRIVERS:
+            raise ValueError(f"ego_driver must be plan|sumo, got {self.ego_driver!r}")
+        if len(self.ssm_thresholds) != 3 or not all(t > 0 for t in self.ssm_thresholds):
+            raise ValueError(f"ssm_thresholds must be three positive numbers (TTC, DRAC, PET), got {self.ssm_thresholds!r}")
+        if not self.ssm_range_m > 0:
+            raise ValueError(f"ssm_range_m must be > 0 m, got {self.ssm_range_m}")
         if self.collision_action not in ("warn", "remove", "teleport", "none"):
             raise ValueError(f"collision_action must be warn|remove|teleport|none, got {self.collision_action!r}")
         if not self.step_length > 0:
@@ -121,6 +192,10 @@ class BridgeCounters:
     departures: int
     arrivals: int
     fallback_steps_by_ego: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    collisions_ego_caused: int = 0  # of ``collisions``: an ego is the collider
+    collisions_into_ego: int = 0  # a non-ego (human) is the collider, an ego the victim
+    collisions_other: int = 0  # neither
+    plans_ignored: int = 0  # plans offered while SUMO drives the egos (ego_driver="sumo")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"fallback_steps_by_ego": dict(self.fallback_steps_by_ego)}
@@ -239,9 +314,9 @@ _TWO_PI = 2 * math.pi
 # the bridge
 
 def sumo_command(scenario: Scenario, log_dir: Path | None = None, config: BridgeConfig = BridgeConfig(), seed: int | None = None) -> list[str]:
-    """The SUMO command line (for ``libsumo.start``) that :class:`CoSimulation` uses."""
+    """The SUMO command line (for ``libsumo.start`` / ``traci.start``) that :class:`CoSimulation` uses."""
     args = [
-        str(find_sumo()), "-c", str(scenario.files.cfg),
+        str(find_sumo(gui=config.gui)), "-c", str(scenario.files.cfg),
         "--step-length", f"{config.step_length:g}",
         "--seed", str(scenario.seed if seed is None else int(seed)),
         "--no-step-log", "true",
@@ -256,6 +331,20 @@ def sumo_command(scenario: Scenario, log_dir: Path | None = None, config: Bridge
         log_dir = Path(log_dir)
         args += ["--message-log", str(log_dir / "sumo.log"),
                  "--error-log", str(log_dir / "sumo-warnings.log"), "--no-warnings", "true"]  # fmt: skip
+    if config.ssm:
+        if log_dir is None:
+            raise ValueError("the SSM device writes into the log dir: give a log_dir with ssm=True")
+        ttc, drac, pet = config.ssm_thresholds
+        args += ["--device.ssm.explicit", ",".join(scenario.ego_ids),
+                 "--device.ssm.measures", "TTC DRAC PET",
+                 "--device.ssm.thresholds", f"{ttc:g} {drac:g} {pet:g}",
+                 "--device.ssm.range", f"{config.ssm_range_m:g}",
+                 "--device.ssm.trajectories", "false",
+                 "--device.ssm.file", str(Path(log_dir) / SSM_FILE)]  # fmt: skip
+    if config.fcd_output:
+        args += ["--fcd-output", str(config.fcd_output)]
+    if config.gui:
+        args += ["--start", "true", "--quit-on-end", "true"]
     return args + list(config.extra_sumo_args)
 
 
@@ -285,9 +374,18 @@ class CoSimulation:
                 "another CoSimulation is running in this process and libsumo allows only one per "
                 "process: close() it first, or run this one in a subprocess"
             )
-        ls = _libsumo()
-        if ls.simulation.isLoaded():
+        use_traci = config.gui or config.traci
+        if config.gui:
+            problem = display_problem()
+            if problem is not None:
+                raise NoDisplayError(f"sumo-gui needs a display: {problem}; run without the GUI (libsumo), or under xvfb-run")
+        ls = _traci() if use_traci else _libsumo()
+        if use_traci:
+            if ls.isLoaded():
+                raise RuntimeError("traci already has a simulation open in this process; close it first")
+        elif ls.simulation.isLoaded():
             raise RuntimeError("libsumo already has a simulation loaded in this process (libsumo allows one); call libsumo.close() first")
+        self.backend = "traci" if use_traci else "libsumo"
         self.scenario = scenario
         self.config = config
         self.seed = scenario.seed if seed is None else int(seed)
@@ -317,7 +415,9 @@ class CoSimulation:
         self._rejecting: dict[str, str] = {}  # ego -> reason of the current streak of rejections
         self._unknown_plan_ids: set[str] = set()
         self._n = dict(plans_received=0, plans_rejected=0, plans_applied=0, fallback_steps=0,
-                       collisions=0, teleports=0, departures=0, arrivals=0)  # fmt: skip
+                       collisions=0, teleports=0, departures=0, arrivals=0, collisions_ego_caused=0,
+                       collisions_into_ego=0, collisions_other=0, plans_ignored=0)  # fmt: skip
+        self.ego_driver = config.ego_driver
         self._fallback_by_ego = {e: 0 for e in self._egos}
         self._world = WorldState(config.world, 0, 0.0, self.dt, ())
         self._wall0 = _time.perf_counter()
@@ -353,8 +453,12 @@ class CoSimulation:
         """
         with self._plans_lock:
             for ego, plan in plans.items():
-                if plan is not None:
-                    self._offer(ego, plan)
+                if plan is None:
+                    continue
+                if self.ego_driver == "sumo":  # the reference ego: SUMO drives, plans are not used
+                    self._n["plans_ignored"] += 1
+                    continue
+                self._offer(ego, plan)
 
     def _offer(self, ego: str, plan: Plan) -> None:
         """Validate one plan and make it the ego's latest (caller holds the lock)."""
@@ -390,9 +494,10 @@ class CoSimulation:
             raise RuntimeError("step() on a closed CoSimulation")
         ls = self._ls
         t_next = self.time + self.dt
-        for ego in self._egos:
-            if ego in self._last:
-                self._control(ego, t_next)
+        if self.ego_driver == "plan":
+            for ego in self._egos:
+                if ego in self._last:
+                    self._control(ego, t_next)
         ls.simulationStep()
         self.step_index += 1
         self.time = ls.simulation.getTime()
@@ -421,8 +526,16 @@ class CoSimulation:
         return self._n["collisions"]
 
     def driving_mode(self, ego: str) -> str | None:
-        """``"plan"``, ``"sumo"``, or None if the ego has not been driven yet."""
+        """``"plan"``, ``"sumo"``, or None if the ego has not been driven yet (always ``"sumo"``
+        for the reference ego, ``ego_driver="sumo"``)."""
+        if self.ego_driver == "sumo":
+            return "sumo"
         return self._mode.get(ego)
+
+    @property
+    def ssm_file(self) -> Path | None:
+        """SUMO's SSM output of this run (complete after ``close()``), None without ``ssm``."""
+        return self.log_dir / SSM_FILE if self.config.ssm and self.log_dir is not None else None
 
     def close(self) -> None:
         """Stop SUMO and finish the logs. Idempotent; safe after errors."""
@@ -564,11 +677,24 @@ class CoSimulation:
             pair = tuple(sorted((col.collider, col.victim)))
             pairs.add(pair)
             if pair not in self._collision_pairs:
-                self._n["collisions"] += 1
-                detail = f"{col.collider} hit {col.victim} ({col.type}) on {col.lane} at {col.pos:.1f} m"
-                self._event("collision", col.collider, detail)
-                log.warning("collision at step %d: %s", self.step_index, detail)
+                self._collision(col)
         self._collision_pairs = pairs
+
+    def _collision(self, col) -> None:
+        """Count, attribute and log one new contact (``col``: a libsumo/traci ``Collision``)."""
+        roles = self._roles
+        c_role, v_role = roles.get(col.collider, ROLE_HUMAN), roles.get(col.victim, ROLE_HUMAN)
+        who = _attribution(c_role, v_role)
+        self._n["collisions"] += 1
+        self._n[f"collisions_{who}"] += 1
+        c_speed, v_speed = float(col.colliderSpeed), float(col.victimSpeed)
+        detail = (f"{col.collider} hit {col.victim} ({col.type}) on {col.lane} at {col.pos:.1f} m; "
+                  f"{who}, {c_role} {c_speed:.1f} m/s into {v_role} {v_speed:.1f} m/s")
+        self._event("collision", col.collider, detail)
+        if self._log is not None:
+            self._log.collision(self.step_index, self.time, col.collider, col.victim, c_role, v_role, who,
+                                str(col.type), str(col.lane), float(col.pos), c_speed, v_speed)
+        log.warning("collision at step %d: %s", self.step_index, detail)
 
     def _read_world(self) -> WorldState:
         results = self._ls.vehicle.getAllSubscriptionResults()
@@ -638,7 +764,9 @@ class CoSimulation:
                 "status": status,
                 "scenario": self.scenario.to_dict(),
                 "seed": self.seed,
-                "bridge": dataclasses.asdict(self.config) | {"extra_sumo_args": list(self.config.extra_sumo_args)},
+                "bridge": dataclasses.asdict(self.config) | {"extra_sumo_args": list(self.config.extra_sumo_args),
+                                                             "ssm_thresholds": list(self.config.ssm_thresholds),
+                                                             "backend": self.backend},
                 "sumo_args": self.sumo_args,
                 "true_aggressiveness": self.scenario.true_aggressiveness(),
                 "counts": self.counters.to_dict(),

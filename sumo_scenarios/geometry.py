@@ -2,12 +2,12 @@
 
 Both scenarios are straight roads along +x, so a lane is a line ``y = const``. The values are
 read from the lane shapes of the net netconvert built (the XML sources are the single source of
-truth) and returned in a small frozen :class:`ScenarioGeometry`.
+truth) with SUMO's own reader, ``sumolib.net.readNet``, and returned in a small frozen
+:class:`ScenarioGeometry`.
 """
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -67,24 +67,22 @@ class ScenarioGeometry:
         return asdict(self)
 
 
-def _parse_shape(text: str) -> tuple[Point, ...]:
-    return tuple((float(a), float(b)) for a, b in (p.split(",")[:2] for p in text.split()))
-
-
 def read_lanes(net_file: Path) -> dict[str, dict[int, dict]]:
-    """edge id -> lane index -> ``{"shape", "width", "speed"}`` for the non-internal edges."""
+    """edge id -> lane index -> ``{"shape", "width", "speed"}`` for the non-internal edges
+    (``sumolib.net.readNet``; shapes as (x, y) tuples in the net's coordinates)."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_file), withInternal=False)
     edges: dict[str, dict[int, dict]] = {}
-    for edge in ET.parse(net_file).getroot().iter("edge"):
-        if edge.get("function") == "internal":
-            continue
-        lanes = {}
-        for lane in edge.iter("lane"):
-            lanes[int(lane.get("index"))] = {
-                "shape": _parse_shape(lane.get("shape")),
-                "width": float(lane.get("width", "3.2")),
-                "speed": float(lane.get("speed")),
+    for edge in net.getEdges():
+        edges[edge.getID()] = {
+            lane.getIndex(): {
+                "shape": tuple((float(x), float(y)) for x, y, *_ in lane.getShape()),
+                "width": float(lane.getWidth()),
+                "speed": float(lane.getSpeed()),
             }
-        edges[edge.get("id")] = lanes
+            for lane in edge.getLanes()
+        }
     return edges
 
 

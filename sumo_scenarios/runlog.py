@@ -1,4 +1,5 @@
-"""The run log of a co-simulation: ``trajectories.csv``, ``events.csv``, ``run.json``.
+"""The run log of a co-simulation: ``trajectories.csv``, ``events.csv``, ``collisions.csv``,
+``run.json`` (and, with the SSM device on, SUMO's ``ssm.xml``).
 
 ``trajectories.csv``
     Every vehicle at every step, one row each, header::
@@ -12,10 +13,24 @@
 ``events.csv``
     ``step,time,kind,vehicle,detail`` with ``kind`` one of ``departure``, ``arrival``,
     ``collision``, ``teleport``, ``fallback``, ``resume``.
+``collisions.csv``
+    One row per contact (added compatibly: older logs lack the file, ``read_collisions`` then
+    returns nothing), header::
+
+        step,time,collider,victim,collider_role,victim_role,attribution,type,lane,pos,collider_speed,victim_speed
+
+    ``attribution`` is ``ego_caused`` (an ego is the collider), ``into_ego`` (a non-ego hits an
+    ego) or ``other``; ``type`` is SUMO's collision type (``collision``, ``frontal``, ``side``,
+    ...); ``pos`` [m] along ``lane``; speeds [m/s] at contact.
 ``run.json``
     Scenario (including each human's true aggressiveness), seed, bridge settings, SUMO command
-    line and counters; written at the start, refreshed at a flush at most once per wall-clock
-    second, and on close.
+    line and counters (``collisions`` and, of them, ``collisions_ego_caused``,
+    ``collisions_into_ego``, ``collisions_other``); written at the start, refreshed at a flush at
+    most once per wall-clock second, and on close.
+``ssm.xml``
+    SUMO's SSM device output for the egos (``BridgeConfig(ssm=True)``): one ``<conflict>`` per
+    encounter that crossed a threshold, with ``minTTC``, ``maxDRAC``, ``PET``; read it with
+    :func:`read_ssm`. Complete only after the simulation is closed.
 
 Rows are buffered and flushed every ``flush_every`` steps (and on close), so an interrupted run
 keeps everything up to its last flush; ``run.json`` says ``"status": "running"`` until closed.
@@ -25,7 +40,9 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
+import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from itertools import chain
@@ -42,6 +59,9 @@ TRAJECTORY_COLUMNS = (
 )  # fmt: skip
 EVENT_COLUMNS = ("step", "time", "kind", "vehicle", "detail")
 EVENT_KINDS = ("departure", "arrival", "collision", "teleport", "fallback", "resume")
+COLLISION_COLUMNS = ("step", "time", "collider", "victim", "collider_role", "victim_role", "attribution", "type",
+                     "lane", "pos", "collider_speed", "victim_speed")  # fmt: skip
+ATTRIBUTIONS = ("ego_caused", "into_ego", "other")
 
 # RunLogWriter._fleet_rows: the fields of a VehicleState in row order, the row's per-step part
 _row_fields = attrgetter("id", "role", "x", "y", "speed", "heading", "accel", "edge", "lane_index", "lane_pos",
@@ -52,7 +72,9 @@ _STR, _FLOAT = frozenset((str,)), frozenset((float,))
 
 TRAJECTORIES_CSV = "trajectories.csv"
 EVENTS_CSV = "events.csv"
+COLLISIONS_CSV = "collisions.csv"
 RUN_JSON = "run.json"
+SSM_XML = "ssm.xml"
 
 
 def _write_json_atomic(path: Path, obj: dict) -> None:
@@ -74,6 +96,9 @@ class RunLogWriter:
         self._traj.write(",".join(TRAJECTORY_COLUMNS) + "\n")
         self._events_csv = csv.writer(self._events, lineterminator="\n")
         self._events_csv.writerow(EVENT_COLUMNS)
+        self._collisions = open(self.log_dir / COLLISIONS_CSV, "w", newline="")
+        self._collisions_csv = csv.writer(self._collisions, lineterminator="\n")
+        self._collisions_csv.writerow(COLLISION_COLUMNS)
         self._meta: dict = {}
         self._meta_dirty = False
         self._fleet: tuple | None = None  # see _fleet_rows
@@ -149,6 +174,14 @@ class RunLogWriter:
             raise ValueError(f"unknown event kind {kind!r}")
         self._events_csv.writerow((step, f"{time:.3f}", kind, vehicle, detail))
 
+    def collision(self, step: int, time: float, collider: str, victim: str, collider_role: str, victim_role: str,
+                  attribution: str, kind: str, lane: str, pos: float, collider_speed: float, victim_speed: float) -> None:
+        """Append one row of ``collisions.csv`` (``attribution`` from ``ATTRIBUTIONS``)."""
+        if attribution not in ATTRIBUTIONS:
+            raise ValueError(f"unknown collision attribution {attribution!r}")
+        self._collisions_csv.writerow((step, f"{time:.3f}", collider, victim, collider_role, victim_role, attribution,
+                                       kind, lane, f"{pos:.3f}", f"{collider_speed:.3f}", f"{victim_speed:.3f}"))
+
     def set_meta(self, meta: dict) -> None:
         """Replace the content of ``run.json`` (written at the next flush)."""
         self._meta = meta
@@ -159,6 +192,7 @@ class RunLogWriter:
             return
         self._traj.flush()
         self._events.flush()
+        self._collisions.flush()
         if self._meta_dirty:
             _write_json_atomic(self.log_dir / RUN_JSON, self._meta)
             self._meta_dirty = False
@@ -170,6 +204,7 @@ class RunLogWriter:
         self.flush()
         self._traj.close()
         self._events.close()
+        self._collisions.close()
         self.closed = True
 
 
@@ -280,3 +315,75 @@ def read_events(path: str | Path) -> tuple[Event, ...]:
 def read_run_json(path: str | Path) -> dict:
     """Read ``run.json`` (``path``: the file or its log directory)."""
     return json.loads(_log_file(Path(path), RUN_JSON).read_text())
+
+
+@dataclass(frozen=True)
+class Collision:
+    """One row of ``collisions.csv``."""
+
+    step: int
+    time: float  # [s]
+    collider: str
+    victim: str
+    collider_role: str
+    victim_role: str
+    attribution: str  # ego_caused | into_ego | other
+    type: str  # SUMO's collision type
+    lane: str
+    pos: float  # [m] along the lane
+    collider_speed: float  # [m/s]
+    victim_speed: float  # [m/s]
+
+
+def read_collisions(path: str | Path) -> tuple[Collision, ...]:
+    """Read ``collisions.csv`` (``path``: the file or its log directory); () if the log has none
+    (logs written before the file existed)."""
+    f = _log_file(Path(path), COLLISIONS_CSV)
+    if not f.is_file():
+        return ()
+    with open(f, newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        if tuple(header) != COLLISION_COLUMNS:
+            raise ValueError(f"unexpected collisions.csv header: {header}")
+        return tuple(Collision(int(s), float(t), c, v, cr, vr, a, k, ln, float(p), float(cs), float(vs))
+                     for s, t, c, v, cr, vr, a, k, ln, p, cs, vs in reader)
+
+
+@dataclass(frozen=True)
+class SsmConflict:
+    """One ``<conflict>`` of SUMO's SSM output (NaN where SUMO wrote ``NA``)."""
+
+    ego: str  # the equipped vehicle
+    foe: str
+    begin: float  # [s]
+    end: float  # [s]
+    min_ttc: float  # [s] minimum time-to-collision of the encounter
+    min_ttc_time: float  # [s] when
+    max_drac: float  # [m/s2] maximum deceleration rate to avoid a crash
+    pet: float  # [s] post-encroachment time
+
+
+def _na(text: str | None) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def read_ssm(path: str | Path) -> tuple[SsmConflict, ...]:
+    """Read SUMO's SSM output (``path``: ``ssm.xml`` or its log directory); () if there is none."""
+    f = _log_file(Path(path), SSM_XML)
+    if not f.is_file():
+        return ()
+    out = []
+    for _, el in ET.iterparse(f):
+        if el.tag != "conflict":
+            continue
+        ttc, drac, pet = el.find("minTTC"), el.find("maxDRAC"), el.find("PET")
+        out.append(SsmConflict(
+            ego=el.get("ego", ""), foe=el.get("foe", ""), begin=_na(el.get("begin")), end=_na(el.get("end")),
+            min_ttc=_na(None if ttc is None else ttc.get("value")), min_ttc_time=_na(None if ttc is None else ttc.get("time")),
+            max_drac=_na(None if drac is None else drac.get("value")), pet=_na(None if pet is None else pet.get("value"))))
+        el.clear()
+    return tuple(out)
