@@ -12,7 +12,11 @@ a Dask ``LocalCluster`` or a given scheduler, results cached per cell) and then 
 ``baseline``              neutral vs estimated theta for the human, min-distance RMSE (claim 5)
 ``trajectories``          a risk-seeking and a risk-averse ego in the same traffic
 ``theta-vs-cmetric``      held-out SUMO humans on the risk map, class accuracy (claim 1)
+``safety``                stress test: planner ego vs SUMO reference ego on the same seeds
 ========================  ==============================================================
+
+Every closed-loop report also gets a "Safety and drivability" section (collisions split into
+ego-caused, into the ego and others; headway; |a_x|, |a_y|, jerk; ``run_report``).
 
 The command line is ``riskgame reproduce NAME|all`` (``service/cli/reproduce.py``).
 """

@@ -19,7 +19,7 @@ import sys
 import threading
 from dataclasses import dataclass
 
-CELL_VERSION = 1
+CELL_VERSION = 2  # 2: closed-loop results carry collision attribution, SSM, headway, drivability
 
 _LOCK = threading.Lock()
 

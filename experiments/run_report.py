@@ -164,6 +164,43 @@ def _shield_intervened(info) -> bool:
     return bool(getattr(info, "intervened", getattr(info, "active", False)))
 
 
+def append_safety_section(report: Path, results: list[dict]) -> None:
+    """Append "Safety and drivability of these runs" to an experiment's ``report.md``: the
+    collision split and drivability figures over its closed-loop ``results`` (nothing when the
+    results carry none, e.g. SUMO-only runs)."""
+    rs = [r for r in results if isinstance(r, dict) and "collisions_ego_caused" in r]
+    if not rs or not Path(report).is_file():
+        return
+
+    def worst(key):
+        vals = [r[key] for r in rs if r.get(key) is not None and math.isfinite(r[key])]
+        return f"{max(vals):.2f}" if vals else "n/a"
+
+    def median(key):
+        vals = [r[key] for r in rs if r.get(key) is not None and math.isfinite(r[key])]
+        return f"{float(np.median(vals)):.2f}" if vals else "n/a"
+
+    caused = sum(r["collisions_ego_caused"] for r in rs)
+    into = sum(r["collisions_into_ego"] for r in rs)
+    other = sum(r["collisions_other"] for r in rs)
+    thw = [r["headway_under_1s_share"] for r in rs if r.get("headway_under_1s_share") is not None]
+    text = [
+        "", "## Safety and drivability of these runs", "",
+        f"{len(rs)} closed-loop runs: collisions **{caused} caused by the ego** (SUMO names it the collider), "
+        f"{into} into the ego, {other} among others ({sum(1 for r in rs if r['collisions_ego_caused'])} runs with an "
+        f"ego-caused collision). Time headway under 1 s in {100 * float(np.mean(thw)) if thw else float('nan'):.1f} % "
+        "of the ego's steps (mean over runs).", "",
+        f"Ego drivability (finite differences of the logged trajectory): max |a_x| {worst('ax_max')} m/s2, "
+        f"max |a_y| {worst('ay_max')} m/s2, max |jerk| {worst('jerk_max')} m/s3; p95 |jerk| median {median('jerk_p95')}"
+        f" / worst {worst('jerk_p95')} m/s3, p95 |a_y| worst {worst('ay_p95')} m/s2; "
+        f"{sum(r['comfort_outside_s'] for r in rs):.0f} s outside the comfort band in total; "
+        f"{sum(r['bounds_outside_steps'] for r in rs)} steps outside the physical bounds "
+        f"({sum(1 for r in rs if r['bounds_outside_steps'])} runs).",
+    ]
+    with open(report, "a") as fh:
+        fh.write("\n".join(text) + "\n")
+
+
 def _fmt(v, unit: str = "", digits: int = 2) -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}{unit}"
 

@@ -7,6 +7,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from .run_report import append_safety_section
 from .sweep import run_sweep
 
 
@@ -36,6 +37,7 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("baseline", "exp_baseline", "analyse"),
     Experiment("trajectories", "exp_trajectories", "analyse"),
     Experiment("theta-vs-cmetric", "exp_theta_cmetric", "analyse"),
+    Experiment("safety", "exp_safety", "analyse"),
 )}
 GRID_NAMES = ("tiny", "full")
 
@@ -81,6 +83,8 @@ def reproduce(names, grid: str, out: Path, *, runs: int | None = None, cache: Pa
                    "wall_s": stats.wall_s, "workers": stats.workers or workers, "risk_map": risk_map,
                    "risk_map_source": risk_map_source or "given"}
         summary = exp.run_analysis(cells, res, d, context)
+        if n != "safety":  # its own report is all about it; every other one gets the same section
+            append_safety_section(d / "report.md", res)
         summary = {"experiment": n, "grid": grid, "runs": context["runs"], "cells": len(cells),
                    "risk_map": f"theta = {risk_map.beta0:.3f} {risk_map.beta1:+.3f} zeta ({context['risk_map_source']})",
                    "cell_wall_s": round(context["cell_wall_s"], 1),

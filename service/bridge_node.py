@@ -10,6 +10,8 @@ and holds its liveliness token.
   steps. Reproducible for a given seed when the planners are.
   ``lockstep_max_rate`` also keeps it from running faster than that multiple of real time.
 * Real time: steps are paced by the wall clock (``dt`` per step) and the latest plan wins.
+* The reference ego (``BridgeConfig(ego_driver="sumo")``): SUMO drives the egos, so lock-step
+  waits for no plan (plans that arrive are counted by the co-simulation as ignored).
 
 A malformed plan is dropped and counted by reason; a plan for an unknown ego, or from the
 future, is refused by the co-simulation itself. The bridge never stops for bad input.
@@ -121,7 +123,7 @@ class BridgeNode:
             self.counters["states_published"] += 1
             if self.pacing.lockstep:
                 present = {v.id for v in ws.vehicles}
-                waiting = self._alive_egos(present)
+                waiting = self._alive_egos(present) if self.sim.ego_driver == "plan" else set()
                 timeout = self.pacing.first_plan_timeout_s if first else self.pacing.plan_timeout_s
                 if waiting:
                     first = False

@@ -34,6 +34,13 @@ def add_parser(sub) -> None:
     p.add_argument("--log", metavar="DIR", help="write the run log here (default: a temporary folder)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                    help="scenario parameter, e.g. humans=3 or lanes=4 (repeatable)")
+    p.add_argument("--ego-driver", choices=("plan", "sumo"), default="plan",
+                   help="who drives the egos: 'plan' (the plans received, default) or 'sumo' (SUMO's own models: the "
+                        "reference ego on the same seed; plans are ignored)")
+    p.add_argument("--ssm", action="store_true",
+                   help="equip the egos with SUMO's SSM device (TTC, DRAC, PET; ssm.xml in the log folder)")
+    p.add_argument("--gui", action="store_true", help="run sumo-gui (through traci) instead of libsumo; needs a display")
+    p.add_argument("--fcd-output", metavar="FILE", help="write SUMO's floating car data (FCD) output to FILE")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.set_defaults(func=run)
 
@@ -56,13 +63,21 @@ def parse_params(items: list[str]) -> dict:
 def run(args) -> int:
     import tempfile
 
-    from riskgame.sumo_scenarios.bridge import BridgeConfig, CoSimulation
+    from riskgame.sumo_scenarios.bridge import BridgeConfig, CoSimulation, NoDisplayError, display_problem
     from riskgame.sumo_scenarios.scenarios import make_scenario
 
     from riskgame.service.bridge_node import BridgeNode, PacingConfig
 
     if args.steps is not None and args.steps < 1:
         raise UserError("--steps must be at least 1")
+    if args.gui and display_problem() is not None:
+        raise UserError(f"--gui: sumo-gui needs a display and there is {display_problem()}; run without --gui, "
+                        "or under xvfb-run")
+    fcd = None
+    if args.fcd_output:
+        fcd = Path(args.fcd_output).resolve()
+        if not fcd.parent.is_dir():
+            raise UserError(f"--fcd-output {args.fcd_output}: folder {fcd.parent} does not exist")
     conf = zenoh_config(args)
     log_dir = Path(args.log) if args.log else Path(tempfile.mkdtemp(prefix=f"riskgame-{args.scenario}-"))
     try:
@@ -82,11 +97,19 @@ def run(args) -> int:
     pacing = PacingConfig(lockstep=args.lockstep, plan_timeout_s=args.plan_timeout, realtime_factor=args.rate,
                           lockstep_max_rate=args.max_rate,
                           wait_for_planners_s=args.wait_planners)
+    bridge = BridgeConfig(world=args.world, ego_driver=args.ego_driver, ssm=args.ssm, gui=args.gui,
+                          fcd_output=str(fcd) if fcd else None)
     with open_session(conf) as session:
-        with CoSimulation(scenario, log_dir, BridgeConfig(world=args.world), seed=args.seed) as sim:
+        try:
+            sim = CoSimulation(scenario, log_dir, bridge, seed=args.seed)
+        except NoDisplayError as exc:
+            raise UserError(f"--gui: {exc}") from None
+        with sim:
             with BridgeNode(session, sim, args.world, pacing) as node:
                 print(f"riskgame sim: {args.scenario} seed {args.seed}, {steps} steps, "
-                      f"{'lock-step' if args.lockstep else 'real time'}, log {log_dir}", flush=True)
+                      f"{'lock-step' if args.lockstep else 'real time'}, egos driven by "
+                      f"{'plans' if args.ego_driver == 'plan' else 'SUMO (reference)'}"
+                      f"{', SSM on' if args.ssm else ''}, {sim.backend}, log {log_dir}", flush=True)
                 bar = None
                 if args.progress:
                     from tqdm import tqdm
@@ -100,5 +123,12 @@ def run(args) -> int:
                 st = status["counters"]
     (log_dir / "bridge_status.json").write_text(json.dumps(status, indent=2) + "\n")
     print(f"riskgame sim: done: {st['steps']} steps, {st['plans_applied']} planned ego-steps, "
-          f"{st['fallback_steps']} fallback ego-steps, {st['collisions']} collisions; log {log_dir}", flush=True)
+          f"{st['fallback_steps']} fallback ego-steps, {st['collisions']} collisions "
+          f"({st['collisions_ego_caused']} caused by an ego, {st['collisions_into_ego']} into an ego, "
+          f"{st['collisions_other']} others); log {log_dir}", flush=True)
+    from riskgame.experiments.run_report import format_safety, safety_figures
+
+    for ego in scenario.ego_ids:
+        print(f"  {ego}:", flush=True)
+        print("\n".join(format_safety(safety_figures(log_dir, ego), indent="    ")), flush=True)
     return 0
