@@ -178,8 +178,13 @@ def drivability(ego: TrajectoryTable, profile=None) -> dict:
     * ``a_x`` [m/s2]: longitudinal acceleration, central difference of the logged speed;
     * ``jerk`` [m/s3]: longitudinal jerk, second difference of the logged speed;
     * ``a_y`` [m/s2]: lateral acceleration, the component of the position's second difference
-      across the direction of travel (the central difference of the position; the logged
-      heading when nearly standing).
+      over +-2 steps (0.4 s at 0.1 s steps: the mm rounding then costs at most 0.05 m/s2, at +-1
+      step it would be 0.2) across the direction of travel (the position's central difference;
+      the logged heading when nearly standing).
+
+    The logged speed is SUMO's executed speed: for planned and SUMO-driven egos alike the
+    distance between logged positions equals the mean of the two logged speeds times the step
+    (to the log's rounding), so its differences are those of the executed trajectory.
 
     Bands from ``profile`` (``models.vehicle.VehicleProfile``, default the passenger car):
     comfort is ``-b_comfort <= a_x <= a_max``, ``|a_y| <= a_lat_comfort``, ``|jerk| <=
@@ -195,26 +200,29 @@ def drivability(ego: TrajectoryTable, profile=None) -> dict:
     empty = {"drive_steps": 0, "ax_max": math.nan, "ax_p95": math.nan, "ay_max": math.nan, "ay_p95": math.nan,
              "jerk_max": math.nan, "jerk_p95": math.nan, "accel_max": math.nan, "brake_max": math.nan,
              "comfort_outside_s": 0.0, "bounds_outside_steps": 0, "bounds_outside": {}}
-    if n < 3:
+    if n < 5:
         return empty
-    dt = float(np.median(np.diff(ego.time))) if n > 1 else 0.1
-    ok = (ego.step[2:] - ego.step[1:-1] == 1) & (ego.step[1:-1] - ego.step[:-2] == 1)  # interior rows k = 1..n-2
+    dt = float(np.median(np.diff(ego.time)))
+    st = ego.step
+    k = np.arange(2, n - 2)  # rows with two neighbours on each side
+    ok = (st[k + 2] - st[k - 2] == 4) & (st[k + 1] - st[k] == 1) & (st[k] - st[k - 1] == 1)
     v, x, y = ego.speed, ego.x, ego.y
-    ax = (v[2:] - v[:-2]) / (2 * dt)
-    jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / dt ** 2
-    dx, dy = x[2:] - x[:-2], y[2:] - y[:-2]
+    ax = (v[k + 1] - v[k - 1]) / (2 * dt)
+    jerk = (v[k + 1] - 2 * v[k] + v[k - 1]) / dt ** 2
+    dx, dy = x[k + 1] - x[k - 1], y[k + 1] - y[k - 1]
     norm = np.hypot(dx, dy)
-    head = ego.heading[1:-1]
+    head = ego.heading[k]
     moving = norm > 2 * dt * 0.5  # faster than about 0.5 m/s: the direction of travel from the path
     tx = np.where(moving, dx / np.where(moving, norm, 1.0), np.cos(head))
     ty = np.where(moving, dy / np.where(moving, norm, 1.0), np.sin(head))
-    accx, accy = (x[2:] - 2 * x[1:-1] + x[:-2]) / dt ** 2, (y[2:] - 2 * y[1:-1] + y[:-2]) / dt ** 2
+    h2 = (2 * dt) ** 2  # the position's second difference over +-2 steps: rounding error 4 r / h2
+    accx, accy = (x[k + 2] - 2 * x[k] + x[k - 2]) / h2, (y[k + 2] - 2 * y[k] + y[k - 2]) / h2
     ay = tx * accy - ty * accx
-    ax, ay, jerk, vk = ax[ok], ay[ok], jerk[ok], v[1:-1][ok]
+    ax, ay, jerk, vk = ax[ok], ay[ok], jerk[ok], v[k][ok]
     if ax.size == 0:
         return empty
     r = LOG_ROUNDING_M
-    tol_ax, tol_jerk, tol_ay = 2 * r / (2 * dt), 4 * r / dt ** 2, 4 * r / dt ** 2
+    tol_ax, tol_jerk, tol_ay = 2 * r / (2 * dt), 4 * r / dt ** 2, 4 * r / h2
     comfort = (ax > p.a_max + tol_ax) | (ax < -p.b_comfort - tol_ax) | (np.abs(ay) > p.a_lat_comfort + tol_ay) | \
         (np.abs(jerk) > p.jerk_comfort + tol_jerk)
     bounds = {"accel": ax > p.a_max + tol_ax, "brake": ax < -p.b_emergency - tol_ax,

@@ -237,3 +237,59 @@ def plan_order_job(tmp: str) -> dict:
         sim.apply({"ego": older, "h0": newer})
         after = sim.step().by_id()["ego"]
         return {"counters": sim.counters.to_dict(), "ego": (after.x, after.y, after.speed), "expected": (newer.trajectory[0].x, newer.trajectory[0].y, newer.trajectory[0].speed)}
+
+
+class RearEndPlanner:
+    """From step ``start`` on, plans the ego ``gap`` m (bumper to bumper) behind the human
+    ``target`` in its lane, ``closing`` m/s faster than it: the ego runs into its back."""
+
+    def __init__(self, target: str, start: int, gap: float = 3.0, closing: float = 10.0, ego: str = "ego"):
+        self.target, self.start, self.gap, self.closing, self.ego = target, start, gap, closing, ego
+        self.started = False
+
+    def __call__(self, ws):
+        vs = ws.by_id()
+        if self.ego not in vs or self.target not in vs or ws.step < self.start:
+            return {}
+        h, e = vs[self.target], vs[self.ego]
+        x0 = e.x if self.started else h.x - 0.5 * (h.length + e.length) - self.gap
+        self.started = True
+        v = h.speed + self.closing
+        pts = tuple(TrajectoryPoint(ws.time + (i + 1) * ws.dt, x0 + v * (i + 1) * ws.dt, h.y, v) for i in range(HORIZON))
+        return {self.ego: Plan(ws.world, self.ego, ws.step, ws.time, ws.dt, pts)}
+
+
+class StopInFrontPlanner:
+    """From step ``start`` on, plans the ego standing still ``gap`` m (bumper to bumper) ahead of
+    the human ``target`` in its lane: the human runs into it (the ego is the victim)."""
+
+    def __init__(self, target: str, start: int, gap: float = 2.0, ego: str = "ego"):
+        self.target, self.start, self.gap, self.ego = target, start, gap, ego
+        self.spot = None
+
+    def __call__(self, ws):
+        vs = ws.by_id()
+        if self.ego not in vs or self.target not in vs or ws.step < self.start:
+            return {}
+        if self.spot is None:
+            h, e = vs[self.target], vs[self.ego]
+            self.spot = (h.x + 0.5 * (h.length + e.length) + self.gap, h.y)
+        x, y = self.spot
+        pts = tuple(TrajectoryPoint(ws.time + (i + 1) * ws.dt, x, y, 0.0) for i in range(HORIZON))
+        return {self.ego: Plan(ws.world, self.ego, ws.step, ws.time, ws.dt, pts)}
+
+
+def safety_job(name: str, steps: int, seed: int, log_dir: str, controller=None, scenario_params=None,
+               config: dict | None = None) -> dict:
+    """run_headless with BridgeConfig(**config); counters, collisions.csv, SSM conflicts, the log's bytes."""
+    from riskgame.experiments.run_report import safety_figures
+    from riskgame.sumo_scenarios import BridgeConfig, read_collisions, read_ssm
+
+    r = run_headless(name, steps, seed, log_dir, controller, scenario_params=scenario_params,
+                     config=BridgeConfig(**(config or {})))
+    return {"counters": r.counters.to_dict(), "run_json": read_run_json(r.log_dir),
+            "collisions": [c.__dict__ for c in read_collisions(r.log_dir)],
+            "ssm": [c.__dict__ for c in read_ssm(r.log_dir)], "ssm_file": (Path(r.log_dir) / "ssm.xml").is_file(),
+            "events": [(e.step, e.kind, e.vehicle, e.detail) for e in read_events(r.log_dir)],
+            "trajectories": (Path(r.log_dir) / "trajectories.csv").read_bytes(),
+            "log": _table_dict(r.log_dir), "safety": safety_figures(r.log_dir, "ego")}
