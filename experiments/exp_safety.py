@@ -59,6 +59,12 @@ GRIDS = {
     "full": {"runs": 8, "lanes": [2, 3, 4], "densities": [25.0, 35.0, 45.0], "mixes": ["mixed", "extreme", "aggressive"],
              "highway_s": 60.0, "merge_kinds": list(MERGE_KINDS), "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0],
              "merge_s": 30.0, "merge_runs": 14},
+    # a spread of the full grid's conditions, one run each (6 highway + 6 merges, planner and reference)
+    "sample": {"runs": 1, "highway_s": 60.0, "merge_s": 30.0,
+               "highway_cells": [(2, 25.0, "mixed"), (2, 45.0, "extreme"), (3, 35.0, "aggressive"), (3, 45.0, "mixed"),
+                                 (4, 25.0, "extreme"), (4, 45.0, "aggressive")],
+               "merge_cells": [("slow-conservative", -30.0), ("slow-conservative", 30.0), ("fast-aggressive", -15.0),
+                               ("fast-aggressive", 15.0), ("dense-background", 0.0), ("dense-background", 30.0)]},
 }
 
 
@@ -80,27 +86,26 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
     n_mg = g.get("merge_runs", g["runs"]) if runs is None else runs
     theta = {"kind": "cmetric", "map": risk_map_spec(risk_map)}
     out = []
-    for lanes in g["lanes"]:
-        for density in g["densities"]:
-            for mix in g["mixes"]:
-                for r in range(n_hw):
-                    humans = HIGHWAY_HUMANS[lanes]
-                    sp = {"lanes": lanes, "humans": humans, "density": density, "aggressiveness": _mix(mix, humans, r),
-                          "duration_s": g["highway_s"], "ego_in_highway": True}
-                    for d in DRIVERS:
-                        out.append(Cell("closed_loop", {
-                            "scenario": "highway", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
-                            "humans_theta": theta, "target_lane": None, "v_ref": None, "ego_driver": d, "ssm": True,
-                            "tag": f"highway/{lanes} lanes/{density:g} veh/km/{mix}"}))
-    for kind in g["merge_kinds"]:
-        for off in g["offsets"]:
-            for r in range(n_mg):
-                sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"])
-                for d in DRIVERS:
-                    out.append(Cell("closed_loop", {
-                        "scenario": "merge", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
-                        "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
-                        "pair": "h0", "tag": f"merge/{kind}/{off:+g} m"}))
+    hw = g.get("highway_cells") or [(lanes, d, m) for lanes in g["lanes"] for d in g["densities"] for m in g["mixes"]]
+    mg = g.get("merge_cells") or [(k, off) for k in g["merge_kinds"] for off in g["offsets"]]
+    for lanes, density, mix in hw:
+        for r in range(n_hw):
+            humans = HIGHWAY_HUMANS[lanes]
+            sp = {"lanes": lanes, "humans": humans, "density": density, "aggressiveness": _mix(mix, humans, r),
+                  "duration_s": g["highway_s"], "ego_in_highway": True}
+            for d in DRIVERS:
+                out.append(Cell("closed_loop", {
+                    "scenario": "highway", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
+                    "humans_theta": theta, "target_lane": None, "v_ref": None, "ego_driver": d, "ssm": True,
+                    "tag": f"highway/{lanes} lanes/{density:g} veh/km/{mix}"}))
+    for kind, off in mg:
+        for r in range(n_mg):
+            sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"])
+            for d in DRIVERS:
+                out.append(Cell("closed_loop", {
+                    "scenario": "merge", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
+                    "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
+                    "pair": "h0", "tag": f"merge/{kind}/{off:+g} m"}))
     return out
 
 

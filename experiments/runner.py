@@ -39,7 +39,7 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("theta-vs-cmetric", "exp_theta_cmetric", "analyse"),
     Experiment("safety", "exp_safety", "analyse"),
 )}
-GRID_NAMES = ("tiny", "full")
+GRID_NAMES = ("tiny", "full", "sample")  # "sample": only experiments that define it (safety)
 
 
 def reproduce(names, grid: str, out: Path, *, runs: int | None = None, cache: Path | None = None,
@@ -62,6 +62,10 @@ def reproduce(names, grid: str, out: Path, *, runs: int | None = None, cache: Pa
         raise ValueError(f"grid must be one of {GRID_NAMES}, got {grid!r}")
     if runs is not None and runs < 1:
         raise ValueError(f"runs must be at least 1, got {runs}")
+    lacking = [n for n in names if grid not in EXPERIMENTS[n].grids()]
+    if lacking:
+        having = [n for n in EXPERIMENTS if grid in EXPERIMENTS[n].grids()]
+        raise ValueError(f"grid {grid!r} is not defined for {', '.join(lacking)} (it is for: {', '.join(having)})")
     out = Path(out)
     cache = out / "cache" if cache is None else Path(cache)
     plan = {n: EXPERIMENTS[n].cells(grid, runs, risk_map) for n in names}

@@ -16,7 +16,8 @@ def add_parser(sub) -> None:
                                    "default), cache each run's metrics, and write CSV, PNG and report.md to "
                                    "OUT/NAME/. Experiments: " + ", ".join(EXPERIMENTS) + ".")
     p.add_argument("name", metavar="NAME", choices=list(EXPERIMENTS) + ["all"], help="experiment, or 'all'")
-    p.add_argument("--grid", choices=GRID_NAMES, default="tiny", help="grid size (default tiny)")
+    p.add_argument("--grid", choices=GRID_NAMES, default="tiny",
+                   help="grid size (default tiny; 'sample': a small spread of the full grid, safety only)")
     p.add_argument("--runs", type=int, default=None, metavar="N", help="runs per cell (default: the grid's)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786 (default: a local "
                    "cluster)")
@@ -58,6 +59,9 @@ def run(args) -> int:
         except (OSError, ValueError) as exc:
             raise UserError(f"--map {args.map}: {' '.join(str(exc).split())}") from None
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    lacking = [n for n in names if args.grid not in EXPERIMENTS[n].grids()]
+    if lacking:
+        raise UserError(f"--grid {args.grid} is not defined for {', '.join(lacking)}")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
