@@ -296,11 +296,14 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
 
 
 def _plain(claims) -> str:
+    """The verdicts in two sentences, then one line per target."""
     if not claims:
         return "No runs."
-    lines = []
-    for c in claims:
-        lines.append(f"* **{c.verdict}**: {c.claim} (ours: {c.ours}).")
+    held = [c.claim for c in claims if c.verdict == R.HOLDS]
+    failed = [c.claim for c in claims if c.verdict != R.HOLDS]
+    lines = [f"Holds here: {'; '.join(held) if held else 'none of the targets'}.",
+             f"Does not hold: {'; '.join(failed) if failed else 'nothing'}.", ""]
+    lines += [f"* **{c.verdict}**: {c.claim} (ours: {c.ours})." for c in claims]
     return "\n".join(lines)
 
 
