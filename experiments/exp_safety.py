@@ -112,7 +112,8 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
 RUN_COLUMNS = ("scene", "condition", "seed", "driver", "collisions", "collisions_ego_caused", "collisions_into_ego",
                "collisions_other", "merged", "merge_before_ramp_end", "mean_speed_m_s", "min_ttc_s", "ssm_conflicts",
                "headway_under_1s_share", "min_time_headway_s", "ax_max", "ax_p95", "ay_max", "ay_p95", "jerk_max",
-               "jerk_p95", "comfort_outside_s", "bounds_outside_steps", "shield_plans", "fallback_steps", "plans")
+               "jerk_p95", "comfort_outside_s", "bounds_outside_steps", "bounds_outside_by", "shield_plans",
+               "fallback_steps", "plans")
 
 
 def _rows(cells_: list[Cell], results: list[dict]) -> list[dict]:
@@ -120,8 +121,9 @@ def _rows(cells_: list[Cell], results: list[dict]) -> list[dict]:
     for c, r in zip(cells_, results):
         p = c.params
         row = {"scene": p["scenario"], "condition": p["tag"], "seed": p["seed"], "driver": p.get("ego_driver", "plan")}
-        row.update({k: r.get(k) for k in RUN_COLUMNS if k not in row})
+        row.update({k: r.get(k) for k in RUN_COLUMNS if k not in row and k != "bounds_outside_by"})
         row["bounds_outside"] = r.get("bounds_outside") or {}
+        row["bounds_outside_by"] = " ".join(f"{k}:{v}" for k, v in sorted(row["bounds_outside"].items()))
         rows.append(row)
     return rows
 
