@@ -59,7 +59,7 @@ def run(args) -> int:
     if args.theta_human is not None:
         serve_cmd += ["--theta-human", str(args.theta_human)]
     sim_cmd = _cli("sim", "merge", "--connect", endpoint, "--seed", str(args.seed), "--steps", str(args.steps),
-                   "--log", str(log_dir), "--wait-planners", "60", "--progress")
+                   "--log", str(log_dir), "--wait-planners", "60", "--ssm", "--progress")
     for item in args.param:
         sim_cmd += ["--param", item]
     print(f"riskgame demo: merge scenario, seed {args.seed}, {args.steps * 0.1:.0f} s simulated, lock-step, "

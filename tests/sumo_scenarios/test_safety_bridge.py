@@ -59,13 +59,18 @@ def test_reference_ego_ignores_plans_and_is_driven_by_sumo(sumo, tmp_path):
     assert a["run_json"]["bridge"]["ego_driver"] == "sumo"
 
 
-def test_traci_front_end_gives_the_same_run_as_libsumo(sumo, tmp_path):
-    a = sumo.submit(w.safety_job, "merge", 80, 2, str(tmp_path / "lib"), None, {"humans": 3}, {"ego_driver": "sumo"})
-    b = sumo.submit(w.safety_job, "merge", 80, 2, str(tmp_path / "traci"), None, {"humans": 3},
-                    {"ego_driver": "sumo", "traci": True})
+@pytest.mark.parametrize("driver", ["plan", "sumo"])
+def test_traci_front_end_gives_the_same_run_as_libsumo(sumo, tmp_path, driver):
+    """traci (SUMO in its own process, what sumo-gui uses) and libsumo: byte-identical run logs,
+    for an ego driven by plans (moveToXY: a lane change after the ramp) and by SUMO."""
+    ctrl = w.MergeLaneChangePlanner(22.0, y1=-1.6) if driver == "plan" else None
+    a = sumo.submit(w.safety_job, "merge", 160, 2, str(tmp_path / "lib"), ctrl, {"humans": 3}, {"ego_driver": driver})
+    b = sumo.submit(w.safety_job, "merge", 160, 2, str(tmp_path / "traci"), ctrl, {"humans": 3},
+                    {"ego_driver": driver, "traci": True})
     a, b = a.result(timeout=120), b.result(timeout=120)
     assert a["trajectories"] == b["trajectories"]
     assert b["run_json"]["bridge"]["backend"] == "traci" and a["run_json"]["bridge"]["backend"] == "libsumo"
+    assert (a["counters"]["plans_applied"] > 50) == (driver == "plan")
 
 
 def test_fcd_output_is_written(sumo, tmp_path):
