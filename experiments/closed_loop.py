@@ -183,7 +183,7 @@ def run_closed_loop(params: dict) -> dict:
         ego = table.vehicle(EGO)
         res = {
             "steps": counters.steps,
-            **{k: v for k, v in safety.items() if k != "collision_list"},
+            **{k: v for k, v in safety.items() if k != "collision_list"},  # collision_details: who hit whom
             "collisions": counters.collisions,
             "ego_collisions": safety["collisions_ego_caused"] + safety["collisions_into_ego"],
             "ego_driver": driver,

@@ -152,6 +152,33 @@ def _pairs(rows: list[dict]) -> list[dict]:
     return out
 
 
+CONTACT_COLUMNS = ("condition", "seed", "driver", "time", "collider", "victim", "attribution", "type",
+                   "collider_speed", "victim_speed")
+
+
+def _contacts(cells_: list[Cell], results: list[dict]) -> list[dict]:
+    """Every contact of every run (``collision_details`` of the results), run first."""
+    out = []
+    for c, r in zip(cells_, results):
+        for d in r.get("collision_details") or []:
+            out.append({"condition": c.params["tag"], "seed": c.params["seed"],
+                        "driver": c.params.get("ego_driver", "plan"), **{k: d.get(k) for k in CONTACT_COLUMNS[3:]}})
+    return out
+
+
+def _contact_table(contacts: list[dict], limit: int = 40) -> str:
+    mine = [c for c in contacts if c["attribution"] != "other"]
+    if not mine:
+        return "None."
+    rows = [(c["condition"], c["seed"], "planner" if c["driver"] == "plan" else "reference", c["time"], c["collider"],
+             c["victim"], c["attribution"], c["type"], c["collider_speed"], c["victim_speed"]) for c in mine[:limit]]
+    text = R.md_table(("condition", "seed", "ego", "t [s]", "collider", "victim", "attribution", "SUMO type",
+                       "collider speed [m/s]", "victim speed [m/s]"), rows)
+    if len(mine) > limit:
+        text += f"\n\n({len(mine) - limit} more in `collisions.csv`.)"
+    return text
+
+
 def _num(v) -> float:
     return math.nan if v is None else float(v)
 
@@ -271,6 +298,8 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
                    c["into_ego"], c["others"], f"{c['merge_ok']}/{c['merges']}" if c["merges"] else "-",
                    c["mean_speed_m_s"], c["min_ttc_s"], c["headway_lt1_share"], c["bounds_outside_steps"])
                   for c in by_cond]
+    contacts = _contacts(cells_, results)
+    R.write_csv(out / "collisions.csv", contacts, CONTACT_COLUMNS)
     _figure(rows, pairs, out / "safety.png")
     sections = [
         ("What holds", _plain(claims)),
@@ -280,9 +309,10 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
          "are finite differences of the logged trajectory (`experiments.metrics.drivability`; jerk is longitudinal)."),
         ("By condition", R.md_table(("condition", "ego", "runs", "ego-caused", "into ego", "others", "merge ok",
                                      "mean speed", "min TTC", "THW < 1 s", "outside bounds"), cond_table)),
+        ("Collisions involving the ego", _contact_table(contacts)),
         ("What was run", __doc__.split("\n\n", 1)[1].split("The claims are")[0].strip() +
          "\n\nFiles: `runs.csv` (one row per run), `pairs.csv` (planner vs reference per cell and seed), "
-         "`by_condition.csv`, `safety.png`."),
+         "`collisions.csv` (every contact: who hit whom, SUMO's type, speeds), `by_condition.csv`, `safety.png`."),
         ("Reading the reference", "The reference ego is SUMO's Krauss driver with the ego's vType (accel 2.6, decel "
          "4.5 m/s2, tau 1 s, sigma 0): SUMO changes its acceleration from one step to the next, so its finite-difference "
          "jerk is large by construction and its 'outside the bounds' steps are mostly jerk; it is the baseline for "

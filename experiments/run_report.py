@@ -44,7 +44,8 @@ def _pairwise_min(ego, other) -> tuple[float, float]:
 
 def collision_split(log_dir: str | Path, ego: str = "ego") -> dict:
     """Collisions of a run split for ``ego``: ``collisions`` (all), ``collisions_ego_caused``,
-    ``collisions_into_ego``, ``collisions_other`` and the contacts as text."""
+    ``collisions_into_ego``, ``collisions_other``, each contact as a dict (``collision_details``:
+    time, collider, victim, attribution seen from ``ego``, SUMO's type, both speeds) and as text."""
     rows = read_collisions(log_dir)
     if rows:
         pairs = [(c.collider, c.victim, c.time, c.type, c.collider_speed, c.victim_speed) for c in rows]
@@ -58,8 +59,13 @@ def collision_split(log_dir: str | Path, ego: str = "ego") -> dict:
                                   math.nan, math.nan))
     caused = sum(1 for c, v, *_ in pairs if c == ego)
     into = sum(1 for c, v, *_ in pairs if v == ego and c != ego)
+    def side(c, v):
+        return "ego_caused" if c == ego else "into_ego" if v == ego else "other"
+
     return {"collisions": len(pairs), "collisions_ego_caused": caused, "collisions_into_ego": into,
             "collisions_other": len(pairs) - caused - into,
+            "collision_details": [{"time": t, "collider": c, "victim": v, "attribution": side(c, v), "type": k,
+                                   "collider_speed": cs, "victim_speed": vs} for c, v, t, k, cs, vs in pairs],
             "collision_list": [f"{t:.1f}s {c} hit {v} ({k})" + (f", {cs:.1f} into {vs:.1f} m/s" if math.isfinite(cs) else "")
                                for c, v, t, k, cs, vs in pairs]}
 

@@ -165,7 +165,11 @@ def _result(caused=0, into=0, merged=True, speed=25.0, jerk_p95=1.0, bounds=0):
             "min_ttc_s": 2.0, "ssm_conflicts": 1, "headway_under_1s_share": 0.1, "min_time_headway_s": 0.8,
             "ax_max": 2.0, "ax_p95": 1.0, "ay_max": 1.0, "ay_p95": 0.5, "jerk_max": 3.0, "jerk_p95": jerk_p95,
             "comfort_outside_s": 0.0, "bounds_outside_steps": bounds, "bounds_outside": {"jerk": bounds} if bounds else {},
-            "shield_plans": 0, "fallback_steps": 0, "plans": 10}
+            "shield_plans": 0, "fallback_steps": 0, "plans": 10,
+            "collision_details": [{"time": 3.0, "collider": "ego", "victim": "h1", "attribution": "ego_caused",
+                                   "type": "collision", "collider_speed": 30.0, "victim_speed": 20.0}] * caused
+            + [{"time": 4.0, "collider": "h2", "victim": "ego", "attribution": "into_ego", "type": "side",
+                "collider_speed": 25.0, "victim_speed": 24.0}] * into}
 
 
 def test_analysis_says_plainly_what_holds(tmp_path):
@@ -182,5 +186,8 @@ def test_analysis_says_plainly_what_holds(tmp_path):
                                                   "verdict_speed", "verdict_bounds", "verdict_comfort"))
     report = (tmp_path / "report.md").read_text()
     assert "**does not hold**: 0 ego-caused collisions" in report and "2 in 2 runs" in report
+    contacts = (tmp_path / "collisions.csv").read_text().splitlines()
+    assert len(contacts) == 1 + 2 * 3 and ",plan,4.0000,h2,ego,into_ego,side," in contacts[2]
+    assert "| h2 | ego | into_ego | side |" in report
     pairs = (tmp_path / "pairs.csv").read_text().splitlines()
     assert len(pairs) == 1 + len(cells) // 2 and ",0.4000," in pairs[1]  # speed ratio 10 / 25
