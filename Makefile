@@ -31,7 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run
 
 # The paper's experiments on the full grids, on a local Dask cluster of 2 workers (about 40 min on
-# 2 cores), with the paper's zeta -> theta line (the humans' true theta and the estimates; see
+# 2 cores; the safety stress test adds 852 runs, about 2.4 h of run time, 1.2 h on 2 workers), with the paper's zeta -> theta line (the humans' true theta and the estimates; see
 # docs/results/index.md), then theta-vs-cmetric again with the shipped map. Reports and figures in
 # docs/results/, the per-cell cache in out/ (a rerun resumes from it).
 REPRODUCE = $(BIN)/riskgame reproduce --grid full --cache out/reproduce-cache
