@@ -21,6 +21,11 @@ the reference's; SUMO SSM's minimum TTC and conflicts; the share of steps with t
 band, physical bounds of ``models.vehicle.VehicleProfile``); shield interventions (plans the
 planner's shield changed, 0 while the planner reports no shield).
 
+Grids: ``full`` (``make reproduce``) is 27 highway conditions x 8 seeds and 15 merge conditions x
+14 seeds, each twice: 852 runs, about 2.4 h of run time on a 2-core machine (the planner's 60 s
+highway runs take about 30 s each); ``sample`` is 6 highway and 6 merge conditions spread over
+the full grid, one seed (24 runs, 4-9 min); ``tiny`` is the CI check (4 runs of 4 s).
+
 The claims are the safety issue's targets: 0 ego-caused collisions; no more collisions into the
 ego than the reference gets; merge completed before the ramp's end in >= 95 % of merges; mean
 speed >= 90 % of the reference's; and the feasibility issue's: 0 steps outside the physical
