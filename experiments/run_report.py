@@ -216,10 +216,15 @@ def format_safety(f: dict, indent: str = "  ") -> list[str]:
     lines = [f"{indent}collisions: {f['collisions']} ({f['collisions_ego_caused']} caused by the ego, "
              f"{f['collisions_into_ego']} into the ego, {f['collisions_other']} others)"]
     lines += [f"{indent}  {c}" for c in f["collision_list"]]
-    ssm = ("SSM device off" if not f["ssm"] else
-           f"SSM conflicts {f['ssm_conflicts']}, min TTC {_fmt(f['min_ttc_s'], ' s')}, max DRAC {_fmt(f['max_drac'], ' m/s2')}")
+    if not f["ssm"]:
+        ssm = "SSM device off"
+    elif not f["ssm_conflicts"]:
+        ssm = "SSM conflicts 0 (no encounter crossed a TTC, DRAC or PET threshold)"
+    else:
+        ssm = f"SSM conflicts {f['ssm_conflicts']}, min TTC {_fmt(f['min_ttc_s'], ' s')}, max DRAC {_fmt(f['max_drac'], ' m/s2')}"
+    thw = "no leader" if f["min_time_headway_s"] is None else f"min {_fmt(f['min_time_headway_s'], ' s')}"
     lines.append(f"{indent}safety: {ssm}; time headway < 1 s in {100 * (f['headway_under_1s_share'] or 0):.1f} % of "
-                 f"steps (min {_fmt(f['min_time_headway_s'], ' s')}); mean speed {_fmt(f['mean_speed_m_s'], ' m/s')}")
+                 f"steps ({thw}); mean speed {_fmt(f['mean_speed_m_s'], ' m/s')}")
     bounds = ", ".join(f"{k} {n}" for k, n in f["bounds_outside"].items())
     lines.append(f"{indent}drivability: |a_x| max {_fmt(f['ax_max'])} p95 {_fmt(f['ax_p95'])} m/s2, |a_y| max "
                  f"{_fmt(f['ay_max'])} p95 {_fmt(f['ay_p95'])} m/s2, |jerk| max {_fmt(f['jerk_max'])} p95 "
