@@ -15,7 +15,11 @@ a Dask ``LocalCluster`` or a given scheduler, results cached per cell) and then 
 ``equilibrium-merge``     both agents at the feedback equilibrium, noise sampled: claims 3, 4
 ``equilibrium-baseline``  the same setting, neutral vs true theta for the human (claim 5)
 ``two-egos-merge``        the SUMO merge with both agents planned, each its own theta (claims 3, 4)
+``safety``                stress test: planner ego vs SUMO reference ego on the same seeds
 ========================  ==============================================================
+
+Every closed-loop report also gets a "Safety and drivability" section (collisions split into
+ego-caused, into the ego and others; headway; |a_x|, |a_y|, jerk; ``run_report``).
 
 The command line is ``riskgame reproduce NAME|all`` (``service/cli/reproduce.py``).
 """

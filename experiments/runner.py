@@ -7,6 +7,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from .run_report import append_safety_section
 from .sweep import run_sweep
 
 
@@ -40,8 +41,9 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("equilibrium-merge", "exp_equilibrium", "analyse_merge"),
     Experiment("equilibrium-baseline", "exp_equilibrium", "analyse_baseline", "baseline_cells"),
     Experiment("two-egos-merge", "exp_equilibrium", "analyse_two_egos", "two_ego_cells"),
+    Experiment("safety", "exp_safety", "analyse"),
 )}
-GRID_NAMES = ("tiny", "full")
+GRID_NAMES = ("tiny", "full", "sample")  # "sample": only experiments that define it (safety)
 
 
 def reproduce(names, grid: str, out: Path, *, runs: int | None = None, cache: Path | None = None,
@@ -64,6 +66,10 @@ def reproduce(names, grid: str, out: Path, *, runs: int | None = None, cache: Pa
         raise ValueError(f"grid must be one of {GRID_NAMES}, got {grid!r}")
     if runs is not None and runs < 1:
         raise ValueError(f"runs must be at least 1, got {runs}")
+    lacking = [n for n in names if grid not in EXPERIMENTS[n].grids()]
+    if lacking:
+        having = [n for n in EXPERIMENTS if grid in EXPERIMENTS[n].grids()]
+        raise ValueError(f"grid {grid!r} is not defined for {', '.join(lacking)} (it is for: {', '.join(having)})")
     out = Path(out)
     cache = out / "cache" if cache is None else Path(cache)
     plan = {n: EXPERIMENTS[n].cells(grid, runs, risk_map) for n in names}
@@ -85,6 +91,8 @@ def reproduce(names, grid: str, out: Path, *, runs: int | None = None, cache: Pa
                    "wall_s": stats.wall_s, "workers": stats.workers or workers, "risk_map": risk_map,
                    "risk_map_source": risk_map_source or "given"}
         summary = exp.run_analysis(cells, res, d, context)
+        if n != "safety":  # its own report is all about it; every other one gets the same section
+            append_safety_section(d / "report.md", res)
         summary = {"experiment": n, "grid": grid, "runs": context["runs"], "cells": len(cells),
                    "risk_map": f"theta = {risk_map.beta0:.3f} {risk_map.beta1:+.3f} zeta ({context['risk_map_source']})",
                    "cell_wall_s": round(context["cell_wall_s"], 1),

@@ -21,7 +21,8 @@ def add_parser(sub) -> None:
                         "the game's feedback equilibrium, noise sampled (the paper's setting): merge-distance and "
                         "merge-yield become equilibrium-merge, baseline becomes equilibrium-baseline; two-egos: the "
                         "SUMO merge with both agents planned (merge-distance, merge-yield -> two-egos-merge)")
-    p.add_argument("--grid", choices=GRID_NAMES, default="tiny", help="grid size (default tiny)")
+    p.add_argument("--grid", choices=GRID_NAMES, default="tiny",
+                   help="grid size (default tiny; 'sample': a small spread of the full grid, safety only)")
     p.add_argument("--runs", type=int, default=None, metavar="N", help="runs per cell (default: the grid's)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786 (default: a local "
                    "cluster)")
@@ -81,6 +82,9 @@ def run(args) -> int:
         else:
             raise UserError(f"--mode {args.mode}: {args.name!r} has no {args.mode} form; "
                             f"use one of {', '.join(sorted(table))}")
+    lacking = [n for n in names if args.grid not in EXPERIMENTS[n].grids()]
+    if lacking:
+        raise UserError(f"--grid {args.grid} is not defined for {', '.join(lacking)}")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
