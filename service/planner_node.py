@@ -9,12 +9,11 @@ Every incoming state is decoded with the plausibility bounds of the planner's ro
 world, steps increasing (a state at step 0 starts a new run; a state more than
 ``max_step_gap`` steps ahead is taken only once the next state follows it, reason
 ``step_jump``). Anything else is dropped and counted by reason; the service never stops for
-bad input. A state without the ego before the ego has
-appeared in the run is expected (it has not departed yet): one INFO line per run and the counter
-``ego_absent``, not a rejection; an ego that vanishes after it was seen is rejected as
-``unknown_ego``. Planning (``planner.loop.PlannerLoop``) runs on its own thread; the Zenoh
-callback only validates and hands over the latest state (an older state still waiting is
-superseded and counted).
+bad input. A state without the ego before the ego has appeared in the run is expected (it has
+not departed yet): one INFO line per run and the counter ``ego_absent``, not a rejection; an ego
+that vanishes after it was seen is rejected as ``unknown_ego``. Planning
+(``planner.loop.PlannerLoop``) runs on its own thread; the Zenoh callback only validates and
+hands over the latest state (an older state still waiting is superseded and counted).
 """
 
 from __future__ import annotations
