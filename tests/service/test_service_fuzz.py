@@ -439,7 +439,7 @@ def test_every_valid_state_among_hostile_ones_gets_a_finite_plan_in_time(live_pl
         c0 = svc.status()["counters"]
         put_json(pub, None, encode_state(_scene(0, ego=False)))  # a new run: the ego departs at step 1
         sent: Counter = Counter()
-        late, bad_plans = [], []
+        late, bad_plans, waits = [], [], []
         order = list(range(len(HOSTILE)))
         rng.shuffle(order)
         cursor = 0
@@ -459,6 +459,7 @@ def test_every_valid_state_among_hostile_ones_gets_a_finite_plan_in_time(live_pl
                 raise AssertionError(f"no plan for the valid state of step {k}; rejected: "
                                      f"{svc.rejects.snapshot()}") from None
             waited = time.monotonic() - t0
+            waits.append(waited)
             assert plan.step == k, (plan.step, k, svc.rejects.snapshot())
             if waited > budget:
                 late.append((k, round(waited, 2)))
@@ -467,6 +468,9 @@ def test_every_valid_state_among_hostile_ones_gets_a_finite_plan_in_time(live_pl
                 bad_plans.append((k, plan.solver.reason))
         c = svc.status()["counters"]
         assert net["worker"].is_alive()
+    print(f"\nFUZZ {VALID_STATES} valid states among {sum(sent.values())} hostile messages "
+          f"({len(HOSTILE)} kinds): {c['plans'] - c0['plans']} planned; wait for a plan median "
+          f"{sorted(waits)[len(waits) // 2] * 1e3:.0f} ms, max {max(waits) * 1e3:.0f} ms (budget {budget:g} s)")
     assert cursor >= len(HOSTILE), "every hostile kind was sent"
     assert not bad_plans, bad_plans
     assert not late, f"plans later than the bridge waits ({budget} s): {late}"
