@@ -57,6 +57,10 @@ class CMetricTheta:
         """With the shipped risk map (``models/data``)."""
         return cls(default_risk_map())
 
+    def reset(self) -> None:
+        """Forget the scores (a new run: the same ids may be other vehicles)."""
+        self._cache, self._failed, self._scored_at, self._all_failed = {}, {}, None, None
+
     def _rescore(self, history: History) -> None:
         cols = history.long_arrays()
         bad = _broken_ids(cols)

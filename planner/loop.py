@@ -95,8 +95,12 @@ class PlannerLoop:
         return any(v.id == self.ego_id for v in state.vehicles)
 
     def reset(self) -> None:
-        """A new run: forget the history, the warm start and the last estimates."""
+        """A new run: forget the history, the warm start, the last estimates and what the theta
+        source remembers (its ``reset()``, if it has one)."""
         self.history.clear()
+        forget = getattr(self.theta_source, "reset", None)
+        if callable(forget):
+            forget()
         self.warm = None
         self.estimates = {}
         self.counters.new_runs += 1

@@ -206,3 +206,16 @@ def test_the_history_never_spans_more_steps_than_its_window():
     assert len(h) == 1 and h.last_step == 10**12
     steps = h.long_arrays()["step"]
     assert np.ptp(steps) == 0
+
+
+def test_a_new_run_forgets_the_scores_of_the_last_one():
+    """SUMO reuses ids across runs: after a reset the CMetric source must not hand the old run's
+    h1 score to the new run's h1 until its next rescoring."""
+    source = CMetricTheta.default()
+    loop = PlannerLoop("ego", ROAD, CFG, source)
+    for k in range(1, 52):
+        loop.step(world(k))
+    assert loop.estimates["h1"].cmetric is not None
+    loop.reset()
+    loop.step(world(55))  # a new run whose first planned step is close after the old one's last
+    assert loop.estimates["h1"].cls == NOT_ENOUGH
