@@ -404,6 +404,26 @@ def test_fuzz_mutated_valid_messages(data, which):
 
 
 @FUZZ
+@given(data=st.data())
+def test_fuzz_mutated_states_decoded_with_plausibility_bounds(data):
+    """What the planner service decodes with: any mutation of a valid state, absurd finite
+    numbers included, is a state within the bounds or a MessageError, nothing else."""
+    limits = StateLimits()
+    obj = copy.deepcopy(VALID[decode_state])
+    obj["vehicles"][2]["y"], obj["vehicles"][2]["speed"] = 0.0, 20.0  # the sample's extremes
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(_paths(obj)))
+        obj = _set(obj, path, data.draw(json_values | st.sampled_from([1e308, -1e308, 1e300, 5e-324, 2**62])))
+    try:
+        state = decode_state(_dump(obj), limits=limits)
+    except MessageError as err:
+        assert err.reason in REASONS and "\n" not in str(err)
+    else:
+        from riskgame.planner.plausibility import state_problem
+        assert state_problem(state, limits) is None
+
+
+@FUZZ
 @given(data=st.data(), which=st.sampled_from(DECODERS))
 def test_fuzz_truncated_and_flipped_bytes(data, which):
     payload = bytearray(_dump(VALID[which]))
