@@ -497,3 +497,414 @@ def rollout_kernel(A, B, P, alpha, x0):
         U[t] = u
         X[t + 1] = _mv(A[t], X[t]) + _mv(B[t], u)
     return X, U
+
+
+# -- the structured recursion --------------------------------------------------------------------
+#
+# The joint dynamics of the planner's games are block diagonal per agent: A, each player's B^j and
+# the factor G of a block-diagonal W have a few nonzero rows per column (the double integrator:
+# 1 or 2 in A and B, 4 in G). Their columns are passed in compressed-column form (ptr [p+1],
+# rows [nnz], values [T, nnz]) so that every product with them is a handful of row operations
+# ("axpy": y += a x over n contiguous entries), O(n^2) per player and step instead of O(n^3).
+# The products with the dense gains P, and the risk update Zt = Z + theta V'V, remain cubic and go
+# to BLAS in a few large calls. The kernels are exact for any matrices whose entries outside the
+# given patterns are zero; with full patterns they are a dense pass.
+
+
+@njit(cache=True)
+def _lower_inverse(L, Li):
+    """Li = L^-1 for lower-triangular L [r, r] (column-wise forward substitution: as accurate as
+    the triangular solves it replaces, and it turns them into one BLAS product)."""
+    r = L.shape[0]
+    for j in range(r):
+        for i in range(j):
+            Li[i, j] = 0.0
+        Li[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, r):
+            s = 0.0
+            for k in range(j, i):
+                s -= L[i, k] * Li[k, j]
+            Li[i, j] = s / L[i, i]
+
+
+@njit(cache=True)
+def _lu_solve_rows(S, X, rtol):
+    """``_lu_solve`` in place (S is overwritten by its factors, X [M, k] by the solution), with
+    every update a contiguous row operation. Returns False when a pivot is below ``rtol`` times
+    the largest entry of S (numerically singular)."""
+    M = S.shape[0]
+    k = X.shape[1]
+    big = 0.0
+    for i in range(M):
+        for j in range(M):
+            big = max(big, abs(S[i, j]))
+    if not big > 0.0:
+        return False
+    for c in range(M):
+        p = c
+        for i in range(c + 1, M):
+            if abs(S[i, c]) > abs(S[p, c]):
+                p = i
+        if not abs(S[p, c]) > rtol * big:
+            return False
+        if p != c:
+            for j in range(M):
+                tmp = S[c, j]
+                S[c, j] = S[p, j]
+                S[p, j] = tmp
+            for j in range(k):
+                tmp = X[c, j]
+                X[c, j] = X[p, j]
+                X[p, j] = tmp
+        inv = 1.0 / S[c, c]
+        for i in range(c + 1, M):
+            f = S[i, c] * inv
+            if f != 0.0:
+                for j in range(c + 1, M):
+                    S[i, j] -= f * S[c, j]
+                for j in range(k):
+                    X[i, j] -= f * X[c, j]
+    for c in range(M - 1, -1, -1):
+        for i in range(c + 1, M):
+            f = S[c, i]
+            if f != 0.0:
+                for j in range(k):
+                    X[c, j] -= f * X[i, j]
+        inv = 1.0 / S[c, c]
+        for j in range(k):
+            X[c, j] *= inv
+    return True
+
+
+@njit(cache=True)
+def _noise_quadratic(Z, Gd, gp, gi, gv, Ut, H):
+    """Ut = G'Z [r, n] (Z symmetric; row c from the nonzero rows of column c of G) and
+    H = G'ZG = Ut G [r, r] (BLAS). Gd [n, r] dense G; gp, gi, gv its compressed columns."""
+    r, n = Ut.shape
+    for c in range(r):
+        for b in range(n):
+            Ut[c, b] = 0.0
+        for q in range(gp[c], gp[c + 1]):
+            gk = gv[q]
+            k = gi[q]
+            for b in range(n):
+                Ut[c, b] += gk * Z[k, b]
+    np.dot(Ut, Gd, H)
+    for c in range(r):  # exact symmetry
+        for d in range(c + 1, r):
+            v = 0.5 * (H[c, d] + H[d, c])
+            H[c, d] = v
+            H[d, c] = v
+
+
+@njit(cache=True)
+def _risk_structured(Z, z, gp, gi, gv, theta, H, Ut, Zt, zt, L, Li, Vt, VV, h):
+    """``_risk_adjust`` from H = G'ZG and Ut = G'Z (``_noise_quadratic``), the same identity
+    (contracts/lq_game.md; Wang et al. 2020, Lemma 4.1): S = I - theta H = L L',
+    Vt = L^-1 G'Z, Zt = Z + theta Vt'Vt, zt = z + theta Vt' L^-1 G'z,
+    c = (theta/2) |L^-1 G'z|^2 - sum_a log L_aa / theta  (1/2 tr H at theta = 0).
+
+    Writes Zt [n,n], zt [n]; H is overwritten by S; L, Li [r,r], Vt [r,n], VV [n,n], h [r] are
+    work buffers. Returns (c, ok); ok is False when S is not positive definite (breakdown).
+    """
+    r, n = Ut.shape
+    if theta == 0.0 or r == 0:
+        Zt[:, :] = Z
+        zt[:] = z
+        c0 = 0.0
+        for a in range(r):
+            c0 += 0.5 * H[a, a]
+        return c0, True
+    for a in range(r):
+        for b in range(r):
+            H[a, b] = -theta * H[a, b]
+        H[a, a] += 1.0
+    if not _cholesky(H, L):
+        return 0.0, False
+    _lower_inverse(L, Li)
+    np.dot(Li, Ut, Vt)  # Vt = L^-1 G'Z
+    np.dot(Vt.T, Vt, VV)  # Z G S^-1 G'Z
+    for c in range(r):
+        s = 0.0
+        for q in range(gp[c], gp[c + 1]):
+            s += gv[q] * z[gi[q]]
+        Ut[c, 0] = s  # G'z in column 0 (Ut is free now) ...
+    for c in range(r):  # ... and h = L^-1 G'z
+        s = 0.0
+        for k in range(c + 1):
+            s += Li[c, k] * Ut[k, 0]
+        h[c] = s
+    for a in range(n):
+        zt[a] = z[a]
+        for b in range(n):
+            Zt[a, b] = Z[a, b] + theta * VV[a, b]  # symmetric up to rounding; the uses need no more
+    for c in range(r):
+        hc = theta * h[c]
+        for a in range(n):
+            zt[a] += hc * Vt[c, a]
+    quad = 0.0
+    logdet = 0.0
+    for c in range(r):
+        quad += h[c] * h[c]
+        logdet += np.log(L[c, c])
+    return 0.5 * theta * quad - logdet / theta, True
+
+
+@njit(cache=True)
+def _spd_shifted(H, shift, sign, S, L):
+    """True when sign * H + shift I is positive definite (Cholesky; S, L work buffers)."""
+    r = H.shape[0]
+    for a in range(r):
+        for b in range(r):
+            S[a, b] = sign * H[a, b]
+        S[a, a] += shift
+    return _cholesky(S, L)
+
+
+@njit(cache=True)
+def _extreme_eigs(Hs, count, S, L):
+    """(max_t lambda_max(H_t), min_t lambda_min(H_t)) over Hs[:count] ([*, r, r] symmetric).
+
+    Exact without an eigen decomposition per step: steps are visited by decreasing largest
+    diagonal entry; a step is skipped when a Cholesky factorization proves its eigenvalues inside
+    the extremes found so far (lambda_max(H) < best + delta and lambda_min(H) > min(best, 0) -
+    delta, delta = 1e-11 max|H_aa| at that step: eigenvalues this close to the extremes, or to 0 on
+    the negative side, are rounding); otherwise LAPACK's eigvalsh settles it.
+    """
+    hi, lo = -np.inf, np.inf
+    if count == 0 or Hs.shape[1] == 0:
+        return hi, lo
+    r = Hs.shape[1]
+    key = np.empty(count)
+    for t in range(count):
+        m = -np.inf
+        for a in range(r):
+            m = max(m, Hs[t, a, a])
+        key[t] = -m
+    order = np.argsort(key)
+    for q in range(count):
+        t = order[q]
+        H = Hs[t]
+        scale = 0.0
+        for a in range(r):
+            scale = max(scale, abs(H[a, a]))
+        delta = 1e-11 * max(scale, 1e-300)
+        need = True
+        if hi > -np.inf:
+            ok_hi = _spd_shifted(H, hi + delta, -1.0, S, L)
+            ok_lo = _spd_shifted(H, delta - min(lo, 0.0), 1.0, S, L)
+            need = not (ok_hi and ok_lo)
+        if need:
+            w = np.linalg.eigvalsh(H)
+            hi = max(hi, w[r - 1])
+            lo = min(lo, w[0])
+    return hi, lo
+
+
+@njit(cache=True)
+def _bounds_from(Hs, count, H0, r0, S, L, S0, L0w):
+    """(theta_max, theta_min) of one player from its stored G'Z_{t+1}G (and the x0 term H0):
+    theta_max = 1/max lambda_max where positive (inf otherwise), theta_min = 1/min lambda_min
+    where negative (-inf otherwise); eigenvalues within 1e-11 of 0 (relative) count as 0."""
+    hi, lo = _extreme_eigs(Hs, count, S, L)
+    if r0 > 0:
+        h0, l0 = _extreme_eigs(H0.reshape((1, r0, r0)), 1, S0, L0w)
+        hi = max(hi, h0)
+        lo = min(lo, l0)
+    tmax, tmin = np.inf, -np.inf
+    if hi > 0.0:
+        tmax = 1.0 / hi
+    scale = max(abs(hi), abs(lo), 1e-300)
+    if lo < -1e-11 * scale:
+        tmin = 1.0 / lo
+    return tmax, tmin
+
+
+@njit(cache=True)
+def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offsets, x0, L0,
+                              rtol, bound):
+    """``riccati_kernel`` for structured dynamics, the same recursion (Wang et al. 2020,
+    Lemma 4.1; contracts/lq_game.md) with Z = Q + P'R^i P + F'Zt F (F = A - BP) expanded so that
+    A, B and G enter only through their nonzeros.
+
+    cp [n+M+1], ci, cv [T, nnz]: the compressed columns of Phi_t = [A_t | B_t]; Gd [T, n, r] the
+    noise factor (W_t = G_t G_t') with compressed columns gp [r+1], gi, gv [T, gnnz]; Q, l, R,
+    theta, offsets, x0, L0 as in ``riccati_kernel``. Per step and player:
+
+        Phi'Zt Phi = [[A'Zt A, A'Zt B], [B'Zt A, B'Zt B]] and Phi'zt   (row operations, O(n^2))
+        [row block i of D^i + R^ii | C^i | bz^i] -> P, alpha            (coupled system, once)
+        E^i = 1/2 (D^i + R^i) P - C^i,  Z^i = Q^i + A'Zt A + P'E^i + E^i'P
+        zeta^i = l^i + A'zt - C^i'alpha + P'((D^i + R^i) alpha - B'zt)
+        const^i += 1/2 alpha'(D^i + R^i) alpha - bz^i'alpha
+
+    with D = B'Zt B, C = B'Zt A, bz = B'zt; the products with P are two BLAS calls over all
+    players. ``bound``: also theta_max [N], theta_min [N] (``_bounds_from``) from the matrices
+    G'Z^i_{t+1}G the pass forms anyway. Returns (P [T,M,n], alpha [T,M], J [N], status, player,
+    step, theta_max, theta_min); on breakdown the bound covers the steps done.
+    """
+    T, n, r = Gd.shape
+    M = cp.shape[0] - 1 - n
+    nf = n + M
+    N = theta.shape[0]
+    r0 = L0.shape[1]
+    P = np.zeros((T, M, n))
+    alpha = np.zeros((T, M))
+    J = np.zeros(N)
+    tmax = np.full(N, np.inf)
+    tmin = np.full(N, -np.inf)
+    Z = np.empty((N, n, n))
+    zeta = np.empty((N, n))
+    const = np.zeros(N)
+    for i in range(N):
+        Z[i] = Q[i, T]
+        zeta[i] = l[i, T]
+    Hs = np.empty((N, T, r, r)) if bound else np.empty((N, 0, r, r))
+    Ut = np.empty((r, n))
+    Vt = np.empty((r, n))
+    H = np.empty((r, r))
+    Lr = np.zeros((r, r))
+    Li = np.zeros((r, r))
+    Sb = np.empty((r, r))
+    h = np.empty(r)
+    VV = np.empty((n, n))
+    Zt = np.empty((n, n))
+    zt = np.empty(n)
+    PZ = np.empty((nf, n))  # Phi'Zt
+    ZP = np.empty((n, nf))  # Zt Phi
+    HH = np.empty((N, nf, nf))  # Phi'Zt^i Phi
+    pz = np.empty((N, nf))  # Phi'zt^i
+    S = np.empty((M, M))
+    rhs = np.empty((M, n + 1))
+    Gm = np.empty((N * M, M))  # D^i + R^i, stacked over players
+    GP = np.empty((N * M, n))
+    E2 = np.empty((M, N * n))  # E^i side by side
+    Y2 = np.empty((n, N * n))  # P'E^i side by side
+    Pc = np.empty((M, n))
+    ga = np.empty(M)
+    done = 0  # steps whose G'ZG are stored
+    status, bad_player, bad_step = OK, -1, -1
+    for t in range(T - 1, -1, -1):
+        cvt = cv[t]
+        gvt = gv[t]
+        for i in range(N):
+            _noise_quadratic(Z[i], Gd[t], gp, gi, gvt, Ut, H)
+            if bound:
+                Hs[i, T - 1 - t] = H
+            c, ok = _risk_structured(Z[i], zeta[i], gp, gi, gvt, theta[i], H, Ut, Zt, zt,
+                                     Lr, Li, Vt, VV, h)
+            if not ok:
+                status, bad_player, bad_step = BREAKDOWN, i, t
+                break
+            const[i] += c
+            # Phi'Zt and Phi'zt by rows, then Phi'Zt Phi by rows of Zt Phi = (Phi'Zt)'
+            for a in range(nf):
+                s = 0.0
+                for b in range(n):
+                    PZ[a, b] = 0.0
+                for q in range(cp[a], cp[a + 1]):
+                    v = cvt[q]
+                    k = ci[q]
+                    s += v * zt[k]
+                    for b in range(n):
+                        PZ[a, b] += v * Zt[k, b]
+                pz[i, a] = s
+            for a in range(nf):
+                for b in range(n):
+                    ZP[b, a] = PZ[a, b]
+            Hi = HH[i]
+            for a in range(nf):
+                for b in range(nf):
+                    Hi[a, b] = 0.0
+                for q in range(cp[a], cp[a + 1]):
+                    v = cvt[q]
+                    k = ci[q]
+                    for b in range(nf):
+                        Hi[a, b] += v * ZP[k, b]
+        if status != OK:
+            break
+        done += 1
+        # coupled system (Wang et al. 2020, eq. for P and alpha): row block i is
+        # [B^i' Zt^i B | B^i' Zt^i A | B^i' zt^i] plus R^ii on the diagonal block
+        for i in range(N):
+            for a in range(offsets[i], offsets[i + 1]):
+                for b in range(M):
+                    S[a, b] = HH[i, n + a, n + b]
+                for b in range(offsets[i], offsets[i + 1]):
+                    S[a, b] += R[i, t, a, b]
+                for b in range(n):
+                    rhs[a, b] = HH[i, n + a, b]
+                rhs[a, n] = pz[i, n + a]
+        ok = _lu_solve_rows(S, rhs, rtol)
+        if not ok:
+            status, bad_step = SINGULAR, t
+            break
+        X = rhs
+        Pt = P[t]
+        at = alpha[t]
+        for a in range(M):
+            for b in range(n):
+                Pt[a, b] = X[a, b]
+                Pc[a, b] = X[a, b]
+            at[a] = X[a, n]
+        # value update, all players in two BLAS products: GP = [D^i + R^i]_i P, Y2 = P'[E^i]_i
+        for i in range(N):
+            for a in range(M):
+                for b in range(M):
+                    Gm[i * M + a, b] = HH[i, n + a, n + b] + R[i, t, a, b]
+        np.dot(Gm, Pc, GP)
+        for i in range(N):
+            for a in range(M):
+                for b in range(n):
+                    E2[a, i * n + b] = 0.5 * GP[i * M + a, b] - HH[i, n + a, b]
+        np.dot(Pc.T, E2, Y2)
+        for i in range(N):
+            cst = 0.0
+            for a in range(M):
+                s = -pz[i, n + a]
+                for k in range(M):
+                    s += Gm[i * M + a, k] * at[k]
+                ga[a] = s
+                cst += at[a] * 0.5 * (s - pz[i, n + a])
+            const[i] += cst
+            Zi = Z[i]
+            Qi = Q[i, t]
+            Hi = HH[i]
+            o = i * n
+            for a in range(n):
+                for b in range(a, n):
+                    v = Qi[a, b] + Hi[a, b] + Y2[a, o + b] + Y2[b, o + a]
+                    Zi[a, b] = v
+                    Zi[b, a] = v
+                s = l[i, t, a] + pz[i, a]
+                for k in range(M):
+                    s += Pc[k, a] * ga[k] - Hi[n + k, a] * at[k]
+                zeta[i, a] = s
+    H0 = np.zeros((N, r0, r0))
+    if status == OK:
+        gp0 = np.arange(r0 + 1) * n
+        gi0 = np.empty(r0 * n, dtype=np.int64)
+        gv0 = np.empty(r0 * n)
+        L0c = np.ascontiguousarray(L0)
+        for c in range(r0):
+            for k in range(n):
+                gi0[c * n + k] = k
+                gv0[c * n + k] = L0c[k, c]
+        Ut0, Vt0 = np.empty((r0, n)), np.empty((r0, n))
+        L00, Li0 = np.zeros((r0, r0)), np.zeros((r0, r0))
+        h0 = np.empty(r0)
+        for i in range(N):
+            _noise_quadratic(Z[i], L0c, gp0, gi0, gv0, Ut0, H0[i])
+            H0i = H0[i].copy()
+            c, ok = _risk_structured(Z[i], zeta[i], gp0, gi0, gv0, theta[i], H0i, Ut0, Zt, zt,
+                                     L00, Li0, Vt0, VV, h0)
+            if not ok:
+                status, bad_player, bad_step = BREAKDOWN, i, -1
+                break
+            J[i] = 0.5 * _dot(x0, _mv(Zt, x0)) + _dot(zt, x0) + c + const[i]
+    if bound:
+        S0, L0w = np.empty((r0, r0)), np.zeros((r0, r0))
+        for i in range(N):
+            count = done + (1 if (status == BREAKDOWN and i <= bad_player) else 0)
+            x0_term = r0 if (status == OK or (status == BREAKDOWN and bad_step == -1 and i <= bad_player)) else 0
+            tmax[i], tmin[i] = _bounds_from(Hs[i], count, H0[i], x0_term, Sb, Lr, S0, L0w)
+    return P, alpha, J, status, bad_player, bad_step, tmax, tmin
