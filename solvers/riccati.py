@@ -126,6 +126,31 @@ def game_structure(game: LQGame) -> GameStructure:
     return GameStructure(ptr, rows, values, G, g_ptr, g_rows, g_values, float(fill))
 
 
+#: structures of time-invariant dynamics, keyed by their one-step data (the iterative LEQ loop
+#: builds a new LQGame with the same A, B, W every iteration: detect once)
+_CACHE: dict[tuple, GameStructure] = {}
+_CACHE_SIZE = 16
+
+
+def _constant(X: np.ndarray) -> bool:
+    return X.shape[0] == 1 or not np.any(X != X[0])
+
+
+def cached_structure(game: LQGame) -> GameStructure:
+    """``game_structure`` with a small cache for time-invariant A, B and W (the planner's games)."""
+    A, B, W = game.A, game.B, game.W
+    if not (_constant(A) and _constant(B) and _constant(W)):
+        return game_structure(game)
+    key = (game.T, game.n, game.M, A[0].tobytes(), B[0].tobytes(), W[0].tobytes())
+    s = _CACHE.get(key)
+    if s is None:
+        s = game_structure(game)
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = s
+    return s
+
+
 def _full_structure(game: LQGame) -> GameStructure:
     """Full patterns: the structured kernel as a dense pass (for the bound on a dense game)."""
     T, n, M = game.T, game.n, game.M
@@ -145,7 +170,7 @@ def _choose(game: LQGame, structure: str) -> GameStructure | None:
         raise ValueError(f"structure: expected one of {STRUCTURES}, got {structure!r}")
     if structure == "dense" or (structure == "auto" and game.n < STRUCTURED_MIN_N):
         return None
-    s = game_structure(game)
+    s = cached_structure(game)
     if structure == "auto" and s.fill > STRUCTURED_MAX_FILL:
         return None
     return s
