@@ -1,21 +1,28 @@
-"""Riccati LEQ solver speed: the 2-player case, scaling in N and T, and ratios against a plain
+"""Riccati LEQ solver speed: the 2-player case, the dense and the structured kernel side by side
+for N = 2..8 players on the planner's structure, scaling in N and T, and ratios against a plain
 numpy implementation of the same recursion and (when available) the CasADi best response.
 
-Run: ``python -m benchmarks.bench_riccati``; prints tables, writes ``benchmarks/results/riccati.json``.
-Each time is the median of repeated solves in this process, all variants measured side by side.
+Run: ``python -m benchmarks.bench_riccati [--quick]``; prints tables (with issue 14's targets
+beside the figures), writes ``benchmarks/results/riccati.json``. Each time is the median (and the
+best) of repeated solves in this process, all variants measured side by side, interleaved, with
+the machine's load average before and after (the machine is shared: the best of many repeats is
+the figure least disturbed by other processes).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from riskgame.models.dynamics import joint_matrices, velocity_noise
 from riskgame.solvers.lq_game import LQGame
-from riskgame.solvers.riccati import solve_riccati, warm_up
+from riskgame.solvers.riccati import riccati_gains, riccati_pass, solve_riccati, warm_up
 
 RESULTS = Path(__file__).resolve().parent / "results" / "riccati.json"
 
@@ -39,6 +46,86 @@ def bench_game(N: int, n_per: int, T: int, seed: int = 0) -> LQGame:
     return LQGame(A=np.tile(A, (T, 1, 1)), B=np.tile(B, (T, 1, 1)), W=np.tile(1e-4 * np.eye(n), (T, 1, 1)),
                   Q=np.array(Q), l=np.array(l), R=np.array(R), theta=theta, x0=rng.standard_normal(n),
                   x0_cov=np.zeros((n, n)), m=(2,) * N)
+
+
+def planner_game(N: int, T: int, seed: int = 0) -> LQGame:
+    """The planner's structure (planner/game_builder.py): N agents, each a double integrator
+    (4 states, 2 controls, models/dynamics.py) with velocity noise (rank 2 per agent, 1 m/s2 along,
+    0.5 m/s2 across), dense coupled costs (random PSD Q^i over the whole joint state), effort
+    weights as in ``bench_game``, thetas of mixed sign."""
+    rng = np.random.default_rng(seed)
+    A, B = joint_matrices(N, 0.1)
+    W = velocity_noise(N, 0.1, 1.0, 0.5)
+    n, M = A.shape[0], B.shape[1]
+    Q, l, R = [], [], []
+    for i in range(N):
+        q = rng.standard_normal((n, n))
+        Q.append(np.tile(q @ q.T / n + 0.1 * np.eye(n), (T + 1, 1, 1)))
+        l.append(0.1 * rng.standard_normal((T + 1, n)))
+        r = np.eye(M) * 0.1
+        r[2 * i:2 * i + 2, 2 * i:2 * i + 2] = np.eye(2)
+        R.append(np.tile(r, (T, 1, 1)))
+    return LQGame(A=np.tile(A, (T, 1, 1)), B=np.tile(B, (T, 1, 1)), W=np.tile(W, (T, 1, 1)),
+                  Q=np.array(Q), l=np.array(l), R=np.array(R), theta=np.linspace(-0.2, 0.2, N),
+                  x0=rng.standard_normal(n), x0_cov=np.zeros((n, n)), m=(2,) * N)
+
+
+#: issue 14's targets for the LEQ solve at T = 50 [ms]; 2 players: no slower than the dense
+#: kernel on the same game (today's solver; 0.13-0.36 ms in the issue)
+TARGET_MS = {8: 2.0, 4: 0.5}
+
+
+def side_by_side(fns: dict, repeats: int, budget_s: float) -> dict:
+    """Median and best [s] of each function, calls interleaved so that load changes hit all alike."""
+    ts = {k: [] for k in fns}
+    t_end = time.perf_counter() + budget_s
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append(time.perf_counter() - t0)
+        if time.perf_counter() > t_end and len(ts[k]) >= 5:
+            break
+    return {k: (float(np.median(v)), float(np.min(v)), len(v)) for k, v in ts.items()}
+
+
+def structured_table(Ns, T: int, repeats: int, budget_s: float) -> list[dict]:
+    """Dense vs structured kernel (and the structured pass with theta*) on ``planner_game``."""
+    rows = []
+    print(f"\nLEQ solve on the planner's structure (N double integrators, T={T}), [ms] median / best "
+          f"of interleaved repeats; load {_load()}")
+    print(f"{'N':>3} {'n':>4} {'dense':>15} {'structured':>15} {'+ theta*':>15} {'speedup':>8}   target")
+    for N in Ns:
+        g = planner_game(N, T)
+        P_d = riccati_gains(g, structure="dense")[0]
+        P_s = riccati_gains(g, structure="structured")[0]
+        err = float(np.max(np.abs(P_s - P_d)) / np.max(np.abs(P_d)))
+        assert err < 1e-10, f"structured and dense kernels disagree: {err:.1e}"
+        r = side_by_side({"dense": lambda: riccati_gains(g, structure="dense"),
+                          "structured": lambda: riccati_gains(g, structure="structured"),
+                          "bound": lambda: riccati_pass(g, bound=True, structure="structured"),
+                          "auto": lambda: solve_riccati(g)}, repeats, budget_s)
+        (dm, db, _), (sm, sb, _), (bm, bb, _) = r["dense"], r["structured"], r["bound"]
+        target = TARGET_MS.get(N)
+        if N == 2:
+            tgt = f"<= dense ({db * 1e3:.3f}): {'met' if sb <= db else 'MISSED'} (best)"
+        elif target is not None:
+            tgt = f"<= {target:g} ms: {'met' if sb * 1e3 <= target else 'MISSED'} (best {sb * 1e3:.3f})"
+        else:
+            tgt = ""
+        print(f"{N:>3} {g.n:>4} {dm * 1e3:7.3f} / {db * 1e3:5.3f} {sm * 1e3:7.3f} / {sb * 1e3:5.3f} "
+              f"{bm * 1e3:7.3f} / {bb * 1e3:5.3f} {dm / sm:7.1f}x   {tgt}")
+        rows.append({"N": N, "n": g.n, "T": T, "dense_ms": dm * 1e3, "dense_best_ms": db * 1e3,
+                     "structured_ms": sm * 1e3, "structured_best_ms": sb * 1e3,
+                     "structured_bound_ms": bm * 1e3, "structured_bound_best_ms": bb * 1e3,
+                     "auto_solve_ms": r["auto"][0] * 1e3, "repeats": r["dense"][2],
+                     "max_rel_diff_P": err, "target_ms": target})
+    return rows
+
+
+def _load() -> str:
+    a, b, c = os.getloadavg()
+    return f"{a:.2f} / {b:.2f} / {c:.2f} (1/5/15 min, {os.cpu_count()} cores)"
 
 
 def numpy_riccati(g: LQGame):
@@ -88,42 +175,53 @@ def median_time(fn, repeats: int, budget_s: float = 5.0) -> float:
 
 
 def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(prog="bench_riccati")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, no T scaling, no CasADi")
+    args = ap.parse_args(argv)
     warm_up()
-    out = {"machine": platform.platform(), "python": platform.python_version(), "cases": [], "scaling": []}
+    out = {"machine": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
+           "load_before": os.getloadavg(), "cases": [], "structured": [], "scaling": []}
+    print(f"machine load (1/5/15 min): {_load()}")
     print("Riccati LEQ solve, median [ms] (numba kernel; numpy loop of the same recursion as baseline)")
     print(f"{'case':<28} {'riccati':>9} {'numpy':>9} {'ratio':>7}")
-    for label, N, n_per, T in (("2 players x 4 states, T=50", 2, 2, 50), ("2 players x 4 states each", 2, 4, 50)):
+    for label, N, n_per, T in (("2 players x 2 states, T=50", 2, 2, 50), ("2 players x 4 states, T=50", 2, 4, 50)):
         g = bench_game(N, n_per, T)
-        ric = median_time(lambda: solve_riccati(g), 2000)
-        ref = median_time(lambda: numpy_riccati(g), 200)
+        ric = median_time(lambda: solve_riccati(g), 300 if args.quick else 2000)
+        ref = median_time(lambda: numpy_riccati(g), 20 if args.quick else 200)
         P_ref, _ = numpy_riccati(g)
         assert np.allclose(solve_riccati(g).strategy.P, P_ref, rtol=1e-9, atol=1e-9)
         out["cases"].append({"case": label, "N": N, "n": N * n_per, "T": T, "riccati_ms": ric * 1e3,
                              "numpy_ms": ref * 1e3, "speedup": ref / ric})
         print(f"{label:<28} {ric * 1e3:9.3f} {ref * 1e3:9.3f} {ref / ric:7.1f}x")
+    out["structured"] = structured_table(range(2, 9), 50, 100 if args.quick else 400,
+                                         3.0 if args.quick else 10.0)
     try:
         from riskgame.solvers.ibr import iterated_best_response
     except ImportError:
         iterated_best_response = None
-    if iterated_best_response is not None:
+    if iterated_best_response is not None and not args.quick:
         g = bench_game(2, 2, 50)
         ric = median_time(lambda: solve_riccati(g), 500)
         t0 = time.perf_counter()
         iterated_best_response(g.with_(x0_cov=1e-2 * np.eye(g.n)), init=None)
         ibr = time.perf_counter() - t0
-        out["ibr"] = {"case": "2 players x 4 states, T=50", "ibr_s": ibr, "ratio_to_riccati": ibr / ric}
+        out["ibr"] = {"case": "2 players x 2 states, T=50", "ibr_s": ibr, "ratio_to_riccati": ibr / ric}
         print(f"CasADi iterated best response on the same game: {ibr:.2f} s ({ibr / ric:,.0f}x the Riccati solve)")
-    print("\nscaling: N players x 4 states, 2 controls each, median [ms]")
-    Ts = (25, 50, 100, 200, 400)
-    print(f"{'N':>3} " + " ".join(f"{'T=' + str(T):>9}" for T in Ts))
-    for N in range(2, 9):
-        row = []
-        for T in Ts:
-            g = bench_game(N, 4, T)
-            t = median_time(lambda: solve_riccati(g), 200, budget_s=2.0)
-            row.append(t * 1e3)
-            out["scaling"].append({"N": N, "n": 4 * N, "T": T, "riccati_ms": t * 1e3})
-        print(f"{N:>3} " + " ".join(f"{v:9.3f}" for v in row))
+    if not args.quick:
+        print("\nscaling: N players x 4 states, dense random dynamics (bench_game; the dense kernel), "
+              "median [ms]")
+        Ts = (25, 50, 100, 200, 400)
+        print(f"{'N':>3} " + " ".join(f"{'T=' + str(T):>9}" for T in Ts))
+        for N in range(2, 9):
+            row = []
+            for T in Ts:
+                g = bench_game(N, 4, T)
+                t = median_time(lambda: solve_riccati(g), 200, budget_s=2.0)
+                row.append(t * 1e3)
+                out["scaling"].append({"N": N, "n": 4 * N, "T": T, "riccati_ms": t * 1e3})
+            print(f"{N:>3} " + " ".join(f"{v:9.3f}" for v in row))
+    out["load_after"] = os.getloadavg()
+    print(f"machine load after (1/5/15 min): {_load()}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwrote {RESULTS}")
