@@ -76,17 +76,22 @@ TARGET_MS = {8: 2.0, 4: 0.5}
 
 
 def side_by_side(fns: dict, repeats: int, budget_s: float) -> dict:
-    """Median and best [s] of each function, calls interleaved so that load changes hit all alike."""
+    """Wall-clock median, best [s] and count of each function, and the best process CPU time [s]
+    (all threads: less disturbed by other load than the wall clock); calls interleaved so that
+    load changes hit all alike."""
     ts = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
     t_end = time.perf_counter() + budget_s
     for _ in range(repeats):
         for k, fn in fns.items():
+            c0 = time.process_time()
             t0 = time.perf_counter()
             fn()
             ts[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
         if time.perf_counter() > t_end and len(ts[k]) >= 5:
             break
-    return {k: (float(np.median(v)), float(np.min(v)), len(v)) for k, v in ts.items()}
+    return {k: (float(np.median(v)), float(np.min(v)), len(v), float(np.min(cpu[k]))) for k, v in ts.items()}
 
 
 def structured_table(Ns, T: int, repeats: int, budget_s: float) -> list[dict]:
@@ -105,12 +110,13 @@ def structured_table(Ns, T: int, repeats: int, budget_s: float) -> list[dict]:
                           "structured": lambda: riccati_gains(g, structure="structured"),
                           "bound": lambda: riccati_pass(g, bound=True, structure="structured"),
                           "auto": lambda: solve_riccati(g)}, repeats, budget_s)
-        (dm, db, _), (sm, sb, _), (bm, bb, _) = r["dense"], r["structured"], r["bound"]
+        (dm, db, _, dc), (sm, sb, _, sc), (bm, bb, _, bc) = r["dense"], r["structured"], r["bound"]
         target = TARGET_MS.get(N)
         if N == 2:
             tgt = f"<= dense ({db * 1e3:.3f}): {'met' if sb <= db else 'MISSED'} (best)"
         elif target is not None:
-            tgt = f"<= {target:g} ms: {'met' if sb * 1e3 <= target else 'MISSED'} (best {sb * 1e3:.3f})"
+            tgt = (f"<= {target:g} ms: {'met' if sb * 1e3 <= target else 'MISSED'} (best {sb * 1e3:.3f}, "
+                   f"CPU {sc * 1e3:.3f})")
         else:
             tgt = ""
         print(f"{N:>3} {g.n:>4} {dm * 1e3:7.3f} / {db * 1e3:5.3f} {sm * 1e3:7.3f} / {sb * 1e3:5.3f} "
@@ -118,6 +124,8 @@ def structured_table(Ns, T: int, repeats: int, budget_s: float) -> list[dict]:
         rows.append({"N": N, "n": g.n, "T": T, "dense_ms": dm * 1e3, "dense_best_ms": db * 1e3,
                      "structured_ms": sm * 1e3, "structured_best_ms": sb * 1e3,
                      "structured_bound_ms": bm * 1e3, "structured_bound_best_ms": bb * 1e3,
+                     "dense_cpu_best_ms": dc * 1e3, "structured_cpu_best_ms": sc * 1e3,
+                     "structured_bound_cpu_best_ms": bc * 1e3,
                      "auto_solve_ms": r["auto"][0] * 1e3, "repeats": r["dense"][2],
                      "max_rel_diff_P": err, "target_ms": target})
     return rows

@@ -813,12 +813,14 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
                     ZP[b, a] = PZ[a, b]
             Hi = HH[i]
             for a in range(nf):
-                for b in range(nf):
+                # rows of A: only A'Zt A (A'Zt B is the transpose of B'Zt A, never read)
+                b0, b1 = (a, n) if a < n else (0, nf)
+                for b in range(b0, b1):
                     Hi[a, b] = 0.0
                 for q in range(cp[a], cp[a + 1]):
                     v = cvt[q]
                     k = ci[q]
-                    for b in range(nf):
+                    for b in range(b0, b1):
                         Hi[a, b] += v * ZP[k, b]
         if status != OK:
             break
@@ -875,10 +877,13 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
                     v = Qi[a, b] + Hi[a, b] + Y2[a, o + b] + Y2[b, o + a]
                     Zi[a, b] = v
                     Zi[b, a] = v
-                s = l[i, t, a] + pz[i, a]
-                for k in range(M):
-                    s += Pc[k, a] * ga[k] - Hi[n + k, a] * at[k]
-                zeta[i, a] = s
+            zi = zeta[i]
+            for a in range(n):
+                zi[a] = l[i, t, a] + pz[i, a]
+            for k in range(M):
+                gk, ak = ga[k], -at[k]
+                for a in range(n):
+                    zi[a] += Pc[k, a] * gk + Hi[n + k, a] * ak
     H0 = np.zeros((N, r0, r0))
     if status == OK:
         gp0 = np.arange(r0 + 1) * n
