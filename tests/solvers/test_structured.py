@@ -337,3 +337,30 @@ def test_recursion_is_finite_just_inside_the_fixed_point_bound_and_breaks_down_j
     assert theta_b * (1 - 1e-7) < inside.theta_max[i] <= theta_b * (1 + 1e-4)
     far = _finite(game, i, 0.5 * theta_b)
     assert far.theta_max[i] > 0.5 * theta_b
+
+
+def test_the_planners_iterative_solve_is_the_same_with_either_kernel(monkeypatch):
+    """A planner game (ego merging among 3 humans, planner/game_builder.py): the iterative LEQ
+    solve takes the structured kernel by default and gives the dense kernel's plan."""
+    from riskgame.models.road import RoadModel
+    from riskgame.models.scene import VehicleState, WorldState
+    from riskgame.planner.game_builder import build_game
+    from riskgame.solvers import riccati
+    from riskgame.solvers.ileq import solve_ileq
+
+    road = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=250.0, speed_limit=30.0)
+    cars = [("ego", (100.0, -4.8, 22.0)), ("h1", (108.0, -1.6, 26.0)), ("h2", (80.0, 1.6, 28.0)),
+            ("h3", (130.0, -1.6, 24.0))]
+    ws = WorldState("default", 0, 0.0, 0.1, tuple(
+        VehicleState(v, "ego" if v == "ego" else "human", *s, heading=0.0) for v, s in cars))
+    spec = build_game(ws, "ego", road, {"h1": 0.5, "h2": -1.0, "h3": 1.0}, 0.0, horizon=30, dt=0.1,
+                      radius_m=80.0, max_humans=3, target_lane=0, v_ref=25.0, accel_std=0.5,
+                      lat_accel_std=0.1)
+    lq = spec.game.lq_approximation(spec.game.rollout(np.zeros((30, 8))), spec.game.theta)
+    assert solve_riccati(lq).info["kernel"] == "structured"
+    structured = solve_ileq(spec.game)
+    monkeypatch.setattr(riccati, "STRUCTURED_MIN_N", 10 ** 9)
+    assert solve_riccati(lq).info["kernel"] == "dense"
+    dense = solve_ileq(spec.game)
+    assert structured.converged and dense.converged and structured.iterations == dense.iterations
+    assert rel(structured.X, dense.X) < 1e-9 and rel(structured.U, dense.U) < 1e-9
