@@ -511,6 +511,13 @@ def rollout_kernel(A, B, P, alpha, x0):
 # given patterns are zero; with full patterns they are a dense pass.
 
 
+@njit(cache=True, inline="always")
+def _axpy(v, x, y):
+    """y += v x for 1-D views (a helper of its own lets LLVM vectorize the loop)."""
+    for b in range(y.shape[0]):
+        y[b] += v * x[b]
+
+
 @njit(cache=True)
 def _lower_inverse(L, Li):
     """Li = L^-1 for lower-triangular L [r, r] (column-wise forward substitution: as accurate as
@@ -582,13 +589,10 @@ def _noise_quadratic(Z, Gd, gp, gi, gv, Ut, H):
     H = G'ZG = Ut G [r, r] (BLAS). Gd [n, r] dense G; gp, gi, gv its compressed columns."""
     r, n = Ut.shape
     for c in range(r):
-        for b in range(n):
-            Ut[c, b] = 0.0
+        row = Ut[c]
+        row[:] = 0.0
         for q in range(gp[c], gp[c + 1]):
-            gk = gv[q]
-            k = gi[q]
-            for b in range(n):
-                Ut[c, b] += gk * Z[k, b]
+            _axpy(gv[q], Z[gi[q]], row)
     np.dot(Ut, Gd, H)
     for c in range(r):  # exact symmetry
         for d in range(c + 1, r):
@@ -639,9 +643,7 @@ def _risk_structured(Z, z, gp, gi, gv, theta, H, Ut, Zt, zt, L, Li, Vt, VV, h):
         for b in range(n):
             Zt[a, b] = Z[a, b] + theta * VV[a, b]  # symmetric up to rounding; the uses need no more
     for c in range(r):
-        hc = theta * h[c]
-        for a in range(n):
-            zt[a] += hc * Vt[c, a]
+        _axpy(theta * h[c], Vt[c], zt)
     quad = 0.0
     logdet = 0.0
     for c in range(r):
@@ -799,29 +801,21 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             # Phi'Zt and Phi'zt by rows, then Phi'Zt Phi by rows of Zt Phi = (Phi'Zt)'
             for a in range(nf):
                 s = 0.0
-                for b in range(n):
-                    PZ[a, b] = 0.0
+                row = PZ[a]
+                row[:] = 0.0
                 for q in range(cp[a], cp[a + 1]):
-                    v = cvt[q]
-                    k = ci[q]
-                    s += v * zt[k]
-                    for b in range(n):
-                        PZ[a, b] += v * Zt[k, b]
+                    s += cvt[q] * zt[ci[q]]
+                    _axpy(cvt[q], Zt[ci[q]], row)
                 pz[i, a] = s
-            for a in range(nf):
-                for b in range(n):
-                    ZP[b, a] = PZ[a, b]
+            ZP[:, :] = PZ.T
             Hi = HH[i]
             for a in range(nf):
                 # rows of A: only A'Zt A (A'Zt B is the transpose of B'Zt A, never read)
                 b0, b1 = (a, n) if a < n else (0, nf)
-                for b in range(b0, b1):
-                    Hi[a, b] = 0.0
+                row = Hi[a, b0:b1]
+                row[:] = 0.0
                 for q in range(cp[a], cp[a + 1]):
-                    v = cvt[q]
-                    k = ci[q]
-                    for b in range(b0, b1):
-                        Hi[a, b] += v * ZP[k, b]
+                    _axpy(cvt[q], ZP[ci[q], b0:b1], row)
         if status != OK:
             break
         done += 1
@@ -881,9 +875,8 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             for a in range(n):
                 zi[a] = l[i, t, a] + pz[i, a]
             for k in range(M):
-                gk, ak = ga[k], -at[k]
-                for a in range(n):
-                    zi[a] += Pc[k, a] * gk + Hi[n + k, a] * ak
+                _axpy(ga[k], Pc[k], zi)
+                _axpy(-at[k], Hi[n + k, :n], zi)
     H0 = np.zeros((N, r0, r0))
     if status == OK:
         gp0 = np.arange(r0 + 1) * n
