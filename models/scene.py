@@ -79,6 +79,29 @@ class SolverReport:
 
 
 @dataclass(frozen=True)
+class ShieldReport:
+    """The ``shield`` block of a plan: what the RSS safety shield (``planner/shield.py``) found.
+
+    ``intervened``: the planned trajectory was replaced by the RSS proper response; ``rule``:
+    why (``"longitudinal"``: braking for a vehicle ahead; ``"lane_change_abort"``: the lane
+    change was aborted, braking may come with it); ``against``: the vehicle it answered;
+    ``min_margin_m``: the smallest RSS margin of the plan sent over the checked steps and the
+    vehicles the ego answers for (negative: still unsafe; None: nothing to check against);
+    ``decel``: the braking of the response; ``unresolved``: even the car's emergency braking
+    does not keep the gap under the worst case; ``first_danger_s``: when the replaced plan first
+    became dangerous, from the plan's time.
+    """
+
+    intervened: bool = False
+    rule: str | None = None  # "longitudinal" | "lane_change_abort" (None when not intervened)
+    against: str | None = None  # vehicle id
+    min_margin_m: float | None = None  # [m]
+    decel: float = 0.0  # [m/s2] braking of the response (0: none)
+    unresolved: bool = False
+    first_danger_s: float | None = None  # [s]
+
+
+@dataclass(frozen=True)
 class Plan:
     """The ego's plan answering one state (``riskgame.plan/1``)."""
 
@@ -92,6 +115,7 @@ class Plan:
     humans: dict = field(default_factory=dict)  # human id -> HumanEstimate
     theta_ego: float = 0.0
     solver: SolverReport = SolverReport()
+    shield: ShieldReport | None = None  # None: not checked (a plan from before the shield)
 
     @property
     def horizon(self) -> int:

@@ -1,22 +1,25 @@
 """The planning core: a scene in, the ego's plan out. Pure: no Zenoh, no clocks but the solver's
 own time budget; the caller keeps the returned warm start for the next step.
 
-``plan_step(state, ego_id, road, config, estimates, warm) -> PlanOutcome``
+``plan_step(state, ego_id, road, config, estimates, warm) -> PlanOutcome``; every plan it returns
+(solved or fallback) has passed the RSS safety shield (``planner/shield.py``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY
 from riskgame.models.road import RoadModel
-from riskgame.models.scene import HumanEstimate, Plan, SolverReport, TrajectoryPoint, WorldState
+from riskgame.models.scene import HumanEstimate, Plan, ShieldReport, SolverReport, TrajectoryPoint, WorldState
+from riskgame.models.vehicle import VehicleProfile
 from riskgame.solvers.ileq import IleqResult, IleqSettings, solve_ileq
 
 from .game_builder import GameSpec, GameWeights, build_game
+from .shield import ShieldConfig, shield_plan
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,11 @@ class PlanOutcome:
     warm: WarmStart | None
     result: IleqResult | None = None
     spec: GameSpec | None = None
+
+    @property
+    def shield(self) -> ShieldReport | None:
+        """What the RSS shield did to this plan (``plan.shield``)."""
+        return self.plan.shield
 
 
 def _warm_controls(warm: WarmStart | None, spec: GameSpec, T: int) -> np.ndarray | None:
@@ -114,9 +122,19 @@ def plan_step(state: WorldState, ego_id: str, road: RoadModel, config: PlannerCo
     """
     thetas = {h: float(np.clip(e.theta, config.theta_min, config.theta_max)) for h, e in estimates.items()}
     try:
-        return _plan(state, ego_id, road, config, estimates, thetas, warm)
+        out = _plan(state, ego_id, road, config, estimates, thetas, warm)
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
-        return fallback_outcome(state, ego_id, config, f"solver failed: {exc}")
+        out = fallback_outcome(state, ego_id, config, f"solver failed: {exc}")
+    return _shielded(out, state, road, config)
+
+
+def _shielded(out: PlanOutcome, state: WorldState, road: RoadModel, config: PlannerConfig) -> PlanOutcome:
+    """Every plan, solved or fallback, through the RSS shield (``planner/shield.py``). Its settings
+    are ``config.shield`` and the ego's ``config.vehicle`` profile where the config carries them
+    (the defaults otherwise)."""
+    shield = getattr(config, "shield", None) or ShieldConfig()
+    vehicle = getattr(config, "vehicle", None) or VehicleProfile()
+    return replace(out, plan=shield_plan(out.plan, state, road, shield, vehicle))
 
 
 def fallback_outcome(state: WorldState, ego_id: str, config: PlannerConfig, reason: str) -> PlanOutcome:

@@ -30,6 +30,12 @@ def end_x(plan, vid=None):
     return pts[-1].x
 
 
+def game_end(out, vid="ego"):
+    """(x, y) of ``vid`` at the end of the game's equilibrium (before the RSS shield)."""
+    k = out.spec.ids.index(vid)
+    return out.result.X[-1, 4 * k] + out.spec.x_offset, out.result.X[-1, 4 * k + 1]
+
+
 def test_ego_yields_to_a_faster_human_closer_to_the_merge():
     out = plan_step(scene((100.0, -4.8, 22.0), (108.0, -1.6, 26.0)), "ego", ROAD, CFG, {})
     assert out.plan.solver.converged and not out.plan.solver.fallback
@@ -37,21 +43,27 @@ def test_ego_yields_to_a_faster_human_closer_to_the_merge():
 
 
 def test_ego_goes_first_when_it_has_the_gap():
+    """The game's equilibrium goes first. The gap (10 m bumper to bumper at 24 m/s, 0.4 s for the
+    human behind) is below RSS's safe distance, so the shield aborts the merge in the plan sent."""
     out = plan_step(scene((100.0, -4.8, 24.0), (85.0, -1.6, 24.0)), "ego", ROAD, CFG, {})
     p = out.plan
     assert p.solver.converged
-    assert end_x(p) > end_x(p, "h1") + 5.0
-    assert abs(p.trajectory[-1].y - ROAD.lane_y[0]) < 0.8  # (nearly) merged into lane 0 in 3 s
+    (x_ego, y_ego), (x_h1, _) = game_end(out), game_end(out, "h1")
+    assert x_ego > x_h1 + 5.0
+    assert abs(y_ego - ROAD.lane_y[0]) < 0.8  # (nearly) merged into lane 0 in 3 s
+    assert out.shield.intervened and out.shield.rule == "lane_change_abort" and out.shield.against == "h1"
 
 
 def test_ego_slows_more_behind_a_risk_seeking_human():
     """Following a human in lane 0: against a risk-seeking human (theta < 0) the game has the
-    ego brake more (it ends farther back) than against a risk-averse one."""
+    ego brake more (it ends farther back) than against a risk-averse one. (15 m behind a car
+    5 m/s slower is RSS-dangerous: the shield brakes in both plans sent.)"""
     sc = scene((100.0, -1.6, 25.0), (120.0, -1.6, 20.0))
-    seeking = plan_step(sc, "ego", ROAD, CFG, theta(h1=-3.0)).plan
-    averse = plan_step(sc, "ego", ROAD, CFG, theta(h1=1.0)).plan
-    assert end_x(seeking) < end_x(averse) - 0.5
-    assert seeking.humans["h1"].theta == -3.0
+    seeking = plan_step(sc, "ego", ROAD, CFG, theta(h1=-3.0))
+    averse = plan_step(sc, "ego", ROAD, CFG, theta(h1=1.0))
+    assert game_end(seeking)[0] < game_end(averse)[0] - 0.5
+    assert seeking.plan.humans["h1"].theta == -3.0
+    assert seeking.shield.intervened and averse.shield.rule == "longitudinal"
 
 
 def test_plans_are_finite_and_carry_the_contract_fields():

@@ -1,0 +1,616 @@
+"""The RSS safety shield: every plan is checked against every nearby vehicle before it leaves the
+planner, and a plan that would put the ego in a dangerous situation is replaced by the RSS
+proper response.
+
+Responsibility-Sensitive Safety (Shalev-Shwartz, Shammah, Shashua 2017, *On a Formal Model of
+Safe and Scalable Self-driving Cars*, arXiv:1708.06374; "the paper" below), written as small
+formulas of named parameters in the style of intel/ad-rss-lib's ``RssFormulas.cpp``. The road is
+straight along +x (``models/road.py``): longitudinal is x, lateral is y (+y is left, lane 0 the
+rightmost). Units SI: [m], [s], [m/s], [m/s2]. All formulas broadcast over numpy arrays.
+
+Formulas
+--------
+Safe longitudinal distance, same direction (the paper, Def. 1; ad-rss-lib
+``calculateSafeLongitudinalDistanceSameDirection``): the rear car at ``v_r`` accelerates at most
+``a_accel`` during its response time ``rho`` (its speed capped at ``v_cap``), then brakes at least
+``b_min``; the front car at ``v_f`` brakes at most ``b_max``::
+
+    v_rho = min(v_r + a_accel rho, max(v_r, v_cap))
+    d_lon = [ s_rho(v_r) + v_rho^2 / (2 b_min) - v_f^2 / (2 b_max) ]_+        (+ s0, a standstill gap)
+
+with ``s_rho = v_r rho + a_accel rho^2 / 2`` without the cap.
+
+Safe lateral distance (the paper, Def. 6; ad-rss-lib ``calculateSafeLateralDistance``): each car
+moves toward the other at its lateral velocity ``u`` (positive: toward the other), accelerates
+toward it at ``a_lat`` during its response time, then brakes its lateral velocity to 0 at
+``b_lat``; the two offsets add up, plus the fluctuation margin ``mu``::
+
+    u_rho  = u + a_lat rho
+    off(u) = u rho + a_lat rho^2 / 2 + (u_rho^2 / (2 b_lat) if u_rho > 0 else 0)
+    d_lat  = mu + [ off_1(u_1) + off_2(u_2) ]_+
+
+(the braking term counts only while the car still moves toward the other after its response
+time, as in ad-rss-lib's ``calculateLateralDistanceOffsetAfterStatedBrakingPattern``).
+
+Dangerous situation (the paper, Def. 7): a pair is dangerous when it is both longitudinally and
+laterally unsafe, ``gap < d_lon and clearance < d_lat`` (``gap`` bumper to bumper, ``clearance``
+side to side: ``models/spacing.py``).
+
+Proper response (the paper, Def. 4 and 8): the rear car brakes at least at ``b_min`` until the
+longitudinal distance is safe again; a car whose lateral motion made the situation dangerous
+brakes its lateral motion (here: the lane change is aborted, the ego steers back to the centre of
+the lane it is leaving). The front car has no longitudinal duty.
+
+The check and the response
+--------------------------
+The ego's path is the current state (step 0) plus the planned points within ``check_horizon_s``;
+every other vehicle within ``radius_m`` is predicted to keep its heading and speed, or to keep
+braking at its observed deceleration until it stops (a braking leader is extrapolated, an
+accelerating one is not). At every step and for every vehicle the RSS margins are computed with
+the ego's *planned* speed and lateral velocity (the worst case of the others is in the formulas).
+A dangerous pair that the ego must answer - a vehicle ahead of it, or one it moves laterally
+into - makes the shield intervene:
+
+1. ``lane_change_abort``: the danger comes from the ego's lateral motion (the pair is laterally
+   safe on the abort path, not on the plan): the lateral plan is replaced by a critically damped
+   return to the centre of the lane the ego is leaving (lateral acceleration within
+   ``a_lat_comfort``, lateral jerk within ``jerk_max``).
+2. ``longitudinal``: the ego follows the plan's longitudinal acceleration (never more than
+   ``a_max``) until a vehicle ahead is dangerous, then brakes at ``b`` (or harder if the plan
+   does) until it is safe again, then holds its speed (no re-acceleration within this plan).
+   ``b`` is the smallest of ``brake_levels`` decelerations from ``b_min`` up to the car's
+   ``b_emergency`` with which the ego stops without contact even if the vehicle ahead brakes at
+   ``max(b_max, its observed deceleration)`` from now (:func:`min_gap_under_braking`); if none is
+   enough, ``b_emergency`` and the report says ``unresolved``. The acceleration changes at most by
+   ``jerk_max`` per second; speed stays in [0, v_max].
+
+Both may apply at once (the report names the first rule). The shield never brakes less than the
+plan did, never asks for more than the vehicle profile has, and keeps every point finite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from riskgame.models.road import RoadModel
+from riskgame.models.scene import Plan, ShieldReport, TrajectoryPoint, WorldState
+from riskgame.models.vehicle import VehicleProfile
+
+__all__ = [
+    "ShieldConfig", "RssParams", "rss_params", "ShieldCheck",
+    "accelerated_motion", "stopping_distance", "safe_longitudinal_distance",
+    "lateral_offset_stated_braking", "safe_lateral_distance", "dangerous",
+    "min_gap_under_braking", "required_braking",
+    "check_plan", "shield_plan",
+]
+
+RULE_LONGITUDINAL = "longitudinal"
+RULE_LANE_CHANGE_ABORT = "lane_change_abort"
+RULES = (RULE_LONGITUDINAL, RULE_LANE_CHANGE_ABORT)
+
+
+# ------------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class ShieldConfig:
+    """Settings of the RSS safety shield (unit and source per field).
+
+    The braking and acceleration values are not set here: they come from the vehicle profiles
+    (``models/vehicle.py``), the ego's from the planner, the others' from ``others``
+    (:func:`rss_params` says which value plays which RSS role). Sources: the paper
+    (Shalev-Shwartz et al. 2017) and intel/ad-rss-lib's ``doc/ad_rss/Appendix-ParameterDiscussion.md``
+    (rho_ego 1 s, rho_other 2 s, a_accel 3.5, b_min 4, b_max 8 m/s2, lateral 0.2 / 0.8 m/s2,
+    mu 0.1 m, values that "lead to a very defensive driving style" in dense traffic, as it says).
+    """
+
+    enabled: bool = True  # off: plans leave the planner unchecked (report None)
+    # [s] the ego's response time. The planner replans every 0.1 s and SUMO executes the plan
+    # without actuator lag; 0.5 s covers five replans (a late or failed solve falls back at once),
+    # half ad-rss-lib's 1 s, inside the paper's "AV responds faster than a human".
+    rho_ego_s: float = 0.5
+    # [s] the others' response time: an attentive human's brake reaction to an expected event
+    # is about 0.7-1 s (Green 2000, "How long does it take to stop?"); ad-rss-lib takes 2 s.
+    # Used when a human is behind the ego (the gap a lane change lands in) and for its drift.
+    rho_other_s: float = 1.0
+    lat_accel_max: float = 0.2  # [m/s2] lateral acceleration toward the other during rho (ad-rss-lib)
+    lat_brake_min: float = 0.8  # [m/s2] lateral braking after rho (ad-rss-lib)
+    lat_margin_m: float = 0.1  # [m] mu, the lateral fluctuation margin (ad-rss-lib, 10 cm)
+    lon_min_gap_m: float = 1.0  # [m] s0, bumper gap kept at standstill (ad-rss-lib's min_longitudinal_safety_distance)
+    check_horizon_s: float = 3.0  # [s] planned time checked (the plan's horizon if shorter)
+    radius_m: float = 300.0  # [m] vehicles farther along x are not checked (d_lon at 50 m/s is ~300 m)
+    brake_levels: int = 10  # decelerations tried from b_min to b_emergency (the escalation ladder)
+    abort_omega: float = 1.2  # [rad/s] natural frequency of the critically damped return to the lane centre
+    ramp_end_as_obstacle: bool = True  # the end of the acceleration lane is checked as a stopped car in it
+    others: VehicleProfile = VehicleProfile()  # assumed profile of every other vehicle (a passenger car)
+
+    def __post_init__(self):
+        for name in ("rho_ego_s", "rho_other_s", "lat_brake_min", "check_horizon_s", "radius_m", "abort_omega"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"shield: {name} must be a positive finite number, got {v!r}")
+        for name in ("lat_accel_max", "lat_margin_m", "lon_min_gap_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"shield: {name} must be a non-negative finite number, got {v!r}")
+        if not (isinstance(self.brake_levels, int) and self.brake_levels >= 1):
+            raise ValueError(f"shield: brake_levels must be an integer >= 1, got {self.brake_levels!r}")
+
+
+@dataclass(frozen=True)
+class RssParams:
+    """The RSS numbers the shield uses, resolved from a :class:`ShieldConfig` and the profiles.
+
+    ego as the rear car: accelerates at most ``a_accel_ego`` during ``rho_ego``, then brakes at
+    least ``b_min_ego``; others as the front car brake at most ``b_max_other`` (or their observed
+    deceleration if harder). Others as the rear car (behind the ego): ``rho_other``,
+    ``a_accel_other``, ``b_min_other``; the ego as the front car brakes at most ``b_max_ego``.
+    """
+
+    rho_ego: float  # [s]
+    rho_other: float  # [s]
+    a_accel_ego: float  # [m/s2]
+    a_accel_other: float  # [m/s2]
+    b_min_ego: float  # [m/s2]
+    b_max_ego: float  # [m/s2]
+    b_min_other: float  # [m/s2]
+    b_max_other: float  # [m/s2]
+    b_emergency_ego: float  # [m/s2] the most the response ever brakes
+    b_emergency_other: float  # [m/s2] cap of an extrapolated observed deceleration
+    v_cap_ego: float  # [m/s]
+    v_cap_other: float  # [m/s]
+    lat_accel: float  # [m/s2]
+    lat_brake: float  # [m/s2]
+    mu: float  # [m]
+    s0: float  # [m]
+
+
+def rss_params(config: ShieldConfig, ego: VehicleProfile) -> RssParams:
+    """Which profile value plays which RSS role.
+
+    * ``b_min`` (the rear car's guaranteed braking) = the profile's ``b_max``, the braking a driver
+      applies when it must (SUMO's ``decel``); ``b_max`` (the front car's worst braking) = the same
+      value. Equal values are RSS's limit case ``b_min = b_max``: the distance is the rear car's
+      response-time travel plus the braking-distance difference (24 m at 30 m/s behind 30 m/s,
+      0.8 s; with ad-rss-lib's values it is 116 m, which no dense highway leaves). The reserve up to
+      ``b_emergency`` (9 m/s2) is what the response escalates to when a leader brakes harder than
+      ``b_max`` (an observed harder deceleration is taken as that leader's ``b_max``).
+    * ``a_accel`` = the profile's ``a_max``, capped at ``v_max`` (ad-rss-lib's "restricting
+      velocity" option).
+    """
+    o = config.others
+    return RssParams(
+        rho_ego=config.rho_ego_s, rho_other=config.rho_other_s,
+        a_accel_ego=ego.a_max, a_accel_other=o.a_max,
+        b_min_ego=ego.b_max, b_max_ego=ego.b_max, b_min_other=o.b_max, b_max_other=o.b_max,
+        b_emergency_ego=ego.b_emergency, b_emergency_other=o.b_emergency,
+        v_cap_ego=ego.v_max, v_cap_other=o.v_max,
+        lat_accel=config.lat_accel_max, lat_brake=config.lat_brake_min, mu=config.lat_margin_m,
+        s0=config.lon_min_gap_m)
+
+
+# ------------------------------------------------------------------------------- formulas
+def accelerated_motion(v, a, t, v_cap=np.inf):
+    """Speed [m/s] and distance [m] after accelerating at ``a >= 0`` [m/s2] for ``t`` [s] from
+    speed ``v`` [m/s], the speed capped at ``max(v, v_cap)`` (a car already faster keeps its speed)."""
+    v = np.asarray(v, dtype=float)
+    a = np.asarray(a, dtype=float)
+    t_acc = np.where(a > 0, np.minimum(t, (np.maximum(v, v_cap) - v) / np.maximum(a, 1e-12)), 0.0)
+    v_end = v + a * t_acc
+    return v_end, v * t_acc + 0.5 * a * t_acc * t_acc + v_end * (t - t_acc)
+
+
+def stopping_distance(v, b):
+    """Distance [m] to stop from speed ``v`` [m/s] (clipped at 0) braking at ``b`` [m/s2] > 0."""
+    v = np.maximum(np.asarray(v, dtype=float), 0.0)
+    return v * v / (2.0 * np.asarray(b, dtype=float))
+
+
+def safe_longitudinal_distance(v_rear, v_front, rho, a_accel, b_min, b_max, v_cap=np.inf):
+    """RSS safe longitudinal distance [m], same direction (the paper, Def. 1):
+    ``[v_r rho + a rho^2/2 + v_rho^2/(2 b_min) - v_f^2/(2 b_max)]_+``, speeds [m/s] clipped at 0,
+    ``rho`` [s], accelerations [m/s2], the rear car's speed during rho capped at ``v_cap``."""
+    v_rho, s_rho = accelerated_motion(np.maximum(v_rear, 0.0), a_accel, rho, v_cap)
+    return np.maximum(0.0, s_rho + stopping_distance(v_rho, b_min) - stopping_distance(v_front, b_max))
+
+
+def lateral_offset_stated_braking(u, rho, a_lat, b_lat):
+    """Lateral distance [m] a car covers toward the other under RSS's stated braking pattern:
+    moving at ``u`` [m/s] toward it (negative: away), accelerating toward it at ``a_lat`` for
+    ``rho`` [s], then braking its lateral speed to 0 at ``b_lat`` (counted only while it still
+    moves toward the other)."""
+    u = np.asarray(u, dtype=float)
+    u_rho = u + a_lat * rho
+    return u * rho + 0.5 * a_lat * rho * rho + np.where(u_rho > 0, u_rho * u_rho / (2.0 * b_lat), 0.0)
+
+
+def safe_lateral_distance(u_1, u_2, rho_1, rho_2, a_lat, b_lat, mu, a_lat_2=None):
+    """RSS safe lateral distance [m] (the paper, Def. 6): ``mu + [off_1 + off_2]_+`` with each
+    car's :func:`lateral_offset_stated_braking` (``u_i`` [m/s] its lateral speed toward the other,
+    ``rho_i`` [s]); ``a_lat_2`` (default ``a_lat``) lets the second car be static (0)."""
+    a2 = a_lat if a_lat_2 is None else a_lat_2
+    off = lateral_offset_stated_braking(u_1, rho_1, a_lat, b_lat) + lateral_offset_stated_braking(u_2, rho_2, a2, b_lat)
+    return mu + np.maximum(0.0, off)
+
+
+def dangerous(gap, d_lon, clearance, d_lat):
+    """RSS dangerous situation (the paper, Def. 7): longitudinally and laterally unsafe at once."""
+    return (np.asarray(gap) < d_lon) & (np.asarray(clearance) < d_lat)
+
+
+def _braking_position(v, b, t):
+    """Distance [m] after t [s] braking at b [m/s2] > 0 from v [m/s] >= 0 (standing after v/b)."""
+    te = np.minimum(t, v / b)
+    return v * te - 0.5 * b * te * te
+
+
+def min_gap_under_braking(gap, v_rear, v_front, b_rear, b_front, tau, a_rear=0.0):
+    """Smallest bumper gap [m] over all future time when the front car brakes at ``b_front``
+    [m/s2] from now to a stop and the rear car keeps ``a_rear`` [m/s2] for ``tau`` [s] (its
+    response, e.g. the brake ramp), then brakes at ``b_rear`` to a stop. Speeds [m/s] >= 0.
+
+    The relative speed is piecewise linear, so the gap is smallest at t = 0, where the relative
+    speed changes sign within a piece, or once both stand: those instants are evaluated exactly.
+    """
+    gap, v_r, v_f = (np.asarray(x, dtype=float) for x in (gap, v_rear, v_front))
+    b_r, b_f, tau, a_r = (np.asarray(x, dtype=float) for x in (b_rear, b_front, tau, a_rear))
+    v_r = np.maximum(v_r, 0.0)
+    v_f = np.maximum(v_f, 0.0)
+    a_1 = np.maximum(a_r, 0.0)  # a braking ramp is not credited: at worst the rear car keeps its speed
+    v1, s1 = accelerated_motion(v_r, a_1, tau)
+    cands = [np.zeros_like(gap), tau, v_f / b_f, tau + v1 / b_r,
+             (v_f - v_r) / (a_1 + b_f)]  # equal speeds while the rear car still responds
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cands.append(np.where(b_r != b_f, (v1 + b_r * tau - v_f) / (b_r - b_f), 0.0))  # ... while both brake
+    t = np.stack(np.broadcast_arrays(*cands))
+    t = np.where(np.isfinite(t), np.maximum(t, 0.0), 0.0)
+    _, s_resp = accelerated_motion(v_r, a_1, np.minimum(t, tau))
+    s_rear = np.where(t <= tau, s_resp, s1 + _braking_position(v1, b_r, np.maximum(t - tau, 0.0)))
+    s_front = _braking_position(v_f, b_f, t)
+    return np.min(gap + s_front - s_rear, axis=0)
+
+
+def required_braking(gap, v_rear, v_front, b_front, a_now, jerk_max, b_min, b_cap, s0, levels=10):
+    """The RSS proper response's deceleration [m/s2]: the smallest of ``levels`` values from
+    ``b_min`` to ``b_cap`` with which the rear car keeps at least ``s0`` [m] of gap to every front
+    car (arrays over cars) braking at ``b_front`` from now, its own brake ramping from ``a_now``
+    at ``jerk_max`` [m/s3] (modelled as ``a_now`` held for half the ramp). Returns ``(b, ok)``;
+    ``ok`` False when even ``b_cap`` is not enough (then ``b = b_cap``)."""
+    bs = np.linspace(b_min, b_cap, levels) if levels > 1 and b_cap > b_min else np.array([max(b_min, b_cap)])
+    tau = np.maximum(a_now + bs, 0.0) / (2.0 * jerk_max)
+    g = min_gap_under_braking(np.asarray(gap)[None, :], v_rear, np.asarray(v_front)[None, :], bs[:, None],
+                              np.asarray(b_front)[None, :], tau[:, None], a_now)
+    ok = np.all(g >= s0, axis=1)
+    if not ok.any():
+        return float(bs[-1]), False
+    return float(bs[int(np.argmax(ok))]), True
+
+
+# ---------------------------------------------------------------------------- the scene
+@dataclass(frozen=True)
+class _Others:
+    """The checked vehicles, predicted at the ego path's times: arrays [K, N] (K times, N cars)."""
+
+    ids: tuple
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    length: np.ndarray  # [N]
+    width: np.ndarray  # [N]
+    b_front: np.ndarray  # [N] braking assumed when ahead of the ego: max(b_max, observed)
+    a_lat: np.ndarray  # [N] lateral drift acceleration (0 for a static obstacle)
+
+
+def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldConfig,
+            road: RoadModel | None) -> _Others:
+    rows = []
+    for v in state.vehicles:
+        if v.id == ego.id:
+            continue
+        vals = (v.x, v.y, v.speed, v.heading, v.accel, v.length, v.width)
+        if not all(math.isfinite(q) for q in vals) or abs(v.x - ego.x) > config.radius_m:
+            continue  # a vehicle that cannot be placed cannot be checked (the codec drops NaN)
+        rows.append((v.id,) + vals + (p.lat_accel,))
+    if config.ramp_end_as_obstacle and road is not None and road.ramp_y is not None and road.ramp_end_x is not None:
+        if abs(road.ramp_end_x - ego.x) <= config.radius_m:
+            # the acceleration lane ends: a stopped "car" filling the lane just past its end
+            rows.append(("(ramp end)", road.ramp_end_x + 0.5, road.ramp_y, 0.0, 0.0, 0.0, 1.0, road.lane_width, 0.0))
+    n = len(rows)
+    if n == 0:
+        z = np.zeros((t.size, 0))
+        return _Others((), z, z, z, z, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+    cols = list(zip(*rows))
+    ids = tuple(cols[0])
+    x0, y0, sp, hd, ac, ln, wd, alat = (np.array(c, dtype=float) for c in cols[1:])
+    sp = np.maximum(sp, 0.0)
+    b_obs = np.clip(-ac, 0.0, p.b_emergency_other)  # a braking car keeps braking; acceleration is not extrapolated
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_stop = np.where(b_obs > 0, sp / np.where(b_obs > 0, b_obs, 1.0), np.inf)
+    tt = np.minimum(t[:, None], t_stop[None, :])
+    s = sp * tt - 0.5 * b_obs * tt * tt
+    v = sp - b_obs * tt
+    c, sn = np.cos(hd), np.sin(hd)
+    return _Others(ids, x0 + s * c, y0 + s * sn, v * c, v * sn, ln, wd, np.maximum(p.b_max_other, b_obs), alat)
+
+
+@dataclass(frozen=True)
+class ShieldCheck:
+    """RSS margins of one ego path against the checked vehicles: arrays [K, N] over the path's K
+    times (step 0 the current state) and N vehicles (``ids``). A margin is the distance [m] by
+    which the pair is safer than RSS's safe distance (negative: unsafe)."""
+
+    t: np.ndarray  # [K] [s] from the state's time
+    ids: tuple
+    lon_margin: np.ndarray  # [K, N] gap - d_lon - s0
+    lat_margin: np.ndarray  # [K, N] clearance - d_lat
+    ahead: np.ndarray  # [K, N] the vehicle's centre is ahead of the ego's (the ego is the rear car)
+
+    @property
+    def dangerous(self) -> np.ndarray:
+        return (self.lon_margin < 0) & (self.lat_margin < 0)
+
+    @property
+    def margin(self) -> np.ndarray:
+        """[K, N] RSS margin of the pair: it is safe when either direction is."""
+        return np.maximum(self.lon_margin, self.lat_margin)
+
+
+def _lat_margin(ye, vye, ego_w, o: _Others, p: RssParams):
+    dy = o.y - ye[:, None]
+    toward = np.sign(dy)
+    clearance = np.abs(dy) - 0.5 * (ego_w + o.width)
+    d_lat = safe_lateral_distance(vye[:, None] * toward, -o.vy * toward, p.rho_ego, p.rho_other,
+                                  p.lat_accel, p.lat_brake, p.mu, a_lat_2=o.a_lat)
+    return clearance - d_lat
+
+
+def _lon_margin(xe, vxe, ego_len, o: _Others, p: RssParams):
+    dx = o.x - xe[:, None]
+    ahead = dx >= 0
+    gap = np.abs(dx) - 0.5 * (ego_len + o.length)
+    ve = np.maximum(vxe, 0.0)[:, None]
+    vo = np.maximum(o.vx, 0.0)
+    d_front = safe_longitudinal_distance(ve, vo, p.rho_ego, p.a_accel_ego, p.b_min_ego, o.b_front, p.v_cap_ego)
+    d_rear = safe_longitudinal_distance(vo, ve, p.rho_other, p.a_accel_other, p.b_min_other, p.b_max_ego,
+                                        p.v_cap_other)
+    return gap - np.where(ahead, d_front, d_rear) - p.s0, ahead
+
+
+@dataclass(frozen=True)
+class _Path:
+    """The ego's path: the current state then the plan's points, arrays [K]."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+
+
+def _ego_path(state: WorldState, ego, trajectory) -> _Path:
+    pts = trajectory
+    sp0 = ego.speed if math.isfinite(ego.speed) else (pts[0].speed if pts else 0.0)
+    h0 = ego.heading if math.isfinite(ego.heading) else (pts[0].heading if pts else 0.0)
+    t = np.array([0.0] + [q.t - state.time for q in pts])
+    x = np.array([ego.x] + [q.x for q in pts])
+    y = np.array([ego.y] + [q.y for q in pts])
+    sp = np.array([max(sp0, 0.0)] + [q.speed for q in pts])
+    hd = np.array([h0] + [q.heading for q in pts])
+    return _Path(t, x, y, sp * np.cos(hd), sp * np.sin(hd))
+
+
+def _check(path: _Path, o: _Others, ego, p: RssParams, k: int | None = None) -> ShieldCheck:
+    sl = slice(None, k)
+    lon, ahead = _lon_margin(path.x[sl], path.vx[sl], ego.length, _cut(o, sl), p)
+    lat = _lat_margin(path.y[sl], path.vy[sl], ego.width, _cut(o, sl), p)
+    return ShieldCheck(path.t[sl], o.ids, lon, lat, ahead)
+
+
+def _cut(o: _Others, sl: slice) -> _Others:
+    return _Others(o.ids, o.x[sl], o.y[sl], o.vx[sl], o.vy[sl], o.length, o.width, o.b_front, o.a_lat)
+
+
+def _n_check(path: _Path, config: ShieldConfig) -> int:
+    """Number of path samples checked: step 0 and the points within ``check_horizon_s``."""
+    return int(np.searchsorted(path.t, config.check_horizon_s + 1e-9, side="right"))
+
+
+def check_plan(state: WorldState, ego_id: str, trajectory, config: ShieldConfig = ShieldConfig(),
+               ego_profile: VehicleProfile = VehicleProfile(), road: RoadModel | None = None) -> ShieldCheck:
+    """RSS margins of the ego's planned ``trajectory`` (TrajectoryPoints) against every vehicle
+    of ``state`` (and the ramp's end, given ``road``), over step 0 and ``check_horizon_s``."""
+    ego = state.by_id()[ego_id]
+    p = rss_params(config, ego_profile)
+    path = _ego_path(state, ego, trajectory)
+    o = _others(state, ego, path.t, p, config, road)
+    return _check(path, o, ego, p, _n_check(path, config))
+
+
+# ----------------------------------------------------------------------------- response
+def _lane_centres(road: RoadModel | None, x0: float) -> list[float]:
+    if road is None:
+        return []
+    cs = list(road.lane_y)
+    if road.ramp_y is not None and (road.ramp_end_x is None or x0 < road.ramp_end_x):
+        cs.append(road.ramp_y)
+    return cs
+
+
+def _can_abort(road: RoadModel | None, ego) -> bool:
+    """On the curved on-ramp (before the acceleration lane) there is no lane to steer back to."""
+    if road is None or not road.on_ramp_side(ego.y):
+        return True
+    acc = road.acc_start_x
+    return acc is None or ego.x >= acc
+
+
+def _abort_target(path: _Path, road: RoadModel | None) -> float:
+    """Centre of the lane the ego is leaving: the nearest centre not farther in the direction the
+    plan moves (the ego's own y without a road: lateral motion is braked to a stop)."""
+    y0 = float(path.y[0])
+    centres = _lane_centres(road, float(path.x[0]))
+    if not centres:
+        return y0
+    move = float(path.y[-1] - y0)
+    direction = np.sign(move) if abs(move) > 0.05 else np.sign(path.vy[0])
+    back = [c for c in centres if (c - y0) * direction <= 0.05]
+    pool = back or centres
+    return min(pool, key=lambda c: abs(c - y0))
+
+
+def _lateral_return(path: _Path, y_target: float, omega: float, a_lat: float, jerk: float):
+    """Critically damped return of y to ``y_target`` along the path's times: y [K], vy [K]."""
+    K = path.t.size
+    y, vy = np.empty(K), np.empty(K)
+    y[0], vy[0] = path.y[0], path.vy[0]
+    ay = 0.0
+    for k in range(K - 1):
+        dt = path.t[k + 1] - path.t[k]
+        want = -omega * omega * (y[k] - y_target) - 2.0 * omega * vy[k]
+        ay = float(np.clip(want, max(-a_lat, ay - jerk * dt), min(a_lat, ay + jerk * dt)))
+        vy[k + 1] = vy[k] + ay * dt
+        y[k + 1] = y[k] + 0.5 * (vy[k] + vy[k + 1]) * dt
+    return y, vy
+
+
+def _rear_term(v: float, p: RssParams) -> float:
+    """The ego's own part of :func:`safe_longitudinal_distance` as the rear car, for one speed
+    (scalar fast path of the same formula): response-time travel plus stopping distance at b_min."""
+    v = max(v, 0.0)
+    a, rho = p.a_accel_ego, p.rho_ego
+    t_acc = min(rho, (max(v, p.v_cap_ego) - v) / a) if a > 0 else 0.0
+    v_rho = v + a * t_acc
+    return v * t_acc + 0.5 * a * t_acc * t_acc + v_rho * (rho - t_acc) + v_rho * v_rho / (2.0 * p.b_min_ego)
+
+
+def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego, a_now: float,
+                           p: RssParams, profile: VehicleProfile, config: ShieldConfig):
+    """The ego's x [K], vx [K] following the plan's acceleration until a vehicle ahead is
+    dangerous, then braking until safe, then holding speed; also the first vehicle braked for,
+    the braking used and whether it sufficed."""
+    K = path.t.size
+    dts = np.diff(path.t)
+    a_plan = (np.diff(path.vx) / np.maximum(dts, 1e-9)).tolist()
+    dts = dts.tolist()
+    rel = np.flatnonzero(lat_unsafe.any(axis=0))
+    ox, ovx, lu = o.x[:, rel], np.maximum(o.vx[:, rel], 0.0), lat_unsafe[:, rel]
+    front = stopping_distance(ovx, o.b_front[rel])  # [K, R] the vehicles' part of d_lon
+    half = 0.5 * (ego.length + o.length[rel])
+    x, vx = [float(path.x[0])], [max(float(path.vx[0]), 0.0)]
+    a_prev = min(max(a_now, -p.b_emergency_ego), profile.a_max) if math.isfinite(a_now) else 0.0
+    b, braked, was_danger, against, ok = 0.0, False, False, None, True
+    jerk = profile.jerk_max
+    for k in range(K - 1):
+        dt, xk, vk = dts[k], x[k], vx[k]
+        danger = False
+        if rel.size:
+            dx = ox[k] - xk
+            gap = dx - half
+            short = gap - np.maximum(0.0, _rear_term(vk, p) - front[k]) - p.s0  # lon margin
+            hit = (dx >= 0) & lu[k] & (short < 0)
+            danger = bool(hit.any())
+            if danger and not was_danger:  # an onset: size the braking against those ahead
+                sel = (dx >= 0) & lu[k]
+                need, enough = required_braking(gap[sel], vk, ovx[k, sel], o.b_front[rel][sel], a_prev, jerk,
+                                                p.b_min_ego, p.b_emergency_ego, p.s0, config.brake_levels)
+                b, ok = max(b, need), ok and enough
+                if against is None:
+                    hits = np.flatnonzero(hit)
+                    against = o.ids[int(rel[hits[np.argmin(short[hits])]])]
+        was_danger = danger
+        if danger:
+            target, braked = min(a_plan[k], -b), True
+        elif braked:
+            target = min(a_plan[k], 0.0)
+        else:
+            target = a_plan[k]
+        a = min(max(target, a_prev - jerk * dt), a_prev + jerk * dt)
+        a = min(max(a, -p.b_emergency_ego), profile.a_max)
+        v_next = min(max(vk + a * dt, 0.0), profile.v_max)
+        vx.append(v_next)
+        x.append(xk + 0.5 * (vk + v_next) * dt)
+        a_prev = (v_next - vk) / dt
+    return np.array(x), np.array(vx), against, (b if braked else 0.0), ok
+
+
+def _points(path: _Path, t0: float, h0: float) -> tuple:
+    pts = []
+    heading = h0
+    K = path.t.size
+    for k in range(1, K):
+        vx, vy = float(path.vx[k]), float(path.vy[k])
+        speed = math.hypot(vx, vy)
+        if speed > 1e-3:
+            heading = math.atan2(vy, vx)
+        j = min(k, K - 2)
+        dt = path.t[j + 1] - path.t[j]
+        ax = (path.vx[j + 1] - path.vx[j]) / dt
+        ay = (path.vy[j + 1] - path.vy[j]) / dt
+        accel = (ax * vx + ay * vy) / speed if speed > 1e-3 else ax
+        pts.append(TrajectoryPoint(t=t0 + float(path.t[k]), x=float(path.x[k]), y=float(path.y[k]), speed=speed,
+                                   heading=heading, accel=float(accel)))
+    return tuple(pts)
+
+
+def _min_margin(chk: ShieldCheck, resp: np.ndarray) -> float | None:
+    m = chk.margin[resp]
+    return float(m.min()) if m.size else None
+
+
+def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
+                config: ShieldConfig = ShieldConfig(), ego_profile: VehicleProfile = VehicleProfile()) -> Plan:
+    """``plan`` checked by the RSS shield: unchanged with ``shield.intervened`` False when it is
+    safe, else with its trajectory replaced by the proper response (module docstring). The
+    report's ``min_margin_m`` is that of the plan sent, over the vehicles the ego answers for."""
+    if not config.enabled or not plan.trajectory:
+        return plan
+    ego = state.by_id()[plan.ego]
+    p = rss_params(config, ego_profile)
+    path = _ego_path(state, ego, plan.trajectory)
+    if not (np.all(np.isfinite(path.x)) and np.all(np.isfinite(path.y)) and np.all(np.isfinite(path.vx))
+            and np.all(np.isfinite(path.vy))):
+        return plan  # not a plan the planner sends (it falls back first); nothing to check against
+    o = _others(state, ego, path.t, p, config, road)
+    K = _n_check(path, config)
+    chk = _check(path, o, ego, p, K)
+    lat_caused = np.zeros_like(chk.ahead)
+    abort_path = None
+    if o.ids and _can_abort(road, ego):
+        ya, vya = _lateral_return(path, _abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
+                                  ego_profile.jerk_max)
+        if np.max(np.abs(ya - path.y)) > 0.1:
+            abort_path = _Path(path.t, path.x, ya, path.vx, vya)
+            lat_abort = _lat_margin(ya[:K], vya[:K], ego.width, _cut(o, slice(None, K)), p)
+            lat_caused = (chk.lat_margin < 0) & (lat_abort >= 0)
+    answer = chk.ahead | lat_caused
+    danger = chk.dangerous & answer
+    if not danger.any():
+        return _with(plan, ShieldReport(intervened=False, min_margin_m=_min_margin(chk, answer)))
+    rule, against = RULE_LONGITUDINAL, None
+    lateral = path
+    if abort_path is not None and (danger & lat_caused).any():
+        k, j = np.argwhere(danger & lat_caused)[0]
+        rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
+    lat_unsafe = _lat_margin(lateral.y, lateral.vy, ego.width, o, p) < 0
+    x, vx, braked_for, brake, ok = _longitudinal_response(lateral, o, lat_unsafe, ego, ego.accel, p, ego_profile,
+                                                          config)
+    if against is None:
+        against = braked_for if braked_for is not None else o.ids[int(np.argwhere(danger)[0][1])]
+    response = _Path(path.t, x, lateral.y, vx, lateral.vy)
+    h0 = ego.heading if math.isfinite(ego.heading) else 0.0
+    traj = _points(response, state.time, h0)
+    final = _check(response, o, ego, p, K)
+    report = ShieldReport(intervened=True, rule=rule, against=against,
+                          min_margin_m=_min_margin(final, final.ahead | lat_caused),
+                          decel=brake, unresolved=not ok,
+                          first_danger_s=float(chk.t[int(np.argwhere(danger)[0][0])]))
+    return _with(plan, report, traj)
+
+
+def _with(plan: Plan, report: ShieldReport, trajectory=None) -> Plan:
+    from dataclasses import replace
+    if trajectory is None:
+        return replace(plan, shield=report)
+    return replace(plan, trajectory=trajectory, shield=report)
