@@ -90,6 +90,7 @@ __all__ = [
 RULE_LONGITUDINAL = "longitudinal"
 RULE_LANE_CHANGE_ABORT = "lane_change_abort"
 RULES = (RULE_LONGITUDINAL, RULE_LANE_CHANGE_ABORT)
+RAMP_END_ID = ":ramp-end"  # ``against`` when the shield braked for the end of the acceleration lane
 
 
 # ------------------------------------------------------------------------------- settings
@@ -316,7 +317,7 @@ def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldC
     if config.ramp_end_as_obstacle and road is not None and road.ramp_y is not None and road.ramp_end_x is not None:
         if abs(road.ramp_end_x - ego.x) <= config.radius_m:
             # the acceleration lane ends: a stopped "car" filling the lane just past its end
-            rows.append(("(ramp end)", road.ramp_end_x + 0.5, road.ramp_y, 0.0, 0.0, 0.0, 1.0, road.lane_width, 0.0))
+            rows.append((RAMP_END_ID, road.ramp_end_x + 0.5, road.ramp_y, 0.0, 0.0, 0.0, 1.0, road.lane_width, 0.0))
     n = len(rows)
     if n == 0:
         z = np.zeros((t.size, 0))
@@ -353,8 +354,10 @@ class ShieldCheck:
 
     @property
     def margin(self) -> np.ndarray:
-        """[K, N] RSS margin of the pair: it is safe when either direction is."""
-        return np.maximum(self.lon_margin, self.lat_margin)
+        """[K, N] RSS margin [m] of the pair: its longitudinal margin while it is laterally unsafe
+        (the distance the ego lacks, or has to spare, behind or ahead), else the larger of the two
+        (>= 0: a pair is safe when either direction is)."""
+        return np.where(self.lat_margin < 0, self.lon_margin, np.maximum(self.lon_margin, self.lat_margin))
 
 
 def _lat_margin(ye, vye, ego_w, o: _Others, p: RssParams):

@@ -35,6 +35,7 @@ from operator import attrgetter
 from riskgame.models.scene import (
     HumanEstimate,
     Plan,
+    ShieldReport,
     SolverReport,
     TrajectoryPoint,
     VehicleState,
@@ -280,6 +281,17 @@ def encode_plan(plan: Plan, *, check: bool = True) -> bytes:
             "reason": solver.reason,
         },
     }
+    if plan.shield is not None:  # optional (absent: the plan was not checked by a shield)
+        sh = plan.shield
+        obj["shield"] = {
+            "intervened": sh.intervened,
+            "rule": sh.rule,
+            "against": sh.against,
+            "min_margin_m": sh.min_margin_m,
+            "decel": sh.decel,
+            "unresolved": sh.unresolved,
+            "first_danger_s": sh.first_danger_s,
+        }
     return _dump(obj, decode_plan if check else None)
 
 
@@ -433,6 +445,7 @@ def decode_plan(payload: bytes) -> Plan:
         humans=humans,
         theta_ego=_float(obj, "theta_ego", "", default=0.0),
         solver=_solver(obj["solver"], "solver") if "solver" in obj else SolverReport(),
+        shield=_shield(obj["shield"], "shield") if obj.get("shield") is not None else None,
     )
 
 
@@ -773,4 +786,23 @@ def _solver(raw: object, where: str) -> SolverReport:
         ),
         fallback=_bool(raw, "fallback", where, default=False),
         reason=None if reason is None else _as_text(reason, f"{where}.reason"),
+    )
+
+
+def _optional(raw: dict, key: str, where: str, convert: Callable[[object, str], object]) -> object:
+    value = raw.get(key)
+    return None if value is None else convert(value, _join(where, key))
+
+
+def _shield(raw: object, where: str) -> ShieldReport:
+    if not isinstance(raw, dict):
+        raise MessageError("bad_type", f"{where}: expected an object, got {_kind(raw)}")
+    return ShieldReport(
+        intervened=_bool(raw, "intervened", where, default=False),
+        rule=_optional(raw, "rule", where, lambda v, w: _as_text(v, w, nonempty=True)),
+        against=_optional(raw, "against", where, _as_text),
+        min_margin_m=_optional(raw, "min_margin_m", where, _as_float),
+        decel=_float(raw, "decel", where, default=0.0, minimum=0.0),
+        unresolved=_bool(raw, "unresolved", where, default=False),
+        first_danger_s=_optional(raw, "first_danger_s", where, _as_float),
     )

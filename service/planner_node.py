@@ -66,7 +66,8 @@ class PlannerService:
         self._solve_ms: list[float] = []
         self.counters = {"states": 0, "plans": 0, "fallback_plans": 0, "not_converged": 0,
                          "breakdown_shrinks": 0, "superseded": 0, "verified": 0, "verify_failed": 0,
-                         "verify_skipped": 0, "plan_failed": 0}
+                         "verify_skipped": 0, "plan_failed": 0, "shield_interventions": 0,
+                         "shield_unresolved": 0}
         self._plan_failures = RejectCounter(logger=_LOG)  # rate-limited log of planning failures
         self._verify_thread: threading.Thread | None = None
         w, e = config.world, config.ego
@@ -150,6 +151,9 @@ class PlannerService:
             self.counters["fallback_plans"] += int(s.fallback)
             self.counters["not_converged"] += int(not s.converged and not s.fallback)
             self.counters["breakdown_shrinks"] += len(s.breakdown_clamped)
+            if plan.shield is not None and plan.shield.intervened:
+                self.counters["shield_interventions"] += 1
+                self.counters["shield_unresolved"] += int(plan.shield.unresolved)
             self._solve_ms.append(s.solve_ms)
             del self._solve_ms[:-1000]
         put_json(self._plan_pub, None, payload)
@@ -157,6 +161,9 @@ class PlannerService:
             _LOG.warning("step %d: fallback plan (%s)", state.step, s.reason)
         elif s.breakdown_clamped:
             _LOG.info("step %d: breakdown, theta shrunk for %s", state.step, ", ".join(s.breakdown_clamped))
+        if plan.shield is not None and plan.shield.intervened:
+            _LOG.debug("step %d: shield %s against %s (decel %.1f m/s2)", state.step, plan.shield.rule,
+                       plan.shield.against, plan.shield.decel)
         k = self.config.verify_every
         if k > 0 and out.result is not None and self.counters["plans"] % k == 0:
             self._start_verify(state, out)

@@ -1,0 +1,362 @@
+"""The RSS safety shield (planner/shield.py): formulas against hand-computed RSS cases, the check
+and the proper response on hand-made scenes, the vehicle profile's limits, finite plans."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from riskgame.models.road import RoadModel
+from riskgame.models.scene import Plan, TrajectoryPoint, VehicleState, WorldState
+from riskgame.models.vehicle import VehicleProfile
+from riskgame.planner.core import PlannerConfig, fallback_outcome, plan_step
+from riskgame.planner.shield import (
+    RAMP_END_ID,
+    ShieldConfig,
+    check_plan,
+    dangerous,
+    lateral_offset_stated_braking,
+    min_gap_under_braking,
+    required_braking,
+    rss_params,
+    safe_lateral_distance,
+    safe_longitudinal_distance,
+    shield_plan,
+)
+
+ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, speed_limit=30.0)
+MERGE = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=250.0, speed_limit=30.0)
+CAR = VehicleProfile()
+DT = 0.1
+
+
+def car(vid, x, y, speed, heading=0.0, accel=0.0, role="human"):
+    return VehicleState(vid, role, x, y, speed, heading, accel=accel)
+
+
+def world(*vehicles, time=0.0):
+    return WorldState("w", 0, time, DT, tuple(vehicles))
+
+
+def cruise(x, y, v, n=30, vy=0.0, t0=0.0):
+    """A plan at constant velocity (v along x, vy across) from (x, y)."""
+    return tuple(TrajectoryPoint(t=t0 + (k + 1) * DT, x=x + v * (k + 1) * DT, y=y + vy * (k + 1) * DT,
+                                 speed=math.hypot(v, vy), heading=math.atan2(vy, v)) for k in range(n))
+
+
+def lane_change(x, y0, y1, v, duration=3.0, n=30):
+    """A smooth (quintic) lane change from y0 to y1 over ``duration`` at speed v along x."""
+    pts = []
+    for k in range(1, n + 1):
+        s = min(k * DT / duration, 1.0)
+        y = y0 + (y1 - y0) * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+        vy = (y1 - y0) * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / duration
+        pts.append(TrajectoryPoint(t=k * DT, x=x + v * k * DT, y=y, speed=math.hypot(v, vy), heading=math.atan2(vy, v)))
+    return tuple(pts)
+
+
+def plan_of(traj, ego="ego"):
+    return Plan(world="w", ego=ego, step=0, time=traj[0].t - DT, dt=DT, trajectory=traj)
+
+
+def kinematics(state, plan):
+    """vx, vy [K] (the state, then each point), a_x [K-1], jerk [K-2] of a plan."""
+    ego = state.by_id()[plan.ego]
+    sp = np.array([ego.speed] + [p.speed for p in plan.trajectory])
+    hd = np.array([ego.heading] + [p.heading for p in plan.trajectory])
+    vx, vy = sp * np.cos(hd), sp * np.sin(hd)
+    ax, ay = np.diff(vx) / DT, np.diff(vy) / DT
+    return vx, vy, ax, ay
+
+
+# ------------------------------------------------------------------------------------ formulas
+def test_longitudinal_distance_same_lane_by_hand():
+    # 30 m/s behind 30 m/s, rho 0.5 s, a 2.6, b_min = b_max = 4.5: 15 + 0.325 + 31.3^2/9 - 30^2/9
+    assert safe_longitudinal_distance(30.0, 30.0, 0.5, 2.6, 4.5, 4.5) == pytest.approx(
+        15.0 + 0.325 + 31.3 ** 2 / 9.0 - 100.0, abs=1e-12)  # 24.179 m
+    # ad-rss-lib's suggested values (rho 1 s, a 3.5, b_min 4, b_max 8): the issue's 116 m
+    assert safe_longitudinal_distance(30.0, 30.0, 1.0, 3.5, 4.0, 8.0) == pytest.approx(
+        30.0 + 1.75 + 33.5 ** 2 / 8.0 - 900.0 / 16.0, abs=1e-12)  # 115.78 m
+    # the issue's short end: rho 0.3 s, no acceleration, b_min 6, b_max 8: 9 + 75 - 56.25 = 27.75 m
+    assert safe_longitudinal_distance(30.0, 30.0, 0.3, 0.0, 6.0, 8.0) == pytest.approx(27.75, abs=1e-12)
+    # a faster front car needs no distance; speeds below 0 count as standing
+    assert safe_longitudinal_distance(20.0, 30.0, 0.5, 2.6, 4.5, 4.5) == 0.0
+    assert safe_longitudinal_distance(-1.0, 0.0, 0.5, 0.0, 4.5, 4.5) == 0.0
+
+
+def test_longitudinal_distance_caps_the_speed_during_the_response_time():
+    # 29 m/s, a 2.6 for 1 s capped at 30 m/s: reaches 30 after 1/2.6 s, then cruises
+    t1 = 1.0 / 2.6
+    travel = 29.0 * t1 + 0.5 * 2.6 * t1 ** 2 + 30.0 * (1.0 - t1)
+    want = travel + 30.0 ** 2 / 9.0 - 20.0 ** 2 / 9.0
+    assert safe_longitudinal_distance(29.0, 20.0, 1.0, 2.6, 4.5, 4.5, v_cap=30.0) == pytest.approx(want, abs=1e-12)
+    # a car already above the cap keeps its speed (ad-rss-lib: no acceleration, no slowing down)
+    assert safe_longitudinal_distance(32.0, 32.0, 1.0, 2.6, 4.5, 4.5, v_cap=30.0) == pytest.approx(32.0, abs=1e-12)
+
+
+def test_lateral_distance_cut_in_by_hand():
+    # the other car drifts toward the ego at 1 m/s (rho 1 s, a_lat 0.2, b_lat 0.8), the ego holds its lane
+    other = 1.0 * 1.0 + 0.5 * 0.2 + 1.2 ** 2 / 1.6  # 2.0 m
+    ego = 0.5 * 0.2 * 0.25 + 0.1 ** 2 / 1.6  # 0.03125 m
+    d = safe_lateral_distance(0.0, 1.0, 0.5, 1.0, 0.2, 0.8, 0.1)
+    assert d == pytest.approx(0.1 + other + ego, abs=1e-12)  # 2.13125 m
+    # cars centred in adjacent 3.2 m lanes (1.8 m wide) have 1.4 m: this cut-in is laterally unsafe
+    assert d > 3.2 - 1.8
+
+
+def test_lateral_distance_opposite_drift_by_hand():
+    # drifting apart at 0.5 m/s each: only mu remains
+    assert safe_lateral_distance(-0.5, -0.5, 0.5, 1.0, 0.2, 0.8, 0.1) == pytest.approx(0.1, abs=1e-12)
+    # drifting toward each other at 0.5 m/s each
+    ego = 0.5 * 0.5 + 0.5 * 0.2 * 0.25 + 0.6 ** 2 / 1.6  # 0.5 m
+    other = 0.5 * 1.0 + 0.5 * 0.2 * 1.0 + 0.7 ** 2 / 1.6  # 0.90625 m
+    assert safe_lateral_distance(0.5, 0.5, 0.5, 1.0, 0.2, 0.8, 0.1) == pytest.approx(0.1 + ego + other, abs=1e-12)
+    # moving away slowly but accelerating toward within rho: the braking term counts again
+    assert lateral_offset_stated_braking(-0.1, 1.0, 0.2, 0.8) == pytest.approx(-0.1 + 0.1 + 0.1 ** 2 / 1.6, abs=1e-12)
+    # still moving away after rho: no braking term
+    assert lateral_offset_stated_braking(-0.5, 1.0, 0.2, 0.8) == pytest.approx(-0.5 + 0.1, abs=1e-12)
+
+
+def test_dangerous_needs_both_directions_unsafe():
+    gap = np.array([10.0, 10.0, 50.0, 50.0])
+    clearance = np.array([0.5, 2.0, 0.5, 2.0])
+    assert dangerous(gap, 24.2, clearance, 1.0).tolist() == [True, False, False, False]
+
+
+def _min_gap_by_simulation(gap, v_r, v_f, b_r, b_f, tau, a_r, dt=1e-4, t_end=20.0):
+    """The same worst case by explicit small-step integration (an independent route)."""
+    n = int(t_end / dt)
+    t = np.arange(1, n + 1) * dt
+    acc_f = np.full(n, -b_f)
+    acc_r = np.where(t <= tau, max(a_r, 0.0), -b_r)
+    vf = np.maximum(v_f + np.cumsum(acc_f) * dt, 0.0)
+    vr = np.maximum(v_r + np.cumsum(acc_r) * dt, 0.0)
+    return min(gap, float(np.min(gap + np.cumsum(vf) * dt - np.cumsum(vr) * dt)))
+
+
+@pytest.mark.parametrize("case", [
+    (20.0, 30.0, 30.0, 9.0, 8.0, 0.5, 0.0),  # leader brakes harder than the ego's ramp allows
+    (15.0, 30.0, 25.0, 4.5, 4.5, 0.3, 1.0),  # closing in, equal braking
+    (30.0, 20.0, 30.0, 6.0, 4.5, 0.2, 0.0),  # the ego brakes harder: closest approach mid-way
+    (5.0, 10.0, 0.0, 4.5, 4.5, 0.5, 2.0),  # a standing car ahead
+    (40.0, 35.0, 10.0, 9.0, 2.0, 0.4, 2.6),
+])
+def test_min_gap_under_braking_matches_a_fine_simulation(case):
+    exact = float(min_gap_under_braking(*case))
+    assert exact == pytest.approx(_min_gap_by_simulation(*case), abs=5e-3)
+
+
+def test_min_gap_under_braking_random_cases(rng):
+    for _ in range(20):
+        case = (rng.uniform(0, 60), rng.uniform(0, 40), rng.uniform(0, 40), rng.uniform(3, 9), rng.uniform(2, 9),
+                rng.uniform(0, 1), rng.uniform(-2, 3))
+        assert float(min_gap_under_braking(*case)) == pytest.approx(_min_gap_by_simulation(*case), abs=1e-2)
+
+
+def test_required_braking_is_the_smallest_sufficient_level():
+    # 30 m/s, 15 m behind a car at 30 m/s braking at 8 m/s2
+    b, ok = required_braking([15.0], 30.0, [30.0], [8.0], 0.0, 10.0, 4.5, 9.0, 1.0, levels=10)
+    assert ok and 4.5 < b <= 9.0
+    levels = np.linspace(4.5, 9.0, 10)
+    i = int(np.argmin(np.abs(levels - b)))
+    tau = lambda bb: bb / 20.0  # half the ramp at 10 m/s3 from 0
+    assert _min_gap_by_simulation(15.0, 30.0, 30.0, b, 8.0, tau(b), 0.0) >= 1.0 - 1e-2
+    assert _min_gap_by_simulation(15.0, 30.0, 30.0, levels[i - 1], 8.0, tau(levels[i - 1]), 0.0) < 1.0
+    # hopeless: 2 m behind a car that stops at 9 m/s2
+    b, ok = required_braking([2.0], 30.0, [30.0], [9.0], 0.0, 10.0, 4.5, 9.0, 1.0)
+    assert not ok and b == 9.0
+
+
+def test_rss_params_take_the_vehicle_profile():
+    weak = VehicleProfile(a_max=2.0, b_max=3.0, b_emergency=6.0, b_comfort=2.5)
+    p = rss_params(ShieldConfig(others=VehicleProfile(b_max=5.0, b_emergency=8.0)), weak)
+    assert (p.a_accel_ego, p.b_min_ego, p.b_max_ego, p.b_emergency_ego) == (2.0, 3.0, 3.0, 6.0)
+    assert (p.b_max_other, p.b_min_other, p.b_emergency_other) == (5.0, 5.0, 8.0)
+
+
+@pytest.mark.parametrize("bad", [dict(rho_ego_s=0.0), dict(rho_other_s=-1.0), dict(lat_margin_m=float("nan")),
+                                 dict(brake_levels=0), dict(check_horizon_s=float("inf"))])
+def test_shield_config_rejects_bad_values(bad):
+    with pytest.raises(ValueError, match="shield"):
+        ShieldConfig(**bad)
+
+
+# ------------------------------------------------------------------------- check and response
+def test_leader_braking_hard_20_m_ahead_at_30_m_s_makes_the_shield_brake():
+    ego = car("ego", 100.0, -1.6, 30.0, role="ego")
+    state = world(ego, car("h1", 120.0, -1.6, 30.0, accel=-8.0))
+    plan = plan_of(cruise(100.0, -1.6, 30.0))
+    assert check_plan(state, "ego", plan.trajectory).dangerous[0, 0]
+    out = shield_plan(plan, state, ROAD)
+    sh = out.shield
+    assert sh.intervened and sh.rule == "longitudinal" and sh.against == "h1" and not sh.unresolved
+    assert CAR.b_max <= sh.decel <= CAR.b_emergency
+    speeds = [p.speed for p in out.trajectory]
+    assert all(b < a for a, b in zip(speeds, speeds[1:]))
+    assert all(abs(p.y + 1.6) < 1e-12 for p in out.trajectory)  # it holds its lane
+    # no contact over the plan if the leader really brakes at 8 m/s2 to a stop
+    t = np.array([p.t for p in out.trajectory])
+    lead_x = 120.0 + np.where(t < 30 / 8, 30 * t - 4 * t * t, 30 ** 2 / 16)
+    assert np.min(lead_x - np.array([p.x for p in out.trajectory]) - 5.0) > 1.0
+
+
+def test_a_leader_at_the_same_speed_too_close_gets_b_min():
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h1", 120.0, -1.6, 30.0))
+    out = shield_plan(plan_of(cruise(100.0, -1.6, 30.0)), state, ROAD)
+    assert out.shield.intervened and out.shield.decel == pytest.approx(CAR.b_max)  # 15 m < 24.2 m + s0
+
+
+def test_free_road_no_intervention_and_the_plan_is_unchanged():
+    plan = plan_of(cruise(100.0, -1.6, 30.0))
+    for state in (world(car("ego", 100.0, -1.6, 30.0, role="ego")),
+                  world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h1", 160.0, -1.6, 30.0),
+                        car("h2", 100.0, 1.6, 30.0), car("h3", 70.0, -1.6, 30.0))):
+        out = shield_plan(plan, state, ROAD)
+        assert not out.shield.intervened and out.trajectory == plan.trajectory
+    assert out.shield.min_margin_m > 0
+
+
+def test_a_car_alongside_aborts_the_lane_change():
+    ego = car("ego", 100.0, -1.6, 30.0, role="ego")
+    state = world(ego, car("h2", 103.0, 1.6, 30.0))
+    plan = plan_of(lane_change(100.0, -1.6, 1.6, 30.0))
+    out = shield_plan(plan, state, ROAD)
+    sh = out.shield
+    assert sh.intervened and sh.rule == "lane_change_abort" and sh.against == "h2" and sh.decel == 0.0
+    assert max(abs(p.y + 1.6) for p in out.trajectory) < 0.05  # stays in its lane
+    assert sh.min_margin_m >= 0  # the plan sent is safe
+    # the same lane change with the target lane free is left alone
+    free = shield_plan(plan, world(ego, car("h2", 200.0, 1.6, 30.0)), ROAD)
+    assert not free.shield.intervened and free.trajectory == plan.trajectory
+
+
+def test_an_aborted_lane_change_steers_back_smoothly_within_the_profile():
+    # halfway over (y = 0, 1.2 m/s toward lane 1) when a car is alongside in the target lane
+    vy = 1.2
+    ego = car("ego", 100.0, 0.0, math.hypot(30.0, vy), heading=math.atan2(vy, 30.0), role="ego")
+    state = world(ego, car("h2", 98.0, 1.6, 30.0))
+    plan = plan_of(lane_change(100.0, 0.0, 1.6, 30.0, duration=1.5))
+    out = shield_plan(plan, state, ROAD)
+    assert out.shield.intervened and out.shield.rule == "lane_change_abort"
+    ys = np.array([p.y for p in out.trajectory])
+    assert abs(ys[-1] - (-1.6)) < 0.5 and ys.max() < 0.5  # back toward lane 0, the peak within 0.5 m
+    _, _, _, ay = kinematics(state, out)
+    assert np.max(np.abs(ay)) <= CAR.a_lat_comfort + 1e-9
+    assert np.max(np.abs(np.diff(ay))) / DT <= CAR.jerk_max + 1e-6
+
+
+def test_a_lane_change_into_a_short_gap_ahead_of_a_follower_is_aborted():
+    """The follower (a human, 1 s response) would need ~40 m at 24 m/s: 10 m is a cut-in."""
+    state = world(car("ego", 100.0, -1.6, 24.0, role="ego"), car("h1", 85.0, 1.6, 24.0))
+    out = shield_plan(plan_of(lane_change(100.0, -1.6, 1.6, 24.0)), state, ROAD)
+    assert out.shield.intervened and out.shield.rule == "lane_change_abort" and out.shield.against == "h1"
+
+
+def test_a_follower_too_close_is_not_the_ego_s_to_answer():
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h1", 90.0, -1.6, 30.0))
+    plan = plan_of(cruise(100.0, -1.6, 30.0))
+    assert check_plan(state, "ego", plan.trajectory).dangerous.any()  # dangerous, but RSS's rear car must act
+    out = shield_plan(plan, state, ROAD)
+    assert not out.shield.intervened and out.trajectory == plan.trajectory
+
+
+def test_a_cut_in_ahead_makes_the_ego_brake():
+    # a car in the next lane 15 m ahead drifting into the ego's lane at 1 m/s
+    vy = -1.0
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"),
+                  car("h1", 115.0, 1.2, math.hypot(28.0, vy), heading=math.atan2(vy, 28.0)))
+    out = shield_plan(plan_of(cruise(100.0, -1.6, 30.0)), state, ROAD)
+    assert out.shield.intervened and out.shield.rule == "longitudinal" and out.shield.against == "h1"
+    assert out.trajectory[-1].speed < 30.0 - 3.0
+
+
+def test_a_danger_later_in_the_plan_keeps_the_plan_until_then():
+    # 90 m behind a car at 20 m/s at 30 m/s: safe now (d_lon + s0 = 80.7 m), dangerous after about 1 s
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h1", 195.0, -1.6, 20.0))
+    plan = plan_of(cruise(100.0, -1.6, 30.0))
+    out = shield_plan(plan, state, ROAD)
+    sh = out.shield
+    assert sh.intervened and sh.first_danger_s > 0.5
+    k = int(round(sh.first_danger_s / DT)) - 1
+    assert out.trajectory[:k - 1] == plan.trajectory[:k - 1]  # the plan's own points until the danger
+
+
+def test_the_end_of_the_acceleration_lane_is_a_stopped_obstacle():
+    state = world(car("ego", 180.0, -4.8, 25.0, role="ego"))
+    out = shield_plan(plan_of(cruise(180.0, -4.8, 25.0)), state, MERGE)
+    assert out.shield.intervened and out.shield.against == RAMP_END_ID
+    assert max(p.x for p in out.trajectory) < 250.0
+    off = shield_plan(plan_of(cruise(180.0, -4.8, 25.0)), state, MERGE, ShieldConfig(ramp_end_as_obstacle=False))
+    assert not off.shield.intervened
+
+
+def test_the_shield_never_brakes_beyond_the_profile():
+    weak = VehicleProfile(a_max=2.0, b_max=3.0, b_emergency=5.0, b_comfort=2.5, jerk_max=4.0)
+    state = world(car("ego", 100.0, -1.6, 30.0, accel=1.0, role="ego"), car("h1", 112.0, -1.6, 30.0, accel=-9.0))
+    out = shield_plan(plan_of(cruise(100.0, -1.6, 30.0)), state, ROAD, ego_profile=weak)
+    assert out.shield.intervened and out.shield.unresolved and out.shield.decel == 5.0
+    vx, _, ax, _ = kinematics(state, out)
+    assert ax.min() >= -weak.b_emergency - 1e-9 and ax.max() <= weak.a_max + 1e-9
+    assert np.all(np.abs(np.diff(np.r_[1.0, ax])) / DT <= weak.jerk_max + 1e-6)
+
+
+def test_random_scenes_give_finite_plans_within_the_profile(rng):
+    for _ in range(60):
+        n = int(rng.integers(1, 12))
+        ego = car("ego", 0.0, -1.6 + 3.2 * int(rng.integers(0, 2)), rng.uniform(0, 35), accel=rng.uniform(-3, 2),
+                  heading=rng.uniform(-0.05, 0.05), role="ego")
+        others = [car(f"h{i}", rng.uniform(-60, 80), rng.choice([-1.6, 1.6]) + rng.uniform(-0.5, 0.5),
+                      rng.uniform(0, 35), heading=rng.uniform(-0.05, 0.05), accel=rng.uniform(-9, 2))
+                  for i in range(n)]
+        state = world(ego, *others)
+        target = rng.choice([-1.6, 1.6])
+        plan = plan_of(lane_change(ego.x, ego.y, target, ego.speed) if rng.random() < 0.5
+                       else cruise(ego.x, ego.y, ego.speed))
+        out = shield_plan(plan, state, ROAD)
+        arr = np.array([[p.t, p.x, p.y, p.speed, p.heading, p.accel] for p in out.trajectory])
+        assert np.all(np.isfinite(arr)) and len(out.trajectory) == len(plan.trajectory)
+        np.testing.assert_allclose(np.diff(arr[:, 0]), DT)
+        if out.shield.intervened:
+            vx, _, ax, ay = kinematics(state, out)
+            assert vx.min() >= -1e-9 and vx.max() <= CAR.v_max
+            assert ax.min() >= -CAR.b_emergency - 1e-9 and ax.max() <= CAR.a_max + 1e-9
+            jerk = np.diff(np.r_[min(max(ego.accel, -9.0), 2.6), ax]) / DT
+            moving = vx[1:] > 1e-9  # coming to a standstill ends the braking at once (the brake holds)
+            assert np.all(np.abs(jerk[moving]) <= CAR.jerk_max + 1e-6)
+            assert np.max(np.abs(ay)) <= max(CAR.a_lat_comfort, np.max(np.abs(kinematics(state, plan)[3]))) + 1e-9
+
+
+def test_a_disabled_shield_leaves_the_plan_unchecked():
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h1", 110.0, -1.6, 30.0))
+    plan = plan_of(cruise(100.0, -1.6, 30.0))
+    assert shield_plan(plan, state, ROAD, ShieldConfig(enabled=False)) is plan
+
+
+def test_vehicles_with_non_finite_values_are_skipped():
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h1", float("nan"), -1.6, 30.0))
+    out = shield_plan(plan_of(cruise(100.0, -1.6, 30.0)), state, ROAD)
+    assert not out.shield.intervened and out.shield.min_margin_m is None
+
+
+# ----------------------------------------------------------------------------- in the planner
+def test_plan_step_plans_carry_the_shield_report():
+    state = world(car("ego", 100.0, -1.6, 25.0, role="ego"), car("h1", 190.0, -1.6, 25.0))
+    out = plan_step(state, "ego", ROAD, PlannerConfig(target_lane=0, v_ref=25.0), {})
+    assert out.shield is out.plan.shield and out.shield is not None and not out.shield.intervened
+
+
+def test_the_fallback_braking_profile_goes_through_the_shield():
+    # a leader braking hard 15 m ahead: the fallback's 3 m/s2 is not enough, the shield brakes harder
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h1", 115.0, -1.6, 30.0, accel=-6.0))
+    fb = fallback_outcome(state, "ego", PlannerConfig(), "test").plan
+    out = shield_plan(fb, state, ROAD)
+    assert out.shield.intervened and out.shield.decel > PlannerConfig().brake_decel
+    assert out.trajectory[-1].speed < fb.trajectory[-1].speed
+    assert out.solver.fallback and out.solver.reason == "test"
+    # and plan_step's own fallback (a failed solve) carries a report
+    bad = world(car("ego", 100.0, -1.6, float("nan"), role="ego"), car("h1", 115.0, -1.6, 30.0))
+    p = plan_step(bad, "ego", ROAD, PlannerConfig(), {}).plan
+    assert p.solver.fallback and p.shield is not None
+    assert all(math.isfinite(q.x) and math.isfinite(q.speed) for q in p.trajectory)
