@@ -128,12 +128,15 @@ def plan_step(state: WorldState, ego_id: str, road: RoadModel, config: PlannerCo
     return _shielded(out, state, road, config)
 
 
+_DEFAULT_SHIELD, _DEFAULT_VEHICLE = ShieldConfig(), VehicleProfile()
+
+
 def _shielded(out: PlanOutcome, state: WorldState, road: RoadModel, config: PlannerConfig) -> PlanOutcome:
     """Every plan, solved or fallback, through the RSS shield (``planner/shield.py``). Its settings
     are ``config.shield`` and the ego's ``config.vehicle`` profile where the config carries them
     (the defaults otherwise)."""
-    shield = getattr(config, "shield", None) or ShieldConfig()
-    vehicle = getattr(config, "vehicle", None) or VehicleProfile()
+    shield = getattr(config, "shield", None) or _DEFAULT_SHIELD
+    vehicle = getattr(config, "vehicle", None) or _DEFAULT_VEHICLE
     return replace(out, plan=shield_plan(out.plan, state, road, shield, vehicle))
 
 

@@ -70,6 +70,7 @@ plan did, never asks for more than the vehicle profile has, and keeps every poin
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -81,7 +82,7 @@ from riskgame.models.vehicle import VehicleProfile
 
 __all__ = [
     "ShieldConfig", "RssParams", "rss_params", "ShieldCheck",
-    "accelerated_motion", "stopping_distance", "safe_longitudinal_distance",
+    "accelerated_motion", "stopping_distance", "rear_travel", "safe_longitudinal_distance",
     "lateral_offset_stated_braking", "safe_lateral_distance", "dangerous",
     "min_gap_under_braking", "required_braking",
     "check_plan", "shield_plan",
@@ -167,6 +168,7 @@ class RssParams:
     s0: float  # [m]
 
 
+@functools.lru_cache(maxsize=64)
 def rss_params(config: ShieldConfig, ego: VehicleProfile) -> RssParams:
     """Which profile value plays which RSS role.
 
@@ -208,12 +210,19 @@ def stopping_distance(v, b):
     return v * v / (2.0 * np.asarray(b, dtype=float))
 
 
+def rear_travel(v_rear, rho, a_accel, b_min, v_cap=np.inf):
+    """The rear car's part of the safe longitudinal distance [m]: its travel during the response
+    time ``rho`` [s] accelerating at ``a_accel`` [m/s2] (speed capped at ``v_cap``), plus its
+    stopping distance at ``b_min`` [m/s2] from the speed reached."""
+    v_rho, s_rho = accelerated_motion(np.maximum(v_rear, 0.0), a_accel, rho, v_cap)
+    return s_rho + stopping_distance(v_rho, b_min)
+
+
 def safe_longitudinal_distance(v_rear, v_front, rho, a_accel, b_min, b_max, v_cap=np.inf):
     """RSS safe longitudinal distance [m], same direction (the paper, Def. 1):
     ``[v_r rho + a rho^2/2 + v_rho^2/(2 b_min) - v_f^2/(2 b_max)]_+``, speeds [m/s] clipped at 0,
     ``rho`` [s], accelerations [m/s2], the rear car's speed during rho capped at ``v_cap``."""
-    v_rho, s_rho = accelerated_motion(np.maximum(v_rear, 0.0), a_accel, rho, v_cap)
-    return np.maximum(0.0, s_rho + stopping_distance(v_rho, b_min) - stopping_distance(v_front, b_max))
+    return np.maximum(0.0, rear_travel(v_rear, rho, a_accel, b_min, v_cap) - stopping_distance(v_front, b_max))
 
 
 def lateral_offset_stated_braking(u, rho, a_lat, b_lat):
@@ -373,11 +382,13 @@ def _lon_margin(xe, vxe, ego_len, o: _Others, p: RssParams):
     dx = o.x - xe[:, None]
     ahead = dx >= 0
     gap = np.abs(dx) - 0.5 * (ego_len + o.length)
-    ve = np.maximum(vxe, 0.0)[:, None]
+    ve = np.maximum(vxe, 0.0)
     vo = np.maximum(o.vx, 0.0)
-    d_front = safe_longitudinal_distance(ve, vo, p.rho_ego, p.a_accel_ego, p.b_min_ego, o.b_front, p.v_cap_ego)
-    d_rear = safe_longitudinal_distance(vo, ve, p.rho_other, p.a_accel_other, p.b_min_other, p.b_max_ego,
-                                        p.v_cap_other)
+    # safe_longitudinal_distance, each car's part computed once: the ego behind [K], the others behind [K, N]
+    d_front = np.maximum(0.0, rear_travel(ve, p.rho_ego, p.a_accel_ego, p.b_min_ego, p.v_cap_ego)[:, None]
+                         - stopping_distance(vo, o.b_front))
+    d_rear = np.maximum(0.0, rear_travel(vo, p.rho_other, p.a_accel_other, p.b_min_other, p.v_cap_other)
+                        - stopping_distance(ve, p.b_max_ego)[:, None])
     return gap - np.where(ahead, d_front, d_rear) - p.s0, ahead
 
 
@@ -465,17 +476,16 @@ def _abort_target(path: _Path, road: RoadModel | None) -> float:
 
 def _lateral_return(path: _Path, y_target: float, omega: float, a_lat: float, jerk: float):
     """Critically damped return of y to ``y_target`` along the path's times: y [K], vy [K]."""
-    K = path.t.size
-    y, vy = np.empty(K), np.empty(K)
-    y[0], vy[0] = path.y[0], path.vy[0]
-    ay = 0.0
-    for k in range(K - 1):
-        dt = path.t[k + 1] - path.t[k]
-        want = -omega * omega * (y[k] - y_target) - 2.0 * omega * vy[k]
-        ay = float(np.clip(want, max(-a_lat, ay - jerk * dt), min(a_lat, ay + jerk * dt)))
-        vy[k + 1] = vy[k] + ay * dt
-        y[k + 1] = y[k] + 0.5 * (vy[k] + vy[k + 1]) * dt
-    return y, vy
+    t = path.t.tolist()
+    y, vy = [float(path.y[0])], [float(path.vy[0])]
+    ay, w2, c = 0.0, omega * omega, 2.0 * omega
+    for k in range(len(t) - 1):
+        dt = t[k + 1] - t[k]
+        want = -w2 * (y[k] - y_target) - c * vy[k]
+        ay = min(max(want, -a_lat, ay - jerk * dt), a_lat, ay + jerk * dt)
+        vy.append(vy[k] + ay * dt)
+        y.append(y[k] + 0.5 * (vy[k] + vy[k + 1]) * dt)
+    return np.array(y), np.array(vy)
 
 
 def _rear_term(v: float, p: RssParams) -> float:
@@ -578,9 +588,11 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
     o = _others(state, ego, path.t, p, config, road)
     K = _n_check(path, config)
     chk = _check(path, o, ego, p, K)
+    if not chk.dangerous.any():  # the common case: nothing else to compute
+        return _with(plan, ShieldReport(intervened=False, min_margin_m=_min_margin(chk, chk.ahead)))
     lat_caused = np.zeros_like(chk.ahead)
     abort_path = None
-    if o.ids and _can_abort(road, ego):
+    if _can_abort(road, ego):
         ya, vya = _lateral_return(path, _abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
                                   ego_profile.jerk_max)
         if np.max(np.abs(ya - path.y)) > 0.1:

@@ -360,3 +360,12 @@ def test_the_fallback_braking_profile_goes_through_the_shield():
     p = plan_step(bad, "ego", ROAD, PlannerConfig(), {}).plan
     assert p.solver.fallback and p.shield is not None
     assert all(math.isfinite(q.x) and math.isfinite(q.speed) for q in p.trajectory)
+
+
+def test_the_response_loop_s_scalar_rear_travel_is_the_formula():
+    from riskgame.planner.shield import _rear_term, rear_travel
+
+    p = rss_params(ShieldConfig(), CAR)
+    for v in (0.0, 3.0, 29.0, 49.5, 55.0):
+        assert _rear_term(v, p) == pytest.approx(
+            float(rear_travel(v, p.rho_ego, p.a_accel_ego, p.b_min_ego, p.v_cap_ego)), rel=1e-12, abs=1e-12)

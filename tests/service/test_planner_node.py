@@ -122,3 +122,19 @@ def test_a_restarted_bridge_whose_step_zero_lacks_the_ego_starts_a_new_run(netwo
     put_json(pub, None, encode_state(state(1)))
     assert plans.get(timeout=5).step == 1
     assert svc.rejects.snapshot() == {"unknown_ego": 1}
+
+
+def test_shield_interventions_are_in_the_plan_and_counted_in_the_status(network):
+    """A leader braking hard 15 m ahead in the ego's lane: the plan sent is the RSS response."""
+    svc, client, pub, plans = network
+    _publish_until_answered(pub, encode_state(state(1)), plans, 1)
+    before = svc.counters["shield_interventions"]
+    danger = WorldState("default", 2, 0.2, 0.1, (
+        VehicleState("ego", "ego", 400.0, -1.6, 25.0, 0.0),
+        VehicleState("h1", "human", 420.0, -1.6, 25.0, 0.0, accel=-6.0)))
+    put_json(pub, None, encode_state(danger))
+    p = plans.get(timeout=5)
+    assert p.step == 2 and p.shield.intervened and p.shield.against == "h1" and p.shield.decel >= 4.5
+    [status] = query_status(client, keys.planner_status_key("default", "ego"))
+    assert status["counters"]["shield_interventions"] == before + 1
+    assert status["counters"]["shield_unresolved"] == 0
