@@ -508,30 +508,39 @@ def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego,
     a_plan = (np.diff(path.vx) / np.maximum(dts, 1e-9)).tolist()
     dts = dts.tolist()
     rel = np.flatnonzero(lat_unsafe.any(axis=0))
-    ox, ovx, lu = o.x[:, rel], np.maximum(o.vx[:, rel], 0.0), lat_unsafe[:, rel]
-    front = stopping_distance(ovx, o.b_front[rel])  # [K, R] the vehicles' part of d_lon
-    half = 0.5 * (ego.length + o.length[rel])
+    ovx_all = np.maximum(o.vx[:, rel], 0.0)
+    front = stopping_distance(ovx_all, o.b_front[rel]).tolist()  # [K][R] the vehicles' part of d_lon
+    ox, lu, ovx = o.x[:, rel].tolist(), lat_unsafe[:, rel].tolist(), ovx_all.tolist()
+    half = (0.5 * (ego.length + o.length[rel])).tolist()
+    R = rel.size
     x, vx = [float(path.x[0])], [max(float(path.vx[0]), 0.0)]
     a_prev = min(max(a_now, -p.b_emergency_ego), profile.a_max) if math.isfinite(a_now) else 0.0
     b, braked, was_danger, against, ok = 0.0, False, False, None, True
     jerk = profile.jerk_max
     for k in range(K - 1):
         dt, xk, vk = dts[k], x[k], vx[k]
-        danger = False
-        if rel.size:
-            dx = ox[k] - xk
-            gap = dx - half
-            short = gap - np.maximum(0.0, _rear_term(vk, p) - front[k]) - p.s0  # lon margin
-            hit = (dx >= 0) & lu[k] & (short < 0)
-            danger = bool(hit.any())
+        danger, worst, ahead = False, math.inf, []
+        if R:
+            rear = _rear_term(vk, p)
+            for r in range(R):
+                dx = ox[k][r] - xk
+                if dx < 0 or not lu[k][r]:
+                    continue
+                gap = dx - half[r]
+                ahead.append((r, gap))
+                short = gap - max(0.0, rear - front[k][r]) - p.s0  # lon margin
+                if short < 0:
+                    danger = True
+                    if short < worst:
+                        worst, first = short, r
             if danger and not was_danger:  # an onset: size the braking against those ahead
-                sel = (dx >= 0) & lu[k]
-                need, enough = required_braking(gap[sel], vk, ovx[k, sel], o.b_front[rel][sel], a_prev, jerk,
-                                                p.b_min_ego, p.b_emergency_ego, p.s0, config.brake_levels)
+                sel = np.array([r for r, _ in ahead])
+                need, enough = required_braking(np.array([g for _, g in ahead]), vk, ovx_all[k, sel],
+                                                o.b_front[rel][sel], a_prev, jerk, p.b_min_ego, p.b_emergency_ego,
+                                                p.s0, config.brake_levels)
                 b, ok = max(b, need), ok and enough
                 if against is None:
-                    hits = np.flatnonzero(hit)
-                    against = o.ids[int(rel[hits[np.argmin(short[hits])]])]
+                    against = o.ids[int(rel[first])]
         was_danger = danger
         if danger:
             target, braked = min(a_plan[k], -b), True
