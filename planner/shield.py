@@ -427,8 +427,10 @@ def _cut(o: _Others, sl: slice) -> _Others:
 
 
 def _n_check(path: _Path, config: ShieldConfig) -> int:
-    """Number of path samples checked: step 0 and the points within ``check_horizon_s``."""
-    return int(np.searchsorted(path.t, config.check_horizon_s + 1e-9, side="right"))
+    """Number of path samples checked: step 0 and the points within ``check_horizon_s``, but not
+    the plan's last point (no step of the plan is left to answer a danger there)."""
+    n = int(np.searchsorted(path.t, config.check_horizon_s + 1e-9, side="right"))
+    return max(1, min(n, path.t.size - 1))
 
 
 def check_plan(state: WorldState, ego_id: str, trajectory, config: ShieldConfig = ShieldConfig(),
