@@ -307,6 +307,7 @@ class _Others:
     y: np.ndarray
     vx: np.ndarray
     vy: np.ndarray
+    vy_lane: np.ndarray  # [K, N] lateral speed relative to the own lane's direction (the RSS lateral speed)
     length: np.ndarray  # [N]
     width: np.ndarray  # [N]
     b_front: np.ndarray  # [N] braking assumed when ahead of the ego: max(b_max, observed)
@@ -330,7 +331,7 @@ def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldC
     n = len(rows)
     if n == 0:
         z = np.zeros((t.size, 0))
-        return _Others((), z, z, z, z, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+        return _Others((), z, z, z, z, z, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
     cols = list(zip(*rows))
     ids = tuple(cols[0])
     x0, y0, sp, hd, ac, ln, wd, alat = (np.array(c, dtype=float) for c in cols[1:])
@@ -342,7 +343,23 @@ def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldC
     s = sp * tt - 0.5 * b_obs * tt * tt
     v = sp - b_obs * tt
     c, sn = np.cos(hd), np.sin(hd)
-    return _Others(ids, x0 + s * c, y0 + s * sn, v * c, v * sn, ln, wd, np.maximum(p.b_max_other, b_obs), alat)
+    x, y, vx, vy = x0 + s * c, y0 + s * sn, v * c, v * sn
+    return _Others(ids, x, y, vx, vy, _lane_vy(road, x, y, vx, vy), ln, wd, np.maximum(p.b_max_other, b_obs), alat)
+
+
+def _lane_vy(road: RoadModel | None, x, y, vx, vy):
+    """Lateral speed [m/s] relative to the direction of the lane at (x, y): on the curved on-ramp
+    (before the acceleration lane) a car that follows the ramp has none; elsewhere the lanes run
+    along +x and it is vy."""
+    if road is None or road.ramp_y is None or len(road.ramp_shape) < 2:
+        return vy
+    xs, ys = np.array(road.ramp_shape).T
+    on_curve = (np.asarray(y) < road.y_min) & (np.asarray(x) < xs[-1])
+    if not np.any(on_curve):
+        return vy
+    seg = np.clip(np.searchsorted(xs, x, side="right") - 1, 0, xs.size - 2)
+    slope = (ys[seg + 1] - ys[seg]) / (xs[seg + 1] - xs[seg])
+    return np.where(on_curve, vy - vx * slope, vy)
 
 
 @dataclass(frozen=True)
@@ -370,10 +387,11 @@ class ShieldCheck:
 
 
 def _lat_margin(ye, vye, ego_w, o: _Others, p: RssParams):
+    """[K, N] lateral RSS margins; ``vye`` the ego's lane-relative lateral speed [K]."""
     dy = o.y - ye[:, None]
     toward = np.sign(dy)
     clearance = np.abs(dy) - 0.5 * (ego_w + o.width)
-    d_lat = safe_lateral_distance(vye[:, None] * toward, -o.vy * toward, p.rho_ego, p.rho_other,
+    d_lat = safe_lateral_distance(vye[:, None] * toward, -o.vy_lane * toward, p.rho_ego, p.rho_other,
                                   p.lat_accel, p.lat_brake, p.mu, a_lat_2=o.a_lat)
     return clearance - d_lat
 
@@ -401,9 +419,14 @@ class _Path:
     y: np.ndarray
     vx: np.ndarray
     vy: np.ndarray
+    vy_lane: np.ndarray  # lateral speed relative to the lane's direction (:func:`_lane_vy`)
 
 
-def _ego_path(state: WorldState, ego, trajectory) -> _Path:
+def _path(t, x, y, vx, vy, road: RoadModel | None) -> _Path:
+    return _Path(t, x, y, vx, vy, _lane_vy(road, x, y, vx, vy))
+
+
+def _ego_path(state: WorldState, ego, trajectory, road: RoadModel | None) -> _Path:
     pts = trajectory
     sp0 = ego.speed if math.isfinite(ego.speed) else (pts[0].speed if pts else 0.0)
     h0 = ego.heading if math.isfinite(ego.heading) else (pts[0].heading if pts else 0.0)
@@ -412,18 +435,18 @@ def _ego_path(state: WorldState, ego, trajectory) -> _Path:
     y = np.array([ego.y] + [q.y for q in pts])
     sp = np.array([max(sp0, 0.0)] + [q.speed for q in pts])
     hd = np.array([h0] + [q.heading for q in pts])
-    return _Path(t, x, y, sp * np.cos(hd), sp * np.sin(hd))
+    return _path(t, x, y, sp * np.cos(hd), sp * np.sin(hd), road)
 
 
 def _check(path: _Path, o: _Others, ego, p: RssParams, k: int | None = None) -> ShieldCheck:
     sl = slice(None, k)
     lon, ahead = _lon_margin(path.x[sl], path.vx[sl], ego.length, _cut(o, sl), p)
-    lat = _lat_margin(path.y[sl], path.vy[sl], ego.width, _cut(o, sl), p)
+    lat = _lat_margin(path.y[sl], path.vy_lane[sl], ego.width, _cut(o, sl), p)
     return ShieldCheck(path.t[sl], o.ids, lon, lat, ahead)
 
 
 def _cut(o: _Others, sl: slice) -> _Others:
-    return _Others(o.ids, o.x[sl], o.y[sl], o.vx[sl], o.vy[sl], o.length, o.width, o.b_front, o.a_lat)
+    return _Others(o.ids, o.x[sl], o.y[sl], o.vx[sl], o.vy[sl], o.vy_lane[sl], o.length, o.width, o.b_front, o.a_lat)
 
 
 def _n_check(path: _Path, config: ShieldConfig) -> int:
@@ -439,7 +462,7 @@ def check_plan(state: WorldState, ego_id: str, trajectory, config: ShieldConfig 
     of ``state`` (and the ramp's end, given ``road``), over step 0 and ``check_horizon_s``."""
     ego = state.by_id()[ego_id]
     p = rss_params(config, ego_profile)
-    path = _ego_path(state, ego, trajectory)
+    path = _ego_path(state, ego, trajectory, road)
     o = _others(state, ego, path.t, p, config, road)
     return _check(path, o, ego, p, _n_check(path, config))
 
@@ -592,7 +615,7 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         return plan
     ego = state.by_id()[plan.ego]
     p = rss_params(config, ego_profile)
-    path = _ego_path(state, ego, plan.trajectory)
+    path = _ego_path(state, ego, plan.trajectory, road)
     if not (np.all(np.isfinite(path.x)) and np.all(np.isfinite(path.y)) and np.all(np.isfinite(path.vx))
             and np.all(np.isfinite(path.vy))):
         return plan  # not a plan the planner sends (it falls back first); nothing to check against
@@ -607,8 +630,8 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         ya, vya = _lateral_return(path, _abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
                                   ego_profile.jerk_max)
         if np.max(np.abs(ya - path.y)) > 0.1:
-            abort_path = _Path(path.t, path.x, ya, path.vx, vya)
-            lat_abort = _lat_margin(ya[:K], vya[:K], ego.width, _cut(o, slice(None, K)), p)
+            abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
+            lat_abort = _lat_margin(ya[:K], abort_path.vy_lane[:K], ego.width, _cut(o, slice(None, K)), p)
             lat_caused = (chk.lat_margin < 0) & (lat_abort >= 0)
     answer = chk.ahead | lat_caused
     danger = chk.dangerous & answer
@@ -619,12 +642,12 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
     if abort_path is not None and (danger & lat_caused).any():
         k, j = np.argwhere(danger & lat_caused)[0]
         rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
-    lat_unsafe = _lat_margin(lateral.y, lateral.vy, ego.width, o, p) < 0
+    lat_unsafe = _lat_margin(lateral.y, lateral.vy_lane, ego.width, o, p) < 0
     x, vx, braked_for, brake, ok = _longitudinal_response(lateral, o, lat_unsafe, ego, ego.accel, p, ego_profile,
                                                           config)
     if against is None:
         against = braked_for if braked_for is not None else o.ids[int(np.argwhere(danger)[0][1])]
-    response = _Path(path.t, x, lateral.y, vx, lateral.vy)
+    response = _path(path.t, x, lateral.y, vx, lateral.vy, road)
     h0 = ego.heading if math.isfinite(ego.heading) else 0.0
     traj = _points(response, state.time, h0)
     final = _check(response, o, ego, p, K)

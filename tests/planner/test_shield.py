@@ -369,3 +369,27 @@ def test_the_response_loop_s_scalar_rear_travel_is_the_formula():
     for v in (0.0, 3.0, 29.0, 49.5, 55.0):
         assert _rear_term(v, p) == pytest.approx(
             float(rear_travel(v, p.rho_ego, p.a_accel_ego, p.b_min_ego, p.v_cap_ego)), rel=1e-12, abs=1e-12)
+
+
+def test_following_the_curved_on_ramp_is_not_a_lateral_drift():
+    """On the ramp before the acceleration lane the ego's y grows because the ramp bends toward the
+    highway, not because it drifts out of its lane: RSS's lateral speed is relative to the lane."""
+    road = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=500.0,
+                     ramp_shape=((100.0, -30.0), (300.0, -4.8)))
+    slope = 25.2 / 200.0
+
+    def ramp_y(x):
+        return -30.0 + slope * (x - 100.0) if x < 300.0 else -4.8
+
+    v, x0 = 20.0, 270.0
+    pts = []
+    for k in range(1, 31):
+        x = x0 + v * k * DT / math.hypot(1.0, slope) if x0 + v * k * DT < 300.0 else x0 + v * k * DT
+        h = math.atan(slope) if x < 300.0 else 0.0
+        pts.append(TrajectoryPoint(t=k * DT, x=x, y=ramp_y(x), speed=v, heading=h))
+    state = world(car("ego", x0, ramp_y(x0), v, heading=math.atan(slope), role="ego"), car("h1", 285.0, -1.6, 18.0))
+    out = shield_plan(plan_of(tuple(pts)), state, road)
+    assert not out.shield.intervened
+    # the same ego drifting at that lateral speed on a straight road would be laterally unsafe
+    straight = check_plan(state, "ego", tuple(pts), road=None)
+    assert straight.dangerous.any()
