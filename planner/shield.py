@@ -477,36 +477,43 @@ def _lane_centres(road: RoadModel | None, x0: float) -> list[float]:
     return cs
 
 
-def _can_abort(road: RoadModel | None, ego) -> bool:
-    """On the curved on-ramp (before the acceleration lane) there is no lane to steer back to."""
-    if road is None or not road.on_ramp_side(ego.y):
-        return True
-    acc = road.acc_start_x
-    return acc is None or ego.x >= acc
+def _abort_target(path: _Path, road: RoadModel | None) -> tuple[np.ndarray, np.ndarray]:
+    """Where an aborted lane change steers to, along the path: y* [K], its rate vy* [K].
 
-
-def _abort_target(path: _Path, road: RoadModel | None) -> float:
-    """Centre of the lane the ego is leaving: the nearest centre not farther in the direction the
-    plan moves (the ego's own y without a road: lateral motion is braked to a stop)."""
-    y0 = float(path.y[0])
-    centres = _lane_centres(road, float(path.x[0]))
+    The centre of the lane the ego is leaving: the nearest centre not farther in the direction
+    the plan moves; on the on-ramp (right of the carriageway, before the acceleration lane ends)
+    the ramp's centre line, curve included. Without a road: the ego's own y (its lateral motion
+    is braked to a stop)."""
+    K = path.t.size
+    y0, x0 = float(path.y[0]), float(path.x[0])
+    if road is not None and road.on_ramp_side(y0) and road.ramp_end_x is not None and x0 < road.ramp_end_x:
+        if len(road.ramp_shape) >= 2:
+            xs, ys = np.array(road.ramp_shape).T
+            xs, ys = np.r_[xs, max(road.ramp_end_x, xs[-1] + 1.0)], np.r_[ys, road.ramp_y]
+            y_star = np.interp(path.x, xs, ys)
+            seg = np.clip(np.searchsorted(xs, path.x, side="right") - 1, 0, xs.size - 2)
+            slope = np.where((path.x >= xs[0]) & (path.x < xs[-1]), (ys[seg + 1] - ys[seg]) / (xs[seg + 1] - xs[seg]), 0.0)
+            return y_star, slope * path.vx
+        return np.full(K, road.ramp_y), np.zeros(K)
+    centres = _lane_centres(road, x0)
     if not centres:
-        return y0
+        return np.full(K, y0), np.zeros(K)
     move = float(path.y[-1] - y0)
     direction = np.sign(move) if abs(move) > 0.05 else np.sign(path.vy[0])
     back = [c for c in centres if (c - y0) * direction <= 0.05]
     pool = back or centres
-    return min(pool, key=lambda c: abs(c - y0))
+    return np.full(K, min(pool, key=lambda c: abs(c - y0))), np.zeros(K)
 
 
-def _lateral_return(path: _Path, y_target: float, omega: float, a_lat: float, jerk: float):
-    """Critically damped return of y to ``y_target`` along the path's times: y [K], vy [K]."""
-    t = path.t.tolist()
+def _lateral_return(path: _Path, y_star: np.ndarray, vy_star: np.ndarray, omega: float, a_lat: float, jerk: float):
+    """Critically damped tracking of (y*, vy*) [K] from the path's start: y [K], vy [K]; lateral
+    acceleration within ``a_lat`` [m/s2], its change within ``jerk`` [m/s3]."""
+    t, ys, vys = path.t.tolist(), y_star.tolist(), vy_star.tolist()
     y, vy = [float(path.y[0])], [float(path.vy[0])]
     ay, w2, c = 0.0, omega * omega, 2.0 * omega
     for k in range(len(t) - 1):
         dt = t[k + 1] - t[k]
-        want = -w2 * (y[k] - y_target) - c * vy[k]
+        want = -w2 * (y[k] - ys[k]) - c * (vy[k] - vys[k])
         ay = min(max(want, -a_lat, ay - jerk * dt), a_lat, ay + jerk * dt)
         vy.append(vy[k] + ay * dt)
         y.append(y[k] + 0.5 * (vy[k] + vy[k + 1]) * dt)
@@ -626,13 +633,12 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         return _with(plan, ShieldReport(intervened=False, min_margin_m=_min_margin(chk, chk.ahead)))
     lat_caused = np.zeros_like(chk.ahead)
     abort_path = None
-    if _can_abort(road, ego):
-        ya, vya = _lateral_return(path, _abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
-                                  ego_profile.jerk_max)
-        if np.max(np.abs(ya - path.y)) > 0.1:
-            abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
-            lat_abort = _lat_margin(ya[:K], abort_path.vy_lane[:K], ego.width, _cut(o, slice(None, K)), p)
-            lat_caused = (chk.lat_margin < 0) & (lat_abort >= 0)
+    ya, vya = _lateral_return(path, *_abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
+                              ego_profile.jerk_max)
+    if np.max(np.abs(ya - path.y)) > 0.1:  # the plan leaves its lane: would staying in it be safe?
+        abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
+        lat_abort = _lat_margin(ya[:K], abort_path.vy_lane[:K], ego.width, _cut(o, slice(None, K)), p)
+        lat_caused = (chk.lat_margin < 0) & (lat_abort >= 0)
     answer = chk.ahead | lat_caused
     danger = chk.dangerous & answer
     if not danger.any():

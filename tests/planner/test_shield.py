@@ -393,3 +393,21 @@ def test_following_the_curved_on_ramp_is_not_a_lateral_drift():
     # the same ego drifting at that lateral speed on a straight road would be laterally unsafe
     straight = check_plan(state, "ego", tuple(pts), road=None)
     assert straight.dangerous.any()
+
+
+def test_a_merge_that_cuts_the_ramp_s_corner_into_a_car_alongside_is_aborted_onto_the_ramp():
+    road = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=500.0,
+                     ramp_shape=((100.0, -30.0), (260.0, -6.4), (300.0, -4.8)))
+    slope = 1.6 / 40.0
+    x0, v = 270.0, 20.0
+    y0 = -6.4 + slope * (x0 - 260.0)
+    # the plan keeps the ramp's lateral speed past its end: on into lane 0, where h1 drives alongside
+    pts = tuple(TrajectoryPoint(t=k * DT, x=x0 + v * k * DT, y=y0 + slope * v * k * DT, speed=math.hypot(v, slope * v),
+                                heading=math.atan(slope)) for k in range(1, 31))
+    state = world(car("ego", x0, y0, math.hypot(v, slope * v), heading=math.atan(slope), role="ego"),
+                  car("h1", 280.0, -1.6, 20.0))
+    out = shield_plan(plan_of(pts), state, road)
+    assert out.shield.intervened and out.shield.rule == "lane_change_abort" and out.shield.against == "h1"
+    ys = np.array([p.y for p in out.trajectory])
+    assert ys.max() < -4.8 + 0.3  # it follows the ramp into the acceleration lane and stays there
+    assert out.shield.min_margin_m >= 0
