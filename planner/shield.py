@@ -117,7 +117,7 @@ class ShieldConfig:
     # Used when a human is behind the ego (the gap a lane change lands in) and for its drift.
     rho_other_s: float = 1.0
     lat_accel_max: float = 0.2  # [m/s2] lateral acceleration toward the other during rho (ad-rss-lib)
-    lat_brake_min: float = 0.8  # [m/s2] lateral braking after rho (ad-rss-lib)
+    lat_brake_min: float = 0.8  # [m/s2] the others' lateral braking after rho (ad-rss-lib); the ego's is its profile's a_lat_comfort
     lat_margin_m: float = 0.1  # [m] mu, the lateral fluctuation margin (ad-rss-lib, 10 cm)
     lon_min_gap_m: float = 1.0  # [m] s0, bumper gap kept at standstill (ad-rss-lib's min_longitudinal_safety_distance)
     check_horizon_s: float = 3.0  # [s] planned time checked (the plan's horizon if shorter)
@@ -163,7 +163,8 @@ class RssParams:
     v_cap_ego: float  # [m/s]
     v_cap_other: float  # [m/s]
     lat_accel: float  # [m/s2]
-    lat_brake: float  # [m/s2]
+    lat_brake: float  # [m/s2] the others'
+    lat_brake_ego: float  # [m/s2] the ego's: what its own lateral response (the abort) applies
     mu: float  # [m]
     s0: float  # [m]
 
@@ -181,6 +182,9 @@ def rss_params(config: ShieldConfig, ego: VehicleProfile) -> RssParams:
       ``b_max`` (an observed harder deceleration is taken as that leader's ``b_max``).
     * ``a_accel`` = the profile's ``a_max``, capped at ``v_max`` (ad-rss-lib's "restricting
       velocity" option).
+    * lateral braking: the others' ``lat_brake_min`` (ad-rss-lib's 0.8 m/s2: nothing is known
+      about them); the ego's own is its profile's ``a_lat_comfort``, the lateral deceleration its
+      own lateral response (the aborted lane change) applies.
     """
     o = config.others
     return RssParams(
@@ -189,7 +193,8 @@ def rss_params(config: ShieldConfig, ego: VehicleProfile) -> RssParams:
         b_min_ego=ego.b_max, b_max_ego=ego.b_max, b_min_other=o.b_max, b_max_other=o.b_max,
         b_emergency_ego=ego.b_emergency, b_emergency_other=o.b_emergency,
         v_cap_ego=ego.v_max, v_cap_other=o.v_max,
-        lat_accel=config.lat_accel_max, lat_brake=config.lat_brake_min, mu=config.lat_margin_m,
+        lat_accel=config.lat_accel_max, lat_brake=config.lat_brake_min, lat_brake_ego=ego.a_lat_comfort,
+        mu=config.lat_margin_m,
         s0=config.lon_min_gap_m)
 
 
@@ -235,12 +240,14 @@ def lateral_offset_stated_braking(u, rho, a_lat, b_lat):
     return u * rho + 0.5 * a_lat * rho * rho + np.where(u_rho > 0, u_rho * u_rho / (2.0 * b_lat), 0.0)
 
 
-def safe_lateral_distance(u_1, u_2, rho_1, rho_2, a_lat, b_lat, mu, a_lat_2=None):
+def safe_lateral_distance(u_1, u_2, rho_1, rho_2, a_lat, b_lat, mu, a_lat_2=None, b_lat_2=None):
     """RSS safe lateral distance [m] (the paper, Def. 6): ``mu + [off_1 + off_2]_+`` with each
     car's :func:`lateral_offset_stated_braking` (``u_i`` [m/s] its lateral speed toward the other,
-    ``rho_i`` [s]); ``a_lat_2`` (default ``a_lat``) lets the second car be static (0)."""
+    ``rho_i`` [s]); ``a_lat_2``, ``b_lat_2`` (default ``a_lat``, ``b_lat``) are the second car's
+    (``a_lat_2 = 0``: a static obstacle)."""
     a2 = a_lat if a_lat_2 is None else a_lat_2
-    off = lateral_offset_stated_braking(u_1, rho_1, a_lat, b_lat) + lateral_offset_stated_braking(u_2, rho_2, a2, b_lat)
+    b2 = b_lat if b_lat_2 is None else b_lat_2
+    off = lateral_offset_stated_braking(u_1, rho_1, a_lat, b_lat) + lateral_offset_stated_braking(u_2, rho_2, a2, b2)
     return mu + np.maximum(0.0, off)
 
 
@@ -392,7 +399,7 @@ def _lat_margin(ye, vye, ego_w, o: _Others, p: RssParams):
     toward = np.sign(dy)
     clearance = np.abs(dy) - 0.5 * (ego_w + o.width)
     d_lat = safe_lateral_distance(vye[:, None] * toward, -o.vy_lane * toward, p.rho_ego, p.rho_other,
-                                  p.lat_accel, p.lat_brake, p.mu, a_lat_2=o.a_lat)
+                                  p.lat_accel, p.lat_brake_ego, p.mu, a_lat_2=o.a_lat, b_lat_2=p.lat_brake)
     return clearance - d_lat
 
 
@@ -646,7 +653,9 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
     rule, against = RULE_LONGITUDINAL, None
     lateral = path
     if abort_path is not None and (danger & lat_caused).any():
-        k, j = np.argwhere(danger & lat_caused)[0]
+        k = int(np.argwhere(danger & lat_caused)[0][0])
+        cand = np.flatnonzero((danger & lat_caused)[k])
+        j = int(cand[np.argmin(chk.margin[k, cand])])
         rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
     lat_unsafe = _lat_margin(lateral.y, lateral.vy_lane, ego.width, o, p) < 0
     x, vx, braked_for, brake, ok = _longitudinal_response(lateral, o, lat_unsafe, ego, ego.accel, p, ego_profile,

@@ -174,6 +174,7 @@ def test_rss_params_take_the_vehicle_profile():
     p = rss_params(ShieldConfig(others=VehicleProfile(b_max=5.0, b_emergency=8.0)), weak)
     assert (p.a_accel_ego, p.b_min_ego, p.b_max_ego, p.b_emergency_ego) == (2.0, 3.0, 3.0, 6.0)
     assert (p.b_max_other, p.b_min_other, p.b_emergency_other) == (5.0, 5.0, 8.0)
+    assert (p.lat_brake_ego, p.lat_brake) == (weak.a_lat_comfort, 0.8)
 
 
 @pytest.mark.parametrize("bad", [dict(rho_ego_s=0.0), dict(rho_other_s=-1.0), dict(lat_margin_m=float("nan")),
