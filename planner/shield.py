@@ -380,6 +380,7 @@ class ShieldCheck:
     lon_margin: np.ndarray  # [K, N] gap - d_lon - s0
     lat_margin: np.ndarray  # [K, N] clearance - d_lat
     ahead: np.ndarray  # [K, N] the vehicle's centre is ahead of the ego's (the ego is the rear car)
+    gap: np.ndarray  # [K, N] bumper-to-bumper gap [m] (negative: side by side)
 
     @property
     def dangerous(self) -> np.ndarray:
@@ -414,7 +415,7 @@ def _lon_margin(xe, vxe, ego_len, o: _Others, p: RssParams):
                          - stopping_distance(vo, o.b_front))
     d_rear = np.maximum(0.0, rear_travel(vo, p.rho_other, p.a_accel_other, p.b_min_other, p.v_cap_other)
                         - stopping_distance(ve, p.b_max_ego)[:, None])
-    return gap - np.where(ahead, d_front, d_rear) - p.s0, ahead
+    return gap - np.where(ahead, d_front, d_rear) - p.s0, ahead, gap
 
 
 @dataclass(frozen=True)
@@ -447,9 +448,9 @@ def _ego_path(state: WorldState, ego, trajectory, road: RoadModel | None) -> _Pa
 
 def _check(path: _Path, o: _Others, ego, p: RssParams, k: int | None = None) -> ShieldCheck:
     sl = slice(None, k)
-    lon, ahead = _lon_margin(path.x[sl], path.vx[sl], ego.length, _cut(o, sl), p)
+    lon, ahead, gap = _lon_margin(path.x[sl], path.vx[sl], ego.length, _cut(o, sl), p)
     lat = _lat_margin(path.y[sl], path.vy_lane[sl], ego.width, _cut(o, sl), p)
-    return ShieldCheck(path.t[sl], o.ids, lon, lat, ahead)
+    return ShieldCheck(path.t[sl], o.ids, lon, lat, ahead, gap)
 
 
 def _cut(o: _Others, sl: slice) -> _Others:
@@ -652,9 +653,12 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         return _with(plan, ShieldReport(intervened=False, min_margin_m=_min_margin(chk, answer)))
     rule, against = RULE_LONGITUDINAL, None
     lateral = path
-    if abort_path is not None and (danger & lat_caused).any():
-        k = int(np.argwhere(danger & lat_caused)[0][0])
-        cand = np.flatnonzero((danger & lat_caused)[k])
+    # the lane change is aborted for a vehicle it cuts in front of or that is alongside; behind a
+    # vehicle clearly ahead the rear car's duty applies: braking
+    abort = danger & lat_caused & (~chk.ahead | (chk.gap < p.s0))
+    if abort_path is not None and abort.any():
+        k = int(np.argwhere(abort)[0][0])
+        cand = np.flatnonzero(abort[k])
         j = int(cand[np.argmin(chk.margin[k, cand])])
         rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
     lat_unsafe = _lat_margin(lateral.y, lateral.vy_lane, ego.width, o, p) < 0

@@ -406,9 +406,19 @@ def test_a_merge_that_cuts_the_ramp_s_corner_into_a_car_alongside_is_aborted_ont
     pts = tuple(TrajectoryPoint(t=k * DT, x=x0 + v * k * DT, y=y0 + slope * v * k * DT, speed=math.hypot(v, slope * v),
                                 heading=math.atan(slope)) for k in range(1, 31))
     state = world(car("ego", x0, y0, math.hypot(v, slope * v), heading=math.atan(slope), role="ego"),
-                  car("h1", 280.0, -1.6, 20.0))
+                  car("h1", 273.0, -1.6, 20.0))
     out = shield_plan(plan_of(pts), state, road)
     assert out.shield.intervened and out.shield.rule == "lane_change_abort" and out.shield.against == "h1"
     ys = np.array([p.y for p in out.trajectory])
     assert ys.max() < -4.8 + 0.3  # it follows the ramp into the acceleration lane and stays there
     assert out.shield.min_margin_m >= 0
+
+
+def test_a_lane_change_behind_a_car_clearly_ahead_brakes_instead_of_aborting():
+    """The ego is the rear car: RSS's longitudinal duty (brake) answers it; the change goes on."""
+    state = world(car("ego", 100.0, -1.6, 30.0, role="ego"), car("h2", 112.0, 1.6, 30.0))
+    plan = plan_of(lane_change(100.0, -1.6, 1.6, 30.0))
+    out = shield_plan(plan, state, ROAD)
+    assert out.shield.intervened and out.shield.rule == "longitudinal" and out.shield.against == "h2"
+    assert out.trajectory[-1].y == pytest.approx(plan.trajectory[-1].y)  # the lateral plan is kept
+    assert out.trajectory[-1].speed < 30.0 - 2.0 and out.shield.decel >= CAR.b_max
