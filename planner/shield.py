@@ -52,9 +52,11 @@ A dangerous pair that the ego must answer - a vehicle ahead of it, or one it mov
 into - makes the shield intervene:
 
 1. ``lane_change_abort``: the danger comes from the ego's lateral motion (the pair is laterally
-   safe on the abort path, not on the plan): the lateral plan is replaced by a critically damped
-   return to the centre of the lane the ego is leaving (lateral acceleration within
-   ``a_lat_comfort``, lateral jerk within ``jerk_max``).
+   safe on the abort path, not on the plan) and the vehicle is behind the ego or alongside it
+   (bumper gap below ``s0``; behind a vehicle clearly ahead braking answers it): the lateral plan
+   is replaced by a critically damped return to the centre of the lane the ego is leaving (on the
+   on-ramp: its centre line), lateral acceleration within ``a_lat_comfort``, lateral jerk within
+   ``jerk_max``. The lateral speeds are taken relative to the lane's direction.
 2. ``longitudinal``: the ego follows the plan's longitudinal acceleration (never more than
    ``a_max``) until a vehicle ahead is dangerous, then brakes at ``b`` (or harder if the plan
    does) until it is safe again, then holds its speed (no re-acceleration within this plan).
