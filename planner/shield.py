@@ -669,6 +669,9 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
     if against is None:
         against = braked_for if braked_for is not None else o.ids[int(np.argwhere(danger)[0][1])]
     response = _path(path.t, x, lateral.y, vx, lateral.vy, road)
+    if not all(np.all(np.isfinite(a)) for a in (response.x, response.y, response.vx, response.vy)):
+        # unreachable for states the codec accepts; a plan is never replaced by a non-finite one
+        return _with(plan, ShieldReport(intervened=False, against=against, unresolved=True))
     h0 = ego.heading if math.isfinite(ego.heading) else 0.0
     traj = _points(response, state.time, h0)
     final = _check(response, o, ego, p, K)

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import Plan, TrajectoryPoint, VehicleState, WorldState
@@ -422,3 +424,23 @@ def test_a_lane_change_behind_a_car_clearly_ahead_brakes_instead_of_aborting():
     assert out.shield.intervened and out.shield.rule == "longitudinal" and out.shield.against == "h2"
     assert out.trajectory[-1].y == pytest.approx(plan.trajectory[-1].y)  # the lateral plan is kept
     assert out.trajectory[-1].speed < 30.0 - 2.0 and out.shield.decel >= CAR.b_max
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6)
+
+
+@settings(max_examples=150, deadline=None)
+@given(ego=st.tuples(finite, finite, finite, finite, finite),
+       others=st.lists(st.tuples(finite, finite, finite, finite, finite, st.floats(0.1, 30), st.floats(0.1, 5)),
+                       max_size=6),
+       vy=st.floats(-5, 5))
+def test_any_finite_scene_gives_a_finite_plan_or_the_original(ego, others, vy):
+    x, y, v, h, a = ego
+    state = world(VehicleState("ego", "ego", x, y, v, h, accel=a),
+                  *[VehicleState(f"h{i}", "human", ox, oy, ov, oh, accel=oa, length=ln, width=wd)
+                    for i, (ox, oy, ov, oh, oa, ln, wd) in enumerate(others)])
+    plan = plan_of(cruise(x, y, min(max(v, 0.0), 50.0), vy=vy))
+    out = shield_plan(plan, state, MERGE)
+    arr = np.array([[p.t, p.x, p.y, p.speed, p.heading, p.accel] for p in out.trajectory])
+    assert np.all(np.isfinite(arr)) and len(out.trajectory) == len(plan.trajectory)
+    assert out.shield is not None
