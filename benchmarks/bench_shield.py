@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import Plan, TrajectoryPoint, VehicleState, WorldState
 from riskgame.planner.shield import shield_plan
@@ -71,10 +70,10 @@ def main(argv=None) -> dict:
     print(f"{'case':<36} {'median_us':>10} {'intervened':>11} {'rule':>18}")
     for label, state, plan in cases:
         res = shield_plan(plan, state, ROAD)
-        t = median_time(lambda: shield_plan(plan, state, ROAD))
+        t = median_time(lambda plan=plan, state=state: shield_plan(plan, state, ROAD))
         sh = res.shield
         out["cases"].append({"case": label, "median_us": t * 1e6, "intervened": sh.intervened, "rule": sh.rule})
-        print(f"{label:<36} {t * 1e6:10.1f} {str(sh.intervened):>11} {str(sh.rule):>18}")
+        print(f"{label:<36} {t * 1e6:10.1f} {sh.intervened!s:>11} {sh.rule!s:>18}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwrote {RESULTS}")

@@ -77,17 +77,26 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import Plan, ShieldReport, TrajectoryPoint, WorldState
 from riskgame.models.vehicle import VehicleProfile
 
 __all__ = [
-    "ShieldConfig", "RssParams", "rss_params", "ShieldCheck",
-    "accelerated_motion", "stopping_distance", "rear_travel", "safe_longitudinal_distance",
-    "lateral_offset_stated_braking", "safe_lateral_distance", "dangerous",
-    "min_gap_under_braking", "required_braking",
-    "check_plan", "shield_plan",
+    "RssParams",
+    "ShieldCheck",
+    "ShieldConfig",
+    "accelerated_motion",
+    "check_plan",
+    "dangerous",
+    "lateral_offset_stated_braking",
+    "min_gap_under_braking",
+    "rear_travel",
+    "required_braking",
+    "rss_params",
+    "safe_lateral_distance",
+    "safe_longitudinal_distance",
+    "shield_plan",
+    "stopping_distance",
 ]
 
 RULE_LONGITUDINAL = "longitudinal"
@@ -552,7 +561,7 @@ def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego,
     rel = np.flatnonzero(lat_unsafe.any(axis=0))
     ovx_all = np.maximum(o.vx[:, rel], 0.0)
     front = stopping_distance(ovx_all, o.b_front[rel]).tolist()  # [K][R] the vehicles' part of d_lon
-    ox, lu, ovx = o.x[:, rel].tolist(), lat_unsafe[:, rel].tolist(), ovx_all.tolist()
+    ox, lu = o.x[:, rel].tolist(), lat_unsafe[:, rel].tolist()
     half = (0.5 * (ego.length + o.length[rel])).tolist()
     R = rel.size
     x, vx = [float(path.x[0])], [max(float(path.vx[0]), 0.0)]

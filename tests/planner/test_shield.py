@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import Plan, TrajectoryPoint, VehicleState, WorldState
 from riskgame.models.vehicle import VehicleProfile

@@ -8,10 +8,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-
 from riskgame.models.scene import ShieldReport
 from riskgame.service.codec import MessageError, decode_plan, encode_plan
-
 from service_samples import make_plan
 
 REPORT = ShieldReport(intervened=True, rule="lane_change_abort", against="h3", min_margin_m=-0.1 + 0.2 * 1e-3,
@@ -39,7 +37,7 @@ def test_old_plans_without_the_field_decode_as_unchecked():
 
 def test_the_contract_example_decodes_with_its_shield():
     text = (Path(__file__).resolve().parents[2] / "docs" / "contracts" / "messages.md").read_text()
-    block = re.search(r"```json\n(\{\"schema\": \"riskgame.plan/1\".*?)\n```", text, re.S).group(1)
+    block = re.search(r"```json\n(\{\"schema\": \"riskgame.plan/1\".*?)\n```", text, re.DOTALL).group(1)
     obj = json.loads(block)
     obj.pop("horizon")  # the example abbreviates its trajectory to one point
     plan = decode_plan(json.dumps(obj).encode())
