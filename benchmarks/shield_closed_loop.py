@@ -17,8 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-import riskgame.experiments.closed_loop as closed_loop
-import riskgame.planner.core as core
+from riskgame.experiments import closed_loop
+from riskgame.planner import core
 from riskgame.planner.shield import ShieldConfig
 
 RESULTS = Path(__file__).resolve().parent / "results" / "shield_closed_loop.json"
