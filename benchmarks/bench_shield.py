@@ -1,14 +1,17 @@
 """RSS safety shield speed: one ego and 20 vehicles on a 3-lane highway, a 30-step (3 s) plan.
 
 Run: ``python -m benchmarks.bench_shield``; prints a table, writes ``benchmarks/results/shield.json``.
-Each time is the median of repeated ``shield_plan`` calls in this process (the check alone on a
-safe plan, and the check plus the proper response when the shield intervenes).
+Each time is the median wall time of repeated ``shield_plan`` calls in this process (the check
+alone on a safe plan, and the check plus the proper response when the shield intervenes), with
+the mean CPU time and the machine's load average beside it (wall times on a shared machine
+mostly measure the others' load).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import time
 from pathlib import Path
@@ -58,6 +61,14 @@ def median_time(fn, n: int = 2000, budget_s: float = 5.0) -> float:
     return float(np.median(times))
 
 
+def cpu_time(fn, n: int = 1000) -> float:
+    """Mean CPU time [s] of ``fn`` in this process (less sensitive than wall time to other load)."""
+    t0 = time.process_time()
+    for _ in range(n):
+        fn()
+    return (time.process_time() - t0) / n
+
+
 def main(argv=None) -> dict:
     cases = [
         ("safe plan (check only)", scene(), cruise()),
@@ -65,15 +76,17 @@ def main(argv=None) -> dict:
         ("lane change into an occupied lane", scene(), cruise(vy=1.0)),
     ]
     out = {"machine": platform.platform(), "python": platform.python_version(), "vehicles": 20, "steps": T,
-           "cases": []}
+           "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count(), "cases": []}
     print("RSS shield, 1 ego + 20 vehicles, 30-step plan: median [us]")
-    print(f"{'case':<36} {'median_us':>10} {'intervened':>11} {'rule':>18}")
+    print(f"{'case':<36} {'median_us':>10} {'cpu_us':>8} {'intervened':>11} {'rule':>18}")
     for label, state, plan in cases:
         res = shield_plan(plan, state, ROAD)
         t = median_time(lambda plan=plan, state=state: shield_plan(plan, state, ROAD))
+        c = cpu_time(lambda plan=plan, state=state: shield_plan(plan, state, ROAD))
         sh = res.shield
-        out["cases"].append({"case": label, "median_us": t * 1e6, "intervened": sh.intervened, "rule": sh.rule})
-        print(f"{label:<36} {t * 1e6:10.1f} {sh.intervened!s:>11} {sh.rule!s:>18}")
+        out["cases"].append({"case": label, "median_us": t * 1e6, "cpu_us": c * 1e6, "intervened": sh.intervened,
+                             "rule": sh.rule})
+        print(f"{label:<36} {t * 1e6:10.1f} {c * 1e6:8.1f} {sh.intervened!s:>11} {sh.rule!s:>18}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwrote {RESULTS}")

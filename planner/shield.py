@@ -549,6 +549,33 @@ def _rear_term(v: float, p: RssParams) -> float:
     return v * t_acc + 0.5 * a * t_acc * t_acc + v_rho * (rho - t_acc) + v_rho * v_rho / (2.0 * p.b_min_ego)
 
 
+def _plan_prefix(path: _Path, a_now: float, lat_unsafe: np.ndarray, o: _Others, rel: np.ndarray, ego,
+                 p: RssParams, profile: VehicleProfile) -> int:
+    """How many steps of the plan the response takes over unchanged: those before the first step
+    at which a vehicle ahead is dangerous, as long as the plan's acceleration stays within the
+    profile (bounds, jerk from ``a_now``) and its speed in [0, v_max]. The response loop would
+    compute the same steps one by one."""
+    K = path.t.size
+    if K < 2:
+        return 0
+    dts = np.diff(path.t)
+    a = np.diff(path.vx) / dts
+    eps = 1e-9
+    jerk_ok = np.abs(np.diff(np.r_[a_now, a])) <= profile.jerk_max * dts + eps
+    fine = jerk_ok & (a >= -p.b_emergency_ego - eps) & (a <= profile.a_max + eps) & (path.vx[1:] >= -eps) \
+        & (path.vx[1:] <= profile.v_max + eps)
+    bad = np.flatnonzero(~fine)
+    n = int(bad[0]) if bad.size else K - 1  # steps 0..n-1 are within the profile
+    if rel.size:
+        sub = _Others(tuple(o.ids[i] for i in rel), o.x[:, rel], o.y[:, rel], o.vx[:, rel], o.vy[:, rel],
+                      o.vy_lane[:, rel], o.length[rel], o.width[rel], o.b_front[rel], o.a_lat[rel])
+        lon, ahead, _ = _lon_margin(path.x, path.vx, ego.length, sub, p)
+        hit = np.flatnonzero((ahead & lat_unsafe & (lon < 0)).any(axis=1)[:K - 1])
+        if hit.size:
+            n = min(n, int(hit[0]))
+    return n
+
+
 def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego, a_now: float,
                            p: RssParams, profile: VehicleProfile, config: ShieldConfig):
     """The ego's x [K], vx [K] following the plan's acceleration until a vehicle ahead is
@@ -558,17 +585,29 @@ def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego,
     dts = np.diff(path.t)
     a_plan = (np.diff(path.vx) / np.maximum(dts, 1e-9)).tolist()
     dts = dts.tolist()
-    rel = np.flatnonzero(lat_unsafe.any(axis=0))
+    # vehicles that can matter: laterally unsafe at some step and, at some step, neither behind the
+    # ego's start nor beyond the RSS distance of the fastest response (accelerating at a_max)
+    x0, v0 = float(path.x[0]), max(float(path.vx[0]), 0.0)
+    t = path.t
+    v_hi = np.minimum(v0 + profile.a_max * t, max(profile.v_max, v0))
+    x_hi = x0 + np.concatenate([[0.0], np.cumsum(0.5 * (v_hi[1:] + v_hi[:-1]) * np.diff(t))])
+    far = (o.x - x_hi[:, None] - 0.5 * (ego.length + o.length)
+           - (rear_travel(v_hi, p.rho_ego, p.a_accel_ego, p.b_min_ego, p.v_cap_ego)[:, None]
+              - stopping_distance(np.maximum(o.vx, 0.0), o.b_front)) - p.s0) >= 0
+    rel = np.flatnonzero((lat_unsafe & ~far & (o.x >= x0)).any(axis=0))
     ovx_all = np.maximum(o.vx[:, rel], 0.0)
     front = stopping_distance(ovx_all, o.b_front[rel]).tolist()  # [K][R] the vehicles' part of d_lon
     ox, lu = o.x[:, rel].tolist(), lat_unsafe[:, rel].tolist()
     half = (0.5 * (ego.length + o.length[rel])).tolist()
     R = rel.size
-    x, vx = [float(path.x[0])], [max(float(path.vx[0]), 0.0)]
     a_prev = min(max(a_now, -p.b_emergency_ego), profile.a_max) if math.isfinite(a_now) else 0.0
     b, braked, was_danger, against, ok = 0.0, False, False, None, True
     jerk = profile.jerk_max
-    for k in range(K - 1):
+    start = _plan_prefix(path, a_prev, lat_unsafe[:, rel], o, rel, ego, p, profile)
+    x, vx = path.x[:start + 1].tolist(), path.vx[:start + 1].tolist()
+    if start > 0:
+        a_prev = a_plan[start - 1]
+    for k in range(start, K - 1):
         dt, xk, vk = dts[k], x[k], vx[k]
         danger, worst, ahead = False, math.inf, []
         if R:
