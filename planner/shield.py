@@ -151,6 +151,10 @@ class ShieldConfig:
             raise ValueError(f"shield: brake_levels must be an integer >= 1, got {self.brake_levels!r}")
 
 
+_DEFAULT_CONFIG = ShieldConfig()
+_PASSENGER_CAR = VehicleProfile()
+
+
 @dataclass(frozen=True)
 class RssParams:
     """The RSS numbers the shield uses, resolved from a :class:`ShieldConfig` and the profiles.
@@ -475,8 +479,8 @@ def _n_check(path: _Path, config: ShieldConfig) -> int:
     return max(1, min(n, path.t.size - 1))
 
 
-def check_plan(state: WorldState, ego_id: str, trajectory, config: ShieldConfig = ShieldConfig(),
-               ego_profile: VehicleProfile = VehicleProfile(), road: RoadModel | None = None) -> ShieldCheck:
+def check_plan(state: WorldState, ego_id: str, trajectory, config: ShieldConfig = _DEFAULT_CONFIG,
+               ego_profile: VehicleProfile = _PASSENGER_CAR, road: RoadModel | None = None) -> ShieldCheck:
     """RSS margins of the ego's planned ``trajectory`` (TrajectoryPoints) against every vehicle
     of ``state`` (and the ramp's end, given ``road``), over step 0 and ``check_horizon_s``."""
     ego = state.by_id()[ego_id]
@@ -672,7 +676,7 @@ def _min_margin(chk: ShieldCheck, resp: np.ndarray) -> float | None:
 
 
 def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
-                config: ShieldConfig = ShieldConfig(), ego_profile: VehicleProfile = VehicleProfile()) -> Plan:
+                config: ShieldConfig = _DEFAULT_CONFIG, ego_profile: VehicleProfile = _PASSENGER_CAR) -> Plan:
     """``plan`` checked by the RSS shield: unchanged with ``shield.intervened`` False when it is
     safe, else with its trajectory replaced by the proper response (module docstring). The
     report's ``min_margin_m`` is that of the plan sent, over the vehicles the ego answers for."""
