@@ -131,12 +131,15 @@ def plan_step(state: WorldState, ego_id: str, road: RoadModel, config: PlannerCo
 _DEFAULT_SHIELD, _DEFAULT_VEHICLE = ShieldConfig(), VehicleProfile()
 
 
+def shield_settings(config: PlannerConfig) -> tuple[ShieldConfig, VehicleProfile]:
+    """The RSS shield's settings and the ego's vehicle profile for ``config``: ``config.shield``
+    and ``config.vehicle`` where the planner config carries them, the defaults otherwise."""
+    return (getattr(config, "shield", None) or _DEFAULT_SHIELD, getattr(config, "vehicle", None) or _DEFAULT_VEHICLE)
+
+
 def _shielded(out: PlanOutcome, state: WorldState, road: RoadModel, config: PlannerConfig) -> PlanOutcome:
-    """Every plan, solved or fallback, through the RSS shield (``planner/shield.py``). Its settings
-    are ``config.shield`` and the ego's ``config.vehicle`` profile where the config carries them
-    (the defaults otherwise)."""
-    shield = getattr(config, "shield", None) or _DEFAULT_SHIELD
-    vehicle = getattr(config, "vehicle", None) or _DEFAULT_VEHICLE
+    """Every plan, solved or fallback, through the RSS shield (``planner/shield.py``)."""
+    shield, vehicle = shield_settings(config)
     return replace(out, plan=shield_plan(out.plan, state, road, shield, vehicle))
 
 

@@ -22,7 +22,7 @@ import zenoh
 
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import WorldState
-from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
+from riskgame.planner.core import PlannerConfig, WarmStart, plan_step, shield_settings
 from riskgame.planner.estimates import FixedTheta, ThetaSource
 from riskgame.planner.history import History
 
@@ -217,7 +217,8 @@ class PlannerService:
         cfg = asdict(self.config)
         cfg["planner"] = {"horizon": self.planner.horizon, "dt": self.planner.dt,
                           "max_humans": self.planner.max_humans, "radius_m": self.planner.radius_m,
-                          "theta_ego": self.planner.theta_ego, "target_lane": self.planner.target_lane}
+                          "theta_ego": self.planner.theta_ego, "target_lane": self.planner.target_lane,
+                          "shield": asdict(shield_settings(self.planner)[0])}
         return {"role": "planner", "world": self.config.world, "id": self.config.ego,
                 "uptime_s": time.monotonic() - self._started, "config": cfg, "counters": counters}
 

@@ -138,3 +138,5 @@ def test_shield_interventions_are_in_the_plan_and_counted_in_the_status(network)
     [status] = query_status(client, keys.planner_status_key("default", "ego"))
     assert status["counters"]["shield_interventions"] == before + 1
     assert status["counters"]["shield_unresolved"] == 0
+    shield = status["config"]["planner"]["shield"]
+    assert shield["enabled"] and shield["rho_ego_s"] == 0.5 and shield["others"]["b_max"] == 4.5
