@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-BENCHMARKS = ("bench_riccati", "bench_loop", "bench_bridge", "bench_cmetric")
+BENCHMARKS = ("bench_riccati", "bench_loop", "bench_bridge", "bench_cmetric", "bench_shield")
 RESULTS = Path(__file__).resolve().parent / "results"
 #: a results file for the many-egos target, written by the benchmark that measures it
 MULTI_EGO = "multi_ego.json"

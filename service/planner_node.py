@@ -31,7 +31,7 @@ import zenoh
 
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import WorldState
-from riskgame.planner.core import PlannerConfig
+from riskgame.planner.core import PlannerConfig, shield_settings
 from riskgame.planner.estimates import FixedTheta, ThetaSource
 from riskgame.planner.loop import PlannerLoop, StateRefused
 from riskgame.planner.plausibility import StateLimits
@@ -84,7 +84,7 @@ class PlannerService:
         self._solve_ms: list[float] = []
         self.counters = {"states": 0, "plans": 0, "fallback_plans": 0, "not_converged": 0,
                          "breakdown_shrinks": 0, "superseded": 0, "plan_failed": 0, "ego_absent": 0,
-                         "estimate_failures": 0}
+                         "estimate_failures": 0, "shield_interventions": 0, "shield_unresolved": 0}
         self._plan_failures = RejectCounter(logger=_LOG)  # rate-limited log of planning failures
         w, e = config.world, config.ego
         self._session = session
@@ -198,6 +198,9 @@ class PlannerService:
             self.counters["fallback_plans"] += int(s.fallback)
             self.counters["not_converged"] += int(not s.converged and not s.fallback)
             self.counters["breakdown_shrinks"] += len(s.breakdown_clamped)
+            if plan.shield is not None and plan.shield.intervened:
+                self.counters["shield_interventions"] += 1
+                self.counters["shield_unresolved"] += int(plan.shield.unresolved)
             self._solve_ms.append(s.solve_ms)
             del self._solve_ms[:-1000]
         put_json(self._plan_pub, None, payload)
@@ -205,6 +208,9 @@ class PlannerService:
             _LOG.warning("step %d: fallback plan (%s)", state.step, s.reason)
         elif s.breakdown_clamped:
             _LOG.info("step %d: breakdown, theta shrunk for %s", state.step, ", ".join(s.breakdown_clamped))
+        if plan.shield is not None and plan.shield.intervened:
+            _LOG.debug("step %d: shield %s against %s (decel %.1f m/s2)", state.step, plan.shield.rule,
+                       plan.shield.against, plan.shield.decel)
         if self._verifier is not None and self.counters["plans"] % self.config.verify_every == 0:
             job = job_from_outcome(state.world, self.config.ego, state.step, out)
             if job is None:
@@ -231,7 +237,8 @@ class PlannerService:
         cfg["limits"] = asdict(self.loop.limits)  # the bounds in force (from the road unless configured)
         cfg["planner"] = {"horizon": self.planner.horizon, "dt": self.planner.dt,
                           "max_humans": self.planner.max_humans, "radius_m": self.planner.radius_m,
-                          "theta_ego": self.planner.theta_ego, "target_lane": self.planner.target_lane}
+                          "theta_ego": self.planner.theta_ego, "target_lane": self.planner.target_lane,
+                          "shield": asdict(shield_settings(self.planner)[0])}
         return {"role": "planner", "world": self.config.world, "id": self.config.ego,
                 "uptime_s": time.monotonic() - self._started, "config": cfg, "counters": counters}
 
