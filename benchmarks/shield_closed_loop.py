@@ -8,17 +8,19 @@ Cells (``experiments.closed_loop.run_closed_loop``, 30 s each, humans and ego at
 a dense 3-lane highway (20 humans, 35 veh/km/lane, the ego in the traffic) and a merge with 8
 humans at 30 veh/km/lane. "off" sends the game's plans unchecked: the planner config has no
 ``shield`` field yet, so the planning core's default shield settings are switched off in this
-process (``planner.core._DEFAULT_SHIELD``).
+process (the planning loop's ``plan_step``, with ``PlannerConfig.shield`` replaced).
 """
 
 from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from riskgame.experiments import closed_loop
 from riskgame.planner import core
+from riskgame.planner import loop as loop_module
 from riskgame.planner.shield import ShieldConfig
 
 RESULTS = Path(__file__).resolve().parent / "results" / "shield_closed_loop.json"
@@ -51,16 +53,19 @@ class _Count:
 
 
 def run(cell: str, seed: int, shield: bool) -> dict:
-    core._DEFAULT_SHIELD = ShieldConfig(enabled=shield)
-    count = _Count(core.plan_step)
-    closed_loop.plan_step = count
+    settings = ShieldConfig(enabled=shield)
+
+    def shielded(state, ego, road, config, *args, **kwargs):
+        return core.plan_step(state, ego, road, replace(config, shield=settings), *args, **kwargs)
+
+    count = _Count(shielded)
+    loop_module.plan_step = count  # the planning loop every adapter (closed_loop included) runs
     try:
         params = {"seed": seed, "theta_ego": 0.0, "humans_theta": {"kind": "fixed", "theta": 0.0}, "v_ref": None,
                   **CELLS[cell]}
         res = closed_loop.run_closed_loop(params)
     finally:
-        closed_loop.plan_step = core.plan_step
-        core._DEFAULT_SHIELD = ShieldConfig()
+        loop_module.plan_step = core.plan_step
     keep = ("collisions", "ego_collisions", "merged", "merge_before_ramp_end", "ego_distance_m")
     return {"cell": cell, "seed": seed, "shield": shield, **{k: res[k] for k in keep}, "plans": count.plans,
             "interventions": count.interventions, "interventions_now": count.now, "unresolved": count.unresolved,

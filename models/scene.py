@@ -76,6 +76,8 @@ class SolverReport:
     breakdown_clamped: tuple[str, ...] = ()
     fallback: bool = False
     reason: str | None = None
+    theta_game: dict = field(default_factory=dict)  # agent id -> theta the game played (after any shrinking)
+    theta_bound: dict = field(default_factory=dict)  # agent id -> the scene's breakdown bound theta* (inf: none)
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from riskgame.models.vehicle import VehicleProfile
 from riskgame.solvers.ileq import IleqResult, IleqSettings, solve_ileq
 
 from .game_builder import GameSpec, GameWeights, build_game
+from .risk_scale import RiskScale, game_theta, scene_bound, user_theta
 from .shield import ShieldConfig, shield_plan
 
 
@@ -40,14 +41,20 @@ class PlannerConfig:
     brake_decel: float = 3.0  # [m/s2] of the fallback braking profile
     weights: GameWeights = GameWeights()
     ileq: IleqSettings = IleqSettings()
+    risk_scale: RiskScale = RiskScale()  # user theta [-5, 5] -> game theta relative to the bound
+    shield: ShieldConfig = ShieldConfig()  # the RSS safety shield (planner/shield.py)
 
 
 @dataclass(frozen=True)
 class WarmStart:
-    """Controls of the previous plan per agent id: [T, 2] each, already shifted by one step."""
+    """What the next solve starts from, per agent id: controls of the previous plan [T, 2],
+    already shifted by one step; bounds: the scene's breakdown bound theta* of that plan."""
 
     step: int
     controls: dict = field(default_factory=dict)
+    bounds: dict = field(default_factory=dict)  # agent id -> theta* (planner/risk_scale.py)
+    bounds_age: int = 0  # plans since the bounds were computed
+    broke_down: bool = False  # the plan's solve shrank a theta for breakdown (the bounds are refreshed)
 
 
 @dataclass(frozen=True)
@@ -74,12 +81,33 @@ def _warm_controls(warm: WarmStart | None, spec: GameSpec, T: int) -> np.ndarray
     return U
 
 
-def _shift(result: IleqResult, spec: GameSpec, step: int) -> WarmStart:
+def _shift(result: IleqResult, spec: GameSpec, step: int, bounds: np.ndarray | None = None,
+           bounds_age: int = 0) -> WarmStart:
     controls = {}
     for k, vid in enumerate(spec.ids):
         u = result.U[:, NU * k:NU * k + NU]
         controls[vid] = np.vstack([u[1:], u[-1:]])
-    return WarmStart(step=step, controls=controls)
+    carried = {} if bounds is None or np.isnan(bounds).all() else dict(zip(spec.ids, bounds.tolist()))
+    return WarmStart(step=step, controls=controls, bounds=carried, bounds_age=bounds_age + 1,
+                     broke_down=bool(result.shrunk))
+
+
+def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0) -> tuple:
+    """The game with the user's thetas mapped onto the scene's bound (``planner/risk_scale.py``),
+    and the bounds [N] used: the previous plan's while fresh, else computed about the initial guess
+    (``scene_bound``)."""
+    N = len(ids)
+    if scale.mode == "raw":
+        return game, np.full(N, np.nan), 0
+    carried = warm.bounds if warm is not None else {}
+    b = np.array([carried.get(vid, np.nan) for vid in ids], dtype=float)
+    age = warm.bounds_age if warm is not None else scale.refresh_steps
+    if np.isnan(b).any() or age >= scale.refresh_steps or (warm is not None and warm.broke_down):
+        X = game.rollout(np.zeros((game.T, sum(game.m))) if U0 is None else U0)
+        b = scene_bound(game.lq_approximation(X, np.zeros(N)), scale)
+        age = 0
+    return replace(game, theta=game_theta(game.theta, b, scale)), b, age
+
 
 
 def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: float) -> tuple:
@@ -158,7 +186,9 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                       target_lane=config.target_lane, v_ref=config.v_ref, accel_std=config.accel_std,
                       lat_accel_std=config.lat_accel_std,
                       weights=config.weights)
-    result = solve_ileq(spec.game, _warm_controls(warm, spec, config.horizon), config.ileq)
+    U0 = _warm_controls(warm, spec, config.horizon)
+    game, bounds, age = _scaled_game(spec.game, spec.ids, warm, config.risk_scale, U0)
+    result = solve_ileq(game, U0, config.ileq)
     humans = {h: estimates.get(h, HumanEstimate(cmetric=None, theta=0.0, cls="neutral"))
               for h in spec.ids[1:]}
     finite = np.all(np.isfinite(result.X)) and np.all(np.isfinite(result.U))
@@ -167,13 +197,17 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
         traj = _points(result.X, result.U, 0, state.time, config.dt, spec.x_offset)
         preds = {vid: _points(result.X, result.U, k, state.time, config.dt, spec.x_offset)
                  for k, vid in enumerate(spec.ids) if k > 0}
-        humans = {h: HumanEstimate(e.cmetric, float(result.theta[spec.ids.index(h)]), e.cls, e.window_s)
-                  for h, e in humans.items()}
+        scale = config.risk_scale
+        used = {vid: user_theta(result.theta[k], bounds[k], scale) for k, vid in enumerate(spec.ids)}
+        humans = {h: HumanEstimate(e.cmetric, used[h], e.cls, e.window_s) for h, e in humans.items()}
         report = SolverReport(method="ileq", iterations=result.iterations, converged=result.converged,
                               solve_ms=result.solve_time_s * 1e3, breakdown_clamped=shrunk,
-                              fallback=False, reason=result.reason)
-        warm_next = _shift(result, spec, state.step)
-        theta_ego = float(result.theta[0])
+                              fallback=False, reason=result.reason,
+                              theta_game={vid: float(result.theta[k]) for k, vid in enumerate(spec.ids)},
+                              theta_bound={} if scale.mode == "raw" else
+                              {vid: float(bounds[k]) for k, vid in enumerate(spec.ids)})
+        warm_next = _shift(result, spec, state.step, bounds, age)
+        theta_ego = used[spec.ids[0]]
     else:
         return fallback_outcome(state, ego_id, config, "non-finite solution")
     plan = Plan(world=state.world, ego=ego_id, step=state.step, time=state.time, dt=config.dt,

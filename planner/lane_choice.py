@@ -106,7 +106,8 @@ def _aged(warm: WarmStart | None, step: int, max_age: int = 20) -> WarmStart | N
     k = age - 1
     controls = {vid: np.vstack([u[k:], np.repeat(u[-1:], min(k, len(u)), axis=0)])[:len(u)]
                 for vid, u in warm.controls.items()}
-    return WarmStart(step=step - 1, controls=controls)
+    return WarmStart(step=step - 1, controls=controls, bounds=warm.bounds, bounds_age=warm.bounds_age + k,
+                     broke_down=warm.broke_down)
 
 
 @dataclass(frozen=True)

@@ -306,6 +306,9 @@ def encode_plan(plan: Plan, *, check: bool = True) -> bytes:
             "breakdown_clamped": list(solver.breakdown_clamped),
             "fallback": solver.fallback,
             "reason": solver.reason,
+            **({"theta_game": {k: _finite_or_none(v) for k, v in solver.theta_game.items()}} if solver.theta_game else {}),
+            **({"theta_bound": {k: _finite_or_none(v) for k, v in solver.theta_bound.items()}}
+               if solver.theta_bound else {}),
         },
     }
     if plan.shield is not None:  # optional (absent: the plan was not checked by a shield)
@@ -862,7 +865,34 @@ def _solver(raw: object, where: str) -> SolverReport:
         ),
         fallback=_bool(raw, "fallback", where, default=False),
         reason=None if reason is None else _as_text(reason, f"{where}.reason"),
+        theta_game=_id_numbers(raw, "theta_game", where, none_is=math.nan),
+        theta_bound=_id_numbers(raw, "theta_bound", where, none_is=math.inf),
     )
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _id_numbers(raw: dict, key: str, where: str, none_is: float) -> dict:
+    """An optional object of vehicle id -> number (null: ``none_is``, e.g. an infinite bound)."""
+    obj = raw.get(key)
+    if obj is None:
+        return {}
+    path = _join(where, key)
+    if not isinstance(obj, dict):
+        raise MessageError("bad_type", f"{path}: expected an object, got {_kind(obj)}")
+    if len(obj) > MAX_VEHICLES:
+        raise MessageError("bad_value", f"{path}: more than {MAX_VEHICLES} entries")
+    out = {}
+    for vid, v in obj.items():
+        if v is None:
+            out[vid] = none_is
+        elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+            out[vid] = float(v)
+        else:
+            raise MessageError("bad_value", f"{path}.{vid}: expected a finite number or null, got {v!r}")
+    return out
 
 
 def _optional(raw: dict, key: str, where: str, convert: Callable[[object, str], object]) -> object:

@@ -1,6 +1,7 @@
 """The planning core on hand-made merge scenes (no SUMO, no Zenoh)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ import pytest
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
 from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
+from riskgame.planner.risk_scale import RiskScale
 from riskgame.solvers.ileq import IleqSettings
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=250.0, speed_limit=30.0)
@@ -56,13 +58,14 @@ def test_ego_goes_first_when_it_has_the_gap():
 
 def test_ego_slows_more_behind_a_risk_seeking_human():
     """Following a human in lane 0: against a risk-seeking human (theta < 0) the game has the
-    ego brake more (it ends farther back) than against a risk-averse one. (15 m behind a car
-    5 m/s slower is RSS-dangerous: the shield brakes in both plans sent.)"""
+    ego brake more (it ends farther back) than against a risk-averse one, at the ends of the
+    paper's range (on the scene's scale, planner/risk_scale.py). (15 m behind a car 5 m/s slower
+    is RSS-dangerous: the shield brakes in both plans sent.)"""
     sc = scene((100.0, -1.6, 25.0), (120.0, -1.6, 20.0))
-    seeking = plan_step(sc, "ego", ROAD, CFG, theta(h1=-3.0))
-    averse = plan_step(sc, "ego", ROAD, CFG, theta(h1=1.0))
+    seeking = plan_step(sc, "ego", ROAD, CFG, theta(h1=-5.0))
+    averse = plan_step(sc, "ego", ROAD, CFG, theta(h1=5.0))
     assert game_end(seeking)[0] < game_end(averse)[0] - 0.5
-    assert seeking.plan.humans["h1"].theta == -3.0
+    assert seeking.plan.humans["h1"].theta == -5.0 and not averse.plan.solver.breakdown_clamped
     assert seeking.shield.intervened and averse.shield.rule == "longitudinal"
 
 
@@ -79,7 +82,9 @@ def test_plans_are_finite_and_carry_the_contract_fields():
 
 
 def test_breakdown_shrinks_the_offending_theta_and_says_so():
-    out = plan_step(scene((100.0, -1.6, 25.0), (120.0, -1.6, 20.0)), "ego", ROAD, CFG, theta(h1=5.0))
+    """On the raw scale (theta played as given) a human theta of 5 breaks the recursion down here."""
+    raw = replace(CFG, risk_scale=RiskScale(mode="raw"))
+    out = plan_step(scene((100.0, -1.6, 25.0), (120.0, -1.6, 20.0)), "ego", ROAD, raw, theta(h1=5.0))
     p = out.plan
     assert p.solver.breakdown_clamped == ("h1",)
     assert 0.0 <= p.humans["h1"].theta < 5.0

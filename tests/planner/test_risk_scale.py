@@ -1,0 +1,88 @@
+"""theta on the scene's scale (issue 11): the mapping, the breakdown bound it is relative to, and
+the planner playing the paper's whole range without breakdown."""
+
+import math
+
+import numpy as np
+import pytest
+
+from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
+from riskgame.planner.core import PlannerConfig, plan_step
+from riskgame.planner.risk_scale import RiskScale, game_theta, scene_bound, user_theta
+from riskgame.service.codec import decode_plan, encode_plan
+from riskgame.solvers.lq_game import BreakdownError
+from riskgame.solvers.random_games import random_game
+from riskgame.solvers.riccati import riccati_pass
+
+
+def test_mapping_ends_and_inverse():
+    s = RiskScale(rho=0.7)
+    b = np.array([2.0, 10.0, np.inf])
+    np.testing.assert_allclose(game_theta([5.0, -5.0, 5.0], b, s), [1.4, -7.0, 0.7 * s.max_bound])
+    np.testing.assert_allclose(game_theta([9.0, 0.0, -9.0], b, s), [1.4, 0.0, -0.7 * s.max_bound])  # clipped
+    for u, bi in ((2.5, 2.0), (-4.0, 10.0)):
+        assert user_theta(game_theta([u], [bi], s)[0], bi, s) == pytest.approx(u)
+    raw = RiskScale(mode="raw")
+    np.testing.assert_allclose(game_theta([1.5, -2.0], b[:2], raw), [1.5, -2.0])
+    with pytest.raises(ValueError, match="rho"):
+        RiskScale(rho=1.0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_scene_bound_is_the_joint_breakdown_fraction(seed):
+    """Every player at its bound: the recursion holds; one bisection step further: it breaks down
+    (unless the neutral margin itself is never reached)."""
+    rng = np.random.default_rng(seed)
+    game = random_game(rng, N=2 + seed % 2, n=4, T=12, w_scale=0.5, theta_range=(0.0, 0.0))
+    s = RiskScale(iterations=8)
+    b = scene_bound(game, s)
+    b0 = riccati_pass(game, bound=True).theta_max
+    assert np.all(b <= b0 + 1e-12) and np.all(b > 0)
+    riccati_pass(game.with_theta(b), bound=False)  # holds
+    frac = float(np.max(b / np.minimum(b0, s.max_bound)))
+    if frac < 1 - 2.0 ** -s.iterations:
+        with pytest.raises(BreakdownError):
+            riccati_pass(game.with_theta(b * (frac + 2.0 ** -s.iterations) / frac), bound=False)
+
+
+def _merge_state(step, dx=5.0, v_h=22.0):
+    return WorldState("w", step, step * 0.1, 0.1, (VehicleState("ego", "ego", 450.0 + 2.0 * step, -4.8, 20.0, 0.0),
+                                                    VehicleState("h0", "human", 450.0 + dx + 2.2 * step, -1.6, v_h, 0.0)))
+
+
+@pytest.fixture(scope="module")
+def road():
+    from riskgame.sumo_scenarios.roads import road_for_scenario
+
+    return road_for_scenario("merge")
+
+
+@pytest.mark.parametrize("dx,v_h", [(5.0, 22.0), (-8.0, 25.0), (15.0, 18.0)])
+def test_the_papers_whole_range_plays_without_breakdown(road, dx, v_h):
+    """+5 and -5 for both players over ten replans: no theta is shrunk, the plan reports the user's
+    theta and the game's, and the two ends give different plans."""
+    ends = {}
+    for th in (-5.0, 5.0):
+        cfg = PlannerConfig(theta_ego=th, target_lane=0)
+        warm = None
+        for k in range(1, 11):
+            out = plan_step(_merge_state(k, dx, v_h), "ego", road, cfg, {"h0": HumanEstimate(None, th, "given")}, warm)
+            warm = out.warm
+            s = out.plan.solver
+            assert not s.fallback and s.breakdown_clamped == (), (th, k, s)
+            assert out.plan.theta_ego == pytest.approx(th) and out.plan.humans["h0"].theta == pytest.approx(th)
+            assert 0 < abs(s.theta_game["ego"]) < s.theta_bound["ego"]
+        ends[th] = np.array([(p.x, p.y) for p in out.plan.trajectory])
+    assert np.max(np.abs(ends[5.0] - ends[-5.0])) > 1e-3
+
+
+def test_plan_codec_carries_game_thetas_and_bounds(road):
+    out = plan_step(_merge_state(1), "ego", road, PlannerConfig(theta_ego=2.0, target_lane=0),
+                    {"h0": HumanEstimate(None, -1.0, "given")})
+    back = decode_plan(encode_plan(out.plan))
+    assert back.solver.theta_game == pytest.approx(out.plan.solver.theta_game)
+    assert back.solver.theta_bound == pytest.approx(out.plan.solver.theta_bound)
+    from dataclasses import replace
+
+    inf = replace(out.plan, solver=replace(out.plan.solver, theta_bound={"ego": math.inf}))
+    assert decode_plan(encode_plan(inf)).solver.theta_bound == {"ego": math.inf}  # null on the wire
