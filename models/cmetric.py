@@ -93,12 +93,13 @@ from scipy.spatial import cKDTree
 from .trajectory import TrajectoryLog, TrajectoryWindow
 
 __all__ = [
-    "STYLES", "CMetricParams", "StylePart", "CMetricScore", "WindowedScore", "ProximityGraphs",
+    "STYLES", "DEFINITIONS", "NOT_ENOUGH_CONTEXT", "window_frames_of", "CMetricParams", "StylePart", "CMetricScore", "WindowedScore", "ProximityGraphs",
     "Centralities", "TrajectoryWindow", "proximity_graphs", "closeness_centrality", "degree_centrality",
     "centralities", "score_centralities", "cmetric", "score_log",
 ]
 
 STYLES = ("overspeeding", "overtaking", "sudden_lane_change", "weaving")
+DEFINITIONS = ("driver", "paper")  # "driver": models/cmetric_driver.py (default); "paper": steps 1-6 below
 
 MIN_EDGE_LENGTH = 1e-3  # [m] coincident vehicles (a collision) are treated as 1 mm apart
 FW_MAX_SIZE = 32  # components up to this size: batched Floyd-Warshall; larger: Dijkstra
@@ -110,7 +111,8 @@ DIJKSTRA_BATCH = 512  # max vehicles per Dijkstra call (its output is dense: bat
 class CMetricParams:
     """Parameters of CMetric; see the module docstring for where each enters."""
 
-    mu: float = 20.0  # [m] proximity radius: edge when two vehicles are closer than mu
+    definition: str = "driver"  # "driver" (models/cmetric_driver.py, the default) | "paper" (this module's steps 1-6)
+    mu: float = 20.0  # [m] paper definition: proximity radius, edge when two vehicles are closer than mu
     distance: str = "euclidean"  # graph distance for closeness: "euclidean" (edge lengths) | "hops"
     degree_mode: str = "ahead"  # distinct neighbours counted: "ahead" (caught up with) | "all" (authors)
     smooth_s: float = 1.5  # [s] Savitzky-Golay window (rounded to an odd number of frames)
@@ -127,6 +129,23 @@ class CMetricParams:
     min_direction_speed: float = 0.5  # [m/s] below it a vehicle has no direction: nothing is "ahead"
     zeta_min: float = 3.0  # [-] zeta of a vehicle expressing no style
     zeta_max: float = 8.0  # [-] zeta with every style at full likelihood and intensity
+    # driver definition (models/cmetric_driver.py)
+    radius: float = 50.0  # [m] local graph: neighbours closer than this (at most k_nearest of them)
+    k_nearest: int = 8  # [-] local graph: at most this many nearest neighbours
+    flow_radius: float = 100.0  # [m] lane mates: same lane, at most this far ahead or behind
+    lane_width: float = 3.6  # [m] same lane by lateral offset < lane_width / 2 where lane indices are not comparable
+    direction_s: float = 1.0  # [s] half-span of the displacement giving the direction of travel
+    speed_eps: float = 1.0  # [m/s] a pass counts as an overtake when this much faster than the own lane
+    closeness_cap: float = 3.0  # [1/s] closeness to the leader capped at 1 / (this) s of time gap
+    w_speed: float = 0.5  # [s/m] weight of the speed against the own lane
+    w_closeness: float = 2.0  # [s] weight of the closeness to the lane leader
+    w_overtake: float = 0.5  # [-] weight of one net overtake
+    w_lane_change: float = 0.3  # [-] weight of one lane change
+    w_reversal: float = 0.5  # [-] weight of one direction reversal (weaving)
+    s_center: float = 1.0  # [-] weighted sum mapped to the middle of [zeta_min, zeta_max]
+    s_scale: float = 1.0  # [-] logistic scale of the weighted sum
+    min_neighbours: int = 2  # [-] neighbours in the local graph for full context in a frame
+    min_confidence: float = 0.5  # [-] below this confidence the planner says "not enough context" (theta 0)
 
     def __post_init__(self):
         positive = ("mu", "smooth_s", "closeness_rate_eps", "degree_rate_eps", "closeness_rate_ref",
@@ -146,6 +165,22 @@ class CMetricParams:
             raise ValueError("CMetricParams.polyorder must be an integer >= 2")
         if not self.zeta_max > self.zeta_min:
             raise ValueError("CMetricParams.zeta_max must exceed zeta_min")
+        if self.definition not in DEFINITIONS:
+            raise ValueError(f"CMetricParams.definition must be one of {', '.join(DEFINITIONS)}, got {self.definition!r}")
+        for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"CMetricParams.{name} must be a positive number, got {value!r}")
+        for name in ("k_nearest", "min_neighbours"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"CMetricParams.{name} must be an integer >= 1")
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise ValueError("CMetricParams.min_confidence must be in [0, 1]")
+
+    @property
+    def local_radius(self) -> float:
+        """[m] the radius of the chosen definition's graph: ``radius`` (driver) or ``mu`` (paper)."""
+        return self.radius if self.definition == "driver" else self.mu
 
     @classmethod
     def from_mapping(cls, values: Mapping) -> "CMetricParams":
@@ -187,31 +222,57 @@ class CMetricScore:
 
     ``zeta`` is None and ``parts`` empty when ``enough_history`` is False (the vehicle's longest
     present run is shorter than the smoothing filter). ``frames`` is the length of that run.
+    ``confidence`` in [0, 1] says how much context the score rests on (driver definition: frames,
+    observed neighbourhood, neighbours; paper definition: frames and neighbours).
+    ``parts`` are the paper definition's style likelihoods and intensities; ``indicators`` the
+    driver definition's per-style indicators (``models.cmetric_driver.INDICATORS``).
     """
 
     zeta: float | None
     parts: Mapping[str, StylePart]
     enough_history: bool
     frames: int
+    confidence: float = 0.0
+    definition: str = "paper"
+    indicators: Mapping[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return {"cmetric": self.zeta, "parts": _parts_json(self.parts), "enough_history": self.enough_history,
-                "frames": self.frames}
+                "frames": self.frames, "confidence": self.confidence, "definition": self.definition,
+                "indicators": dict(self.indicators)}
 
 
 @dataclass(frozen=True)
 class WindowedScore:
-    """CMetric of one vehicle over a log: the mean over the sliding windows in which it had enough history.
+    """CMetric of one vehicle over a log: the aggregate of the sliding windows in which it had enough history.
 
-    ``zeta`` is None and ``parts`` empty when ``windows == 0``.
+    ``zeta`` is None and ``parts`` empty when ``windows == 0``. Aggregation (``score_log``): the
+    driver definition takes the confidence-weighted mean over the windows (the plain mean when all
+    confidences are 0), the paper definition the plain mean; ``confidence`` is the mean window
+    confidence. ``window_s``, ``stride_s`` and ``definition`` say how the score was made.
     """
 
     zeta: float | None
     parts: Mapping[str, StylePart]
     windows: int
+    confidence: float = 0.0
+    definition: str = "paper"
+    window_s: float = 5.0
+    stride_s: float = 1.0
+    indicators: Mapping[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
-        return {"cmetric": self.zeta, "parts": _parts_json(self.parts), "windows": self.windows}
+        return {"cmetric": self.zeta, "parts": _parts_json(self.parts), "windows": self.windows,
+                "confidence": self.confidence, "definition": self.definition, "window_s": self.window_s,
+                "stride_s": self.stride_s, "indicators": dict(self.indicators)}
+
+
+NOT_ENOUGH_CONTEXT = "neutral (not enough context)"  # class of an estimate below CMetricParams.min_confidence
+
+
+def window_frames_of(window_s: float, dt: float) -> int:
+    """Frames of a ``window_s`` window at period ``dt`` (at least 1): the one rounding every path uses."""
+    return max(int(round(window_s / dt)), 1)
 
 
 _NO_PARTS: Mapping[str, StylePart] = MappingProxyType({})
@@ -449,11 +510,14 @@ class Centralities:
         ``K_i(t)``, distinct neighbours caught up with since the start of the current run.
     neighbour_speed : [F, V] float
         Mean speed of ``N_i(t)`` [m/s], NaN without neighbours.
+    degree : [F, V] int or None
+        ``|N_i(t)|``; enters only the confidence.
     """
 
     closeness: np.ndarray
     distinct: np.ndarray
     neighbour_speed: np.ndarray
+    degree: np.ndarray | None = None  # [F, V] int, |N_i(t)| (None: unknown, counted as 0 for the confidence)
 
 
 def _run_starts(present: np.ndarray) -> np.ndarray:
@@ -515,7 +579,7 @@ def centralities(window: TrajectoryWindow, params: CMetricParams = CMetricParams
     with np.errstate(invalid="ignore", divide="ignore"):
         neighbour_speed = np.where(deg > 0, speed_sum / deg, np.nan)
     distinct = _distinct_neighbours(window, graphs, params.degree_mode, params.min_direction_speed)
-    return Centralities(closeness=closeness, distinct=distinct, neighbour_speed=neighbour_speed)
+    return Centralities(closeness=closeness, distinct=distinct, neighbour_speed=neighbour_speed, degree=deg)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -633,8 +697,12 @@ def score_centralities(window: TrajectoryWindow, cent: Centralities,
     w = params.window_frames(window.dt)
     scale = params.mu if params.distance == "euclidean" else 1.0  # closeness in units of 1/mu (or 1/hop)
     scores: dict[str, CMetricScore] = {}
+    deg = np.asarray(cent.degree if cent.degree is not None else np.zeros(window.present.shape))
+    n_present = window.present.sum(axis=0)
+    confidence = (np.minimum(1.0, n_present / max(window.n_frames, 1))
+                  * np.minimum(1.0, deg / params.min_neighbours).sum(axis=0) / np.maximum(n_present, 1))
     for v in np.flatnonzero(length < w):
-        scores[window.ids[v]] = CMetricScore(None, _NO_PARTS, False, int(length[v]))
+        scores[window.ids[v]] = CMetricScore(None, _NO_PARTS, False, int(length[v]), 0.0, "paper")
     ok = np.flatnonzero(length >= w)
     if ok.size:
         runs = np.stack([start[ok], stop[ok]], axis=1)
@@ -650,8 +718,28 @@ def score_centralities(window: TrajectoryWindow, cent: Centralities,
             for col, c in enumerate(cols):
                 named = {s: StylePart(float(parts[k_s, 0, col]), float(parts[k_s, 1, col]))
                          for k_s, s in enumerate(STYLES)}
-                scores[window.ids[c]] = CMetricScore(float(zeta[col]), MappingProxyType(named), True, int(s1 - s0))
+                scores[window.ids[c]] = CMetricScore(float(zeta[col]), MappingProxyType(named), True, int(s1 - s0),
+                                                     float(confidence[c]), "paper")
     return {i: scores[i] for i in window.ids}
+
+
+def _driver_cmetric(window: TrajectoryWindow, params: CMetricParams) -> dict[str, CMetricScore]:
+    """The driver definition (``models/cmetric_driver.py``) for every vehicle of ``window``."""
+    from .cmetric_driver import INDICATORS, driver_scores
+
+    start, stop = _longest_runs(window.present)
+    length = stop - start
+    enough = length >= params.window_frames(window.dt)
+    direction = _lane_changes(window.lane, window.road)
+    zeta, ind, conf = driver_scores(window, params, direction, _reversals(direction))
+    out: dict[str, CMetricScore] = {}
+    for c, vid in enumerate(window.ids):
+        if not enough[c]:
+            out[vid] = CMetricScore(None, _NO_PARTS, False, int(length[c]), 0.0, "driver")
+            continue
+        out[vid] = CMetricScore(float(zeta[c]), _NO_PARTS, True, int(length[c]), float(conf[c]), "driver",
+                                MappingProxyType({k: float(ind[n, c]) for n, k in enumerate(INDICATORS)}))
+    return out
 
 
 def cmetric(window: TrajectoryWindow, params: CMetricParams = CMetricParams()) -> dict[str, CMetricScore]:
@@ -662,6 +750,8 @@ def cmetric(window: TrajectoryWindow, params: CMetricParams = CMetricParams()) -
     window : TrajectoryWindow
         ``F`` frames (5 s at 10 Hz is the intended use) of all vehicles around the scored ones.
     params : CMetricParams
+        ``params.definition`` chooses the driver definition (``models/cmetric_driver.py``, the
+        default) or the paper definition (this module's steps 1-6).
 
     Returns
     -------
@@ -671,46 +761,63 @@ def cmetric(window: TrajectoryWindow, params: CMetricParams = CMetricParams()) -
     """
     if not isinstance(window, TrajectoryWindow):
         raise TypeError(f"cmetric expects a TrajectoryWindow, got {type(window).__name__}")
+    if params.definition == "driver":
+        return _driver_cmetric(window, params)
     return score_centralities(window, centralities(window, params), params)
 
 
 def score_log(log: TrajectoryLog, params: CMetricParams = CMetricParams(), *, window_s: float = 5.0,
               stride_s: float = 1.0) -> dict[str, WindowedScore]:
-    """CMetric over a whole log: windows of ``window_s`` sliding by ``stride_s``, averaged per vehicle.
+    """CMetric over a whole log: windows of ``window_s`` sliding by ``stride_s``, aggregated per vehicle.
 
-    A vehicle's ``zeta`` (and each part) is the mean over the windows in which it had enough
-    history; ``windows`` counts them. A log shorter than one window is scored as one window.
+    The one estimator of the project: the planner's online source (``planner/cmetric_source.py``,
+    on the kept history), ``riskgame cmetric`` and the experiments all call it. Windows start at
+    the log's first step and every ``stride`` frames while a whole window fits (a log shorter than
+    one window is scored as one window); a vehicle's ``zeta`` is the confidence-weighted mean over
+    the windows in which it had enough history (driver definition; the plain mean for the paper
+    definition), ``confidence`` the mean window confidence, ``windows`` their number.
 
     Parameters
     ----------
     log : TrajectoryLog
     params : CMetricParams
     window_s, stride_s : float
-        Window length and stride [s], rounded to whole frames of ``log.dt``.
+        Window length and stride [s], rounded to whole frames of ``log.dt`` (``window_frames_of``).
     """
     if not (window_s > 0 and stride_s > 0):
         raise ValueError("window_s and stride_s must be positive")
     if log.n_rows == 0:
         return {}
-    W = max(int(round(window_s / log.dt)), 1)
-    stride = max(int(round(stride_s / log.dt)), 1)
+    W = window_frames_of(window_s, log.dt)
+    stride = window_frames_of(stride_s, log.dt)
     n = log.last_step - log.first_step + 1
-    sums: dict[str, np.ndarray] = {}
-    counts: dict[str, int] = {i: 0 for i in log.ids}
+    driver = params.definition == "driver"
+    from .cmetric_driver import INDICATORS
+
+    names = INDICATORS if driver else tuple(f"{st}.{k}" for st in STYLES for k in ("likelihood", "intensity"))
+    rows: dict[str, list] = {i: [] for i in log.ids}
     for first in range(log.first_step, log.first_step + max(n - W, 0) + 1, stride):
         for vid, s in cmetric(log.window(first, min(W, n)), params).items():
             if not s.enough_history:
                 continue
-            row = np.array([s.zeta] + [x for st in STYLES for x in (s.parts[st].likelihood, s.parts[st].intensity)])
-            sums[vid] = sums.get(vid, 0.0) + row
-            counts[vid] += 1
+            values = ([s.indicators[k] for k in INDICATORS] if driver else
+                      [x for st in STYLES for x in (s.parts[st].likelihood, s.parts[st].intensity)])
+            rows[vid].append([s.zeta, s.confidence] + values)
     out: dict[str, WindowedScore] = {}
     for vid in log.ids:
-        k = counts[vid]
-        if k == 0:
-            out[vid] = WindowedScore(None, _NO_PARTS, 0)
+        if not rows[vid]:
+            out[vid] = WindowedScore(None, _NO_PARTS, 0, 0.0, params.definition, window_s, stride_s)
             continue
-        mean = sums[vid] / k
-        parts = {st: StylePart(float(mean[1 + 2 * n_s]), float(mean[2 + 2 * n_s])) for n_s, st in enumerate(STYLES)}
-        out[vid] = WindowedScore(float(mean[0]), MappingProxyType(parts), k)
+        r = np.asarray(rows[vid], dtype=np.float64)
+        conf = r[:, 1]
+        weight = conf if (driver and conf.sum() > 0) else np.ones(len(r))
+        mean = weight @ r / weight.sum()
+        if driver:
+            parts, indicators = _NO_PARTS, MappingProxyType({k: float(mean[2 + m]) for m, k in enumerate(names)})
+        else:
+            parts = MappingProxyType({st: StylePart(float(mean[2 + 2 * k]), float(mean[3 + 2 * k]))
+                                      for k, st in enumerate(STYLES)})
+            indicators = MappingProxyType({})
+        out[vid] = WindowedScore(float(mean[0]), parts, len(r), float(conf.mean()), params.definition, window_s,
+                                 stride_s, indicators)
     return out

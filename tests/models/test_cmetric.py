@@ -15,6 +15,8 @@ from riskgame.models.cmetric import (STYLES, CMetricParams, centralities, closen
                                      degree_centrality, proximity_graphs, score_log)
 from riskgame.models.trajectory import TrajectoryLog, TrajectoryWindow
 
+PAPER = CMetricParams(definition="paper")  # this file tests the paper-exact definition
+
 DT = 0.1  # [s]
 LANE_W = 3.2  # [m]
 TOL = 1e-12
@@ -133,7 +135,7 @@ def test_distinct_neighbours_count_cars_caught_up_with_not_cars_that_overtake():
     # a fast car passes three slower ones in the next lane; "ahead" counts only what it caught up with
     w = road({"fast": (-30.0, 30.0, 1), "s0": (0.0, 20.0, 0), "s1": (15.0, 20.0, 0), "s2": (30.0, 20.0, 0)},
              frames=60)
-    k = {mode: centralities(w, CMetricParams(degree_mode=mode)).distinct for mode in ("ahead", "all")}
+    k = {mode: centralities(w, CMetricParams(definition="paper", degree_mode=mode)).distinct for mode in ("ahead", "all")}
     col = {vid: n for n, vid in enumerate(w.ids)}
     assert k["ahead"][-1, col["fast"]] == 3
     assert np.all(np.diff(k["ahead"][:, col["fast"]]) >= 0)
@@ -168,7 +170,7 @@ def _distinct_reference(w: TrajectoryWindow, params: CMetricParams) -> np.ndarra
 
 @pytest.mark.parametrize("mode", ["ahead", "all"])
 def test_distinct_neighbours_equal_a_direct_count(rng, mode):
-    params = CMetricParams(degree_mode=mode)
+    params = CMetricParams(definition="paper", degree_mode=mode)
     for _ in range(3):
         w = _scene(rng, n=12, frames=40)
         xy = np.array(w.xy)
@@ -193,7 +195,7 @@ def test_distinct_neighbours_restart_when_a_vehicle_reenters():
 
 def test_overtaking_several_slower_cars_scores_higher_than_cruising_in_lane():
     slow = {f"slow{k}": (25.0 * k, 22.0, 0) for k in range(6)}
-    scores = cmetric(road({**slow, "overtaker": (-20.0, 32.0, 1), "cruiser": (-60.0, 22.0, 2)}))
+    scores = cmetric(road({**slow, "overtaker": (-20.0, 32.0, 1), "cruiser": (-60.0, 22.0, 2)}), PAPER)
     z = {vid: s.zeta for vid, s in scores.items()}
     assert z["overtaker"] > 5.5
     assert z["overtaker"] > max(z[v] for v in z if v != "overtaker") + 2.0
@@ -213,7 +215,7 @@ def test_in_a_noisy_flow_the_faster_car_scores_higher_and_the_slower_one_lowest(
         w = road(cars)
         xy = np.array(w.xy)
         xy[..., 0] += np.cumsum(rng.normal(0, 0.03, xy.shape[:2]), axis=0)  # speed noise
-        scores = cmetric(TrajectoryWindow(frames=w.frames, ids=w.ids, xy=xy, speed=w.speed, lane=w.lane, dt=DT))
+        scores = cmetric(TrajectoryWindow(frames=w.frames, ids=w.ids, xy=xy, speed=w.speed, lane=w.lane, dt=DT), PAPER)
         z["fast"].append(scores["fast"].zeta)
         z["slow"].append(scores["slow"].zeta)
         z["flow"] += [scores[f"f{k}"].zeta for k in range(16)]
@@ -227,7 +229,7 @@ def test_in_a_noisy_flow_the_faster_car_scores_higher_and_the_slower_one_lowest(
 def test_weaving_scores_higher_than_a_steady_car():
     weave = lambda t: (1, 0, 1, 0, 1)[min(int(t / 1.0), 4)]  # noqa: E731  a lane change every second
     flow = {f"c{k}": (30.0 * k, 25.0, k % 2) for k in range(5)}
-    scores = cmetric(road({**flow, "weaver": (40.0, 27.0, weave), "steady": (-30.0, 25.0, 1)}))
+    scores = cmetric(road({**flow, "weaver": (40.0, 27.0, weave), "steady": (-30.0, 25.0, 1)}), PAPER)
     assert scores["weaver"].zeta > scores["steady"].zeta + 2.0
     assert scores["weaver"].parts["weaving"].likelihood > 0.9  # three reversals
     assert scores["weaver"].parts["sudden_lane_change"].likelihood > 0.9
@@ -239,14 +241,14 @@ def test_lane_index_change_at_an_edge_boundary_is_not_a_lane_change():
     road_code = np.where(np.arange(50)[:, None] < 20, 0, 1) * np.ones((1, 2), np.int64)  # new edge at 2 s
     renumbered = TrajectoryWindow(frames=w.frames, ids=w.ids, xy=w.xy, speed=w.speed, lane=w.lane, road=road_code,
                                   dt=DT)
-    assert cmetric(w)["a"].parts["sudden_lane_change"].likelihood > 0.5
-    assert cmetric(renumbered)["a"].parts["sudden_lane_change"].likelihood == 0.0
+    assert cmetric(w, PAPER)["a"].parts["sudden_lane_change"].likelihood > 0.5
+    assert cmetric(renumbered, PAPER)["a"].parts["sudden_lane_change"].likelihood == 0.0
 
 
 def test_a_lone_car_scores_the_minimum():
     weave = lambda t: int(t) % 2  # noqa: E731  even weaving alone: no neighbour is disturbed
     for w in (road({"lone": (0.0, 30.0, 0)}), road({"lone": (0.0, 30.0, weave)})):
-        score = cmetric(w)["lone"]
+        score = cmetric(w, PAPER)["lone"]
         assert score.enough_history and score.frames == 50
         assert score.zeta == pytest.approx(3.0)
         assert set(score.parts) == set(STYLES)
@@ -259,14 +261,14 @@ def test_entering_and_leaving_vehicles_are_scored_on_their_own_frames():
     xy[35:, 2] = np.nan  # leaves after frame 34
     xy[:45, 3] = np.nan  # seen for 5 frames only
     w = TrajectoryWindow(frames=w.frames, ids=w.ids, xy=xy, speed=w.speed, lane=w.lane, dt=DT)
-    scores = cmetric(w)
+    scores = cmetric(w, PAPER)
     assert scores["enters"].frames == 30 and scores["leaves"].frames == 35
     assert not scores["glimpse"].enough_history and scores["glimpse"].zeta is None and scores["glimpse"].frames == 5
     for vid in ("a", "enters", "leaves"):
         assert scores[vid].enough_history and 3.0 <= scores[vid].zeta <= 8.0
     # a vehicle's score depends only on the frames of its run
     later = TrajectoryWindow(frames=w.frames[20:], ids=w.ids, xy=xy[20:], speed=w.speed[20:], lane=w.lane[20:], dt=DT)
-    assert cmetric(later)["enters"].zeta == pytest.approx(scores["enters"].zeta, abs=1e-12)
+    assert cmetric(later, PAPER)["enters"].zeta == pytest.approx(scores["enters"].zeta, abs=1e-12)
 
 
 def test_a_vehicle_with_a_gap_is_scored_on_its_longest_run():
@@ -274,13 +276,13 @@ def test_a_vehicle_with_a_gap_is_scored_on_its_longest_run():
     xy = np.array(w.xy)
     xy[18:21, 0] = np.nan
     w = TrajectoryWindow(frames=w.frames, ids=w.ids, xy=xy, speed=w.speed, lane=w.lane, dt=DT)
-    assert cmetric(w)["a"].frames == 29
+    assert cmetric(w, PAPER)["a"].frames == 29
 
 
 def test_a_window_shorter_than_the_filter_is_not_enough_history():
     w = road({"a": (0.0, 25.0, 0), "b": (10.0, 27.0, 1)}, frames=10)
     assert CMetricParams().window_frames(DT) > 10
-    scores = cmetric(w)
+    scores = cmetric(w, PAPER)
     assert [s.enough_history for s in scores.values()] == [False, False]
     assert all(s.zeta is None and s.frames == 10 and not s.parts for s in scores.values())
 
@@ -288,7 +290,7 @@ def test_a_window_shorter_than_the_filter_is_not_enough_history():
 def test_an_empty_window():
     w = TrajectoryWindow(frames=np.arange(5), ids=(), xy=np.zeros((5, 0, 2)), speed=np.zeros((5, 0)),
                          lane=np.zeros((5, 0), np.int64))
-    assert cmetric(w) == {}
+    assert cmetric(w, PAPER) == {}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -303,7 +305,7 @@ def _scene(rng, n=14, frames=50):
 
 def test_rigid_motion_and_relabelling_do_not_change_zeta(rng):
     w = _scene(rng)
-    base = {vid: s.zeta for vid, s in cmetric(w).items()}
+    base = {vid: s.zeta for vid, s in cmetric(w, PAPER).items()}
     a = 0.7
     rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
     moved = TrajectoryWindow(frames=w.frames + 1000, ids=w.ids, xy=w.xy @ rot.T + np.array([3.0e4, -1.2e4]),
@@ -312,7 +314,7 @@ def test_rigid_motion_and_relabelling_do_not_change_zeta(rng):
     shuffled = TrajectoryWindow(frames=w.frames, ids=[w.ids[k] for k in perm], xy=w.xy[:, perm], speed=w.speed[:, perm],
                                 lane=w.lane[:, perm], dt=DT)
     for other in (moved, shuffled):
-        for vid, s in cmetric(other).items():
+        for vid, s in cmetric(other, PAPER).items():
             assert s.zeta == pytest.approx(base[vid], abs=1e-9)
 
 
@@ -325,7 +327,7 @@ def test_zeta_is_in_range_and_parts_in_unit_interval(seed, frames, n, mu, absent
     xy[rng.random((frames, n)) < absent] = np.nan
     w = TrajectoryWindow(frames=np.arange(frames), ids=[str(k) for k in range(n)], xy=xy,
                          speed=rng.uniform(0, 35, (frames, n)), lane=rng.integers(-1, 4, (frames, n)), dt=DT)
-    params = CMetricParams(mu=mu)
+    params = CMetricParams(definition="paper", mu=mu)
     for s in cmetric(w, params).values():
         assert s.enough_history == (s.frames >= params.window_frames(DT))
         if s.enough_history:
@@ -345,10 +347,10 @@ def test_score_log_is_the_mean_over_sliding_windows(rng):
     rows = np.nonzero(w.present)
     log = TrajectoryLog.from_arrays(w.frames[rows[0]], np.array(w.ids)[rows[1]], w.xy[rows][:, 0], w.xy[rows][:, 1],
                                     w.speed[rows], lane=w.lane[rows], dt=DT)
-    scores = score_log(log, window_s=5.0, stride_s=1.0)
+    scores = score_log(log, PAPER, window_s=5.0, stride_s=1.0)
     starts = range(0, 120 - 50 + 1, 10)
     assert len(starts) == 8
-    per_window = [cmetric(log.window(s, 50)) for s in starts]
+    per_window = [cmetric(log.window(s, 50), PAPER) for s in starts]
     for vid in w.ids:
         zs = [p[vid].zeta for p in per_window if vid in p and p[vid].enough_history]
         assert scores[vid].windows == len(zs) == 8
@@ -359,9 +361,9 @@ def test_score_log_is_the_mean_over_sliding_windows(rng):
 
 def test_score_log_shorter_than_a_window_and_never_long_enough():
     log = TrajectoryLog.from_arrays(np.arange(30), ["a"] * 30, np.arange(30.0), np.zeros(30), np.full(30, 10.0))
-    assert score_log(log)["a"].windows == 1  # one (short) window of 3 s
+    assert score_log(log, PAPER)["a"].windows == 1  # one (short) window of 3 s
     short = TrajectoryLog.from_arrays(np.arange(8), ["a"] * 8, np.arange(8.0), np.zeros(8), np.full(8, 10.0))
-    s = score_log(short)["a"]
+    s = score_log(short, PAPER)["a"]
     assert s.windows == 0 and s.zeta is None and not s.parts
 
 
@@ -371,10 +373,11 @@ def test_score_log_shorter_than_a_window_and_never_long_enough():
 
 def test_params_reject_unknown_keys_and_bad_values():
     assert CMetricParams.from_mapping({"mu": 25.0}).mu == 25.0
-    with pytest.raises(ValueError, match="unknown CMetric parameter.*radius"):
-        CMetricParams.from_mapping({"radius": 25.0})
+    with pytest.raises(ValueError, match="unknown CMetric parameter.*radiuss"):
+        CMetricParams.from_mapping({"radiuss": 25.0})
     for bad in ({"mu": 0.0}, {"distance": "manhattan"}, {"degree_mode": "some"}, {"polyorder": 1},
-                {"zeta_max": 2.0}):
+                {"zeta_max": 2.0}, {"definition": "lane"}, {"radius": -1.0}, {"k_nearest": 0},
+                {"min_confidence": 1.5}):
         with pytest.raises(ValueError):
             CMetricParams(**bad)
 

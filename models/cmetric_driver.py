@@ -1,0 +1,267 @@
+r"""CMetric, ``definition="driver"``: indicators of the driver, not of its lane or its place in view.
+
+The paper-exact CMetric (``models/cmetric.py``, ``definition="paper"``) takes closeness over the
+whole connected group of vehicles in view; on dense multi-lane traffic it then measures how fast a
+car's lane flows and where the car sits in the observed area. This definition keeps the paper's
+structure (a proximity graph per frame, four driving styles each with a likelihood and an intensity,
+their probabilistic OR on [3, 8]) but measures every style against the car's own lane and its local
+surroundings, weights each frame by how much of the car's neighbourhood was observed, and says how
+much context the estimate rests on (``confidence``).
+
+Definition
+----------
+Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position ``p_i`` [m], speed
+``v_i`` [m/s], lane index ``l_i`` and road code ``r_i`` (``models.trajectory``).
+
+1. Direction of travel ``u_i(t)``: the unit vector of ``p_i(t + h) - p_i(t - h)``, ``h =
+   direction_s / dt`` frames, clipped to the vehicle's present run (unit ``+x`` if it did not move).
+   For a pair, ``u_ij = unit(u_i + u_j)``; longitudinal offset ``s_ij = (p_j - p_i) . u_ij`` (> 0:
+   ``j`` ahead of ``i``), lateral offset ``d_ij = |(p_j - p_i) x u_ij|``.
+
+2. Local graph ``N_i(t)``: the ``k`` nearest vehicles closer than ``mu`` (``radius``, default 8
+   within 50 m),
+   not the connected group. Lane mates ``M_i(t)``: the vehicles with ``|s_ij| < flow_radius``
+   (100 m) in ``i``'s lane: same lane index where the two lane indices are comparable (same road
+   code, or both roads unknown, and both lanes known), else ``d_ij < lane_width / 2``.
+
+3. Edge weight (how much of the neighbourhood was observed). ``e`` the window's mean direction of
+   travel, ``[a(t), b(t)]`` the extent of all present vehicles along ``e`` in frame ``t``::
+
+       w_i(t) = |[x_i - mu, x_i + mu] intersect [a(t), b(t)]| / (2 mu),     x_i = p_i . e
+
+   Every frame-mean below is weighted by ``w`` (a car at the limit of the observed area counts
+   half), and the confidence falls with it.
+
+4. Per-frame signals.
+
+   * Speed against the own lane's flow: ``dv_i(t) = v_i - mean_{j in M_i} v_j`` [m/s] (undefined
+     without a lane mate).
+   * Time headway to the lane leader (the nearest lane mate ahead): ``h_i(t) = s / v_i`` [s]
+     (undefined without a leader or below ``min_direction_speed``).
+   * Lane changes: a frame whose lane index differs from the last known one on the same road (as
+     in the paper definition); direction = sign of the index change. Measured on the lane, so a
+     3.7 m change registers the same in dense and in sparse traffic.
+   * Overtakes, net of the lane's flow. ``i`` overtakes ``j`` at frame ``t`` when ``s_ij`` changes
+     sign from ahead (> 0) to behind (<= 0) between consecutive frames *and* ``j`` was ahead of
+     ``i`` in ``i``'s lane at an earlier frame of the window (``i`` had to go round ``j``). Passing
+     the cars of a slower lane that one was never behind is not an overtake. ``o_i`` = overtakes
+     made minus overtakes suffered (``j`` going round ``i``) in the window.
+
+5. Indicators per window (``mean_w``: the ``w``-weighted frame mean over the frames where the
+   signal is defined, 0 if none), one per driving style:
+
+   ====================== ========================================================= ==========
+   style                  indicator                                                 unit
+   ====================== ========================================================= ==========
+   overspeeding           ``speed_vs_lane = mean_w dv_i``                            m/s
+   closing in (closeness) ``closeness_to_leader = mean_w min(1 / h_i, closeness_cap)`` 1/s
+   overtaking             ``net_overtakes = o_i``                                    vehicles
+   sudden lane change     ``lane_changes = m``, lane changes in the window            -
+   weaving                ``reversals = q``, lane changes reversing the previous one  -
+   ====================== ========================================================= ==========
+
+   A style that cannot be observed (no lane mate, no leader) contributes 0, the value of a driver
+   that does not express it. The closeness to the lane leader is the local form of the paper's
+   closeness centrality: the inverse time gap to the one neighbour the driver is closing in on.
+
+6. CMetric: a weighted sum of the indicators, squashed onto the paper's range::
+
+       S    = w_speed speed_vs_lane + w_closeness closeness_to_leader + w_overtake net_overtakes
+              + w_lane_change lane_changes + w_reversal reversals
+       zeta = zeta_min + (zeta_max - zeta_min) / (1 + exp(-(S - s_center) / s_scale))
+
+   Defaults ``w = (0.5 s/m, 2 s, 0.5, 0.3, 0.5)``, ``s_center = 1``, ``s_scale = 1``, ``[3, 8]``:
+   round values of a logistic regression of "more aggressive than the median" on the indicators of
+   SUMO tuning runs (seeds 200-211, never used for validation; docs/cmetric_validation.md).
+
+7. Confidence in [0, 1]::
+
+       confidence = min(1, n / F) * mean_t [ w_i(t) * min(1, |N_i(t)| / min_neighbours) ]
+
+   ``n`` the frames in which ``i`` is present, the mean over those frames. Below
+   ``min_confidence`` (0.5) the planner uses the neutral theta and says "not enough context". A
+   car alone on the road has confidence 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .trajectory import TrajectoryWindow
+
+__all__ = ["INDICATORS", "DriverSignals", "driver_signals", "driver_scores", "context_confidence"]
+
+
+def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.hypot(v[..., 0], v[..., 1])
+    ok = np.isfinite(n) & (n > 1e-9)
+    out = np.where(ok[..., None], v / np.where(ok, n, 1.0)[..., None], np.array([1.0, 0.0]))
+    return out, ok
+
+
+def _directions(xy: np.ndarray, present: np.ndarray, h: int) -> np.ndarray:
+    """[F, V, 2] unit direction of travel (module docstring, step 1)."""
+    F, V = present.shape
+    idx = np.arange(F)[:, None]
+    # last/next present frame index within [t - h, t + h], clipped to the run
+    back = np.clip(idx - h, 0, F - 1) * np.ones((1, V), np.int64)
+    fwd = np.clip(idx + h, 0, F - 1) * np.ones((1, V), np.int64)
+    pos_b = np.take_along_axis(xy, back[..., None], axis=0)
+    pos_f = np.take_along_axis(xy, fwd[..., None], axis=0)
+    # where the clipped end is absent (other run), fall back to the frame itself
+    pos_b = np.where(np.isfinite(pos_b), pos_b, xy)
+    pos_f = np.where(np.isfinite(pos_f), pos_f, xy)
+    u, _ = _unit(pos_f - pos_b)
+    return u
+
+
+@dataclass(frozen=True)
+class DriverSignals:
+    """Per-frame signals of the driver definition (module docstring, steps 1-4).
+
+    Attributes
+    ----------
+    weight : [F, V] float
+        Edge weight ``w_i(t)`` in [0, 1] (0 where absent).
+    neighbours : [F, V] int
+        ``|N_i(t)|``, the size of the local graph neighbourhood.
+    dv : [F, V] float
+        Speed against the own lane's flow [m/s], NaN where undefined.
+    headway : [F, V] float
+        Time headway to the lane leader [s], NaN where undefined.
+    net_overtakes : [V] float
+        Overtakes made minus overtakes suffered in the window.
+    """
+
+    weight: np.ndarray
+    neighbours: np.ndarray
+    dv: np.ndarray
+    headway: np.ndarray
+    net_overtakes: np.ndarray
+
+
+def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
+    """The per-frame signals of ``window`` (module docstring, steps 1-4). ``params``: CMetricParams."""
+    xy, present = window.xy, window.present
+    F, V = present.shape
+    speed = np.where(present, window.speed, np.nan)
+    u = _directions(xy, present, max(int(round(params.direction_s / window.dt)), 1))
+    # 3. edge weight along the window's mean direction
+    e, ok = _unit(np.nansum(np.where(present[..., None], u, 0.0), axis=(0, 1)))
+    x = np.where(present, xy[..., 0] * e[0] + xy[..., 1] * e[1], np.nan)
+    weight = np.zeros((F, V))
+    neighbours = np.zeros((F, V), np.int64)
+    dv = np.full((F, V), np.nan)
+    headway = np.full((F, V), np.nan)
+    net = np.zeros(V)
+    if present.sum() == 0:
+        return DriverSignals(weight, neighbours, dv, headway, net)
+    with np.errstate(invalid="ignore"):
+        lo = np.nanmin(np.where(present, x, np.inf), axis=1, keepdims=True)
+        hi = np.nanmax(np.where(present, x, -np.inf), axis=1, keepdims=True)
+        mu = params.radius
+        weight = np.clip((np.minimum(x + mu, hi) - np.maximum(x - mu, lo)) / (2 * mu), 0.0, 1.0)
+    weight = np.where(present, weight, 0.0)
+    nodes = np.flatnonzero(present.ravel())
+    pts = xy.reshape(-1, 2)[nodes]
+    shift = (nodes // V) * (np.ptp(pts[:, 0]) + 4.0 * max(mu, params.flow_radius))
+    tree = cKDTree(np.column_stack([pts[:, 0] + shift, pts[:, 1]]), balanced_tree=False)
+    # 2. local graph: k nearest within mu (the first hit is the vehicle itself)
+    dist, _ = tree.query(tree.data, k=params.k_nearest + 1, distance_upper_bound=mu)
+    neighbours.ravel()[nodes] = (np.isfinite(dist[:, 1:]) & (dist[:, 1:] < mu)).sum(axis=1)
+    # lane mates and the pair signals: every pair within flow_radius, per frame
+    pairs = tree.query_pairs(params.flow_radius, output_type="ndarray")
+    if pairs.size == 0:
+        return DriverSignals(weight, neighbours, dv, headway, net)
+    a, b = nodes[pairs[:, 0]], nodes[pairs[:, 1]]  # same frame, vehicle(a) < vehicle(b)
+    f, i, j = a // V, a % V, b % V
+    uij, _ = _unit(u[f, i] + u[f, j])
+    rel = xy[f, j] - xy[f, i]
+    s = (rel * uij).sum(axis=1)  # > 0: j ahead of i
+    d = np.abs(rel[:, 0] * uij[:, 1] - rel[:, 1] * uij[:, 0])
+    li, lj, ri, rj = window.lane[f, i], window.lane[f, j], window.road[f, i], window.road[f, j]
+    comparable = (li >= 0) & (lj >= 0) & (ri == rj)
+    same = np.where(comparable, li == lj, d < 0.5 * params.lane_width) & (np.abs(s) < params.flow_radius)
+    # 4a. lane flow: mean speed of the lane mates
+    fi, fj = f * V + i, f * V + j
+    sm = same.astype(float)
+    cnt = np.bincount(fi, sm, F * V) + np.bincount(fj, sm, F * V)
+    tot = np.bincount(fi, sm * speed.ravel()[fj], F * V) + np.bincount(fj, sm * speed.ravel()[fi], F * V)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        flow = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).reshape(F, V)
+    dv = np.where(present, speed - flow, np.nan)
+    # 4b. headway to the lane leader: smallest positive s among lane mates ahead
+    gap_i = np.where(same & (s > 0), s, np.inf)  # j ahead of i
+    gap_j = np.where(same & (s < 0), -s, np.inf)  # i ahead of j
+    lead = np.full(F * V, np.inf)
+    np.minimum.at(lead, fi, gap_i)
+    np.minimum.at(lead, fj, gap_j)
+    lead = lead.reshape(F, V)
+    moving = speed > params.min_direction_speed
+    with np.errstate(invalid="ignore", divide="ignore"):
+        headway = np.where(np.isfinite(lead) & moving, lead / np.where(moving, speed, 1.0), np.nan)
+    # 4c. overtakes: sign changes of s between consecutive frames of a pair
+    key = i * V + j
+    order = np.lexsort((f, key))
+    k_s, f_s, s_s, same_s = key[order], f[order], s[order], same[order]
+    start = np.concatenate(([True], k_s[1:] != k_s[:-1]))
+    # was j ahead of i in the same lane at this or an earlier frame of the pair's records?
+    j_ahead = (same_s & (s_s > 0)).astype(np.int64)
+    i_ahead = (same_s & (s_s < 0)).astype(np.int64)
+    first = np.flatnonzero(start)
+
+    def cum_any(x):
+        c = np.cumsum(x)
+        return (c - np.repeat(c[first] - x[first], np.diff(np.append(first, x.size)))) > 0
+
+    ja, ia = cum_any(j_ahead), cum_any(i_ahead)
+    cont = ~start[1:] & (f_s[1:] == f_s[:-1] + 1)
+    vi, vj, fr = k_s[1:] // V, k_s[1:] % V, f_s[1:]
+    with np.errstate(invalid="ignore"):
+        fast_i = dv[fr, vi] > params.speed_eps  # faster than its own lane: not explained by the lane
+        fast_j = dv[fr, vj] > params.speed_eps
+    i_passes = cont & (s_s[:-1] > 0) & (s_s[1:] <= 0) & (ja[:-1] | fast_i)
+    j_passes = cont & (s_s[:-1] < 0) & (s_s[1:] >= 0) & (ia[:-1] | fast_j)
+    net = (np.bincount(vi[i_passes], minlength=V) - np.bincount(vj[i_passes], minlength=V)
+           + np.bincount(vj[j_passes], minlength=V) - np.bincount(vi[j_passes], minlength=V)).astype(float)
+    return DriverSignals(weight, neighbours, dv, headway, net)
+
+
+INDICATORS = ("speed_vs_lane", "closeness_to_leader", "net_overtakes", "lane_changes", "reversals")
+"""Per-window indicators of the driver definition, in the order of ``driver_scores``' rows (units in the docstring)."""
+
+
+def _wmean(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """[V] ``w``-weighted mean over frames of the finite entries of ``x`` [F, V] (0 where none)."""
+    ok = np.isfinite(x) & (w > 0)
+    ws = np.where(ok, w, 0.0).sum(axis=0)
+    return np.where(ws > 0, np.where(ok, x * w, 0.0).sum(axis=0) / np.maximum(ws, 1e-300), 0.0)
+
+
+def context_confidence(window: TrajectoryWindow, sig: DriverSignals, params) -> np.ndarray:
+    """[V] confidence in [0, 1] (module docstring, step 7)."""
+    n = window.present.sum(axis=0)
+    ctx = (sig.weight * np.minimum(1.0, sig.neighbours / params.min_neighbours)).sum(axis=0) / np.maximum(n, 1)
+    return np.minimum(1.0, n / max(window.n_frames, 1)) * ctx
+
+
+def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, reversals: np.ndarray):
+    """zeta [V], indicators [5, V] (``INDICATORS``) and confidence [V] of every vehicle of ``window``.
+
+    ``lane_changes`` [F, V]: direction of each lane change (0 = none), ``reversals`` [V]
+    (``models.cmetric``); ``params``: CMetricParams. Module docstring, steps 5-7.
+    """
+    sig = driver_signals(window, params)
+    w = sig.weight
+    with np.errstate(divide="ignore"):
+        closeness = np.minimum(1.0 / np.where(sig.headway > 0, sig.headway, np.nan), params.closeness_cap)
+    ind = np.stack([_wmean(sig.dv, w), _wmean(closeness, w), sig.net_overtakes,
+                    (lane_changes != 0).sum(axis=0).astype(float), np.asarray(reversals, float)])
+    weights = np.array([params.w_speed, params.w_closeness, params.w_overtake, params.w_lane_change,
+                        params.w_reversal])
+    S = weights @ ind
+    zeta = params.zeta_min + (params.zeta_max - params.zeta_min) / (1.0 + np.exp(-(S - params.s_center) / params.s_scale))
+    return zeta, ind, context_confidence(window, sig, params)
