@@ -1,34 +1,49 @@
 """The behaviour model end to end: a trajectory file -> per vehicle CMetric, theta and class.
 
-``score_file`` is what ``riskgame cmetric`` prints: CMetric over sliding windows
-(``models/cmetric.py``), mapped by the risk map (``models/risk_map.py``, the shipped default unless
-another is given).
+``score_file`` is what ``riskgame cmetric`` prints: ``models.cmetric.score_log`` over sliding
+windows (the estimator the planner runs online, ``planner/cmetric_source.py``), mapped by the risk
+map (``models/risk_map.py``, the shipped default unless another is given). An estimate whose
+confidence is below ``CMetricParams.min_confidence`` gets the neutral theta and the class
+``"neutral (not enough context)"``, as in the planner.
 """
 
 from __future__ import annotations
 
+import re
 from os import PathLike
 
-from .cmetric import STYLES, CMetricParams, WindowedScore, score_log
+from .cmetric import NOT_ENOUGH_CONTEXT, CMetricParams, WindowedScore, score_log
 from .risk_map import RiskMap, default_risk_map
 from .trajectory_io import read_trajectories
 
-__all__ = ["NO_HISTORY_CLASS", "score_json", "score_file"]
+__all__ = ["NO_HISTORY_CLASS", "NOT_ENOUGH_CONTEXT", "score_json", "score_file", "id_sort_key"]
 
 NO_HISTORY_CLASS = "neutral"  # class (theta 0) of a vehicle never seen long enough, as in riskgame.plan/1
 
 
-def score_json(score: WindowedScore, risk_map: RiskMap) -> dict:
-    """``{"cmetric", "theta", "class", "windows", "parts"}`` of one vehicle.
+def id_sort_key(vid: str):
+    """Natural order of vehicle ids: digit runs compare as numbers (``"2" < "10"``, ``"h2" < "h10"``)."""
+    return [(0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.findall(r"\d+|\D+", str(vid))]
+
+
+def score_json(score: WindowedScore, risk_map: RiskMap, min_confidence: float = 0.0) -> dict:
+    """``{"cmetric", "theta", "class", "confidence", "windows", "parts", "indicators"}`` of one vehicle.
 
     A vehicle without a scored window gets ``cmetric: null``, the neutral ``theta: 0.0`` and class
-    ``"neutral"``, as the planner assumes for it.
+    ``"neutral"``; one below ``min_confidence`` its zeta, theta 0 and ``"neutral (not enough
+    context)"``, as the planner assumes for them.
     """
     if score.zeta is None:
-        return {"cmetric": None, "theta": 0.0, "class": NO_HISTORY_CLASS, "windows": 0, "parts": {}}
-    theta, _ = risk_map.theta(score.zeta)
-    return {"cmetric": score.zeta, "theta": theta, "class": risk_map.classify(score.zeta), "windows": score.windows,
-            "parts": {s: score.parts[s].to_json() for s in STYLES}}
+        return {"cmetric": None, "theta": 0.0, "class": NO_HISTORY_CLASS, "confidence": 0.0, "windows": 0,
+                "parts": {}, "indicators": {}}
+    if score.confidence < min_confidence:
+        theta, cls = 0.0, NOT_ENOUGH_CONTEXT
+    else:
+        theta, _ = risk_map.theta(score.zeta)
+        cls = risk_map.classify(score.zeta)
+    return {"cmetric": score.zeta, "theta": theta, "class": cls, "confidence": score.confidence,
+            "windows": score.windows, "parts": {s: p.to_json() for s, p in score.parts.items()},
+            "indicators": dict(score.indicators)}
 
 
 def score_file(path: str | PathLike, kind: str = "log", window_s: float = 5.0, *, stride_s: float = 1.0,
@@ -42,8 +57,9 @@ def score_file(path: str | PathLike, kind: str = "log", window_s: float = 5.0, *
     kind : {"log", "fcd", "ngsim"}
         File format (``models/trajectory_io.py``).
     window_s, stride_s : float
-        CMetric window and its stride [s]; a vehicle's score is the mean over its windows.
+        CMetric window and its stride [s] (``score_log``).
     params : CMetricParams
+        The definition (``params.definition``) and its parameters.
     risk_map : RiskMap, optional
         Default: the shipped map (``default_risk_map()``).
     **read_options
@@ -52,10 +68,11 @@ def score_file(path: str | PathLike, kind: str = "log", window_s: float = 5.0, *
     Returns
     -------
     dict
-        ``{"<id>": {"cmetric": z, "theta": t, "class": "...", "windows": n, "parts": {style:
-        {"likelihood": l, "intensity": i}}}}``, JSON-serialisable, ids in sorted order.
+        ``{"<id>": {"cmetric": z, "theta": t, "class": "...", "confidence": c, "windows": n,
+        "parts": {...}, "indicators": {...}}}``, JSON-serialisable, ids in natural order
+        (``id_sort_key``: numeric ids as numbers).
     """
     log = read_trajectories(path, kind, **read_options)
     risk_map = risk_map or default_risk_map()
     scores = score_log(log, params, window_s=window_s, stride_s=stride_s)
-    return {vid: score_json(scores[vid], risk_map) for vid in sorted(scores)}
+    return {vid: score_json(scores[vid], risk_map, params.min_confidence) for vid in sorted(scores, key=id_sort_key)}

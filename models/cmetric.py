@@ -137,12 +137,14 @@ class CMetricParams:
     direction_s: float = 1.0  # [s] half-span of the displacement giving the direction of travel
     speed_eps: float = 1.0  # [m/s] a pass counts as an overtake when this much faster than the own lane
     closeness_cap: float = 3.0  # [1/s] closeness to the leader capped at 1 / (this) s of time gap
-    w_speed: float = 0.5  # [s/m] weight of the speed against the own lane
-    w_closeness: float = 2.0  # [s] weight of the closeness to the lane leader
-    w_overtake: float = 0.5  # [-] weight of one net overtake
+    standstill: float = 7.0  # [m] centre distance of two stopped cars (length + minimum gap), off the time gap
+    min_gap: float = 0.5  # [m] floor of the bumper gap beyond the standstill distance in the time gap
+    w_speed: float = 1.0  # [s/m] weight of the speed against the own lane
+    w_closeness: float = 3.0  # [s] weight of the closeness to the lane leader
+    w_overtake: float = 4.0  # [-] weight of one net overtake
     w_lane_change: float = 0.3  # [-] weight of one lane change
-    w_reversal: float = 0.5  # [-] weight of one direction reversal (weaving)
-    s_center: float = 1.0  # [-] weighted sum mapped to the middle of [zeta_min, zeta_max]
+    w_reversal: float = 10.0  # [-] weight of one direction reversal (weaving)
+    s_center: float = 2.0  # [-] weighted sum mapped to the middle of [zeta_min, zeta_max]
     s_scale: float = 1.0  # [-] logistic scale of the weighted sum
     min_neighbours: int = 2  # [-] neighbours in the local graph for full context in a frame
     min_confidence: float = 0.5  # [-] below this confidence the planner says "not enough context" (theta 0)
@@ -167,7 +169,7 @@ class CMetricParams:
             raise ValueError("CMetricParams.zeta_max must exceed zeta_min")
         if self.definition not in DEFINITIONS:
             raise ValueError(f"CMetricParams.definition must be one of {', '.join(DEFINITIONS)}, got {self.definition!r}")
-        for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap"):
+        for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap", "min_gap"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"CMetricParams.{name} must be a positive number, got {value!r}")
@@ -771,9 +773,10 @@ def score_log(log: TrajectoryLog, params: CMetricParams = CMetricParams(), *, wi
     """CMetric over a whole log: windows of ``window_s`` sliding by ``stride_s``, aggregated per vehicle.
 
     The one estimator of the project: the planner's online source (``planner/cmetric_source.py``,
-    on the kept history), ``riskgame cmetric`` and the experiments all call it. Windows start at
-    the log's first step and every ``stride`` frames while a whole window fits (a log shorter than
-    one window is scored as one window); a vehicle's ``zeta`` is the confidence-weighted mean over
+    on the kept history), ``riskgame cmetric`` and the experiments all call it. Windows end at the
+    log's last step and every ``stride`` frames before it while a whole window fits (a log shorter
+    than one window is scored as one window): over the planner's 5 s history that is the one
+    newest window. A vehicle's ``zeta`` is the confidence-weighted mean over
     the windows in which it had enough history (driver definition; the plain mean for the paper
     definition), ``confidence`` the mean window confidence, ``windows`` their number.
 
@@ -796,7 +799,9 @@ def score_log(log: TrajectoryLog, params: CMetricParams = CMetricParams(), *, wi
 
     names = INDICATORS if driver else tuple(f"{st}.{k}" for st in STYLES for k in ("likelihood", "intensity"))
     rows: dict[str, list] = {i: [] for i in log.ids}
-    for first in range(log.first_step, log.first_step + max(n - W, 0) + 1, stride):
+    # windows end at the log's last step and every stride before it (online, the last window is the newest)
+    starts = range(log.last_step - min(W, n) + 1, log.first_step - 1, -stride)
+    for first in reversed(starts):
         for vid, s in cmetric(log.window(first, min(W, n)), params).items():
             if not s.enough_history:
                 continue

@@ -34,10 +34,14 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
 
 4. Per-frame signals.
 
-   * Speed against the own lane's flow: ``dv_i(t) = v_i - mean_{j in M_i} v_j`` [m/s] (undefined
-     without a lane mate).
-   * Time headway to the lane leader (the nearest lane mate ahead): ``h_i(t) = s / v_i`` [s]
-     (undefined without a leader or below ``min_direction_speed``).
+   * Speed against the own lane's flow: ``dv_i(t) = v_i - mean_{j in M_i} v_j`` [m/s]; without a
+     lane mate, against the surroundings (every vehicle with ``|s_ij| < flow_radius``, any lane);
+     undefined without either.
+   * Time gap to the lane leader (the nearest lane mate ahead, centre distance ``s``):
+     ``h_i(t) = max(s - standstill, min_gap) / v_i`` [s], ``standstill`` (7 m) the centre distance
+     of two stopped cars (a car length and a minimum gap), so that a driver keeping a constant time
+     gap has the same ``h`` at any speed (undefined without a leader or below
+     ``min_direction_speed``).
    * Lane changes: a frame whose lane index differs from the last known one on the same road (as
      in the paper definition); direction = sign of the index change. Measured on the lane, so a
      3.7 m change registers the same in dense and in sparse traffic.
@@ -70,9 +74,10 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
               + w_lane_change lane_changes + w_reversal reversals
        zeta = zeta_min + (zeta_max - zeta_min) / (1 + exp(-(S - s_center) / s_scale))
 
-   Defaults ``w = (0.5 s/m, 2 s, 0.5, 0.3, 0.5)``, ``s_center = 1``, ``s_scale = 1``, ``[3, 8]``:
-   round values of a logistic regression of "more aggressive than the median" on the indicators of
-   SUMO tuning runs (seeds 200-211, never used for validation; docs/cmetric_validation.md).
+   Defaults ``w = (1 s/m, 3 s, 4, 0.3, 10)``, ``s_center = 2``, ``s_scale = 1``, ``[3, 8]``: round
+   values of a logistic regression of "more aggressive than the median of its run" on the
+   indicators of SUMO tuning runs (seeds 200-211 of ``highway`` and ``merge``, never used for
+   validation; docs/cmetric_validation.md); ``s_center`` is about the mean ``S`` of those drivers.
 
 7. Confidence in [0, 1]::
 
@@ -131,7 +136,7 @@ class DriverSignals:
     dv : [F, V] float
         Speed against the own lane's flow [m/s], NaN where undefined.
     headway : [F, V] float
-        Time headway to the lane leader [s], NaN where undefined.
+        Time gap to the lane leader [s] (step 4), NaN where undefined.
     net_overtakes : [V] float
         Overtakes made minus overtakes suffered in the window.
     """
@@ -192,6 +197,13 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     tot = np.bincount(fi, sm * speed.ravel()[fj], F * V) + np.bincount(fj, sm * speed.ravel()[fi], F * V)
     with np.errstate(invalid="ignore", divide="ignore"):
         flow = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).reshape(F, V)
+    # no lane mate: the surroundings (every vehicle within flow_radius, any lane)
+    one = np.ones_like(sm)
+    cnt_all = np.bincount(fi, one, F * V) + np.bincount(fj, one, F * V)
+    tot_all = np.bincount(fi, speed.ravel()[fj], F * V) + np.bincount(fj, speed.ravel()[fi], F * V)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        around = np.where(cnt_all > 0, tot_all / np.maximum(cnt_all, 1), np.nan).reshape(F, V)
+    flow = np.where(np.isfinite(flow), flow, around)
     dv = np.where(present, speed - flow, np.nan)
     # 4b. headway to the lane leader: smallest positive s among lane mates ahead
     gap_i = np.where(same & (s > 0), s, np.inf)  # j ahead of i
@@ -202,7 +214,8 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     lead = lead.reshape(F, V)
     moving = speed > params.min_direction_speed
     with np.errstate(invalid="ignore", divide="ignore"):
-        headway = np.where(np.isfinite(lead) & moving, lead / np.where(moving, speed, 1.0), np.nan)
+        gap = np.maximum(lead - params.standstill, params.min_gap)  # bumper gap beyond the standstill distance
+        headway = np.where(np.isfinite(lead) & moving, gap / np.where(moving, speed, 1.0), np.nan)
     # 4c. overtakes: sign changes of s between consecutive frames of a pair
     key = i * V + j
     order = np.lexsort((f, key))

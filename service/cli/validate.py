@@ -1,8 +1,9 @@
-"""``riskgame validate-cmetric``: CMetric against SUMO humans whose aggressiveness is known.
+"""``riskgame validate-cmetric``: CMetric against simulated drivers whose aggressiveness is known.
 
-Spearman rho between true aggressiveness and zeta, and the ROC AUC separating the most and least
-aggressive thirds, over SUMO-only highway runs (``experiments/cmetric_validation.py``). Writes a JSON of every
-human's point, a scatter PNG and a short markdown report.
+SUMO populations (``highway`` over lane counts and densities, ``merge``) and a second, independent
+simulator (highway-env, optional ``validation`` extra), scored per condition beside the trivial
+baselines and a learned combination (``experiments/cmetric_validation.py``). Writes a JSON of every
+human's point, a scatter PNG and a markdown report.
 """
 
 from __future__ import annotations
@@ -15,33 +16,22 @@ from pathlib import Path
 from riskgame.service.errors import UserError
 
 HAND_WRITTEN = "<!-- hand-written: kept when the report is regenerated -->"
-
-
-def _ints(text: str, what: str) -> list[int]:
-    try:
-        out = []
-        for part in text.split(","):
-            if "-" in part.strip()[1:]:
-                a, b = part.split("-", 1)
-                out += list(range(int(a), int(b) + 1))
-            else:
-                out.append(int(part))
-        return out
-    except ValueError:
-        raise UserError(f"{what} {text!r}: expected comma-separated integers or ranges like 100-111") from None
+FULL_SEEDS = 6  # seeds per condition of --full
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("validate-cmetric", help="CMetric vs the true aggressiveness of SUMO humans",
-                       description="SUMO drives every vehicle of highway runs on held-out seeds; each human's "
-                                   "windowed-mean CMetric is compared with its true aggressiveness: Spearman rho "
-                                   "and the ROC AUC of the top vs bottom third.")
-    p.add_argument("--seeds", default="100-111", help="seeds, e.g. 100-111 or 100,101 (default 100-111)")
-    p.add_argument("--lanes", default="2,3,4", help="lane counts cycled over the seeds (default 2,3,4)")
-    p.add_argument("--densities", default="12,20,35,50",
-                   help="densities [veh/km/lane] cycled over the seeds (default 12,20,35,50)")
-    p.add_argument("--duration", type=float, default=60.0, help="[s] simulated per run (default 60)")
-    p.add_argument("--humans", type=int, default=None, help="humans per run (default: the scenario's 11)")
+    p = sub.add_parser("validate-cmetric", help="CMetric vs the true aggressiveness of simulated drivers",
+                       description="SUMO (highway over lanes and densities, merge) and highway-env drivers of known "
+                                   "aggressiveness; per condition Spearman rho and the tercile AUC of zeta, the paper "
+                                   "definition, the trivial baselines and a learned combination.")
+    p.add_argument("--seeds-per-condition", type=int, default=2, help="seeds of each condition (default 2)")
+    p.add_argument("--full", action="store_true", help=f"the full set: {FULL_SEEDS} seeds per condition")
+    p.add_argument("--sources", default="sumo-highway,sumo-merge,highway-env",
+                   help="populations, comma-separated (default all: sumo-highway,sumo-merge,highway-env)")
+    p.add_argument("--definition", choices=("driver", "paper"), default="driver",
+                   help="CMetric definition under test (default driver; the paper one is scored beside it)")
+    p.add_argument("--duration", type=float, default=60.0, help="[s] simulated per SUMO run (default 60)")
+    p.add_argument("--no-fastlane", action="store_true", help="skip the fast-lane scene")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel, one process each (default 1)")
     p.add_argument("--out", default="out/validation", help="folder for the JSON and PNG (default out/validation)")
     p.add_argument("--report", metavar="FILE", default=None,
@@ -50,53 +40,77 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _fastlane(out: Path) -> dict:
+    """The fast-lane scene, scored with both definitions (in a child process: libsumo)."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        return pool.submit(_fastlane_child, str(out / "fastlane")).result()
+
+
+def _fastlane_child(log_dir: str) -> dict:
+    from riskgame.experiments.cmetric_validation import fastlane_ranking, fastlane_run
+    from riskgame.models.cmetric import CMetricParams
+    from riskgame.models.trajectory_io import read_log
+
+    fastlane_run(0, log_dir)
+    log = read_log(Path(log_dir) / "trajectories.csv")
+    return {d: fastlane_ranking(log, CMetricParams(definition=d)) for d in ("driver", "paper")}
+
+
 def run(args) -> int:
     import os
     from dataclasses import asdict
 
-    from riskgame.experiments.cmetric_validation import ValidationSettings, evaluate, plan_runs, plot_validation, report_markdown, run_all
+    from riskgame.experiments.cmetric_validation import (SCHEMA, SOURCES, ValidationSettings, evaluate, plan_runs,
+                                                         plot_validation, report_markdown, run_all)
+    from riskgame.experiments.highwayenv_population import available
 
     if args.jobs < 1:
         raise UserError("--jobs must be at least 1")
     if not args.duration > 0:
         raise UserError("--duration must be positive")
-    seeds = _ints(args.seeds, "--seeds")
-    lanes = _ints(args.lanes, "--lanes")
-    if any(n not in (2, 3, 4) for n in lanes):
-        raise UserError("--lanes: each lane count must be 2, 3 or 4")
-    try:
-        densities = [float(d) for d in args.densities.split(",")]
-    except ValueError:
-        raise UserError(f"--densities {args.densities!r}: expected comma-separated numbers") from None
-    if any(not d > 0 for d in densities):
-        raise UserError("--densities must be positive")
-    if args.humans is not None and args.humans < 2:
-        raise UserError("--humans must be at least 2")
+    if args.seeds_per_condition < 1:
+        raise UserError("--seeds-per-condition must be at least 1")
+    sources = [s.strip() for s in args.sources.split(",") if s.strip()]
+    unknown = [s for s in sources if s not in SOURCES]
+    if unknown or not sources:
+        raise UserError(f"--sources {args.sources!r}: known sources are {', '.join(SOURCES)}")
+    skipped = None
+    if "highway-env" in sources and (why := available()) is not None:
+        sources.remove("highway-env")
+        skipped = why
+        print(f"riskgame validate-cmetric: skipping highway-env: {why}", flush=True)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out {out}: {exc.strerror}") from None
-    runs = plan_runs(seeds, lanes, densities)
-    settings = ValidationSettings(duration_s=args.duration, humans=args.humans)
-    print(f"riskgame validate-cmetric: {len(runs)} SUMO-only highway runs of {args.duration:g} s, --jobs {args.jobs}",
-          flush=True)
+    seeds = FULL_SEEDS if args.full else args.seeds_per_condition
+    runs = plan_runs(seeds, sources=sources)
+    settings = ValidationSettings(duration_s=args.duration, definition=args.definition)
+    print(f"riskgame validate-cmetric: {len(runs)} runs ({', '.join(sources)}), definition {args.definition}, "
+          f"--jobs {args.jobs}", flush=True)
     t0 = time.perf_counter()
     records = run_all(runs, settings, jobs=args.jobs, progress=not args.no_progress)
+    fastlane = None if args.no_fastlane else _fastlane(out)
     wall = time.perf_counter() - t0
     result = evaluate(records)
-    parts = ["riskgame", "validate-cmetric", "--seeds", args.seeds, "--lanes", args.lanes, "--densities",
-             args.densities, "--duration", f"{args.duration:g}", "--jobs", str(args.jobs), "--out", args.out]
-    if args.humans is not None:
-        parts += ["--humans", str(args.humans)]
+    parts = ["riskgame", "validate-cmetric"] + (["--full"] if args.full else
+                                                ["--seeds-per-condition", str(args.seeds_per_condition)])
+    parts += ["--sources", args.sources, "--definition", args.definition, "--duration", f"{args.duration:g}",
+              "--jobs", str(args.jobs), "--out", args.out]
+    if args.no_fastlane:
+        parts.append("--no-fastlane")
     if args.report:
         parts += ["--report", args.report]
     command = " ".join(shlex.quote(p) for p in parts)
     json_path = out / "cmetric_validation.json"
     fig_path = out / "cmetric_validation.png"
-    json_path.write_text(json.dumps({"schema": "riskgame.cmetric_validation/1", "command": command,
-                                     "settings": asdict(settings),
-                                     "result": result.to_json(), "wall_s": wall, "runs": records}, indent=1) + "\n")
+    json_path.write_text(json.dumps({"schema": SCHEMA, "command": command, "settings": asdict(settings),
+                                     "skipped": skipped, "fastlane": fastlane, "result": result.to_json(),
+                                     "wall_s": wall, "runs": records}, indent=1) + "\n")
     plot_validation(records, result, fig_path)
     report = Path(args.report) if args.report else out / "report.md"
     report.parent.mkdir(parents=True, exist_ok=True)
@@ -107,7 +121,7 @@ def run(args) -> int:
         except ValueError:
             return str(p)
 
-    text = report_markdown(result, runs, settings, command, wall, rel(fig_path), rel(json_path))
+    text = report_markdown(result, runs, settings, command, wall, rel(fig_path), rel(json_path), skipped, fastlane)
     if report.is_file():  # keep the hand-written analysis below the marker of an earlier report
         old = report.read_text()
         if HAND_WRITTEN in old:
@@ -115,13 +129,20 @@ def run(args) -> int:
     report.write_text(text)
 
     def f(x):
-        return "n/a" if x is None else f"{x:.3f}"
+        return "n/a" if x is None else f"{x:.2f}"
 
-    print(f"  Spearman rho(a, zeta) = {f(result.rho)} (target >= 0.8), tercile AUC = {f(result.auc)} "
-          f"(target >= 0.9), n = {result.n} humans ({result.n_unscored} unscored)")
-    print(f"  mean within-run rho = {f(result.rho_per_run_mean)}; humans at the floor zeta = 3: "
-          f"{100 * result.zeta_at_floor:.0f} %")
-    print(f"  baseline, the mean speed over the run: rho = {f(result.rho_speed)}, AUC = {f(result.auc_speed)}")
-    print(f"  by density: " + ", ".join(f"{k}: {f(v['rho'])}" for k, v in result.by_density.items()))
+    print(f"  {'condition':<38} {'n':>4}  zeta rho/AUC   best baseline rho/AUC   targets")
+    for cond, c in result.conditions.items():
+        z = c["scores"]["zeta"]
+        if cond.endswith("(all)"):
+            print(f"  {cond:<38} {c['n']:4d}  {f(z['rho'])} / {f(z['auc'])}   (pooled)")
+            continue
+        v = result.verdict(cond)
+        ok = "met" if v["rho_target"] and v["auc_target"] and v["beats_baselines"] else "NOT met"
+        print(f"  {cond:<38} {c['n']:4d}  {f(z['rho'])} / {f(z['auc'])}    {f(v['best_baseline_rho'])} / "
+              f"{f(v['best_baseline_auc'])}            {ok}")
+    if fastlane:
+        print("  fast lane, AUC of zeta for its drivers (0.5 = lane not scored): "
+              + ", ".join(f"{k} {f(v['auc_fast_lane'])}" for k, v in fastlane.items()))
     print(f"  json: {json_path}\n  figure: {fig_path}\n  report: {report}\n  wall time {wall:.0f} s")
     return 0

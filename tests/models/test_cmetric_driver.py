@@ -1,0 +1,146 @@
+"""CMetric, driver definition (models/cmetric_driver.py): hand-built scenes and a direct per-pair reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from riskgame.models.cmetric import CMetricParams, cmetric, score_log
+from riskgame.models.cmetric_driver import driver_signals
+from riskgame.models.trajectory import TrajectoryLog, TrajectoryWindow
+
+DRIVER = CMetricParams()
+PAPER = CMetricParams(definition="paper")
+DT = 0.1  # [s]
+LANE_W = 3.6  # [m]
+
+
+def road(cars: dict, frames: int = 50, dt: float = DT) -> TrajectoryWindow:
+    """Straight road along +x. ``cars``: id -> (x0 [m], speed [m/s], lane or lane(t) callable)."""
+    t = np.arange(frames) * dt
+    ids = list(cars)
+    xy = np.zeros((frames, len(ids), 2))
+    speed = np.zeros((frames, len(ids)))
+    lane = np.zeros((frames, len(ids)), np.int64)
+    for k, vid in enumerate(ids):
+        x0, v, ln = cars[vid]
+        v = np.broadcast_to(np.asarray(v, float), t.shape) if np.ndim(v) else np.full(t.shape, float(v))
+        xy[:, k, 0] = x0 + np.concatenate(([0.0], np.cumsum(v[:-1] * dt)))
+        speed[:, k] = v
+        lane[:, k] = [ln(s) if callable(ln) else ln for s in t]
+        xy[:, k, 1] = lane[:, k] * LANE_W
+    return TrajectoryWindow(frames=np.arange(frames), ids=ids, xy=xy, speed=speed, lane=lane, dt=dt)
+
+
+def platoons(speeds=(25.0, 25.0, 35.0), time_gap=1.2, n=8):
+    """One platoon per lane at constant time gap: every car drives exactly like its lane."""
+    cars = {}
+    for lane, v in enumerate(speeds):
+        spacing = 7.0 + time_gap * v  # standstill + time gap
+        for k in range(n):
+            cars[f"l{lane}c{k}"] = (k * spacing - 3.0 * lane, v, lane)
+    return cars
+
+
+def test_a_fast_lane_is_not_an_aggressive_driver():
+    w = road(platoons())
+    z = {vid: s.zeta for vid, s in cmetric(w).items()}
+    # the k-th car of the fast lane scores as the k-th car of a slow lane (the platoon's leader, with
+    # no one to close in on, lower than its followers in every lane)
+    for k in range(8):
+        assert z[f"l2c{k}"] == pytest.approx(z[f"l0c{k}"], abs=0.02)
+    # the negative case: the paper definition ranks the fast lane's cars above the others
+    zp = {vid: s.zeta for vid, s in cmetric(w, PAPER).items()}
+    assert np.mean([zp[v] for v in zp if v.startswith("l2")]) > np.mean([zp[v] for v in zp if not v.startswith("l2")]) + 0.3
+
+
+def test_speed_against_the_own_lane_and_closeness_to_the_leader():
+    cars = platoons(speeds=(25.0, 25.0), n=6)
+    cars["speeder"] = (-40.0, 29.0, 1)  # faster than its lane, closing in
+    w = road(cars)
+    sig = driver_signals(w, DRIVER)
+    k = w.ids.index("speeder")
+    assert np.nanmean(sig.dv[:, k]) == pytest.approx(4.0, abs=1e-9)  # its lane mates all drive 25 m/s
+    s = cmetric(w)
+    assert s["speeder"].indicators["speed_vs_lane"] == pytest.approx(4.0, abs=1e-9)
+    assert s["speeder"].zeta > max(s[v].zeta for v in s if v != "speeder") + 0.5
+    # the same time gap gives the same closeness at any speed (the standstill distance is taken off)
+    h = sig.headway[:, [w.ids.index(f"l0c{j}") for j in range(5)]]
+    assert np.allclose(h[np.isfinite(h)], 1.2, atol=1e-9)
+
+
+def test_overtaking_a_car_of_its_own_lane_counts_passing_a_slower_lane_does_not():
+    def change(t):
+        return 0 if t < 0.8 else 1
+
+    # 'over' starts 12 m behind 'slow' in lane 0, changes to lane 1 and passes it; 'cruise' passes
+    # 'slow' in lane 1 at its lane's speed without ever having been behind it
+    w = road({"slow": (0.0, 20.0, 0), "over": (-12.0, 28.0, change), "cruise": (-30.0, 28.0, 1),
+              "l1lead": (60.0, 28.0, 1)}, frames=60)
+    s = cmetric(w)
+    assert s["over"].indicators["net_overtakes"] == 1.0
+    assert s["slow"].indicators["net_overtakes"] == -1.0
+    assert s["cruise"].indicators["net_overtakes"] == 0.0
+    assert s["over"].indicators["lane_changes"] == 1.0
+
+
+def test_a_lane_change_registers_in_dense_traffic():
+    cars = platoons(speeds=(22.0, 22.0, 22.0), time_gap=0.9, n=10)
+    base = road(cars)
+    cars["l1c4"] = (cars["l1c4"][0], 22.0, lambda t: 1 if t < 2.0 else 2)
+    changed = road(cars)
+    before, after = cmetric(base)["l1c4"], cmetric(changed)["l1c4"]
+    assert after.indicators["lane_changes"] == 1.0
+    assert after.zeta - before.zeta > 0.1
+
+
+def test_edge_weight_and_confidence():
+    w = road(platoons(speeds=(25.0, 25.0), n=8))
+    sig = driver_signals(w, DRIVER)
+    s = cmetric(w)
+    # the last car of a platoon (the edge of the observed area) is half observed, a middle car fully
+    first, mid = w.ids.index("l0c0"), w.ids.index("l0c4")
+    assert sig.weight[0, first] == pytest.approx(0.5, abs=0.05) and sig.weight[0, mid] == 1.0
+    assert s["l0c0"].confidence < s["l0c4"].confidence == pytest.approx(1.0)
+    alone = cmetric(road({"a": (0.0, 30.0, 0)}))["a"]
+    assert alone.enough_history and alone.confidence == 0.0
+    pair = cmetric(road({"a": (0.0, 30.0, 0), "b": (30.0, 30.0, 1)}))["a"]
+    assert pair.confidence < DRIVER.min_confidence  # a two-car scene: not enough context
+
+
+def test_signals_against_a_direct_per_pair_computation(rng):
+    """Lane flow and time gap from plain Python loops over the cars of each frame."""
+    n, frames = 14, 30
+    cars = {f"c{k}": (float(rng.uniform(0, 300)), float(rng.uniform(18, 32)), int(rng.integers(0, 3)))
+            for k in range(n)}
+    w = road(cars, frames=frames)
+    sig = driver_signals(w, DRIVER)
+    p = DRIVER
+    for f in range(0, frames, 7):
+        for i in range(n):
+            mates = [j for j in range(n) if j != i and w.lane[f, j] == w.lane[f, i]
+                     and abs(w.xy[f, j, 0] - w.xy[f, i, 0]) < p.flow_radius]
+            around = [j for j in range(n) if j != i and np.hypot(*(w.xy[f, j] - w.xy[f, i])) < p.flow_radius]
+            ref = (w.speed[f, i] - np.mean(w.speed[f, mates]) if mates else
+                   w.speed[f, i] - np.mean(w.speed[f, around]) if around else np.nan)
+            got = sig.dv[f, i]
+            assert (np.isnan(ref) and np.isnan(got)) or got == pytest.approx(ref, abs=1e-9)
+            ahead = [w.xy[f, j, 0] - w.xy[f, i, 0] for j in mates if w.xy[f, j, 0] > w.xy[f, i, 0]]
+            ref_h = max(min(ahead) - p.standstill, p.min_gap) / w.speed[f, i] if ahead else np.nan
+            got_h = sig.headway[f, i]
+            assert (np.isnan(ref_h) and np.isnan(got_h)) or got_h == pytest.approx(ref_h, abs=1e-9)
+
+
+def test_score_log_weights_windows_by_confidence():
+    w = road(platoons(speeds=(25.0, 25.0), n=6), frames=120)
+    rows = np.nonzero(w.present)
+    log = TrajectoryLog.from_arrays(w.frames[rows[0]], np.array(w.ids)[rows[1]], w.xy[rows][:, 0], w.xy[rows][:, 1],
+                                    w.speed[rows], lane=w.lane[rows], dt=DT)
+    s = score_log(log, window_s=5.0, stride_s=1.0)
+    per = [cmetric(log.window(first, 50)) for first in range(0, 71, 10)]
+    for vid in ("l0c0", "l1c3"):
+        c = np.array([p[vid].confidence for p in per])
+        z = np.array([p[vid].zeta for p in per])
+        assert s[vid].windows == 8 and s[vid].definition == "driver" and s[vid].window_s == 5.0
+        assert s[vid].zeta == pytest.approx(float(c @ z / c.sum()), abs=1e-12)
+        assert s[vid].confidence == pytest.approx(float(c.mean()), abs=1e-12)
