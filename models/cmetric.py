@@ -140,11 +140,11 @@ class CMetricParams:
     standstill: float = 7.0  # [m] centre distance of two stopped cars (length + minimum gap), off the time gap
     min_gap: float = 0.5  # [m] floor of the bumper gap beyond the standstill distance in the time gap
     w_speed: float = 1.0  # [s/m] weight of the speed against the own lane
-    w_closeness: float = 3.0  # [s] weight of the closeness to the lane leader
-    w_overtake: float = 4.0  # [-] weight of one net overtake
+    w_closeness: float = 4.0  # [s] weight of the closeness to the lane leader, against the lane's
+    w_overtake: float = 6.0  # [-] weight of one net overtake
     w_lane_change: float = 0.3  # [-] weight of one lane change
     w_reversal: float = 10.0  # [-] weight of one direction reversal (weaving)
-    s_center: float = 2.0  # [-] weighted sum mapped to the middle of [zeta_min, zeta_max]
+    s_center: float = 0.3  # [-] weighted sum mapped to the middle of [zeta_min, zeta_max]
     s_scale: float = 1.0  # [-] logistic scale of the weighted sum
     min_neighbours: int = 2  # [-] neighbours in the local graph for full context in a frame
     min_confidence: float = 0.5  # [-] below this confidence the planner says "not enough context" (theta 0)

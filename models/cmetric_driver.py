@@ -137,6 +137,8 @@ class DriverSignals:
         Speed against the own lane's flow [m/s], NaN where undefined.
     headway : [F, V] float
         Time gap to the lane leader [s] (step 4), NaN where undefined.
+    closeness : [F, V] float
+        Closeness to the leader against the lane's [1/s] (step 4), NaN where undefined.
     net_overtakes : [V] float
         Overtakes made minus overtakes suffered in the window.
     """
@@ -145,6 +147,7 @@ class DriverSignals:
     neighbours: np.ndarray
     dv: np.ndarray
     headway: np.ndarray
+    closeness: np.ndarray
     net_overtakes: np.ndarray
 
 
@@ -163,7 +166,7 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     headway = np.full((F, V), np.nan)
     net = np.zeros(V)
     if present.sum() == 0:
-        return DriverSignals(weight, neighbours, dv, headway, net)
+        return DriverSignals(weight, neighbours, dv, headway, np.full((F, V), np.nan), net)
     with np.errstate(invalid="ignore"):
         lo = np.nanmin(np.where(present, x, np.inf), axis=1, keepdims=True)
         hi = np.nanmax(np.where(present, x, -np.inf), axis=1, keepdims=True)
@@ -180,7 +183,7 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     # lane mates and the pair signals: every pair within flow_radius, per frame
     pairs = tree.query_pairs(params.flow_radius, output_type="ndarray")
     if pairs.size == 0:
-        return DriverSignals(weight, neighbours, dv, headway, net)
+        return DriverSignals(weight, neighbours, dv, headway, np.full((F, V), np.nan), net)
     a, b = nodes[pairs[:, 0]], nodes[pairs[:, 1]]  # same frame, vehicle(a) < vehicle(b)
     f, i, j = a // V, a % V, b % V
     uij, _ = _unit(u[f, i] + u[f, j])
@@ -216,7 +219,19 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     with np.errstate(invalid="ignore", divide="ignore"):
         gap = np.maximum(lead - params.standstill, params.min_gap)  # bumper gap beyond the standstill distance
         headway = np.where(np.isfinite(lead) & moving, gap / np.where(moving, speed, 1.0), np.nan)
-    # 4c. overtakes: sign changes of s between consecutive frames of a pair
+    # 4c. closeness to the leader, against the lane mates' (else the surroundings') closeness
+    with np.errstate(divide="ignore", invalid="ignore"):
+        close = np.minimum(1.0 / headway, params.closeness_cap)  # NaN without a leader
+    cf = np.where(np.isfinite(close), close, 0.0).ravel()
+    has = np.isfinite(close).ravel().astype(float)
+    rel_close = np.full((F, V), np.nan)
+    for mask in (sm, one):  # lane mates first, then the surroundings where no lane mate has a leader
+        n_c = np.bincount(fi, mask * has[fj], F * V) + np.bincount(fj, mask * has[fi], F * V)
+        t_c = np.bincount(fi, mask * cf[fj], F * V) + np.bincount(fj, mask * cf[fi], F * V)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ref = np.where(n_c > 0, t_c / np.maximum(n_c, 1), np.nan).reshape(F, V)
+        rel_close = np.where(np.isfinite(rel_close), rel_close, close - ref)
+    # 4d. overtakes: sign changes of s between consecutive frames of a pair
     key = i * V + j
     order = np.lexsort((f, key))
     k_s, f_s, s_s, same_s = key[order], f[order], s[order], same[order]
@@ -240,7 +255,7 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     j_passes = cont & (s_s[:-1] < 0) & (s_s[1:] >= 0) & (ia[:-1] | fast_j)
     net = (np.bincount(vi[i_passes], minlength=V) - np.bincount(vj[i_passes], minlength=V)
            + np.bincount(vj[j_passes], minlength=V) - np.bincount(vi[j_passes], minlength=V)).astype(float)
-    return DriverSignals(weight, neighbours, dv, headway, net)
+    return DriverSignals(weight, neighbours, dv, headway, rel_close, net)
 
 
 INDICATORS = ("speed_vs_lane", "closeness_to_leader", "net_overtakes", "lane_changes", "reversals")
@@ -269,9 +284,7 @@ def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, re
     """
     sig = driver_signals(window, params)
     w = sig.weight
-    with np.errstate(divide="ignore"):
-        closeness = np.minimum(1.0 / np.where(sig.headway > 0, sig.headway, np.nan), params.closeness_cap)
-    ind = np.stack([_wmean(sig.dv, w), _wmean(closeness, w), sig.net_overtakes,
+    ind = np.stack([_wmean(sig.dv, w), _wmean(sig.closeness, w), sig.net_overtakes,
                     (lane_changes != 0).sum(axis=0).astype(float), np.asarray(reversals, float)])
     weights = np.array([params.w_speed, params.w_closeness, params.w_overtake, params.w_lane_change,
                         params.w_reversal])

@@ -28,6 +28,9 @@ def add_parser(sub) -> None:
     p.add_argument("--full", action="store_true", help=f"the full set: {FULL_SEEDS} seeds per condition")
     p.add_argument("--sources", default="sumo-highway,sumo-merge,highway-env",
                    help="populations, comma-separated (default all: sumo-highway,sumo-merge,highway-env)")
+    p.add_argument("--lanes", default=None, help="lane counts of sumo-highway and highway-env, e.g. 2,3 (default 2,3,4)")
+    p.add_argument("--densities", default=None,
+                   help="densities [veh/km/lane] of sumo-highway and highway-env (default 15,40 and 15,35)")
     p.add_argument("--definition", choices=("driver", "paper"), default="driver",
                    help="CMetric definition under test (default driver; the paper one is scored beside it)")
     p.add_argument("--duration", type=float, default=60.0, help="[s] simulated per SUMO run (default 60)")
@@ -88,7 +91,21 @@ def run(args) -> int:
     except OSError as exc:
         raise UserError(f"--out {out}: {exc.strerror}") from None
     seeds = FULL_SEEDS if args.full else args.seeds_per_condition
-    runs = plan_runs(seeds, sources=sources)
+    grid = {}
+    try:
+        if args.lanes:
+            lanes = [int(x) for x in args.lanes.split(",")]
+            grid.update(sumo_lanes=lanes, he_lanes=lanes)
+        if args.densities:
+            dens = [float(x) for x in args.densities.split(",")]
+            grid.update(sumo_densities=dens, he_densities=dens)
+    except ValueError:
+        raise UserError("--lanes and --densities: expected comma-separated numbers") from None
+    if any(n not in (2, 3, 4) for n in grid.get("sumo_lanes", ())):
+        raise UserError("--lanes: each lane count must be 2, 3 or 4")
+    if any(not d > 0 for d in grid.get("sumo_densities", ())):
+        raise UserError("--densities must be positive")
+    runs = plan_runs(seeds, sources=sources, **grid)
     settings = ValidationSettings(duration_s=args.duration, definition=args.definition)
     print(f"riskgame validate-cmetric: {len(runs)} runs ({', '.join(sources)}), definition {args.definition}, "
           f"--jobs {args.jobs}", flush=True)
@@ -99,6 +116,7 @@ def run(args) -> int:
     result = evaluate(records)
     parts = ["riskgame", "validate-cmetric"] + (["--full"] if args.full else
                                                 ["--seeds-per-condition", str(args.seeds_per_condition)])
+    parts += (["--lanes", args.lanes] if args.lanes else []) + (["--densities", args.densities] if args.densities else [])
     parts += ["--sources", args.sources, "--definition", args.definition, "--duration", f"{args.duration:g}",
               "--jobs", str(args.jobs), "--out", args.out]
     if args.no_fastlane:

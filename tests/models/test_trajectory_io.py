@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from riskgame.models.behaviour import score_file
-from riskgame.models.cmetric import STYLES
+from riskgame.models.cmetric import STYLES, CMetricParams
 from riskgame.models.trajectory_io import (FEET, LOG_COLUMNS, TrajectoryFormatError, read_fcd, read_log, read_ngsim,
                                            read_trajectories)
 
@@ -214,15 +214,16 @@ def test_read_trajectories_rejects_unknown_kind(tmp_path):
 
 def test_score_file_json_shape(tmp_path):
     p = write_log(tmp_path / "trajectories.csv", highway_rows(80) + [log_row(0, "blip", 500.0, 0.0, 20.0, 0)])
-    out = score_file(p, kind="log", window_s=5.0)
+    out = score_file(p, kind="log", window_s=5.0, params=CMetricParams(definition="paper"))
     assert list(out) == ["blip", "ego", "h1", "h2"]
     json.dumps(out)  # serialisable as is
     for vid in ("ego", "h1", "h2"):
         entry = out[vid]
-        assert set(entry) == {"cmetric", "theta", "class", "windows", "parts"}
+        assert set(entry) == {"cmetric", "theta", "class", "confidence", "windows", "parts", "indicators"}
         assert entry["windows"] == 4 and 3.0 <= entry["cmetric"] <= 8.0
         assert set(entry["parts"]) == set(STYLES)
         assert set(entry["parts"]["overtaking"]) == {"likelihood", "intensity"}
         assert entry["class"] in ("very conservative", "conservative", "aggressive", "very aggressive")
     assert out["h2"]["cmetric"] > out["h1"]["cmetric"]  # h2 passes the others at +7 m/s
-    assert out["blip"] == {"cmetric": None, "theta": 0.0, "class": "neutral", "windows": 0, "parts": {}}
+    assert out["blip"] == {"cmetric": None, "theta": 0.0, "class": "neutral", "confidence": 0.0, "windows": 0,
+                           "parts": {}, "indicators": {}}
