@@ -1,4 +1,7 @@
-"""CMetric for 100 vehicles x 50 frames: our vectorised graphs against networkx graphs built per frame.
+"""CMetric for 100 vehicles x 50 frames: both definitions; the paper one against networkx graphs built per frame.
+
+The headline figure is the default, driver definition (``models/cmetric_driver.py``); the paper
+definition is timed beside it and checked against the networkx implementation.
 
 ``python -m benchmarks.bench_cmetric`` prints the medians and writes ``benchmarks/results/cmetric.json``.
 
@@ -100,8 +103,10 @@ def _median_ms(fn, repeats: int) -> tuple[float, float]:
 
 
 def main(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
-    params = CMetricParams()
+    driver = CMetricParams()
+    params = CMetricParams(definition="paper")
     window = highway_window()
+    drv_ms, drv_p90 = _median_ms(lambda: cmetric(window, driver), repeats)
     ours_ms, ours_p90 = _median_ms(lambda: cmetric(window, params), repeats)
     cent_ms, _ = _median_ms(lambda: centralities(window, params), repeats)
     cent = centralities(window, params)
@@ -114,22 +119,27 @@ def main(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
     for length in (1000.0, 500.0):
         w = highway_window(length_m=length)
         ms, _ = _median_ms(lambda: cmetric(w, params), max(repeats // 2, 5))
-        denser.append({"length_m": length, "vehicles_per_km_lane": 100 / (length / 1000) / 4, "median_ms": round(ms, 3)})
+        ms_d, _ = _median_ms(lambda: cmetric(w, driver), max(repeats // 2, 5))
+        denser.append({"length_m": length, "vehicles_per_km_lane": 100 / (length / 1000) / 4, "median_ms": round(ms_d, 3),
+                       "paper_median_ms": round(ms, 3)})
     result = {
         "benchmark": "cmetric",
         "command": "python -m benchmarks.bench_cmetric",
         "vehicles": window.n_vehicles,
         "frames": window.n_frames,
-        "scene": {"lanes": 4, "length_m": 2000.0, "vehicles_per_km_lane": 12.5, "mu_m": params.mu,
+        "scene": {"lanes": 4, "length_m": 2000.0, "vehicles_per_km_lane": 12.5, "mu_m": params.mu, "radius_m": driver.radius,
                   "speeds_mps": [20.0, 33.0], "lane_changers": 0.25},
-        "median_ms": round(ours_ms, 3),
-        "p90_ms": round(ours_p90, 3),
+        "definition": "driver",
+        "median_ms": round(drv_ms, 3),
+        "p90_ms": round(drv_p90, 3),
+        "paper_median_ms": round(ours_ms, 3),
+        "paper_p90_ms": round(ours_p90, 3),
         "stages_median_ms": {"centralities": round(cent_ms, 3), "styles": round(style_ms, 3)},
         "networkx_median_ms": round(nx_ms, 1),
-        "speedup_vs_networkx": round(nx_ms / ours_ms, 1),
+        "paper_speedup_vs_networkx": round(nx_ms / ours_ms, 1),
         "max_abs_zeta_diff_vs_networkx": diff,
         "target_ms": TARGET_MS,
-        "meets_target": ours_ms < TARGET_MS,
+        "meets_target": drv_ms < TARGET_MS and ours_ms < TARGET_MS,
         "denser_scenes": denser,
         "repeats": repeats,
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
@@ -137,12 +147,13 @@ def main(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
                     "load_average_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None},
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
-    print(f"CMetric {window.n_vehicles} vehicles x {window.n_frames} frames: median {ours_ms:.2f} ms "
-          f"(p90 {ours_p90:.2f}; centralities {cent_ms:.2f}, styles {style_ms:.2f}); target {TARGET_MS} ms: "
-          f"{'met' if result['meets_target'] else 'NOT met'}")
+    print(f"CMetric {window.n_vehicles} vehicles x {window.n_frames} frames: driver definition median {drv_ms:.2f} ms "
+          f"(p90 {drv_p90:.2f}); paper definition median {ours_ms:.2f} ms (p90 {ours_p90:.2f}; centralities "
+          f"{cent_ms:.2f}, styles {style_ms:.2f}); target {TARGET_MS} ms: {'met' if result['meets_target'] else 'NOT met'}")
     print(f"networkx per frame: median {nx_ms:.0f} ms -> {nx_ms / ours_ms:.0f}x; max |zeta difference| {diff:.1e}")
     for d in denser:
-        print(f"  denser: {d['vehicles_per_km_lane']:.0f} vehicles/km/lane: median {d['median_ms']:.2f} ms")
+        print(f"  denser: {d['vehicles_per_km_lane']:.0f} vehicles/km/lane: driver median {d['median_ms']:.2f} ms, "
+              f"paper {d['paper_median_ms']:.2f} ms")
     if write:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         RESULTS.write_text(json.dumps(result, indent=2) + "\n")

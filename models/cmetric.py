@@ -136,6 +136,7 @@ class CMetricParams:
     lane_width: float = 3.6  # [m] same lane by lateral offset < lane_width / 2 where lane indices are not comparable
     direction_s: float = 1.0  # [s] half-span of the displacement giving the direction of travel
     speed_eps: float = 1.0  # [m/s] a pass counts as an overtake when this much faster than the own lane
+    pass_band: float = 5.0  # [m] passes are sign changes of the longitudinal offset within +-pass_band
     closeness_cap: float = 3.0  # [1/s] closeness to the leader capped at 1 / (this) s of time gap
     standstill: float = 7.0  # [m] centre distance of two stopped cars (length + minimum gap), off the time gap
     min_gap: float = 0.5  # [m] floor of the bumper gap beyond the standstill distance in the time gap
@@ -169,7 +170,7 @@ class CMetricParams:
             raise ValueError("CMetricParams.zeta_max must exceed zeta_min")
         if self.definition not in DEFINITIONS:
             raise ValueError(f"CMetricParams.definition must be one of {', '.join(DEFINITIONS)}, got {self.definition!r}")
-        for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap", "min_gap"):
+        for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap", "min_gap", "pass_band"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"CMetricParams.{name} must be a positive number, got {value!r}")

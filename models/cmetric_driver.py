@@ -36,7 +36,9 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
 
    * Speed against the own lane's flow: ``dv_i(t) = v_i - mean_{j in M_i} v_j`` [m/s]; without a
      lane mate, against the surroundings (every vehicle with ``|s_ij| < flow_radius``, any lane);
-     undefined without either.
+     undefined without either. (The mean speed of the whole observed lane instead of the lane
+     mates was tried: worse on the tuning runs, rho 0.38 against 0.55, and it ranked the fast lane
+     of the fast-lane scene aggressive, AUC 0.77.)
    * Time gap to the lane leader (the nearest lane mate ahead, centre distance ``s``):
      ``h_i(t) = max(s - standstill, min_gap) / v_i`` [s], ``standstill`` (7 m) the centre distance
      of two stopped cars (a car length and a minimum gap), so that a driver keeping a constant time
@@ -49,7 +51,9 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
      sign from ahead (> 0) to behind (<= 0) between consecutive frames *and* ``j`` was ahead of
      ``i`` in ``i``'s lane at an earlier frame of the window (``i`` had to go round ``j``). Passing
      the cars of a slower lane that one was never behind is not an overtake. ``o_i`` = overtakes
-     made minus overtakes suffered (``j`` going round ``i``) in the window.
+     made minus overtakes suffered (``j`` going round ``i``) in the window. A sign change is
+     looked for only where ``|s_ij| < pass_band`` (5 m) at both frames: relative speeds below
+     ``pass_band / dt`` (50 m/s at 10 Hz).
 
 5. Indicators per window (``mean_w``: the ``w``-weighted frame mean over the frames where the
    signal is defined, 0 if none), one per driving style:
@@ -177,24 +181,29 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     pts = xy.reshape(-1, 2)[nodes]
     shift = (nodes // V) * (np.ptp(pts[:, 0]) + 4.0 * max(mu, params.flow_radius))
     tree = cKDTree(np.column_stack([pts[:, 0] + shift, pts[:, 1]]), balanced_tree=False)
-    # 2. local graph: k nearest within mu (the first hit is the vehicle itself)
-    dist, _ = tree.query(tree.data, k=params.k_nearest + 1, distance_upper_bound=mu)
-    neighbours.ravel()[nodes] = (np.isfinite(dist[:, 1:]) & (dist[:, 1:] < mu)).sum(axis=1)
-    # lane mates and the pair signals: every pair within flow_radius, per frame
-    pairs = tree.query_pairs(params.flow_radius, output_type="ndarray")
+    # every pair within max(mu, flow_radius), per frame
+    pairs = tree.query_pairs(max(mu, params.flow_radius), output_type="ndarray")
     if pairs.size == 0:
         return DriverSignals(weight, neighbours, dv, headway, np.full((F, V), np.nan), net)
-    a, b = nodes[pairs[:, 0]], nodes[pairs[:, 1]]  # same frame, vehicle(a) < vehicle(b)
+    a, b = nodes[pairs[:, 0]], nodes[pairs[:, 1]]  # flat [F * V] indices, same frame, vehicle(a) < vehicle(b)
     f, i, j = a // V, a % V, b % V
-    uij, _ = _unit(u[f, i] + u[f, j])
-    rel = xy[f, j] - xy[f, i]
-    s = (rel * uij).sum(axis=1)  # > 0: j ahead of i
+    rel = pts[pairs[:, 1]] - pts[pairs[:, 0]]
+    # 2. local graph: the k nearest within mu, so |N_i| = min(k, vehicles within mu)
+    near = (np.einsum("ij,ij->i", rel, rel) < mu * mu).astype(float)
+    within = np.bincount(a, near, F * V) + np.bincount(b, near, F * V)
+    neighbours = np.minimum(within, params.k_nearest).astype(np.int64).reshape(F, V)
+    U = u.reshape(-1, 2)
+    uij = U[a] + U[b]
+    norm = np.sqrt(np.einsum("ij,ij->i", uij, uij))
+    uij = np.where(norm[:, None] > 1e-9, uij / np.maximum(norm, 1e-9)[:, None], np.array([1.0, 0.0]))
+    s = np.einsum("ij,ij->i", rel, uij)  # > 0: j ahead of i
     d = np.abs(rel[:, 0] * uij[:, 1] - rel[:, 1] * uij[:, 0])
-    li, lj, ri, rj = window.lane[f, i], window.lane[f, j], window.road[f, i], window.road[f, j]
+    lane, road = window.lane.ravel(), window.road.ravel()
+    li, lj, ri, rj = lane[a], lane[b], road[a], road[b]
     comparable = (li >= 0) & (lj >= 0) & (ri == rj)
     same = np.where(comparable, li == lj, d < 0.5 * params.lane_width) & (np.abs(s) < params.flow_radius)
     # 4a. lane flow: mean speed of the lane mates
-    fi, fj = f * V + i, f * V + j
+    fi, fj = a, b
     sm = same.astype(float)
     cnt = np.bincount(fi, sm, F * V) + np.bincount(fj, sm, F * V)
     tot = np.bincount(fi, sm * speed.ravel()[fj], F * V) + np.bincount(fj, sm * speed.ravel()[fi], F * V)
@@ -231,28 +240,24 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
         with np.errstate(invalid="ignore", divide="ignore"):
             ref = np.where(n_c > 0, t_c / np.maximum(n_c, 1), np.nan).reshape(F, V)
         rel_close = np.where(np.isfinite(rel_close), rel_close, close - ref)
-    # 4d. overtakes: sign changes of s between consecutive frames of a pair
+    # 4d. overtakes: sign changes of s between consecutive frames of a pair. The first frame at
+    # which j was ahead of i in i's lane (i ahead of j in j's lane), per pair:
     key = i * V + j
-    order = np.lexsort((f, key))
-    k_s, f_s, s_s, same_s = key[order], f[order], s[order], same[order]
-    start = np.concatenate(([True], k_s[1:] != k_s[:-1]))
-    # was j ahead of i in the same lane at this or an earlier frame of the pair's records?
-    j_ahead = (same_s & (s_s > 0)).astype(np.int64)
-    i_ahead = (same_s & (s_s < 0)).astype(np.int64)
-    first = np.flatnonzero(start)
-
-    def cum_any(x):
-        c = np.cumsum(x)
-        return (c - np.repeat(c[first] - x[first], np.diff(np.append(first, x.size)))) > 0
-
-    ja, ia = cum_any(j_ahead), cum_any(i_ahead)
-    cont = ~start[1:] & (f_s[1:] == f_s[:-1] + 1)
+    first_j_ahead = np.full(V * V, F, np.int64)
+    first_i_ahead = np.full(V * V, F, np.int64)
+    np.minimum.at(first_j_ahead, key[same & (s > 0)], f[same & (s > 0)])
+    np.minimum.at(first_i_ahead, key[same & (s < 0)], f[same & (s < 0)])
+    # a sign change needs |s| < pass_band at both frames (relative speed below pass_band / dt)
+    cand = np.flatnonzero(np.abs(s) < params.pass_band)
+    order = cand[np.argsort(key[cand] * F + f[cand], kind="stable")]
+    k_s, f_s, s_s = key[order], f[order], s[order]
+    cont = (k_s[1:] == k_s[:-1]) & (f_s[1:] == f_s[:-1] + 1)
     vi, vj, fr = k_s[1:] // V, k_s[1:] % V, f_s[1:]
     with np.errstate(invalid="ignore"):
         fast_i = dv[fr, vi] > params.speed_eps  # faster than its own lane: not explained by the lane
         fast_j = dv[fr, vj] > params.speed_eps
-    i_passes = cont & (s_s[:-1] > 0) & (s_s[1:] <= 0) & (ja[:-1] | fast_i)
-    j_passes = cont & (s_s[:-1] < 0) & (s_s[1:] >= 0) & (ia[:-1] | fast_j)
+    i_passes = cont & (s_s[:-1] > 0) & (s_s[1:] <= 0) & ((first_j_ahead[k_s[1:]] < fr) | fast_i)
+    j_passes = cont & (s_s[:-1] < 0) & (s_s[1:] >= 0) & ((first_i_ahead[k_s[1:]] < fr) | fast_j)
     net = (np.bincount(vi[i_passes], minlength=V) - np.bincount(vj[i_passes], minlength=V)
            + np.bincount(vj[j_passes], minlength=V) - np.bincount(vi[j_passes], minlength=V)).astype(float)
     return DriverSignals(weight, neighbours, dv, headway, rel_close, net)
