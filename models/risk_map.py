@@ -101,6 +101,14 @@ class RiskMap:
         object.__setattr__(self, "centers", centers)
         object.__setattr__(self, "provenance", MappingProxyType(dict(self.provenance)))
 
+    @property
+    def cmetric_definition(self) -> str:
+        """The CMetric definition the map was fitted on (``provenance["cmetric"]["definition"]``).
+
+        Maps written before the field existed were fitted on the paper definition: "paper".
+        """
+        return str(dict(self.provenance.get("cmetric") or {}).get("definition", "paper"))
+
     def theta(self, zeta: float) -> tuple[float, bool]:
         """Risk attitude of a driver with CMetric ``zeta``: ``(theta, clamped)``.
 
@@ -175,9 +183,15 @@ def default_risk_map() -> RiskMap:
     return RiskMap.from_json(json.loads(text), source=DEFAULT_MAP_RESOURCE)
 
 
+def _default_cmetric() -> dict:
+    from .cmetric import CMetricParams
+
+    return {"definition": CMetricParams().definition, "window_s": 5.0, "stride_s": 1.0}
+
+
 def fit_risk_map(zeta, theta, seeds_info, *, n_clusters: int = 4, features: str = "zeta", random_state: int = 0,
                  n_init: int = 10, theta_range: tuple[float, float] = THETA_RANGE, command: str | None = None,
-                 notes: str = "") -> RiskMap:
+                 notes: str = "", cmetric: Mapping | None = None) -> RiskMap:
     """Fit M on (zeta, theta) pairs of drivers with known theta.
 
     Parameters
@@ -198,6 +212,11 @@ def fit_risk_map(zeta, theta, seeds_info, *, n_clusters: int = 4, features: str 
         The command that regenerates the map (default: this process' command line).
     notes : str
         Free text for the provenance.
+    cmetric : mapping, optional
+        How the zetas were made, stored as ``provenance["cmetric"]`` (``{"definition", "window_s",
+        "stride_s"}``); default: ``CMetricParams()``'s definition (what ``score_log`` uses by default)
+        with 5 s windows, stride 1 s. The planner and ``riskgame cmetric`` use a map with zetas of
+        the definition it names (``RiskMap.cmetric_definition``).
 
     Returns
     -------
@@ -239,6 +258,7 @@ def fit_risk_map(zeta, theta, seeds_info, *, n_clusters: int = 4, features: str 
         "clustering": {"method": "KMeans", "features": features, "n_clusters": n_clusters,
                        "random_state": random_state, "n_init": n_init},
         "notes": notes,
+        "cmetric": dict(cmetric) if cmetric is not None else _default_cmetric(),
     }
     return RiskMap(beta1=beta1, beta0=beta0, r2=r2, theta_min=float(theta_range[0]), theta_max=float(theta_range[1]),
                    thresholds=thresholds, classes=classes, centers=tuple(map(tuple, centers)), provenance=provenance)

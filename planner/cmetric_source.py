@@ -4,7 +4,9 @@ Chandra et al. (ICRA 2022): zeta = CMetric of the human's last ``window_s`` seco
 vehicles the planner sees, theta = M(zeta) (``models.risk_map``), clamped to the range the planner
 solves. The estimator is the offline one, ``models.cmetric.score_log`` over the kept history with
 the same definition, window and stride (``riskgame cmetric`` on the same frames gives the same
-zeta and class); ``estimator`` says which. Scores are recomputed every ``every_steps`` steps and
+zeta and class); ``estimator`` says which. Unless given, the definition is the one the risk map
+was fitted on (``RiskMap.cmetric_definition``): the shipped map predates the driver definition,
+so until it is refitted the planner scores with the paper definition. Scores are recomputed every ``every_steps`` steps and
 reused in between. A human without enough history gets the neutral theta, flagged with class
 ``"neutral (not enough history)"``; one whose estimate has a confidence below
 ``params.min_confidence`` (too few frames, neighbours or observed surroundings) gets the neutral
@@ -30,12 +32,16 @@ class CMetricTheta:
     """A theta source (``planner.estimates.ThetaSource``) backed by CMetric and a risk map."""
 
     risk_map: RiskMap
-    params: CMetricParams = CMetricParams()
+    params: CMetricParams | None = None  # None: the definition the risk map was fitted on (its provenance)
     every_steps: int = 10
     window_s: float = 5.0  # [s] CMetric window (score_log's), as riskgame cmetric --window
     stride_s: float = 1.0  # [s] window stride (matters only for a history longer than the window)
     _cache: dict = field(default_factory=dict, repr=False)
     _scored_at: int | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.params is None:  # a map's zeta scale is its definition's: never feed it another's
+            self.params = CMetricParams(definition=self.risk_map.cmetric_definition)
 
     @classmethod
     def default(cls) -> "CMetricTheta":

@@ -18,9 +18,9 @@ def add_parser(sub) -> None:
     src.add_argument("log", nargs="?", help="a co-simulation log (folder or trajectories.csv)")
     src.add_argument("--fcd", metavar="FILE", help="SUMO FCD output (sumo --fcd-output)")
     src.add_argument("--ngsim", metavar="FILE", help="NGSIM vehicle-trajectory CSV (feet, 10 Hz)")
-    p.add_argument("--definition", choices=("driver", "paper"), default="driver",
-                   help="driver (default: local graphs, lane-relative indicators, confidence) or paper (Chandra et "
-                        "al. exactly)")
+    p.add_argument("--definition", choices=("driver", "paper"), default=None,
+                   help="driver (local graphs, lane-relative indicators, confidence) or paper (Chandra et al. "
+                        "exactly); default: the definition the risk map was fitted on, as the planner")
     p.add_argument("--radius", type=float, default=None,
                    help="graph radius [m] of the chosen definition (default: driver 50, paper 20)")
     p.add_argument("--window", type=float, default=5.0, help="window [s] (default 5, as the planner)")
@@ -37,7 +37,7 @@ def run(args) -> int:
 
     from riskgame.models.behaviour import score_file
     from riskgame.models.cmetric import CMetricParams
-    from riskgame.models.risk_map import load_risk_map
+    from riskgame.models.risk_map import default_risk_map, load_risk_map
     from riskgame.models.trajectory_io import TrajectoryFormatError
 
     if args.fcd:
@@ -54,16 +54,23 @@ def run(args) -> int:
         raise UserError("--radius must be positive")
     if not Path(path).is_file():
         raise UserError(f"{path}: no such file")
-    params = CMetricParams(definition=args.definition)
-    if args.radius is not None:
-        params = replace(params, **({"radius": args.radius} if args.definition == "driver" else {"mu": args.radius}))
     try:
-        risk_map = load_risk_map(args.map) if args.map else None
+        risk_map = load_risk_map(args.map) if args.map else default_risk_map()
+    except (ValueError, OSError) as exc:
+        raise UserError(" ".join(str(exc).split())) from None
+    params = CMetricParams(definition=args.definition or risk_map.cmetric_definition)
+    if args.radius is not None:
+        params = replace(params, **({"radius": args.radius} if params.definition == "driver" else {"mu": args.radius}))
+    try:
         scores = score_file(path, kind, args.window, stride_s=args.stride, risk_map=risk_map, params=params)
     except (TrajectoryFormatError, ValueError, OSError) as exc:
         raise UserError(" ".join(str(exc).split())) from None
     estimator = {"definition": params.definition, "window_s": args.window, "stride_s": args.stride,
-                 "radius_m": params.local_radius, "min_confidence": params.min_confidence}
+                 "radius_m": params.local_radius, "min_confidence": params.min_confidence,
+                 "map_definition": risk_map.cmetric_definition}
+    if params.definition != risk_map.cmetric_definition:
+        print(f"riskgame cmetric: warning: the risk map was fitted on the {risk_map.cmetric_definition} "
+              f"definition; theta and class of {params.definition} zetas through it are not calibrated", file=sys.stderr)
     if args.json:
         json.dump({"estimator": estimator, "vehicles": scores}, sys.stdout, indent=1)
         sys.stdout.write("\n")

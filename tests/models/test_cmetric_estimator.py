@@ -9,7 +9,7 @@ import pytest
 
 from riskgame.models.behaviour import id_sort_key
 from riskgame.models.cmetric import NOT_ENOUGH_CONTEXT
-from riskgame.models.risk_map import default_risk_map
+from riskgame.models.risk_map import default_risk_map, fit_risk_map
 from riskgame.models.scene import VehicleState, WorldState
 from riskgame.models.trajectory_io import LOG_COLUMNS
 from riskgame.planner.cmetric_source import CMetricTheta
@@ -46,21 +46,31 @@ def write_log(path, frames, first: int = 0):
     return path
 
 
-def test_the_service_and_riskgame_cmetric_give_the_same_class(tmp_path, rng, capsys):
+def driver_map(tmp_path):
+    """A map fitted on driver-definition zetas (a stand-in until the calibration is rerun)."""
+    z = np.linspace(3.5, 7.5, 40)
+    m = fit_risk_map(z, 4.0 - 0.8 * z, {"seeds": "synthetic"}, command="test", cmetric={"definition": "driver"})
+    return m, m.save(tmp_path / "driver_map.json")
+
+
+@pytest.mark.parametrize("definition", ["driver", "paper"])
+def test_the_service_and_riskgame_cmetric_give_the_same_class(tmp_path, rng, capsys, definition):
     frames = traffic(rng, 120)
     history = History(HISTORY_FRAMES)
     for s, vs in enumerate(frames):
         history.push(WorldState(world="w", step=s, time=s * DT, dt=DT, vehicles=tuple(vs)))
-    source = CMetricTheta(default_risk_map())
+    risk_map, map_path = driver_map(tmp_path) if definition == "driver" else (default_risk_map(), None)
+    source = CMetricTheta(risk_map)  # the definition follows the map, as riskgame cmetric's default
     online = source(history, [v.id for v in frames[0]])
     # the same frames the service keeps (its last 5 s), through the command line
     kept = frames[-HISTORY_FRAMES:]
     path = write_log(tmp_path / "trajectories.csv", kept, first=len(frames) - HISTORY_FRAMES)
-    assert main(["cmetric", str(path), "--json"]) == 0
+    assert main(["cmetric", str(path), "--json"] + (["--map", str(map_path)] if map_path else [])) == 0
     offline = json.loads(capsys.readouterr().out)
-    assert offline["estimator"] == {"definition": "driver", "window_s": 5.0, "stride_s": 1.0, "radius_m": 50.0,
-                                    "min_confidence": 0.5}
-    assert source.estimator["definition"] == "driver" and source.estimator["window_s"] == 5.0
+    radius = 50.0 if definition == "driver" else 20.0
+    assert offline["estimator"] == {"definition": definition, "window_s": 5.0, "stride_s": 1.0, "radius_m": radius,
+                                    "min_confidence": 0.5, "map_definition": definition}
+    assert source.estimator["definition"] == definition and source.estimator["window_s"] == 5.0
     classes = set()
     for vid, est in online.items():
         off = offline["vehicles"][vid]
@@ -91,9 +101,19 @@ def test_cli_orders_numeric_ids_as_numbers_and_takes_the_definition(tmp_path, rn
     assert out["estimator"]["definition"] == "paper" and out["estimator"]["radius_m"] == 25.0
     assert out["estimator"]["window_s"] == 4.0
     assert set(out["vehicles"]["3"]["parts"]) == {"overspeeding", "overtaking", "sudden_lane_change", "weaving"}
-    assert main(["cmetric", str(path)]) == 0
-    text = capsys.readouterr().out
-    assert text.splitlines()[0].startswith("definition driver, window 5 s")
+    assert main(["cmetric", str(path), "--definition", "driver"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.splitlines()[0].startswith("definition driver, window 5 s")
+    assert "fitted on the paper definition" in captured.err  # the shipped map predates the driver definition
     assert main(["cmetric", str(path), "--radius", "-1"]) == 2
     assert "--radius" in capsys.readouterr().err
     assert sorted(["h10", "h2", "10", "9", "a"], key=id_sort_key) == ["9", "10", "a", "h2", "h10"]
+
+
+def test_a_map_names_the_definition_it_was_fitted_on(tmp_path):
+    z = np.linspace(3.5, 7.5, 20)
+    fitted = fit_risk_map(z, -z, {"seeds": "synthetic"}, command="test")
+    assert fitted.cmetric_definition == "driver"  # the default definition, as score_log's
+    assert default_risk_map().cmetric_definition == "paper"  # shipped before the driver definition existed
+    assert CMetricTheta(default_risk_map()).params.definition == "paper"
+    assert CMetricTheta(fitted).params.definition == "driver"
