@@ -191,8 +191,9 @@ def run_closed_loop(params: dict) -> dict:
 def run_sumo_only(params: dict) -> dict:
     """A run without a planner (``scenario``, ``seed``, ``scenario_params``), every human scored by
     CMetric over its whole log (``models.cmetric.score_log``: windows of ``window_s``, stride
-    ``stride_s``). Returns ``{"humans": {id: {"aggressiveness", "cmetric", "windows"}}}``."""
-    from riskgame.models.cmetric import score_log
+    ``stride_s``, the CMetric ``definition``, default "paper": give the risk map's, as the planner
+    uses). Returns ``{"humans": {id: {"aggressiveness", "cmetric", "windows"}}}``."""
+    from riskgame.models.cmetric import CMetricParams, score_log
     from riskgame.models.trajectory_io import read_trajectories
     from riskgame.sumo_scenarios import run_headless
 
@@ -201,7 +202,8 @@ def run_sumo_only(params: dict) -> dict:
         run = run_headless(params["scenario"], None, int(params["seed"]), tmp, None,
                            scenario_params=params.get("scenario_params", {}))
         log = read_trajectories(Path(tmp) / "trajectories.csv", "log")
-        scores = score_log(log, window_s=float(params.get("window_s", 5.0)), stride_s=float(params.get("stride_s", 1.0)))
+        scores = score_log(log, CMetricParams(definition=params.get("definition", "paper")),
+                           window_s=float(params.get("window_s", 5.0)), stride_s=float(params.get("stride_s", 1.0)))
         truth = run.scenario.true_aggressiveness()
     humans = {vid: {"aggressiveness": truth[vid], "cmetric": s.zeta, "windows": s.windows}
               for vid, s in sorted(scores.items()) if vid in truth}

@@ -32,11 +32,15 @@ AGGRESSIVE_SIDE = ("aggressive", "very aggressive")
 
 
 def cells(grid: str, runs: int | None, risk_map: RiskMap | None = None) -> list[Cell]:
-    """The SUMO-only runs; they do not depend on the map (only the analysis does)."""
+    """The SUMO-only runs, scored with the CMetric definition the map was fitted on (as the planner)."""
+    from riskgame.models.risk_map import default_risk_map
+
     g = GRIDS[grid]
     n = g["runs"] if runs is None else runs
+    definition = (risk_map or default_risk_map()).cmetric_definition
     return [Cell("sumo_only", {"scenario": "highway", "seed": HELD_OUT_SEED + r,
-                               "scenario_params": {"duration_s": g["duration_s"]}, "window_s": 5.0, "stride_s": 1.0})
+                               "scenario_params": {"duration_s": g["duration_s"]}, "window_s": 5.0, "stride_s": 1.0,
+                               **({"definition": definition} if definition != "paper" else {})})
             for r in range(n)]
 
 
