@@ -43,13 +43,20 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _fastlane(out: Path) -> dict:
-    """The fast-lane scene, scored with both definitions (in a child process: libsumo)."""
+def _fastlane() -> dict:
+    """The fast-lane scene, scored with both definitions (in a child process: libsumo; the run log is
+    not kept)."""
     import concurrent.futures as cf
     import multiprocessing as mp
+    import shutil
+    import tempfile
 
-    with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-        return pool.submit(_fastlane_child, str(out / "fastlane")).result()
+    tmp = tempfile.mkdtemp(prefix="riskgame-fastlane-")
+    try:
+        with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            return pool.submit(_fastlane_child, tmp).result()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _fastlane_child(log_dir: str) -> dict:
@@ -111,7 +118,7 @@ def run(args) -> int:
           f"--jobs {args.jobs}", flush=True)
     t0 = time.perf_counter()
     records = run_all(runs, settings, jobs=args.jobs, progress=not args.no_progress)
-    fastlane = None if args.no_fastlane else _fastlane(out)
+    fastlane = None if args.no_fastlane else _fastlane()
     wall = time.perf_counter() - t0
     result = evaluate(records)
     parts = ["riskgame", "validate-cmetric"] + (["--full"] if args.full else
