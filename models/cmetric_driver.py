@@ -3,10 +3,10 @@ r"""CMetric, ``definition="driver"``: indicators of the driver, not of its lane 
 The paper-exact CMetric (``models/cmetric.py``, ``definition="paper"``) takes closeness over the
 whole connected group of vehicles in view; on dense multi-lane traffic it then measures how fast a
 car's lane flows and where the car sits in the observed area. This definition keeps the paper's
-structure (a proximity graph per frame, four driving styles each with a likelihood and an intensity,
-their probabilistic OR on [3, 8]) but measures every style against the car's own lane and its local
-surroundings, weights each frame by how much of the car's neighbourhood was observed, and says how
-much context the estimate rests on (``confidence``).
+idea (the driving styles overspeeding, overtaking, sudden lane change and weaving, read from a
+proximity graph per frame, combined onto [3, 8]) but takes the graph locally, measures every style
+against the car's own lane and its surroundings, weights each frame by how much of the car's
+neighbourhood was observed, and says how much context the estimate rests on (``confidence``).
 
 Definition
 ----------
@@ -14,13 +14,13 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
 ``v_i`` [m/s], lane index ``l_i`` and road code ``r_i`` (``models.trajectory``).
 
 1. Direction of travel ``u_i(t)``: the unit vector of ``p_i(t + h) - p_i(t - h)``, ``h =
-   direction_s / dt`` frames, clipped to the vehicle's present run (unit ``+x`` if it did not move).
+   direction_s / dt`` frames, both ends clipped to the window and replaced by ``p_i(t)`` where the
+   vehicle is absent there (unit ``+x`` if it did not move).
    For a pair, ``u_ij = unit(u_i + u_j)``; longitudinal offset ``s_ij = (p_j - p_i) . u_ij`` (> 0:
    ``j`` ahead of ``i``), lateral offset ``d_ij = |(p_j - p_i) x u_ij|``.
 
-2. Local graph ``N_i(t)``: the ``k`` nearest vehicles closer than ``mu`` (``radius``, default 8
-   within 50 m),
-   not the connected group. Lane mates ``M_i(t)``: the vehicles with ``|s_ij| < flow_radius``
+2. Local graph ``N_i(t)``: the ``k`` nearest vehicles closer than ``mu`` (``radius``; default 8
+   within 50 m), not the connected group. Lane mates ``M_i(t)``: the vehicles with ``|s_ij| < flow_radius``
    (100 m) in ``i``'s lane: same lane index where the two lane indices are comparable (same road
    code, or both roads unknown, and both lanes known), else ``d_ij < lane_width / 2``.
 
@@ -43,14 +43,18 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
      ``h_i(t) = max(s - standstill, min_gap) / v_i`` [s], ``standstill`` (7 m) the centre distance
      of two stopped cars (a car length and a minimum gap), so that a driver keeping a constant time
      gap has the same ``h`` at any speed (undefined without a leader or below
-     ``min_direction_speed``).
+     ``min_direction_speed``). Closeness to the leader ``c_i(t) = min(1 / h_i, closeness_cap)``
+     [1/s], taken against the lane's: ``cbar_i(t) = c_i - mean c_j`` over the lane mates that have
+     a leader (else over the surroundings; undefined without either). Without this, a fast lane
+     reads closer (SUMO's car following keeps a gap that grows more slowly than the speed).
    * Lane changes: a frame whose lane index differs from the last known one on the same road (as
      in the paper definition); direction = sign of the index change. Measured on the lane, so a
      3.7 m change registers the same in dense and in sparse traffic.
    * Overtakes, net of the lane's flow. ``i`` overtakes ``j`` at frame ``t`` when ``s_ij`` changes
-     sign from ahead (> 0) to behind (<= 0) between consecutive frames *and* ``j`` was ahead of
-     ``i`` in ``i``'s lane at an earlier frame of the window (``i`` had to go round ``j``). Passing
-     the cars of a slower lane that one was never behind is not an overtake. ``o_i`` = overtakes
+     sign from ahead (> 0) to behind (<= 0) between consecutive frames *and* either ``j`` was ahead
+     of ``i`` in ``i``'s lane at an earlier frame of the window (``i`` had to go round ``j``) or
+     ``dv_i > speed_eps`` (1 m/s) then (``i`` is faster than its own lane). Passing the cars of a
+     slower lane at one's lane's speed, never having been behind them, is not an overtake. ``o_i`` = overtakes
      made minus overtakes suffered (``j`` going round ``i``) in the window. A sign change is
      looked for only where ``|s_ij| < pass_band`` (5 m) at both frames: relative speeds below
      ``pass_band / dt`` (50 m/s at 10 Hz).
@@ -62,7 +66,7 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
    style                  indicator                                                 unit
    ====================== ========================================================= ==========
    overspeeding           ``speed_vs_lane = mean_w dv_i``                            m/s
-   closing in (closeness) ``closeness_to_leader = mean_w min(1 / h_i, closeness_cap)`` 1/s
+   closing in (closeness) ``closeness_to_leader = mean_w cbar_i``                     1/s
    overtaking             ``net_overtakes = o_i``                                    vehicles
    sudden lane change     ``lane_changes = m``, lane changes in the window            -
    weaving                ``reversals = q``, lane changes reversing the previous one  -
@@ -78,7 +82,7 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
               + w_lane_change lane_changes + w_reversal reversals
        zeta = zeta_min + (zeta_max - zeta_min) / (1 + exp(-(S - s_center) / s_scale))
 
-   Defaults ``w = (1 s/m, 3 s, 4, 0.3, 10)``, ``s_center = 2``, ``s_scale = 1``, ``[3, 8]``: round
+   Defaults ``w = (1 s/m, 4 s, 6, 0.3, 10)``, ``s_center = 0.3``, ``s_scale = 1``, ``[3, 8]``: round
    values of a logistic regression of "more aggressive than the median of its run" on the
    indicators of SUMO tuning runs (seeds 200-211 of ``highway`` and ``merge``, never used for
    validation; docs/cmetric_validation.md); ``s_center`` is about the mean ``S`` of those drivers.
