@@ -3,7 +3,13 @@ r"""CMetric: a driving-behaviour measure from centrality functions (Chandra et a
 A window of trajectories (default 5 s at 10 Hz) of all vehicles around the scored ones gives each
 vehicle a scalar ``zeta`` in ``[3, 8]`` (higher = more aggressive) and its parts: the likelihood and
 intensity of four driving styles. The full rationale, and what is taken from the paper versus chosen
-here, is in ``docs/cmetric.md``; this docstring is the exact definition the code implements.
+here, is in ``docs/cmetric.md``.
+
+Two definitions (``CMetricParams.definition``): ``"driver"``, the default, is defined in
+``models/cmetric_driver.py`` (local graphs, indicators against the own lane, an edge weight and a
+confidence); ``"paper"``, the CMetric paper's construction kept exactly for comparison, is the one
+below: this docstring is its exact definition. ``score_log`` (end of this module) is the one
+estimator over a log for both, online and offline.
 
 Definition
 ----------
