@@ -189,34 +189,38 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     pairs = tree.query_pairs(max(mu, params.flow_radius), output_type="ndarray")
     if pairs.size == 0:
         return DriverSignals(weight, neighbours, dv, headway, np.full((F, V), np.nan), net)
-    a, b = nodes[pairs[:, 0]], nodes[pairs[:, 1]]  # flat [F * V] indices, same frame, vehicle(a) < vehicle(b)
-    f, i, j = a // V, a % V, b % V
-    rel = pts[pairs[:, 1]] - pts[pairs[:, 0]]
+    # (np.take: several times faster than fancy indexing for these gathers)
+    a, b = np.take(nodes, pairs[:, 0]), np.take(nodes, pairs[:, 1])  # flat [F * V], same frame, vehicle(a) < vehicle(b)
+    f, i = np.divmod(a, V)
+    j = b - f * V
+    rel = np.take(pts, pairs[:, 1], axis=0) - np.take(pts, pairs[:, 0], axis=0)
     # 2. local graph: the k nearest within mu, so |N_i| = min(k, vehicles within mu)
     near = (np.einsum("ij,ij->i", rel, rel) < mu * mu).astype(float)
     within = np.bincount(a, near, F * V) + np.bincount(b, near, F * V)
     neighbours = np.minimum(within, params.k_nearest).astype(np.int64).reshape(F, V)
     U = u.reshape(-1, 2)
-    uij = U[a] + U[b]
+    uij = np.take(U, a, axis=0) + np.take(U, b, axis=0)
     norm = np.sqrt(np.einsum("ij,ij->i", uij, uij))
-    uij = np.where(norm[:, None] > 1e-9, uij / np.maximum(norm, 1e-9)[:, None], np.array([1.0, 0.0]))
+    uij /= np.maximum(norm, 1e-9)[:, None]
+    uij[norm <= 1e-9] = (1.0, 0.0)  # opposite directions: no common one
     s = np.einsum("ij,ij->i", rel, uij)  # > 0: j ahead of i
     d = np.abs(rel[:, 0] * uij[:, 1] - rel[:, 1] * uij[:, 0])
     lane, road = window.lane.ravel(), window.road.ravel()
-    li, lj, ri, rj = lane[a], lane[b], road[a], road[b]
+    li, lj, ri, rj = np.take(lane, a), np.take(lane, b), np.take(road, a), np.take(road, b)
     comparable = (li >= 0) & (lj >= 0) & (ri == rj)
     same = np.where(comparable, li == lj, d < 0.5 * params.lane_width) & (np.abs(s) < params.flow_radius)
     # 4a. lane flow: mean speed of the lane mates
     fi, fj = a, b
     sm = same.astype(float)
     cnt = np.bincount(fi, sm, F * V) + np.bincount(fj, sm, F * V)
-    tot = np.bincount(fi, sm * speed.ravel()[fj], F * V) + np.bincount(fj, sm * speed.ravel()[fi], F * V)
+    sp_i, sp_j = np.take(speed.ravel(), fi), np.take(speed.ravel(), fj)
+    tot = np.bincount(fi, sm * sp_j, F * V) + np.bincount(fj, sm * sp_i, F * V)
     with np.errstate(invalid="ignore", divide="ignore"):
         flow = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).reshape(F, V)
     # no lane mate: the surroundings (every vehicle within flow_radius, any lane)
     one = np.ones_like(sm)
     cnt_all = np.bincount(fi, one, F * V) + np.bincount(fj, one, F * V)
-    tot_all = np.bincount(fi, speed.ravel()[fj], F * V) + np.bincount(fj, speed.ravel()[fi], F * V)
+    tot_all = np.bincount(fi, sp_j, F * V) + np.bincount(fj, sp_i, F * V)
     with np.errstate(invalid="ignore", divide="ignore"):
         around = np.where(cnt_all > 0, tot_all / np.maximum(cnt_all, 1), np.nan).reshape(F, V)
     flow = np.where(np.isfinite(flow), flow, around)
@@ -239,8 +243,8 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     has = np.isfinite(close).ravel().astype(float)
     rel_close = np.full((F, V), np.nan)
     for mask in (sm, one):  # lane mates first, then the surroundings where no lane mate has a leader
-        n_c = np.bincount(fi, mask * has[fj], F * V) + np.bincount(fj, mask * has[fi], F * V)
-        t_c = np.bincount(fi, mask * cf[fj], F * V) + np.bincount(fj, mask * cf[fi], F * V)
+        n_c = np.bincount(fi, mask * np.take(has, fj), F * V) + np.bincount(fj, mask * np.take(has, fi), F * V)
+        t_c = np.bincount(fi, mask * np.take(cf, fj), F * V) + np.bincount(fj, mask * np.take(cf, fi), F * V)
         with np.errstate(invalid="ignore", divide="ignore"):
             ref = np.where(n_c > 0, t_c / np.maximum(n_c, 1), np.nan).reshape(F, V)
         rel_close = np.where(np.isfinite(rel_close), rel_close, close - ref)
@@ -258,8 +262,8 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     cont = (k_s[1:] == k_s[:-1]) & (f_s[1:] == f_s[:-1] + 1)
     vi, vj, fr = k_s[1:] // V, k_s[1:] % V, f_s[1:]
     with np.errstate(invalid="ignore"):
-        fast_i = dv[fr, vi] > params.speed_eps  # faster than its own lane: not explained by the lane
-        fast_j = dv[fr, vj] > params.speed_eps
+        fast_i = np.take(dv.ravel(), fr * V + vi) > params.speed_eps  # faster than its own lane
+        fast_j = np.take(dv.ravel(), fr * V + vj) > params.speed_eps
     i_passes = cont & (s_s[:-1] > 0) & (s_s[1:] <= 0) & ((first_j_ahead[k_s[1:]] < fr) | fast_i)
     j_passes = cont & (s_s[:-1] < 0) & (s_s[1:] >= 0) & ((first_i_ahead[k_s[1:]] < fr) | fast_j)
     net = (np.bincount(vi[i_passes], minlength=V) - np.bincount(vj[i_passes], minlength=V)
