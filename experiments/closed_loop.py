@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from riskgame.models.scene import HumanEstimate, WorldState
+from riskgame.models.cmetric import NOT_ENOUGH_CONTEXT
 from riskgame.planner.cmetric_source import NOT_ENOUGH, CMetricTheta
 from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
 from riskgame.planner.estimates import FixedTheta
@@ -116,7 +117,7 @@ class PlannerController:
                  if v.id != EGO and abs(v.y - ego.y) < half and 0 < v.x - ego.x <= self.config.radius_m]
         if ahead:
             e = est.get(min(ahead)[1])
-            if e is not None and e.cls != NOT_ENOUGH:
+            if e is not None and e.cls not in (NOT_ENOUGH, NOT_ENOUGH_CONTEXT):
                 self.leader_theta.append(e.theta)
 
 
