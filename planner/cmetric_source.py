@@ -6,8 +6,8 @@ solves. The estimator is the offline one, ``models.cmetric.score_log`` over the 
 the same definition, window and stride (``riskgame cmetric`` on the same frames gives the same
 zeta and class); ``estimator`` says which. Unless given, the definition is the one the risk map
 was fitted on (``RiskMap.cmetric_definition``): the shipped map predates the driver definition,
-so until it is refitted the planner scores with the paper definition. Scores are recomputed every ``every_steps`` steps and
-reused in between. A human without enough history gets the neutral theta, flagged with class
+so until it is refitted the planner scores with the paper definition. Scores are recomputed every
+``every_steps`` steps and reused in between. A human without enough history gets the neutral theta, flagged with class
 ``"neutral (not enough history)"``; one whose estimate has a confidence below
 ``params.min_confidence`` (too few frames, neighbours or observed surroundings) gets the neutral
 theta and ``"neutral (not enough context)"`` instead of a class.
