@@ -99,7 +99,8 @@ from scipy.spatial import cKDTree
 from .trajectory import TrajectoryLog, TrajectoryWindow
 
 __all__ = [
-    "STYLES", "DEFINITIONS", "NOT_ENOUGH_CONTEXT", "window_frames_of", "CMetricParams", "StylePart", "CMetricScore", "WindowedScore", "ProximityGraphs",
+    "STYLES", "DEFINITIONS", "NOT_ENOUGH_CONTEXT", "window_frames_of", "CMetricParams", "StylePart", "CMetricScore",
+    "WindowedScore", "ProximityGraphs",
     "Centralities", "TrajectoryWindow", "proximity_graphs", "closeness_centrality", "degree_centrality",
     "centralities", "score_centralities", "cmetric", "score_log",
 ]
@@ -175,8 +176,10 @@ class CMetricParams:
         if not self.zeta_max > self.zeta_min:
             raise ValueError("CMetricParams.zeta_max must exceed zeta_min")
         if self.definition not in DEFINITIONS:
-            raise ValueError(f"CMetricParams.definition must be one of {', '.join(DEFINITIONS)}, got {self.definition!r}")
-        for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap", "min_gap", "pass_band"):
+            raise ValueError(f"CMetricParams.definition must be one of {', '.join(DEFINITIONS)}, "
+                             f"got {self.definition!r}")
+        for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap", "min_gap",
+                     "pass_band"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"CMetricParams.{name} must be a positive number, got {value!r}")
