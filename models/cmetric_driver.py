@@ -117,13 +117,11 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _directions(xy: np.ndarray, present: np.ndarray, h: int) -> np.ndarray:
     """[F, V, 2] unit direction of travel (module docstring, step 1)."""
-    F, V = present.shape
-    idx = np.arange(F)[:, None]
-    # last/next present frame index within [t - h, t + h], clipped to the run
-    back = np.clip(idx - h, 0, F - 1) * np.ones((1, V), np.int64)
-    fwd = np.clip(idx + h, 0, F - 1) * np.ones((1, V), np.int64)
-    pos_b = np.take_along_axis(xy, back[..., None], axis=0)
-    pos_f = np.take_along_axis(xy, fwd[..., None], axis=0)
+    F = present.shape[0]
+    idx = np.arange(F)
+    # the frames t - h and t + h, clipped to the window
+    pos_b = np.take(xy, np.clip(idx - h, 0, F - 1), axis=0)
+    pos_f = np.take(xy, np.clip(idx + h, 0, F - 1), axis=0)
     # where the clipped end is absent (other run), fall back to the frame itself
     pos_b = np.where(np.isfinite(pos_b), pos_b, xy)
     pos_f = np.where(np.isfinite(pos_f), pos_f, xy)
@@ -218,8 +216,7 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     with np.errstate(invalid="ignore", divide="ignore"):
         flow = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).reshape(F, V)
     # no lane mate: the surroundings (every vehicle within flow_radius, any lane)
-    one = np.ones_like(sm)
-    cnt_all = np.bincount(fi, one, F * V) + np.bincount(fj, one, F * V)
+    cnt_all = np.bincount(fi, minlength=F * V) + np.bincount(fj, minlength=F * V)
     tot_all = np.bincount(fi, sp_j, F * V) + np.bincount(fj, sp_i, F * V)
     with np.errstate(invalid="ignore", divide="ignore"):
         around = np.where(cnt_all > 0, tot_all / np.maximum(cnt_all, 1), np.nan).reshape(F, V)
@@ -242,9 +239,12 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     cf = np.where(np.isfinite(close), close, 0.0).ravel()
     has = np.isfinite(close).ravel().astype(float)
     rel_close = np.full((F, V), np.nan)
-    for mask in (sm, one):  # lane mates first, then the surroundings where no lane mate has a leader
-        n_c = np.bincount(fi, mask * np.take(has, fj), F * V) + np.bincount(fj, mask * np.take(has, fi), F * V)
-        t_c = np.bincount(fi, mask * np.take(cf, fj), F * V) + np.bincount(fj, mask * np.take(cf, fi), F * V)
+    has_i, has_j, cf_i, cf_j = np.take(has, fi), np.take(has, fj), np.take(cf, fi), np.take(cf, fj)
+    for mask in (sm, None):  # lane mates first, then the surroundings where no lane mate has a leader
+        hi_, hj_, ci_, cj_ = (has_i, has_j, cf_i, cf_j) if mask is None else (
+            mask * has_i, mask * has_j, mask * cf_i, mask * cf_j)
+        n_c = np.bincount(fi, hj_, F * V) + np.bincount(fj, hi_, F * V)
+        t_c = np.bincount(fi, cj_, F * V) + np.bincount(fj, ci_, F * V)
         with np.errstate(invalid="ignore", divide="ignore"):
             ref = np.where(n_c > 0, t_c / np.maximum(n_c, 1), np.nan).reshape(F, V)
         rel_close = np.where(np.isfinite(rel_close), rel_close, close - ref)
