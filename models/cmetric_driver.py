@@ -54,9 +54,9 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
      sign from ahead (> 0) to behind (<= 0) between consecutive frames *and* either ``j`` was ahead
      of ``i`` in ``i``'s lane at an earlier frame of the window (``i`` had to go round ``j``) or
      ``dv_i > speed_eps`` (1 m/s) then (``i`` is faster than its own lane). Passing the cars of a
-     slower lane at one's lane's speed, never having been behind them, is not an overtake. ``o_i`` = overtakes
-     made minus overtakes suffered (``j`` going round ``i``) in the window. A sign change is
-     looked for only where ``|s_ij| < pass_band`` (5 m) at both frames: relative speeds below
+     slower lane at one's lane's speed, never having been behind them, is not an overtake.
+     ``o_i`` = overtakes made minus overtakes suffered (``j`` going round ``i``) in the window. A
+     sign change is looked for only where ``|s_ij| < pass_band`` (5 m) at both frames: relative speeds below
      ``pass_band / dt`` (50 m/s at 10 Hz).
 
 5. Indicators per window (``mean_w``: the ``w``-weighted frame mean over the frames where the
