@@ -2,9 +2,15 @@
 
 Chandra et al. (ICRA 2022): zeta = CMetric of the human's last ``window_s`` seconds among all
 vehicles the planner sees, theta = M(zeta) (``models.risk_map``), clamped to the range the planner
-solves. Scores are recomputed every ``every_steps`` steps (CMetric of all vehicles is one
-vectorised call) and reused in between. A human without enough history gets the neutral theta,
-flagged with class ``"neutral (not enough history)"``.
+solves. The estimator is the offline one, ``models.cmetric.score_log`` over the kept history with
+the same definition, window and stride (``riskgame cmetric`` on the same frames gives the same
+zeta and class); ``estimator`` says which. Unless given, the definition is the one the risk map
+was fitted on (``RiskMap.cmetric_definition``): the shipped map predates the driver definition,
+so until it is refitted the planner scores with the paper definition. Scores are recomputed every
+``every_steps`` steps and reused in between. A human without enough history gets the neutral theta, flagged with class
+``"neutral (not enough history)"``; one whose estimate has a confidence below
+``params.min_confidence`` (too few frames, neighbours or observed surroundings) gets the neutral
+theta and ``"neutral (not enough context)"`` instead of a class.
 
 Fault isolation: a failure is kept with the humans it concerns, never raised into the plan.
 
@@ -27,10 +33,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from riskgame.models.cmetric import CMetricParams, cmetric
+from riskgame.models.cmetric import NOT_ENOUGH_CONTEXT, CMetricParams, score_log
 from riskgame.models.risk_map import RiskMap, default_risk_map
 from riskgame.models.scene import HumanEstimate
-from riskgame.models.trajectory import TrajectoryWindow
+from riskgame.models.trajectory import TrajectoryLog
 
 from .estimates import neutral
 from .history import History
@@ -45,12 +51,18 @@ class CMetricTheta:
     """A theta source (``planner.estimates.ThetaSource``) backed by CMetric and a risk map."""
 
     risk_map: RiskMap
-    params: CMetricParams = CMetricParams()
+    params: CMetricParams | None = None  # None: the definition the risk map was fitted on (its provenance)
     every_steps: int = 10
+    window_s: float = 5.0  # [s] CMetric window (score_log's), as riskgame cmetric --window
+    stride_s: float = 1.0  # [s] window stride (matters only for a history longer than the window)
     _cache: dict = field(default_factory=dict, repr=False)
     _scored_at: int | None = field(default=None, repr=False)
     _failed: dict = field(default_factory=dict, repr=False)  # id -> why its estimate failed
     _all_failed: str | None = field(default=None, repr=False)  # why the last rescoring failed for all
+
+    def __post_init__(self):
+        if self.params is None:  # a map's zeta scale is its definition's: never feed it another's
+            self.params = CMetricParams(definition=self.risk_map.cmetric_definition)
 
     @classmethod
     def default(cls) -> "CMetricTheta":
@@ -60,6 +72,12 @@ class CMetricTheta:
     def reset(self) -> None:
         """Forget the scores (a new run: the same ids may be other vehicles)."""
         self._cache, self._failed, self._scored_at, self._all_failed = {}, {}, None, None
+
+    @property
+    def estimator(self) -> dict:
+        """Which estimate this is: ``{"definition", "window_s", "stride_s", "min_confidence"}``."""
+        return {"definition": self.params.definition, "window_s": self.window_s, "stride_s": self.stride_s,
+                "min_confidence": self.params.min_confidence}
 
     def _rescore(self, history: History) -> None:
         cols = history.long_arrays()
@@ -72,31 +90,31 @@ class CMetricTheta:
             self._cache = {}
             return
         try:
-            scores, span = self._scores(cols, history.dt)
+            log = TrajectoryLog.from_arrays(cols["step"], cols["id"], cols["x"], cols["y"], cols["speed"],
+                                            lane=cols["lane"], road=cols["road"], dt=history.dt)
+            scores = score_log(log, self.params, window_s=self.window_s, stride_s=self.stride_s)
         except Exception as exc:  # noqa: BLE001 - a failure of CMetric stays with the estimates
             self._fail_all(f"CMetric failed: {type(exc).__name__}: {exc}")
             return
         out = {}
         for vid, score in scores.items():
-            if not score.enough_history or score.zeta is None:
+            if score.zeta is None:
                 continue
             try:
                 zeta = float(score.zeta)
                 if not math.isfinite(zeta):
                     raise ArithmeticError(f"CMetric {zeta!r} is not finite")
+                if score.confidence < self.params.min_confidence:
+                    out[vid] = HumanEstimate(cmetric=zeta, theta=0.0, cls=NOT_ENOUGH_CONTEXT, window_s=self.window_s)
+                    continue
                 theta, _clamped = self.risk_map.theta(zeta)
                 if not math.isfinite(theta):
                     raise ArithmeticError(f"theta {theta!r} of CMetric {zeta!r} is not finite")
                 out[vid] = HumanEstimate(cmetric=zeta, theta=float(theta), cls=self.risk_map.classify(zeta),
-                                         window_s=span)
+                                         window_s=self.window_s)
             except Exception as exc:  # noqa: BLE001 - this human only
                 self._failed[vid] = f"estimate failed: {type(exc).__name__}: {exc}"
         self._cache = out
-
-    def _scores(self, cols: dict, dt: float) -> tuple[dict, float]:
-        window = TrajectoryWindow.from_long(cols["step"], cols["id"], cols["x"], cols["y"], cols["speed"],
-                                            lane=cols["lane"], road=cols["road"], dt=dt)
-        return cmetric(window, self.params), window.n_frames * window.dt
 
     def _fail_all(self, reason: str) -> None:
         _LOG.warning("%s; every human gets the neutral theta until the next rescoring", reason)

@@ -4,10 +4,14 @@ to the neutral theta for that human only while the ego's plan is still computed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
+
 import pytest
+
+from riskgame.models.cmetric import NOT_ENOUGH_CONTEXT
 
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
@@ -89,7 +93,9 @@ def test_a_poisoned_state_is_refused_and_cannot_enter_the_history(poison):
     for k in range(32, 62):
         out = loop.step(world(k))
         assert not out.plan.solver.fallback and _finite(out.plan)
-    assert loop.estimates["h1"].cmetric is not None and not is_neutral_fallback(loop.estimates["h1"])
+    # scored again (a two-car scene may be "not enough context" for a class, but never a failure)
+    est = loop.estimates["h1"]
+    assert est.cmetric is not None and (not is_neutral_fallback(est) or est.cls == NOT_ENOUGH_CONTEXT), est
 
 
 class Raising:
@@ -180,13 +186,20 @@ def test_a_cmetric_failure_gives_the_neutral_theta_with_its_reason_and_the_plan_
         def classify(self, zeta):
             return self.real.classify(zeta)
 
+        @property
+        def cmetric_definition(self):
+            return self.real.cmetric_definition
+
     probe = CMetricTheta.default()
+    probe.params = dataclasses.replace(probe.params, min_confidence=0.0)
     loop = PlannerLoop("ego", ROAD, CFG, probe)
     for k in range(1, 52):
         loop.step(world(k))
     zeta_h1 = loop.estimates["h1"].cmetric
     assert zeta_h1 is not None and loop.estimates["h2"].cmetric != zeta_h1
-    loop = PlannerLoop("ego", ROAD, CFG, CMetricTheta(BrokenMap(probe.risk_map, zeta_h1)))
+    # the confidence gate off: this two-lane scene is thin context, and the map must be asked
+    params = dataclasses.replace(probe.params, min_confidence=0.0)
+    loop = PlannerLoop("ego", ROAD, CFG, CMetricTheta(BrokenMap(probe.risk_map, zeta_h1), params=params))
     for k in range(1, 52):
         out = loop.step(world(k))
     assert not out.plan.solver.fallback and _finite(out.plan)
