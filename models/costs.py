@@ -1,165 +1,126 @@
-"""Driving costs of one player of the game, and their quadratic models.
+"""Driving costs of one player of the game as small parts, each knowing its value and its
+Gauss–Newton model (the ilqgames cost classes, vectorised over time).
 
-A player's running cost at step t (the same terms at the terminal step T) is a sum of squared
-residuals of the joint state x [n] plus its own control effort:
+A ``CostTerm`` maps the joint path X [T+1, n] to its cost per step (``value -> [T+1]``) and to a
+quadratic model about X in absolute coordinates (``gauss_newton -> (Q [T+1, n, n], l [T+1, n])``,
+``1/2 x'Q_t x + l_t'x`` up to a constant). A player's state cost is a ``PlayerCost``: a tuple of
+terms; its value and model are the sums over the terms. Control effort ``1/2 u_i' R_ii u_i`` is
+not a term: it is exactly quadratic and lives in the game's R, so the LQ approximation has no
+linear control term.
 
-* tracking  ``w (x[k] - ref)^2``                       (reference speed, lane centre, lateral speed)
-* path      ``w (p_y - f(p_x))^2`` for the player's own agent, f a piecewise-linear centre line
-  (a lane, or the on-ramp followed by the target lane)
-* hinge     ``w max(0, s (x[k] - b))^2``               (road bounds; s = +1 upper, -1 lower bound;
-  the bound b may switch from ``b0`` to ``b1`` where another coordinate passes ``at``: the
-  on-ramp's edge that ends at the merge point)
-* proximity ``w max(0, 1 - d)^2``, ``d = sqrt((dx/Lx)^2 + (dy/Ly)^2)`` between the player's
-  agent and another: a non-convex collision cost, active inside an ellipse elongated along the
-  road (as the ProximityCost of ilqgames, with an elliptic distance); its gradient does not vanish
-  as two agents overlap
-* effort    ``1/2 u_i' R_ii u_i`` (exactly quadratic, so the LQ approximation has no linear
-  control term)
+Every term here is a weighted squared residual ``w r(x)^2`` of a few state coordinates ``cols``
+(``SquaredResidual``). For a residual r with Jacobian J (w.r.t. x[cols]) at xbar,
+``r^2 ~ r^2 + 2 r J dx + dx'J'J dx``, so ``Q = 2 w J'J`` and ``l = 2 w (J'r - J'J xbar)``. Q is
+PSD by construction, which keeps every LQ approximation a well-posed game; the model's gradient
+at xbar, ``Q xbar + l = 2 w J'r``, is the exact gradient of the term.
 
-``quadratize`` returns the Gauss–Newton model of the state terms about a path X, written in
-absolute coordinates, ``1/2 x'Q x + l'x`` up to a constant: for a residual r(x) with Jacobian J at
-xbar, ``r^2 ~ r^2 + 2 r J dx + dx'J'J dx``, so Q = 2 J'J and l = 2 J'r - 2 J'J xbar. Q is PSD by
-construction, which keeps every LQ approximation a well-posed game. Tracking terms are exact.
+Terms:
+
+* ``Tracking``   ``w (x[k] - ref)^2``           (reference speed, lateral speed; exact)
+* ``Path``       ``w (p_y - f(p_x))^2``, f a piecewise-linear centre line (a lane, or the on-ramp
+  followed by the target lane)
+* ``Hinge``      ``w max(0, s (x[k] - b))^2``   (road edges; s = +1 upper, -1 lower bound; b may
+  switch from ``b0`` to ``b1`` where another coordinate passes ``at_value``: the on-ramp's edge
+  that ends at the merge point)
+* ``Proximity``  ``w max(0, 1 - d)^2``, ``d = sqrt((dx/Lx)^2 + (dy/Ly)^2)``: a non-convex
+  collision cost inside an ellipse elongated along the road (ilqgames' ProximityCost with an
+  elliptic distance); its gradient does not vanish as two agents overlap
+* ``Penalty``    ``(mu/2) max(0, g + lambda/mu)^2`` of a constraint ``g <= 0``
+  (``models.constraints``): the augmented-Lagrangian term of the constrained game
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 
-def _ro(a, dtype=np.float64, shape_cols=None):
-    a = np.array(a, dtype=dtype)  # a private copy
-    if shape_cols is not None:
-        a = a.reshape(-1, shape_cols)
-    a.setflags(write=False)
-    return a
+@runtime_checkable
+class CostTerm(Protocol):
+    """One state cost term over the joint state (indices into x [n])."""
+
+    n: int
+
+    def value(self, X: np.ndarray) -> np.ndarray:
+        """Cost per step along X [T+1, n]: [T+1]."""
+
+    def gauss_newton(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Quadratic model about X: Q [T+1, n, n] (PSD), l [T+1, n]."""
+
+    def add_gauss_newton(self, X: np.ndarray, Q: np.ndarray, l: np.ndarray) -> None:
+        """Add the model about X into Q [T+1, n, n] and l [T+1, n] in place."""
+
+
+def _check_cols(name: str, n: int, cols: tuple[int, ...]) -> None:
+    if any(c < 0 or c >= n for c in cols) or len(set(cols)) != len(cols):
+        raise ValueError(f"{name}: state index out of range or repeated ({cols}, n={n})")
+
+
+class SquaredResidual:
+    """Base of ``w r(x)^2`` terms; subclasses set ``n``, ``cols``, ``weight`` and define
+    ``residual(X) -> (r [T+1], J [T+1, len(cols)])``, J = dr/dx[cols]."""
+
+    n: int
+    cols: tuple[int, ...]
+    weight: float
+
+    def residual(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def value(self, X: np.ndarray) -> np.ndarray:
+        r, _ = self.residual(X)
+        return self.weight * r * r
+
+    def add_gauss_newton(self, X: np.ndarray, Q: np.ndarray, l: np.ndarray) -> None:
+        if self.weight == 0.0:
+            return
+        r, J = self.residual(X)
+        c = np.asarray(self.cols)
+        w2 = 2.0 * self.weight
+        JJ = w2 * J[:, :, None] * J[:, None, :]  # [T+1, c, c]
+        Q[:, c[:, None], c[None, :]] += JJ
+        l[:, c] += w2 * J * r[:, None] - np.einsum("tab,tb->ta", JJ, X[:, c])
+
+    def gauss_newton(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        T1 = X.shape[0]
+        Q = np.zeros((T1, self.n, self.n))
+        l = np.zeros((T1, self.n))
+        self.add_gauss_newton(X, Q, l)
+        return Q, l
+
+
+def _nonneg(name: str, w: float) -> float:
+    w = float(w)
+    if not (w >= 0.0 and np.isfinite(w)):
+        raise ValueError(f"{name}: weight must be a non-negative finite number, got {w!r}")
+    return w
 
 
 @dataclass(frozen=True)
-class PlayerCost:
-    """All state cost terms of one player over the joint state (indices into x [n]).
-
-    track: [K1, 3] rows (index, ref, weight); hinge: [K2, 6] rows (index, sign, b0, b1, at_index,
-    at_value) with weight in ``hinge_w`` [K2]; proximity: [K3, 3] rows (px index of this agent,
-    px index of the other agent, weight), the py index being px + 1; Lx, Ly [m] the ellipse
-    half-axes of the proximity cost.
-    """
+class Tracking(SquaredResidual):
+    """``w (x[index] - ref)^2``."""
 
     n: int
-    track: np.ndarray
-    hinge: np.ndarray
-    hinge_w: np.ndarray
-    proximity: np.ndarray
-    Lx: float = 6.0
-    Ly: float = 1.6
-    path_px: int = -1  # px index of the agent following ``path`` (-1: no path term)
-    path_x: np.ndarray = ()  # [m] polyline x, increasing
-    path_y: np.ndarray = ()  # [m] polyline y
-    path_w: float = 0.0
+    index: int
+    ref: float
+    weight: float
 
     def __post_init__(self):
-        object.__setattr__(self, "track", _ro(self.track, shape_cols=3))
-        object.__setattr__(self, "hinge", _ro(self.hinge, shape_cols=6))
-        object.__setattr__(self, "hinge_w", _ro(self.hinge_w))
-        object.__setattr__(self, "proximity", _ro(self.proximity, shape_cols=3))
-        object.__setattr__(self, "path_x", _ro(self.path_x))
-        object.__setattr__(self, "path_y", _ro(self.path_y))
-        if self.path_px >= 0:
-            if self.path_x.size < 1 or self.path_x.shape != self.path_y.shape or np.any(np.diff(self.path_x) <= 0):
-                raise ValueError("path: polyline x must increase and match y")
-            if self.path_px + 1 >= self.n or self.path_w < 0:
-                raise ValueError("path: bad index or weight")
-        if self.hinge_w.shape != (self.hinge.shape[0],):
-            raise ValueError("hinge_w: one weight per hinge term")
-        for name, idx in (("track", self.track[:, 0]), ("hinge", self.hinge[:, 0]),
-                          ("proximity", self.proximity[:, :2].ravel())):
-            if idx.size and (idx.min() < 0 or idx.max() >= self.n):
-                raise ValueError(f"{name}: state index out of range")
-        if np.any(self.track[:, 2] < 0) or np.any(self.hinge_w < 0) or np.any(self.proximity[:, 2] < 0):
-            raise ValueError("cost weights must be non-negative")
+        _check_cols("tracking", self.n, (self.index,))
+        object.__setattr__(self, "weight", _nonneg("tracking", self.weight))
+
+    @property
+    def cols(self) -> tuple[int, ...]:
+        return (self.index,)
+
+    def residual(self, X):
+        r = X[:, self.index] - self.ref
+        return r, np.ones((X.shape[0], 1))
 
 
-def _track_model(cost: PlayerCost) -> tuple[np.ndarray, np.ndarray]:
-    Q = np.zeros((cost.n, cost.n))
-    l = np.zeros(cost.n)
-    for k, ref, w in cost.track:
-        k = int(k)
-        Q[k, k] += 2.0 * w
-        l[k] -= 2.0 * w * ref
-    return Q, l
-
-
-def _hinge_bounds(cost: PlayerCost, X: np.ndarray) -> np.ndarray:
-    """Active bound per term and step: [T+1, K2]."""
-    h = cost.hinge
-    at = X[:, h[:, 4].astype(int)]
-    return np.where(at < h[:, 5], h[:, 2], h[:, 3])
-
-
-def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss–Newton model ``1/2 x'Q_t x + l_t'x`` of the state cost about X [T+1, n].
-
-    Returns Q [T+1, n, n] (PSD), l [T+1, n].
-    """
-    T1, n = X.shape
-    Q0, l0 = _track_model(cost)
-    Q = np.broadcast_to(Q0, (T1, n, n)).copy()
-    l = np.broadcast_to(l0, (T1, n)).copy()
-    # hinge: r = s (x_k - b) where active, J = s e_k -> Q_kk += 2w, l_k += 2w (s r - xbar_k)
-    if cost.hinge.shape[0]:
-        idx = cost.hinge[:, 0].astype(int)
-        s = cost.hinge[:, 1]
-        b = _hinge_bounds(cost, X)
-        xk = X[:, idx]
-        active = s * (xk - b) > 0
-        w = np.where(active, cost.hinge_w, 0.0)
-        tt = np.arange(T1)[:, None]
-        np.add.at(Q, (tt, idx[None, :], idx[None, :]), 2.0 * w)
-        np.add.at(l, (tt, idx[None, :]), -2.0 * w * b)
-    if cost.path_px >= 0 and cost.path_w > 0:
-        # r = p_y - f(p_x), J = (-f'(p_x), 1)
-        k = cost.path_px
-        px, py = X[:, k], X[:, k + 1]
-        f, slope = _polyline(cost.path_x, cost.path_y, px)
-        r = py - f
-        w2 = 2.0 * cost.path_w
-        Q[:, k, k] += w2 * slope * slope
-        Q[:, k, k + 1] -= w2 * slope
-        Q[:, k + 1, k] -= w2 * slope
-        Q[:, k + 1, k + 1] += w2
-        jx = -slope * (r - (-slope * px + py))  # J r - J J' xbar, x component / (2w)
-        jy = r - (-slope * px + py)
-        l[:, k] += w2 * jx
-        l[:, k + 1] += w2 * jy
-    if cost.proximity.shape[0]:
-        pi = cost.proximity[:, 0].astype(int)
-        pj = cost.proximity[:, 1].astype(int)
-        wp = cost.proximity[:, 2]
-        dx = X[:, pi] - X[:, pj]  # [T1, K3]
-        dy = X[:, pi + 1] - X[:, pj + 1]
-        d = np.sqrt((dx / cost.Lx) ** 2 + (dy / cost.Ly) ** 2)
-        active = d < 1.0
-        ds = np.maximum(d, 1e-6)
-        sw = np.sqrt(wp) * active
-        r = sw * (1.0 - d)  # residual, cost r^2
-        # dr/d(pix, piy, pjx, pjy) = -sqrt(w) (gx, gy, -gx, -gy), g = (dx/Lx^2, dy/Ly^2) / d
-        gx = dx / (cost.Lx ** 2 * ds)
-        gy = dy / (cost.Ly ** 2 * ds)
-        J = np.stack([-gx, -gy, gx, gy], axis=-1) * sw[..., None]  # [T1, K3, 4]
-        cols = np.stack([pi, pi + 1, pj, pj + 1], axis=-1)  # [K3, 4]
-        xbar = X[:, cols]  # [T1, K3, 4]
-        JJ = 2.0 * J[..., :, None] * J[..., None, :]  # [T1, K3, 4, 4]
-        lin = 2.0 * J * r[..., None] - np.einsum("tkab,tkb->tka", JJ, xbar)
-        tt = np.arange(T1)[:, None, None, None]
-        np.add.at(Q, (tt, cols[None, :, :, None], cols[None, :, None, :]), JJ)
-        np.add.at(l, (np.arange(T1)[:, None, None], cols[None]), lin)
-    Q = 0.5 * (Q + Q.transpose(0, 2, 1))
-    return Q, l
-
-
-def _polyline(xs: np.ndarray, ys: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def polyline(xs: np.ndarray, ys: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """f(px) and f'(px) of the piecewise-linear y(x) through (xs, ys), constant beyond its ends."""
     f = np.interp(px, xs, ys)
     if xs.size < 2:
@@ -170,21 +131,183 @@ def _polyline(xs: np.ndarray, ys: np.ndarray, px: np.ndarray) -> tuple[np.ndarra
     return f, slope
 
 
+@dataclass(frozen=True)
+class Path(SquaredResidual):
+    """``w (p_y - f(p_x))^2`` of the agent whose p_x is x[px] (p_y at px + 1); f the polyline
+    through (path_x, path_y) [m], x increasing."""
+
+    n: int
+    px: int
+    path_x: np.ndarray
+    path_y: np.ndarray
+    weight: float
+
+    def __post_init__(self):
+        xs = np.array(self.path_x, dtype=float).ravel()
+        ys = np.array(self.path_y, dtype=float).ravel()
+        if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
+            raise ValueError("path: polyline x must increase and match y")
+        _check_cols("path", self.n, (self.px, self.px + 1))
+        xs.setflags(write=False)
+        ys.setflags(write=False)
+        object.__setattr__(self, "path_x", xs)
+        object.__setattr__(self, "path_y", ys)
+        object.__setattr__(self, "weight", _nonneg("path", self.weight))
+
+    @property
+    def cols(self) -> tuple[int, ...]:
+        return (self.px, self.px + 1)
+
+    def residual(self, X):
+        f, slope = polyline(self.path_x, self.path_y, X[:, self.px])
+        r = X[:, self.px + 1] - f
+        return r, np.stack([-slope, np.ones_like(slope)], axis=-1)
+
+
+@dataclass(frozen=True)
+class Hinge(SquaredResidual):
+    """``w max(0, sign (x[index] - b))^2`` with ``b = b0`` while ``x[at_index] < at_value``, else
+    ``b1`` (sign +1: an upper bound, -1: a lower bound)."""
+
+    n: int
+    index: int
+    sign: float
+    b0: float
+    b1: float
+    at_index: int
+    at_value: float
+    weight: float
+
+    def __post_init__(self):
+        if self.sign not in (1.0, -1.0):
+            raise ValueError("hinge: sign must be +1 or -1")
+        _check_cols("hinge", self.n, (self.index,))
+        _check_cols("hinge switch", self.n, (self.at_index,))
+        object.__setattr__(self, "weight", _nonneg("hinge", self.weight))
+
+    @property
+    def cols(self) -> tuple[int, ...]:
+        return (self.index,)
+
+    def bound(self, X: np.ndarray) -> np.ndarray:
+        """The active bound per step: [T+1]."""
+        return np.where(X[:, self.at_index] < self.at_value, self.b0, self.b1)
+
+    def residual(self, X):
+        z = self.sign * (X[:, self.index] - self.bound(X))
+        active = z > 0
+        return np.where(active, z, 0.0), np.where(active, self.sign, 0.0)[:, None]
+
+
+@dataclass(frozen=True)
+class Proximity(SquaredResidual):
+    """``w max(0, 1 - d)^2``, ``d = sqrt((dx/Lx)^2 + (dy/Ly)^2)`` between the agent at x[pi]
+    (p_x, p_y at pi, pi + 1) and the one at x[pj]; Lx, Ly [m] the ellipse half-axes."""
+
+    n: int
+    pi: int
+    pj: int
+    weight: float
+    Lx: float = 6.0
+    Ly: float = 1.6
+
+    def __post_init__(self):
+        _check_cols("proximity", self.n, self.cols)
+        if not (self.Lx > 0 and self.Ly > 0):
+            raise ValueError("proximity: half-axes must be positive")
+        object.__setattr__(self, "weight", _nonneg("proximity", self.weight))
+
+    @property
+    def cols(self) -> tuple[int, ...]:
+        return (self.pi, self.pi + 1, self.pj, self.pj + 1)
+
+    def residual(self, X):
+        dx = X[:, self.pi] - X[:, self.pj]
+        dy = X[:, self.pi + 1] - X[:, self.pj + 1]
+        d = np.sqrt((dx / self.Lx) ** 2 + (dy / self.Ly) ** 2)
+        active = d < 1.0
+        ds = np.maximum(d, 1e-9)
+        # dr/d(pix, piy, pjx, pjy) = -(gx, gy, -gx, -gy), g = (dx/Lx^2, dy/Ly^2) / d
+        gx = np.where(active, dx / (self.Lx ** 2 * ds), 0.0)
+        gy = np.where(active, dy / (self.Ly ** 2 * ds), 0.0)
+        return np.where(active, 1.0 - d, 0.0), np.stack([-gx, -gy, gx, gy], axis=-1)
+
+
+@dataclass(frozen=True)
+class Penalty(SquaredResidual):
+    """Augmented-Lagrangian term of a constraint ``g(x) <= 0`` (Nocedal & Wright 2006, eq.
+    17.65; ilqgames' constrained solver): ``(mu/2) max(0, g + lambda/mu)^2`` per step, lam [T+1]
+    the multipliers, mu > 0 the penalty. ``constraint`` is any object with ``n``, ``cols`` and
+    ``evaluate(X) -> (g [T+1], dg/dx[cols] [T+1, c])`` (``models.constraints``)."""
+
+    constraint: object
+    lam: np.ndarray
+    mu: float
+
+    def __post_init__(self):
+        lam = np.array(self.lam, dtype=float).ravel()
+        if np.any(lam < 0) or not np.all(np.isfinite(lam)) or not self.mu > 0:
+            raise ValueError("penalty: multipliers must be >= 0 and finite, mu > 0")
+        lam.setflags(write=False)
+        object.__setattr__(self, "lam", lam)
+
+    @property
+    def n(self) -> int:
+        return self.constraint.n
+
+    @property
+    def cols(self) -> tuple[int, ...]:
+        return self.constraint.cols
+
+    @property
+    def weight(self) -> float:
+        return 0.5 * self.mu
+
+    def residual(self, X):
+        g, J = self.constraint.evaluate(X)
+        z = g + self.lam / self.mu
+        active = z > 0
+        return np.where(active, z, 0.0), np.where(active[:, None], J, 0.0)
+
+
+@dataclass(frozen=True)
+class PlayerCost:
+    """A player's state cost over the joint state x [n]: a tuple of terms, summed."""
+
+    n: int
+    terms: tuple = ()
+
+    def __post_init__(self):
+        terms = tuple(self.terms)
+        for t in terms:
+            if not isinstance(t, CostTerm) or t.n != self.n:
+                raise ValueError(f"player cost: {type(t).__name__} is not a cost term over n={self.n}")
+        object.__setattr__(self, "terms", terms)
+
+    def without(self, *kinds: type) -> "PlayerCost":
+        """The same cost without the terms of the given classes."""
+        return PlayerCost(self.n, tuple(t for t in self.terms if not isinstance(t, kinds)))
+
+    def plus(self, *terms) -> "PlayerCost":
+        """The same cost with more terms."""
+        return PlayerCost(self.n, self.terms + tuple(terms))
+
+
+def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Newton model ``1/2 x'Q_t x + l_t'x`` of the state cost about X [T+1, n]: the sum of
+    its terms' models. Returns Q [T+1, n, n] (PSD, symmetric), l [T+1, n]."""
+    T1, n = X.shape
+    Q = np.zeros((T1, n, n))
+    l = np.zeros((T1, n))
+    for term in cost.terms:
+        term.add_gauss_newton(X, Q, l)
+    Q = 0.5 * (Q + Q.transpose(0, 2, 1))
+    return Q, l
+
+
 def state_cost(cost: PlayerCost, X: np.ndarray) -> np.ndarray:
-    """The exact (non-quadratized) state cost per step: [T+1]."""
+    """The exact (non-quadratized) state cost per step: [T+1], the sum of its terms' values."""
     c = np.zeros(X.shape[0])
-    if cost.path_px >= 0:
-        k = cost.path_px
-        c += cost.path_w * (X[:, k + 1] - np.interp(X[:, k], cost.path_x, cost.path_y)) ** 2
-    for k, ref, w in cost.track:
-        c += w * (X[:, int(k)] - ref) ** 2
-    if cost.hinge.shape[0]:
-        idx = cost.hinge[:, 0].astype(int)
-        viol = np.maximum(0.0, cost.hinge[:, 1] * (X[:, idx] - _hinge_bounds(cost, X)))
-        c += (cost.hinge_w * viol ** 2).sum(axis=1)
-    if cost.proximity.shape[0]:
-        pi = cost.proximity[:, 0].astype(int)
-        pj = cost.proximity[:, 1].astype(int)
-        d = np.sqrt(((X[:, pi] - X[:, pj]) / cost.Lx) ** 2 + ((X[:, pi + 1] - X[:, pj + 1]) / cost.Ly) ** 2)
-        c += (cost.proximity[:, 2] * np.maximum(0.0, 1.0 - d) ** 2).sum(axis=1)
+    for term in cost.terms:
+        c += term.value(X)
     return c

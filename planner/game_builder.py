@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from riskgame.models.costs import PlayerCost
+from riskgame.models.costs import Hinge, Path, PlayerCost, Proximity, Tracking
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY, joint_matrices, velocity_noise
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import VehicleState, WorldState
@@ -111,21 +111,20 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             vr = max(v.speed, 0.0)
             px, py = np.array([0.0]), np.array([_lane_centre(road, v.y)])
             w_lane = w.human_lane
-        track = [(o + VX, vr, w.speed), (o + VY, vy_ref, w.lateral_speed)]
-        # hinge rows: (index, sign, bound before, bound after, switch index, switch value)
-        hinge = [(o + PY, 1.0, road.y_max - half_w, road.y_max - half_w, o + PX, math.inf)]
+        terms = [Tracking(n, o + VX, vr, w.speed), Tracking(n, o + VY, vy_ref, w.lateral_speed),
+                 Path(n, o + PX, px - x_off, py, w_lane)]
+        top = road.y_max - half_w
+        terms.append(Hinge(n, o + PY, 1.0, top, top, o + PX, math.inf, w.edge))
         if on_ramp and road.acc_start_x is not None:
             # on the ramp: no lower edge (the path keeps it on the ramp); on the acceleration
             # lane: its edge; past the ramp's end: lane 0's edge
-            hinge.append((o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX, road.acc_start_x - x_off))
-            hinge.append((o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off))
+            terms.append(Hinge(n, o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX,
+                               road.acc_start_x - x_off, w.edge))
+            terms.append(Hinge(n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off, w.edge))
         else:
-            hinge.append((o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf))
-        prox = [(o + PX, NX * j + PX, w.proximity) for j in range(K) if j != k]
-        costs.append(PlayerCost(n=n, track=np.array(track), hinge=np.array(hinge),
-                                hinge_w=np.full(len(hinge), w.edge), proximity=np.array(prox).reshape(-1, 3),
-                                Lx=w.prox_Lx, Ly=w.prox_Ly, path_px=o + PX, path_x=px - x_off, path_y=py,
-                                path_w=w_lane))
+            terms.append(Hinge(n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf, w.edge))
+        terms += [Proximity(n, o + PX, NX * j + PX, w.proximity, w.prox_Lx, w.prox_Ly) for j in range(K) if j != k]
+        costs.append(PlayerCost(n, tuple(terms)))
     R = np.zeros((K, M, M))
     for k in range(K):
         R[k, NU * k, NU * k] = 2.0 * w.accel

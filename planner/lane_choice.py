@@ -53,7 +53,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from riskgame.models.costs import state_cost
+from riskgame.models.costs import Path, state_cost
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, WorldState
 from riskgame.solvers.lq_game import LQGame
@@ -79,7 +79,7 @@ def ego_criterion(outcome: PlanOutcome) -> tuple[float, float]:
     if res is None or spec is None or outcome.plan.solver.fallback:
         return math.inf, math.nan
     game = spec.game
-    cost = replace(game.costs[0], path_w=0.0)  # the lane-centre term steers; it is not compared
+    cost = game.costs[0].without(Path)  # the lane-centre term steers; it is not compared
     effort = 0.5 * np.einsum("ta,ab,tb->", res.U, game.R[0], res.U)
     path = float(state_cost(cost, res.X).sum() + effort)
     premium = 0.0

@@ -1,0 +1,69 @@
+"""Every cost term's derivatives against central differences, and the player cost as a sum."""
+
+import numpy as np
+import pytest
+
+from riskgame.models.costs import CostTerm, Hinge, Path, PlayerCost, Proximity, Tracking, quadratize, state_cost
+
+from cost_checks import assert_close, check_gauss_newton, check_gradient
+
+N = 8  # two agents [px, py, vx, vy]
+T1 = 12
+
+
+@pytest.fixture
+def X():
+    rng = np.random.default_rng(7)
+    X = rng.normal(size=(T1, N))
+    X[:, 0] = np.linspace(0.0, 12.0, T1) + 0.1 * rng.normal(size=T1)  # agent 0 px
+    X[:, 4] = X[:, 0] + rng.uniform(-6, 6, size=T1)  # agent 1 px near agent 0
+    X[:, 5] = X[:, 1] + rng.uniform(-1.5, 1.5, size=T1)
+    return X
+
+
+def terms():
+    return [
+        Tracking(N, 2, 25.0, 1.5),
+        Path(N, 0, np.array([-5.0, 3.0, 20.0]), np.array([-4.8, -4.0, -1.6]), 2.0),
+        Hinge(N, 1, 1.0, 0.2, 0.2, 0, np.inf, 50.0),
+        Hinge(N, 1, -1.0, -0.3, 0.1, 0, 6.05, 50.0),
+        Proximity(N, 0, 4, 400.0, 9.0, 2.6),
+        Proximity(N, 4, 0, 100.0, 6.0, 1.6),
+    ]
+
+
+@pytest.mark.parametrize("term", terms(), ids=lambda t: type(t).__name__)
+def test_gradient_and_gauss_newton_by_central_differences(term, X):
+    assert isinstance(term, CostTerm)
+    assert np.any(term.value(X) > 0), "the test path must activate the term"
+    check_gradient(term, X)
+    check_gauss_newton(term, X)
+
+
+def test_tracking_is_exact():
+    t = Tracking(N, 3, 1.0, 2.0)
+    X = np.random.default_rng(1).normal(size=(T1, N))
+    Q, l = t.gauss_newton(X)
+    model = 0.5 * np.einsum("ti,tij,tj->t", X, Q, X) + np.einsum("ti,ti->t", l, X)
+    assert_close(model + 2.0 * 1.0, t.value(X), what="tracking model")  # + the constant w ref^2
+
+
+def test_player_cost_is_the_sum_of_its_terms(X):
+    cost = PlayerCost(N, tuple(terms()))
+    Q, l = quadratize(cost, X)
+    parts = [t.gauss_newton(X) for t in cost.terms]
+    assert_close(Q, sum(p[0] for p in parts), what="Q")
+    assert_close(l, sum(p[1] for p in parts), what="l")
+    assert_close(state_cost(cost, X), sum(t.value(X) for t in cost.terms), what="value")
+    assert len(cost.without(Proximity).terms) == 4
+
+
+def test_bad_terms_are_rejected():
+    with pytest.raises(ValueError, match="out of range"):
+        Tracking(N, N, 0.0, 1.0)
+    with pytest.raises(ValueError, match="non-negative"):
+        Tracking(N, 0, 0.0, -1.0)
+    with pytest.raises(ValueError, match="increase"):
+        Path(N, 0, np.array([1.0, 0.0]), np.array([0.0, 0.0]), 1.0)
+    with pytest.raises(ValueError, match="not a cost term"):
+        PlayerCost(4, (Tracking(N, 0, 0.0, 1.0),))
