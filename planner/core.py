@@ -14,9 +14,11 @@ import numpy as np
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, Plan, SolverReport, TrajectoryPoint, WorldState
-from riskgame.solvers.ileq import IleqResult, IleqSettings, solve_ileq
+from riskgame.models.vehicle import VehicleProfile
+from riskgame.solvers.constrained import ALSettings, ConstrainedResult, solve_constrained
+from riskgame.solvers.ileq import IleqResult, IleqSettings
 
-from .game_builder import GameSpec, GameWeights, build_game
+from .game_builder import GameSpec, GameWeights, SpacingSettings, build_game
 
 
 @dataclass(frozen=True)
@@ -37,14 +39,21 @@ class PlannerConfig:
     brake_decel: float = 3.0  # [m/s2] of the fallback braking profile
     weights: GameWeights = GameWeights()
     ileq: IleqSettings = IleqSettings()
+    spacing: SpacingSettings | None = SpacingSettings()  # spacing constraints (None: none)
+    vehicle: VehicleProfile | None = VehicleProfile()  # every player's bounds (None: unbounded)
+    al: ALSettings = ALSettings()  # augmented-Lagrangian outer loop of the constrained game
 
 
 @dataclass(frozen=True)
 class WarmStart:
-    """Controls of the previous plan per agent id: [T, 2] each, already shifted by one step."""
+    """What the next solve starts from, per agent id, already shifted by one step: controls
+    [T, 2]; applied: [2], the controls of the step just executed (the jerk bound's u_{-1});
+    multipliers: constraint key (agent ids) -> lambda [T+1]."""
 
     step: int
     controls: dict = field(default_factory=dict)
+    applied: dict = field(default_factory=dict)
+    multipliers: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -53,6 +62,7 @@ class PlanOutcome:
     warm: WarmStart | None
     result: IleqResult | None = None
     spec: GameSpec | None = None
+    constrained: ConstrainedResult | None = None
 
 
 def _warm_controls(warm: WarmStart | None, spec: GameSpec, T: int) -> np.ndarray | None:
@@ -66,12 +76,14 @@ def _warm_controls(warm: WarmStart | None, spec: GameSpec, T: int) -> np.ndarray
     return U
 
 
-def _shift(result: IleqResult, spec: GameSpec, step: int) -> WarmStart:
-    controls = {}
+def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | None = None) -> WarmStart:
+    controls, applied = {}, {}
     for k, vid in enumerate(spec.ids):
         u = result.U[:, NU * k:NU * k + NU]
         controls[vid] = np.vstack([u[1:], u[-1:]])
-    return WarmStart(step=step, controls=controls)
+        applied[vid] = u[0].copy()
+    lam = {key: np.concatenate([v[1:], v[-1:]]) for key, v in (multipliers or {}).items()}
+    return WarmStart(step=step, controls=controls, applied=applied, multipliers=lam)
 
 
 def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: float) -> tuple:
@@ -132,9 +144,12 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
     spec = build_game(state, ego_id, road, thetas, config.theta_ego, horizon=config.horizon, dt=config.dt,
                       radius_m=config.radius_m, max_humans=config.max_humans,
                       target_lane=config.target_lane, v_ref=config.v_ref, accel_std=config.accel_std,
-                      lat_accel_std=config.lat_accel_std,
-                      weights=config.weights)
-    result = solve_ileq(spec.game, _warm_controls(warm, spec, config.horizon), config.ileq)
+                      lat_accel_std=config.lat_accel_std, weights=config.weights, spacing=config.spacing,
+                      vehicle=config.vehicle,
+                      prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
+    cres = solve_constrained(spec.game, spec.constraints, _warm_controls(warm, spec, config.horizon),
+                             warm.multipliers if warm else None, config.al, config.ileq)
+    result = cres.inner
     humans = {h: estimates.get(h, HumanEstimate(cmetric=None, theta=0.0, cls="neutral"))
               for h in spec.ids[1:]}
     finite = np.all(np.isfinite(result.X)) and np.all(np.isfinite(result.U))
@@ -145,13 +160,18 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                  for k, vid in enumerate(spec.ids) if k > 0}
         humans = {h: HumanEstimate(e.cmetric, float(result.theta[spec.ids.index(h)]), e.cls, e.window_s)
                   for h, e in humans.items()}
-        report = SolverReport(method="ileq", iterations=result.iterations, converged=result.converged,
-                              solve_ms=result.solve_time_s * 1e3, breakdown_clamped=shrunk,
-                              fallback=False, reason=result.reason)
-        warm_next = _shift(result, spec, state.step)
+        feasible = cres.violation <= config.al.tol
+        reason = result.reason
+        if not feasible:
+            what = "/".join(map(str, cres.worst))
+            reason = "; ".join(filter(None, [reason, f"constraint {what} violated by {cres.violation:.2f}"]))
+        report = SolverReport(method="ileq", iterations=cres.iterations, converged=result.converged and feasible,
+                              solve_ms=cres.solve_time_s * 1e3, breakdown_clamped=shrunk,
+                              fallback=False, reason=reason)
+        warm_next = _shift(result, spec, state.step, cres.multipliers)
         theta_ego = float(result.theta[0])
     else:
         return fallback_outcome(state, ego_id, config, "non-finite solution")
     plan = Plan(world=state.world, ego=ego_id, step=state.step, time=state.time, dt=config.dt,
                 trajectory=traj, predictions=preds, humans=humans, theta_ego=theta_ego, solver=report)
-    return PlanOutcome(plan=plan, warm=warm_next, result=result, spec=spec)
+    return PlanOutcome(plan=plan, warm=warm_next, result=result, spec=spec, constrained=cres)

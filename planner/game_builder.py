@@ -1,4 +1,4 @@
-"""From a scene to the interactive game: the ego and its k nearest humans, each a point mass.
+"""From a scene to the interactive game: the ego and its relevant humans, each a point mass.
 
 Frame: x is measured from the ego's current x (conditioning; shifted back in the plan), y is the
 network's y. Agent k's state is ``[p_x, p_y, v_x, v_y]`` at rows 4k:4k+4 of the joint state and
@@ -12,20 +12,33 @@ Costs (``models.costs``), per agent:
 * human: its current speed (a human is assumed to want to keep it), its current lane's centre,
   lateral speed to 0, road edges, proximity to the ego and to the other humans;
 * effort ``w_ax a_x^2 + w_ay a_y^2``.
+
+Constraints (``models.constraints``), every player: for each other agent, the speed-dependent
+spacing ``Spacing`` as the follower (at the steps it is behind; the ego with ``time_headway``, a
+human with ``human_time_headway``), and its speed in [0, v_max]. Control bounds
+(``solvers.ileq.ControlBounds``), every player, from the ``VehicleProfile``: a_x in
+[-b_emergency, a_max], |a_y| <= a_lat_max, |u_t - u_{t-1}| <= jerk_max dt, v_x in [0, v_max].
+
+Players (``select_humans``): first the leader and the follower of the ego in its lane (any car
+whose lateral extent overlaps the ego's or is about to counts as in its lane), in the merge target
+lane and in each adjacent lane, then the nearest others, up to ``max_humans``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from riskgame.models.constraints import Bound, Spacing
 from riskgame.models.costs import Hinge, Path, PlayerCost, Proximity, Tracking
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY, joint_matrices, velocity_noise
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import VehicleState, WorldState
-from riskgame.solvers.ileq import NonlinearGame
+from riskgame.models.spacing import bumper_gap, lateral_clearance
+from riskgame.models.vehicle import VehicleProfile
+from riskgame.solvers.ileq import ControlBounds, NonlinearGame
 
 
 @dataclass(frozen=True)
@@ -46,16 +59,46 @@ class GameWeights:
 
 
 @dataclass(frozen=True)
+class SpacingSettings:
+    """The spacing constraint ``s0 + T_h v_f + max(0, (v_f^2 - v_l^2)/(2 b)) - gap <= 0``."""
+
+    s0: float = 2.0  # [m] standstill gap (IDM s0, Treiber, Hennecke & Helbing 2000)
+    time_headway: float = 1.5  # [s] the ego's time gap (IDM T = 1.5 s; ISO 15622 offers 1.5-2.2 s)
+    human_time_headway: float = 1.0  # [s] a human's time gap in the game (SUMO Krauss tau = 1 s)
+    decel: float = 3.5  # [m/s2] braking that closes the speed difference (ISO 15622 comfort, b_comfort)
+    lateral_gate: float = 1.0  # [m] lateral clearance from which the pair's constraint is off
+    #   (cars at the centres of 3.2 m lanes, 1.8 m wide, have 1.4 m: off)
+    eps: float = 0.5  # [m] smoothing of the braking-distance max (adds at most eps/2)
+    recovery_time: float = 4.0  # [s] a deficit present at the start (boxes overlapping laterally,
+    #   e.g. after a cut-in) must not grow and is closed linearly over this time (ISO 15622 ACC
+    #   re-opens a gap after a cut-in at bounded deceleration; collision avoidance proper is the
+    #   RSS shield's job)
+
+
+@dataclass(frozen=True)
 class GameSpec:
-    """What the planner chose to play: agent ids (ego first), their thetas and the game."""
+    """What the planner chose to play: agent ids (ego first), the game and each player's
+    constraints (``constraints[i]`` kept by player i)."""
 
     ids: tuple[str, ...]
     game: NonlinearGame
     x_offset: float  # [m] subtract from network x to get game x
+    constraints: tuple[tuple, ...] = ()
 
 
-def select_humans(state: WorldState, ego: VehicleState, radius_m: float, k: int) -> list[VehicleState]:
-    """The k nearest humans within radius_m of the ego (Euclidean, ties by id)."""
+def _lane_of(road: RoadModel, v: VehicleState) -> int:
+    return road.nearest_lane(v.y)
+
+
+def select_humans(state: WorldState, ego: VehicleState, radius_m: float, k: int, road: RoadModel | None = None,
+                  target_lane: int | None = None, lateral_gate: float = 1.0) -> list[VehicleState]:
+    """Up to k humans within radius_m of the ego (Euclidean), relevant ones first.
+
+    Without a road: the k nearest. With one: first the leader and the follower (nearest by
+    bumper gap) among the cars in the ego's lane (its lane by ``nearest_lane``, or laterally
+    closer than ``lateral_gate`` [m] to the ego's box: a car cutting in), then in the target lane,
+    then in each adjacent lane (the one nearer to the ego first), then the nearest others.
+    """
     near = []
     for v in state.vehicles:
         if v.id == ego.id:
@@ -64,7 +107,37 @@ def select_humans(state: WorldState, ego: VehicleState, radius_m: float, k: int)
         if d <= radius_m:
             near.append((d, v.id, v))
     near.sort()
-    return [v for _, _, v in near[:k]]
+    if road is None:
+        return [v for _, _, v in near[:k]]
+    own = _lane_of(road, ego)
+    n_lanes = len(road.lane_y)
+    lanes = [own]
+    if target_lane is not None and target_lane not in lanes:
+        lanes.append(target_lane)
+    adjacent = [0] if own == -1 else [j for j in (own - 1, own + 1) if 0 <= j < n_lanes]
+    if own == 0 and road.ramp_y is not None:
+        adjacent.append(-1)
+    adjacent.sort(key=lambda j: abs((road.ramp_y if j == -1 else road.lane_y[j]) - ego.y))
+    lanes += [j for j in adjacent if j not in lanes]
+    picked: list[VehicleState] = []
+
+    def in_lane(v: VehicleState, lane: int) -> bool:
+        if _lane_of(road, v) == lane:
+            return True
+        return lane == own and lateral_clearance(v.y, ego.y, v.width, ego.width) < lateral_gate
+
+    for lane in lanes:
+        ahead = [(bumper_gap(v.x, ego.x, v.length, ego.length), v.id, v) for _, _, v in near
+                 if v.x >= ego.x and in_lane(v, lane)]
+        behind = [(bumper_gap(ego.x, v.x, ego.length, v.length), v.id, v) for _, _, v in near
+                  if v.x < ego.x and in_lane(v, lane)]
+        for group in (ahead, behind):
+            if group:
+                v = min(group, key=lambda e: (e[0], e[1]))[2]
+                if v not in picked:
+                    picked.append(v)
+    rest = [v for _, _, v in near if v not in picked]
+    return (picked + rest)[:k]
 
 
 def _agent_state(v: VehicleState, x_offset: float) -> np.ndarray:
@@ -74,11 +147,19 @@ def _agent_state(v: VehicleState, x_offset: float) -> np.ndarray:
 def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str, float],
                theta_ego: float, *, horizon: int, dt: float, radius_m: float, max_humans: int,
                target_lane: int | None, v_ref: float | None, accel_std: float, lat_accel_std: float,
-               weights: GameWeights = GameWeights(), merge_len_m: float = 60.0) -> GameSpec:
-    """The game for ``ego_id`` in ``state``. ``thetas`` maps human id -> theta (missing: 0)."""
+               weights: GameWeights = GameWeights(), merge_len_m: float = 60.0,
+               spacing: SpacingSettings | None = SpacingSettings(), vehicle: VehicleProfile | None = VehicleProfile(),
+               prev_lat_accel: dict | None = None) -> GameSpec:
+    """The game for ``ego_id`` in ``state``. ``thetas`` maps human id -> theta (missing: 0).
+
+    ``spacing`` None: no spacing constraints; ``vehicle`` None: no bounds (and no speed
+    constraints). ``prev_lat_accel``: id -> a_y [m/s2] of the previous plan at the step just
+    executed (the jerk bound's u_{-1}; missing: 0); a_x's u_{-1} is the vehicle's ``accel``.
+    """
     vehicles = state.by_id()
     ego = vehicles[ego_id]
-    humans = select_humans(state, ego, radius_m, max_humans)
+    gate = spacing.lateral_gate if spacing is not None else 1.0
+    humans = select_humans(state, ego, radius_m, max_humans, road, target_lane, gate)
     agents = [ego] + humans
     K = len(agents)
     n, M = NX * K, NU * K
@@ -130,9 +211,59 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
         R[k, NU * k, NU * k] = 2.0 * w.accel
         R[k, NU * k + 1, NU * k + 1] = 2.0 * w.lat_accel
     theta = np.array([theta_ego] + [float(thetas.get(h.id, 0.0)) for h in humans])
+    ids = tuple(v.id for v in agents)
+    bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {})
     game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
-                         m=(NU,) * K, T=horizon, dt=dt, names=tuple(v.id for v in agents))
-    return GameSpec(ids=tuple(v.id for v in agents), game=game, x_offset=x_off)
+                         m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
+    cons = []
+    for k, v in enumerate(agents):
+        mine = []
+        if spacing is not None:
+            th = spacing.time_headway if k == 0 else spacing.human_time_headway
+            for j, u in enumerate(agents):
+                if j != k:
+                    c = Spacing(n, NX * k + PX, NX * j + PX, ("gap", v.id, u.id), len_f=v.length,
+                                len_l=u.length, wid_f=v.width, wid_l=u.width, s0=spacing.s0,
+                                time_headway=th, decel=spacing.decel,
+                                lateral_gate=spacing.lateral_gate, eps=spacing.eps)
+                    mine.append(_with_recovery(c, x0, v, u, horizon, dt, spacing.recovery_time))
+        if vehicle is not None:
+            mine.append(Bound(n, NX * k + VX, 1.0, vehicle.v_max, ("v_max", v.id)))
+            mine.append(Bound(n, NX * k + VX, -1.0, 0.0, ("v_min", v.id)))
+        cons.append(tuple(mine))
+    return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
+
+
+def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, l: VehicleState, T: int, dt: float,
+                   recovery_time: float) -> Spacing:
+    """The constraint with the slack ``sigma_t = h_0 max(0, 1 - t dt / t_rec)`` when
+    the follower is behind the leader with their boxes overlapping laterally at the start and
+    the spacing is short by h_0 > 0 (the deficit exists, the game did not create it)."""
+    if f.x > l.x or lateral_clearance(f.y, l.y, f.width, l.width) >= 0.0:
+        return c
+    X0 = x0[None, :]
+    req, _, _ = c.required(X0[:, c.f + 2], X0[:, c.l + 2])
+    h0 = float(req[0] - ((x0[c.l] - x0[c.f]) - 0.5 * (c.len_f + c.len_l)))
+    cap = h0
+    if cap <= 0.0:
+        return c
+    t = np.arange(T + 1) * dt
+    return replace(c, slack=cap * np.maximum(0.0, 1.0 - t / recovery_time))
+
+
+def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict) -> ControlBounds:
+    """Every player's control bounds from the vehicle profile (module docstring)."""
+    K = len(agents)
+    lo = np.tile([-p.b_emergency, -p.a_lat_max], K)
+    hi = np.tile([p.a_max, p.a_lat_max], K)
+    u_prev = np.zeros(NU * K)
+    for k, v in enumerate(agents):
+        ax = v.accel if math.isfinite(v.accel) else 0.0
+        ay = float(prev_ay.get(v.id, 0.0))
+        u_prev[NU * k:NU * k + NU] = (ax, ay if math.isfinite(ay) else 0.0)
+    vel_row = np.ravel([(NX * k + VX, -1) for k in range(K)])
+    return ControlBounds(lo=lo, hi=hi, rate=np.full(NU * K, p.jerk_max * dt), u_prev=u_prev, vel_row=vel_row,
+                         v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max))
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,

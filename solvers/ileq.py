@@ -13,6 +13,14 @@ iteration:
    trust region around the old one;
 4. stop when the path moves less than ``tol``.
 
+Bounds (``ControlBounds``): where the game carries them, every rollout (the initial guess and each
+forward pass) clamps the controls, so every iterate, and the plan, is inside them by construction:
+``u_t`` to the rate band ``[u_{t-1} - rate, u_{t-1} + rate]`` (u_{-1} the agents' current
+controls), then to the box ``[lo, hi]``, then to what keeps the velocity it drives inside
+``[v_lo, v_hi]`` at t+1 (in this order, so the later clamp wins: a stop ends the braking at once,
+and a current control outside the box is brought into it at once). The projection is the
+clamped forward pass of projected iLQR/DDP; the LQ step itself stays a plain LQ game.
+
 On a neurotic breakdown of player i the loop halves theta_i (Wang et al.) and retries; after
 ``max_theta_halvings`` it sets theta_i = 0. The result says which players were shrunk.
 """
@@ -44,6 +52,47 @@ class IleqSettings:
 
 
 @dataclass(frozen=True)
+class ControlBounds:
+    """Per-step limits of the stacked control u [M] enforced in the rollout.
+
+    lo, hi [M]: box; rate [M]: largest |u_t - u_{t-1}| (jerk bound times dt); u_prev [M]: the
+    controls just before step 0; vel_row [M]: the state row of the velocity that control c drives
+    (``x_{t+1}[row] = (A x_t)[row] + B[row, c] u_c``, B[row, c] > 0), -1 for none; v_lo, v_hi [M]:
+    the bounds of that velocity.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    rate: np.ndarray
+    u_prev: np.ndarray
+    vel_row: np.ndarray
+    v_lo: np.ndarray
+    v_hi: np.ndarray
+
+    def __post_init__(self):
+        for name in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi"):
+            a = np.array(getattr(self, name), dtype=np.int64 if name == "vel_row" else np.float64).ravel()
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+            if a.shape != self.lo.shape:
+                raise ValueError(f"control bounds: {name} must have one entry per control")
+        if np.any(self.lo > 0) or np.any(self.hi < 0) or np.any(self.rate <= 0) or np.any(self.v_lo > self.v_hi):
+            raise ValueError("control bounds: need lo <= 0 <= hi, rate > 0 and v_lo <= v_hi")
+        object.__setattr__(self, "_rows", np.flatnonzero(self.vel_row >= 0))
+
+    def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
+        u = np.clip(u, u_before - self.rate, u_before + self.rate)
+        u = np.clip(u, self.lo, self.hi)
+        c = self._rows
+        if c.size:
+            r = self.vel_row[c]
+            b = B[r, c]
+            u[c] = np.clip(u[c], (self.v_lo[c] - Ax[r]) / b, (self.v_hi[c] - Ax[r]) / b)
+        return u
+
+
+@dataclass(frozen=True)
 class NonlinearGame:
     """A K-player game with linear dynamics and non-quadratic costs.
 
@@ -63,8 +112,11 @@ class NonlinearGame:
     T: int
     dt: float
     names: tuple[str, ...] = ()
+    bounds: ControlBounds | None = None  # control limits enforced in every rollout (None: none)
 
     def __post_init__(self):
+        if self.bounds is not None and self.bounds.lo.size != sum(self.m):
+            raise ValueError("bounds: one entry per control")
         off = np.concatenate([[0], np.cumsum(self.m)])
         for i in range(len(self.costs)):
             Rii = self.R[i][off[i]:off[i + 1], off[i]:off[i + 1]]
@@ -92,12 +144,17 @@ class NonlinearGame:
             out[i] = state_cost(c, X)[: self.T].sum() + state_cost(c, X)[self.T] + effort
         return out
 
-    def rollout(self, U: np.ndarray) -> np.ndarray:
+    def rollout(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(X [T+1, n], U [T, M]) from x0 under U [T, M], clamped to the bounds."""
         X = np.empty((self.T + 1, self.x0.size))
+        U = np.array(U, dtype=float)
         X[0] = self.x0
         for t in range(self.T):
-            X[t + 1] = self.A @ X[t] + self.B @ U[t]
-        return X
+            Ax = self.A @ X[t]
+            if self.bounds is not None:
+                U[t] = self.bounds.clamp(U[t], U[t - 1] if t else self.bounds.u_prev, Ax, self.B)
+            X[t + 1] = Ax + self.B @ U[t]
+        return X, U
 
 
 @dataclass(frozen=True)
@@ -131,8 +188,7 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
     """
     t_start = time.perf_counter()
     T, M = game.T, sum(game.m)
-    U = np.zeros((T, M)) if U0 is None else np.array(U0, dtype=float)
-    X = game.rollout(U)
+    X, U = game.rollout(np.zeros((T, M)) if U0 is None else U0)
     theta = np.array(game.theta, dtype=float)
     halvings = np.zeros(theta.size, dtype=int)
     shrunk: set[int] = set()
@@ -186,11 +242,15 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
 
 def _rollout_feedback(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,
                       d: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
-    """x_{t+1} = A x + B u with u_t = U_t - P_t (x_t - X_t) - eps d_t."""
+    """x_{t+1} = A x + B u with u_t = U_t - P_t (x_t - X_t) - eps d_t (clamped to the bounds)."""
     Xn = np.empty_like(X)
     Un = np.empty_like(U)
     Xn[0] = X[0]
+    bounds = game.bounds
     for t in range(game.T):
         Un[t] = U[t] - P[t] @ (Xn[t] - X[t]) - eps * d[t]
-        Xn[t + 1] = game.A @ Xn[t] + game.B @ Un[t]
+        Ax = game.A @ Xn[t]
+        if bounds is not None:
+            Un[t] = bounds.clamp(Un[t], Un[t - 1] if t else bounds.u_prev, Ax, game.B)
+        Xn[t + 1] = Ax + game.B @ Un[t]
     return Xn, Un

@@ -1,0 +1,122 @@
+"""The constrained game: an augmented-Lagrangian outer loop around the iterative LEQ solve
+(ilqgames' ``AugmentedLagrangianSolver``; Nocedal & Wright 2006, Alg. 17.4 / eq. 17.65 for
+inequalities).
+
+Player i keeps its constraints ``g_c(x_t) <= 0`` (``models.constraints``). Outer iteration k adds
+to player i's cost, for each of its constraints, the Gauss–Newton term
+
+    (mu_k / 2) max(0, g_c + lambda_c / mu_k)^2          (``models.costs.Penalty``)
+
+and solves the resulting unconstrained game with ``solve_ileq`` (warm-started from the previous
+outer iterate), so every inner LQ approximation is still a plain ``LQGame`` (the CasADi
+cross-check applies to each). Then
+
+    lambda_c <- min(lambda_max, max(0, lambda_c + mu_k g_c)),    mu_{k+1} = min(mu_max, growth mu_k)
+
+per step, until the largest violation ``max(0, g)`` is at most ``tol`` or ``max_outer`` is reached.
+Multipliers are keyed by the constraint's ``key`` (agent ids), so a caller can warm-start them
+across replans (shifted by one step).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from riskgame.models.costs import Penalty
+
+from .ileq import IleqResult, IleqSettings, NonlinearGame, solve_ileq
+
+
+@dataclass(frozen=True)
+class ALSettings:
+    """Outer-loop controls of the augmented-Lagrangian solve."""
+
+    mu0: float = 20.0  # initial penalty [1/m^2 of violation, in cost units]
+    growth: float = 4.0  # mu grows by this factor per outer iteration
+    mu_max: float = 2000.0  # penalty cap (keeps the LQ approximations well conditioned)
+    lambda_max: float = 1e4  # multiplier cap
+    max_outer: int = 4  # outer iterations (each an iterative LEQ solve)
+    inner_max_iter: int = 10  # LQ solves per outer iteration (the last outer one: ileq.max_iter)
+    tol: float = 0.3  # [m or m/s] largest accepted constraint violation (of a 10-70 m spacing)
+
+
+@dataclass(frozen=True)
+class ConstrainedResult:
+    """The last inner result plus the constraint state.
+
+    multipliers: key -> lambda [T+1] after the last update; violation: largest max(0, g) along the
+    returned path [m or m/s]; worst: the key of the most violated constraint (None if none);
+    outer: outer iterations run; mu: the last penalty.
+    """
+
+    inner: IleqResult
+    multipliers: dict = field(default_factory=dict)
+    violation: float = 0.0
+    worst: tuple | None = None
+    outer: int = 0
+    mu: float = 0.0
+    iterations: int = 0  # inner LQ solves over all outer iterations
+    solve_time_s: float = 0.0
+
+    @property
+    def feasible(self) -> bool:
+        return self.violation <= 0.0
+
+
+def _violations(constraints, X: np.ndarray) -> tuple[dict, float, tuple | None]:
+    gs, worst, worst_key = {}, 0.0, None
+    for cons in constraints:
+        for c in cons:
+            g, _ = c.evaluate(X)
+            gs[c.key] = g
+            v = float(np.max(g))
+            if v > worst:
+                worst, worst_key = v, c.key
+    return gs, worst, worst_key
+
+
+def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: np.ndarray | None = None,
+                      multipliers: dict | None = None, settings: ALSettings = ALSettings(),
+                      ileq: IleqSettings = IleqSettings()) -> ConstrainedResult:
+    """Solve ``game`` with player i keeping ``constraints[i]`` (a tuple of constraints, keys
+    unique). ``multipliers``: key -> lambda [T+1] to start from (missing keys: 0). The wall-clock
+    budget ``ileq.time_budget_s`` covers all outer iterations. Never raises for numerical trouble
+    (as ``solve_ileq``)."""
+    if len(constraints) != len(game.costs):
+        raise ValueError("constraints: one tuple per player")
+    t0 = time.perf_counter()
+    T1 = game.T + 1
+    lam = {}
+    for cons in constraints:
+        for c in cons:
+            if c.key in lam:
+                raise ValueError(f"constraints: duplicate key {c.key!r}")
+            l0 = None if multipliers is None else multipliers.get(c.key)
+            lam[c.key] = np.zeros(T1) if l0 is None or np.shape(l0) != (T1,) else np.clip(l0, 0.0, settings.lambda_max)
+    mu = settings.mu0
+    U = U0
+    res = None
+    iters, outer = 0, 0
+    violation, worst = 0.0, None
+    while outer < settings.max_outer:
+        costs = tuple(cost.plus(*(Penalty(c, lam[c.key], mu) for c in cons))
+                      for cost, cons in zip(game.costs, constraints))
+        left = ileq.time_budget_s - (time.perf_counter() - t0)
+        if res is not None and left <= 0:
+            break
+        cap = ileq.max_iter if outer == settings.max_outer - 1 else min(ileq.max_iter, settings.inner_max_iter)
+        res = solve_ileq(replace(game, costs=costs), U, replace(ileq, time_budget_s=max(left, 0.0), max_iter=cap))
+        outer += 1
+        iters += res.iterations
+        U = res.U
+        gs, violation, worst = _violations(constraints, res.X)
+        for key, g in gs.items():  # lambda <- max(0, lambda + mu g)
+            lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
+        if violation <= settings.tol or res.reason not in (None, "iteration limit"):
+            break
+        mu = min(mu * settings.growth, settings.mu_max)
+    return ConstrainedResult(inner=res, multipliers=lam, violation=violation, worst=worst, outer=outer, mu=mu,
+                             iterations=iters, solve_time_s=time.perf_counter() - t0)

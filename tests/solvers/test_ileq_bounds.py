@@ -1,0 +1,66 @@
+"""Plans a car can drive: the control, jerk and speed bounds hold by construction in every
+rollout of the iterative LEQ loop, even where the unbounded game would exceed them."""
+
+import numpy as np
+import pytest
+
+from riskgame.models.costs import Path, PlayerCost, Tracking
+from riskgame.models.dynamics import NU, NX, PY, VX, joint_matrices, velocity_noise
+from riskgame.models.road import RoadModel
+from riskgame.models.scene import VehicleState, WorldState
+from riskgame.models.vehicle import VehicleProfile
+from riskgame.planner.core import PlannerConfig, plan_step
+from riskgame.solvers.ileq import ControlBounds, IleqSettings, NonlinearGame, solve_ileq
+
+DT, T = 0.1, 30
+P = VehicleProfile()
+
+
+def one_car(v0=10.0, v_ref=45.0, y_ref=3.5, bounds=True, a_prev=(0.0, 0.0)):
+    n = NX
+    A, B = joint_matrices(1, DT)
+    cost = PlayerCost(n, (Tracking(n, VX, v_ref, 50.0), Path(n, 0, np.array([0.0]), np.array([y_ref]), 50.0)))
+    R = np.diag([0.2, 0.2])[None]
+    b = ControlBounds(lo=[-P.b_emergency, -P.a_lat_max], hi=[P.a_max, P.a_lat_max], rate=[P.jerk_max * DT] * 2,
+                      u_prev=a_prev, vel_row=[VX, -1], v_lo=[0.0, 0.0], v_hi=[P.v_max, P.v_max]) if bounds else None
+    return NonlinearGame(A=A, B=B, W=velocity_noise(1, DT, 0.5), costs=(cost,), R=R, theta=np.zeros(1),
+                         x0=np.array([0.0, 0.0, v0, 0.0]), m=(NU,), T=T, dt=DT, bounds=b)
+
+
+def check_inside(X, U, a_prev):
+    assert np.all(U[:, 0] >= -P.b_emergency - 1e-9) and np.all(U[:, 0] <= P.a_max + 1e-9)
+    assert np.all(np.abs(U[:, 1]) <= P.a_lat_max + 1e-9)
+    dU = np.diff(np.vstack([a_prev, U]), axis=0)
+    # the one exception: the speed bound wins, so braking ends at a standstill (and acceleration
+    # at v_max) at once
+    stopped = (X[1:, VX] <= 1e-9) | (X[1:, VX] >= P.v_max - 1e-9)
+    ok = np.abs(dU) <= P.jerk_max * DT + 1e-9
+    assert np.all(ok | stopped[:, None])
+    assert np.all(X[:, VX] >= -1e-9) and np.all(X[:, VX] <= P.v_max + 1e-9)
+
+
+def test_the_unbounded_game_exceeds_the_bounds_the_bounded_one_stays_inside():
+    free = solve_ileq(one_car(bounds=False), settings=IleqSettings(time_budget_s=10.0))
+    assert np.max(free.U[:, 0]) > P.a_max + 1 and np.max(np.abs(free.U[:, 1])) > P.a_lat_max
+    res = solve_ileq(one_car(), settings=IleqSettings(time_budget_s=10.0))
+    check_inside(res.X, res.U, np.zeros(2))
+    assert np.isclose(np.max(res.U[:, 0]), P.a_max)  # it uses what the car has
+
+
+@pytest.mark.parametrize("v0,v_ref,a_prev", [(3.0, -20.0, (0.0, 0.0)), (20.0, 20.0, (-8.0, 3.0)), (48.0, 80.0, (2.6, -4.0))])
+def test_stops_jerk_from_the_current_acceleration_and_top_speed(v0, v_ref, a_prev):
+    """Asked to reverse, starting from hard braking and a lateral swing, asked past v_max."""
+    res = solve_ileq(one_car(v0=v0, v_ref=v_ref, a_prev=a_prev), settings=IleqSettings(time_budget_s=10.0))
+    check_inside(res.X, res.U, np.array(a_prev))
+
+
+def test_plan_step_starts_from_the_egos_measured_acceleration():
+    road = RoadModel(lane_y=(0.0, 3.2), speed_limit=30.0)
+    ego = VehicleState("ego", "ego", 0.0, 0.0, 20.0, 0.0, accel=-6.0)
+    ws = WorldState("w", 0, 0.0, 0.1, (ego,))
+    out = plan_step(ws, "ego", road, PlannerConfig(v_ref=30.0), {})
+    U = out.result.U
+    assert U[0, 0] >= -6.0 - P.jerk_max * DT - 1e-9 and U[0, 0] <= -6.0 + P.jerk_max * DT + 1e-9
+    check_inside(out.result.X, U[:, :2], np.array([-6.0, 0.0]))
+    pts = out.plan.trajectory
+    assert all(0 <= q.speed <= P.v_max for q in pts)
