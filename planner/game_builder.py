@@ -226,7 +226,8 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                                 len_l=u.length, wid_f=v.width, wid_l=u.width, s0=spacing.s0,
                                 time_headway=th, decel=spacing.decel,
                                 lateral_gate=spacing.lateral_gate, eps=spacing.eps)
-                    mine.append(_with_recovery(c, x0, v, u, horizon, dt, spacing.recovery_time))
+                    mine.append(_with_recovery(c, x0, v, u, horizon, dt, spacing.recovery_time,
+                                                   (vehicle or VehicleProfile()).jerk_max))
         if vehicle is not None:
             mine.append(Bound(n, NX * k + VX, 1.0, vehicle.v_max, ("v_max", v.id)))
             mine.append(Bound(n, NX * k + VX, -1.0, 0.0, ("v_min", v.id)))
@@ -235,20 +236,38 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
 
 
 def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, l: VehicleState, T: int, dt: float,
-                   recovery_time: float) -> Spacing:
-    """The constraint with the slack ``sigma_t = h_0 max(0, 1 - t dt / t_rec)`` when
-    the follower is behind the leader with their boxes overlapping laterally at the start and
-    the spacing is short by h_0 > 0 (the deficit exists, the game did not create it)."""
+                   recovery_time: float, jerk: float) -> Spacing:
+    """The constraint with a slack when the follower is behind the leader with their boxes
+    overlapping laterally at the start and the spacing is short by h_0 > 0 (the deficit exists;
+    the game did not create it):
+
+        sigma_t = max(h_0 max(0, 1 - t dt / t_rec),  h_ref_t)
+
+    h_ref_t the deficit along the follower's comfort response: its acceleration goes from its
+    current value to -decel at ``jerk`` [m/s3], the leader keeps its speed. The first term closes
+    the deficit linearly over t_rec; the second keeps the constraint feasible where even that
+    response cannot (the first steps after a cut-in, while the gap still shrinks)."""
     if f.x > l.x or lateral_clearance(f.y, l.y, f.width, l.width) >= 0.0:
         return c
-    X0 = x0[None, :]
-    req, _, _ = c.required(X0[:, c.f + 2], X0[:, c.l + 2])
-    h0 = float(req[0] - ((x0[c.l] - x0[c.f]) - 0.5 * (c.len_f + c.len_l)))
-    cap = h0
-    if cap <= 0.0:
+    gap0 = (x0[c.l] - x0[c.f]) - 0.5 * (c.len_f + c.len_l)
+    vf0, vl = max(float(x0[c.f + 2]), 0.0), max(float(x0[c.l + 2]), 0.0)
+    h0 = float(c.required(np.array([vf0]), np.array([vl]))[0][0] - gap0)
+    if h0 <= 0.0:
         return c
+    # the follower's comfort response (exact ZOH steps, speed clipped at 0), leader at constant speed
+    a = f.accel if math.isfinite(f.accel) else 0.0
+    xs, vs, x, v = [0.0], [vf0], 0.0, vf0
+    for _ in range(T):
+        a = max(a - jerk * dt, -c.decel)
+        dv = max(a * dt, -v)
+        x += v * dt + 0.5 * dv * dt
+        v += dv
+        xs.append(x)
+        vs.append(v)
     t = np.arange(T + 1) * dt
-    return replace(c, slack=cap * np.maximum(0.0, 1.0 - t / recovery_time))
+    gap = gap0 + vl * t - np.array(xs)
+    h_ref = c.required(np.array(vs), np.full(T + 1, vl))[0] - gap
+    return replace(c, slack=np.maximum(np.maximum(h0 * np.maximum(0.0, 1.0 - t / recovery_time), h_ref), 0.0))
 
 
 def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict) -> ControlBounds:

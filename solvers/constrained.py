@@ -14,6 +14,12 @@ cross-check applies to each). Then
     lambda_c <- min(lambda_max, max(0, lambda_c + mu_k g_c)),    mu_{k+1} = min(mu_max, growth mu_k)
 
 per step, until the largest violation ``max(0, g)`` is at most ``tol`` or ``max_outer`` is reached.
+
+Control bounds are enforced exactly by the clamped rollout (``solvers.ileq.ControlBounds``); the
+LQ contract has no linear control term, so where a clamp was active (a control on its box, or
+rising in magnitude at the rate bound) the loop instead grows that control's own effort weight,
+``rho_tc <- min(rho_max, max(rho0, growth rho_tc))`` (``R_push``): a quadratic push towards 0,
+which lies inside every box, so the LQ step itself stops asking for what the clamp cuts off.
 Multipliers are keyed by the constraint's ``key`` (agent ids), so a caller can warm-start them
 across replans (shifted by one step).
 """
@@ -41,6 +47,8 @@ class ALSettings:
     max_outer: int = 4  # outer iterations (each an iterative LEQ solve)
     inner_max_iter: int = 10  # LQ solves per outer iteration (the last outer one: ileq.max_iter)
     tol: float = 0.3  # [m or m/s] largest accepted constraint violation (of a 10-70 m spacing)
+    push0: float = 2.0  # first extra effort weight on a control where a bound clamp was active
+    push_max: float = 200.0  # its cap
 
 
 @dataclass(frozen=True)
@@ -78,6 +86,18 @@ def _violations(constraints, X: np.ndarray) -> tuple[dict, float, tuple | None]:
     return gs, worst, worst_key
 
 
+def _clamped(game: NonlinearGame, U: np.ndarray) -> np.ndarray:
+    """[T, M] True where a control sits on its box or rises in magnitude at the rate bound."""
+    b = game.bounds
+    if b is None:
+        return np.zeros(U.shape, dtype=bool)
+    prev = np.vstack([b.u_prev[None], U[:-1]])
+    tight = 1e-9
+    at_box = (U <= b.lo + tight) | (U >= b.hi - tight)
+    rising = (np.abs(U) > np.abs(prev)) & (np.abs(U - prev) >= b.rate - tight)
+    return at_box | rising
+
+
 def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: np.ndarray | None = None,
                       multipliers: dict | None = None, settings: ALSettings = ALSettings(),
                       ileq: IleqSettings = IleqSettings()) -> ConstrainedResult:
@@ -97,6 +117,7 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
             l0 = None if multipliers is None else multipliers.get(c.key)
             lam[c.key] = np.zeros(T1) if l0 is None or np.shape(l0) != (T1,) else np.clip(l0, 0.0, settings.lambda_max)
     mu = settings.mu0
+    push = np.zeros((game.T, sum(game.m)))
     U = U0
     res = None
     iters, outer = 0, 0
@@ -108,15 +129,19 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         if res is not None and left <= 0:
             break
         cap = ileq.max_iter if outer == settings.max_outer - 1 else min(ileq.max_iter, settings.inner_max_iter)
-        res = solve_ileq(replace(game, costs=costs), U, replace(ileq, time_budget_s=max(left, 0.0), max_iter=cap))
+        res = solve_ileq(replace(game, costs=costs, R_push=push if np.any(push) else None), U,
+                         replace(ileq, time_budget_s=max(left, 0.0), max_iter=cap))
         outer += 1
         iters += res.iterations
         U = res.U
         gs, violation, worst = _violations(constraints, res.X)
         for key, g in gs.items():  # lambda <- max(0, lambda + mu g)
             lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
-        if violation <= settings.tol or res.reason not in (None, "iteration limit"):
+        clamped = _clamped(game, res.U)
+        if (violation <= settings.tol and not np.any(clamped & (push == 0))) \
+                or res.reason not in (None, "iteration limit"):
             break
         mu = min(mu * settings.growth, settings.mu_max)
+        push = np.where(clamped, np.clip(np.maximum(push * settings.growth, settings.push0), 0, settings.push_max), push)
     return ConstrainedResult(inner=res, multipliers=lam, violation=violation, worst=worst, outer=outer, mu=mu,
                              iterations=iters, solve_time_s=time.perf_counter() - t0)

@@ -113,10 +113,14 @@ class NonlinearGame:
     dt: float
     names: tuple[str, ...] = ()
     bounds: ControlBounds | None = None  # control limits enforced in every rollout (None: none)
+    R_push: np.ndarray | None = None  # [T, M] >= 0: extra effort weight on control c at step t,
+    #   added to its owner's R^ii_t[c, c] (the constrained loop's push off active clamps)
 
     def __post_init__(self):
         if self.bounds is not None and self.bounds.lo.size != sum(self.m):
             raise ValueError("bounds: one entry per control")
+        if self.R_push is not None and (np.shape(self.R_push) != (self.T, sum(self.m)) or np.any(self.R_push < 0)):
+            raise ValueError("R_push: [T, M], non-negative")
         off = np.concatenate([[0], np.cumsum(self.m)])
         for i in range(len(self.costs)):
             Rii = self.R[i][off[i]:off[i + 1], off[i]:off[i + 1]]
@@ -131,10 +135,22 @@ class NonlinearGame:
         for i, c in enumerate(self.costs):
             Q[i], l[i] = quadratize(c, X)
         return LQGame(A=np.broadcast_to(self.A, (T, n, n)), B=np.broadcast_to(self.B, (T,) + self.B.shape),
-                      W=np.broadcast_to(self.W, (T, n, n)), Q=Q, l=l,
-                      R=np.broadcast_to(self.R[:, None], (N, T) + self.R.shape[1:]), theta=theta,
+                      W=np.broadcast_to(self.W, (T, n, n)), Q=Q, l=l, R=self.effort_weights(), theta=theta,
                       x0=self.x0, x0_cov=np.zeros((n, n)), m=self.m, names=self.names, dt=self.dt,
                       check=False)  # Gauss-Newton Q are PSD by construction; R checked once below
+
+    def effort_weights(self) -> np.ndarray:
+        """R [N, T, M, M]: the effort weights per step, with R_push on each owner's diagonal."""
+        N, T = len(self.costs), self.T
+        R = np.broadcast_to(self.R[:, None], (N, T) + self.R.shape[1:])
+        if self.R_push is None or not np.any(self.R_push):
+            return R
+        R = R.copy()
+        off = np.concatenate([[0], np.cumsum(self.m)])
+        for i in range(N):
+            c = np.arange(off[i], off[i + 1])
+            R[i][:, c, c] += self.R_push[:, c]
+        return R
 
     def path_costs(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Deterministic cost of each player along (X [T+1, n], U [T, M]): [N]."""

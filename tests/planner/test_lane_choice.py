@@ -31,8 +31,6 @@ def test_lq_path_cost_matches_the_solver_at_zero_noise():
     assert lq_path_cost(lq, sol.x_mean, sol.u_mean, 0) == pytest.approx(float(sol.risk_cost[0]), rel=1e-9, abs=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="open: 12 m behind the leader the constrained plan saturates the bounds and "
-                                       "the premium no longer orders theta -2 below theta 0")
 def test_risk_premium_grows_with_theta():
     premiums = []
     for theta in (-2.0, 0.0, 1.0):
