@@ -1,10 +1,11 @@
 """Constraints ``g(x_t) <= 0`` of the game's players, each knowing its value and Jacobian.
 
-A constraint acts on a few state coordinates ``cols`` of the joint state x [n] and gives, along a
-path X [T+1, n], ``evaluate(X) -> (g [T+1], dg/dx[cols] [T+1, len(cols)])``. Steps where it does
-not apply (step 0, which no control can change; the other order of a pair) hold ``INACTIVE``,
-a satisfied value with zero Jacobian. ``key`` names it across replans (agent ids, not indices), so
-its multipliers can be warm-started. The augmented-Lagrangian term that enforces it in the game is
+A constraint object holds K scalar constraints (vectorised: one call for all of a player's
+pairs); constraint k acts on the state coordinates ``cols[k]`` of the joint state x [n] and the
+object gives, along a path X [T+1, n], ``evaluate(X) -> (g [T+1, K], dg/dx[cols] [T+1, K, c])``.
+Steps where a constraint does not apply (step 0, which no control can change; the other order of
+a pair) hold ``INACTIVE``, a satisfied value with zero Jacobian. ``keys[k]`` names constraint k
+across replans (agent ids, not indices), so its multipliers can be warm-started. The augmented-Lagrangian term that enforces it in the game is
 ``models.costs.Penalty``; the outer loop is ``solvers.constrained``.
 
 * ``Spacing``: the follower keeps a speed-dependent gap to the leader when their lateral extents
@@ -35,46 +36,67 @@ import numpy as np
 INACTIVE = -1e3  # value of g [m or m/s] at steps where a constraint does not apply
 
 
+def _tuple(x, K: int, name: str) -> tuple:
+    t = tuple(x) if isinstance(x, (tuple, list, np.ndarray)) else (x,) * K
+    if len(t) != K:
+        raise ValueError(f"spacing: {name} needs one entry per leader")
+    return t
+
+
 @dataclass(frozen=True)
 class Spacing:
-    """Speed-dependent spacing of the follower (p_x at x[f], then p_y, v_x) behind the leader
-    (at x[l]). Lengths L, widths W [m]; s0 [m], time_headway T_h [s], decel b [m/s2] > 0;
-    lateral_gate [m] > 0; eps [m] the smoothing of the braking-distance max."""
+    """Speed-dependent spacing of the follower (p_x at x[f], then p_y, v_x) behind each leader
+    (p_x at x[l] for l in the tuple ``leaders``), one constraint per leader, named by the tuple
+    ``keys`` (one hashable tuple each).
+    Lengths L, widths W [m] (per leader for the leaders); s0 [m], time_headway T_h [s], decel b
+    [m/s2] > 0; lateral_gate [m] > 0; eps [m] the smoothing of the braking-distance max;
+    slack [T+1, K] sigma_t >= 0 (None: 0)."""
 
     n: int
     f: int
-    l: int
-    key: tuple
+    leaders: tuple
+    keys: tuple
     len_f: float = 5.0
-    len_l: float = 5.0
+    len_l: tuple | float = 5.0
     wid_f: float = 1.8
-    wid_l: float = 1.8
+    wid_l: tuple | float = 1.8
     s0: float = 2.0
     time_headway: float = 1.5
     decel: float = 3.5
     lateral_gate: float = 1.0
     eps: float = 0.5
-    slack: np.ndarray | None = None  # [m] sigma_t >= 0 per step [T+1] (None: 0)
+    slack: np.ndarray | None = None
 
     def __post_init__(self):
+        leaders = tuple(int(j) for j in self.leaders)
+        K = len(leaders)
+        object.__setattr__(self, "leaders", leaders)
+        object.__setattr__(self, "keys", tuple(tuple(k) for k in self.keys))
+        if len(self.keys) != K:
+            raise ValueError("spacing: one key per leader")
+        object.__setattr__(self, "len_l", np.array(_tuple(self.len_l, K, "len_l"), dtype=float))
+        object.__setattr__(self, "wid_l", np.array(_tuple(self.wid_l, K, "wid_l"), dtype=float))
         if self.slack is not None:
-            sl = np.array(self.slack, dtype=float).ravel()
+            sl = np.array(self.slack, dtype=float)
+            sl = sl.reshape(sl.shape[0], K)
             if np.any(sl < 0) or not np.all(np.isfinite(sl)):
                 raise ValueError("spacing: slack must be finite and >= 0")
             sl.setflags(write=False)
             object.__setattr__(self, "slack", sl)
-        if self.f == self.l or min(self.f, self.l) < 0 or max(self.f, self.l) + 2 >= self.n:
-            raise ValueError(f"spacing: bad agent indices ({self.f}, {self.l}) for n={self.n}")
+        if K == 0 or self.f in leaders or min((self.f,) + leaders) < 0 or max((self.f,) + leaders) + 2 >= self.n:
+            raise ValueError(f"spacing: bad agent indices ({self.f}, {leaders}) for n={self.n}")
         if not (self.decel > 0 and self.lateral_gate > 0 and self.eps > 0 and self.time_headway >= 0
                 and self.s0 >= 0):
             raise ValueError("spacing: decel, lateral_gate, eps must be > 0; s0, time_headway >= 0")
+        object.__setattr__(self, "_l", np.array(leaders))
 
     @property
-    def cols(self) -> tuple[int, ...]:
-        return (self.f, self.f + 1, self.f + 2, self.l, self.l + 1, self.l + 2)
+    def cols(self) -> np.ndarray:
+        """[K, 6]: (x_f, y_f, v_f, x_l, y_l, v_l) per leader."""
+        return np.array([(self.f, self.f + 1, self.f + 2, j, j + 1, j + 2) for j in self.leaders])
 
     def required(self, vf: np.ndarray, vl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Smoothed required gap [m] and its derivatives w.r.t. v_f and v_l."""
+        """Smoothed required gap [m] and its derivatives w.r.t. v_f and v_l (broadcasting)."""
         z = (vf * vf - vl * vl) / (2.0 * self.decel)
         root = np.sqrt(z * z + self.eps * self.eps)
         smax = 0.5 * (z + root)
@@ -83,7 +105,7 @@ class Spacing:
                 -dz * vl / self.decel)
 
     def gate(self, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Lateral gate gamma in [0, 1] and d gamma / d dy, dy = y_f - y_l."""
+        """Lateral gate gamma in [0, 1] and d gamma / d dy, dy = y_f - y_l ([T+1, K])."""
         half = 0.5 * (self.wid_f + self.wid_l)
         c = np.abs(dy) - half
         span = self.lateral_gate + half
@@ -93,8 +115,9 @@ class Spacing:
         return s * s * (3.0 - 2.0 * s), np.where(inner, -dgam_ds * np.sign(dy) / span, 0.0)
 
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        xf, yf, vf = X[:, self.f], X[:, self.f + 1], X[:, self.f + 2]
-        xl, yl, vl = X[:, self.l], X[:, self.l + 1], X[:, self.l + 2]
+        L = self._l
+        xf, yf, vf = X[:, self.f, None], X[:, self.f + 1, None], X[:, self.f + 2, None]
+        xl, yl, vl = X[:, L], X[:, L + 1], X[:, L + 2]
         gap = (xl - xf) - 0.5 * (self.len_f + self.len_l)  # models.spacing.bumper_gap
         req, dreq_vf, dreq_vl = self.required(vf, vl)
         h = req - gap
@@ -105,30 +128,40 @@ class Spacing:
         J = np.stack([gam, dgam * h, gam * dreq_vf, -gam, -dgam * h, gam * dreq_vl], axis=-1)
         on = xf <= xl
         on[0] = False
-        return np.where(on, g, INACTIVE), np.where(on[:, None], J, 0.0)
+        return np.where(on, g, INACTIVE), np.where(on[..., None], J, 0.0)
 
 
 @dataclass(frozen=True)
 class Bound:
-    """``sign (x[index] - bound) <= 0`` (sign +1: an upper bound, -1: a lower bound), steps 1..T."""
+    """``sign_k (x[index_k] - bound_k) <= 0`` (sign +1: an upper bound, -1: a lower bound), steps
+    1..T, one constraint per entry of the tuples index, sign, bound, keys."""
 
     n: int
-    index: int
-    sign: float
-    bound: float
-    key: tuple
+    index: tuple
+    sign: tuple
+    bound: tuple
+    keys: tuple
 
     def __post_init__(self):
-        if self.sign not in (1.0, -1.0) or not 0 <= self.index < self.n:
+        for name in ("index", "sign", "bound"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        object.__setattr__(self, "keys", tuple(tuple(k) for k in self.keys))
+        K = len(self.index)
+        if not (len(self.sign) == len(self.bound) == len(self.keys) == K) or K == 0:
+            raise ValueError("bound: one sign, bound and key per index")
+        if any(s not in (1.0, -1.0) for s in self.sign) or any(not 0 <= i < self.n for i in self.index):
             raise ValueError("bound: sign must be +1 or -1 and the index inside the state")
+        object.__setattr__(self, "_i", np.array(self.index))
+        object.__setattr__(self, "_s", np.array(self.sign, dtype=float))
+        object.__setattr__(self, "_b", np.array(self.bound, dtype=float))
 
     @property
-    def cols(self) -> tuple[int, ...]:
-        return (self.index,)
+    def cols(self) -> np.ndarray:
+        return np.array(self.index)[:, None]
 
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        g = self.sign * (X[:, self.index] - self.bound)
+        g = self._s * (X[:, self._i] - self._b)
         g[0] = INACTIVE
-        J = np.full((X.shape[0], 1), self.sign)
+        J = np.broadcast_to(self._s[None, :, None], (X.shape[0], self._i.size, 1)).copy()
         J[0] = 0.0
         return g, J

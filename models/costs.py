@@ -59,29 +59,37 @@ def _check_cols(name: str, n: int, cols: tuple[int, ...]) -> None:
 
 
 class SquaredResidual:
-    """Base of ``w r(x)^2`` terms; subclasses set ``n``, ``cols``, ``weight`` and define
-    ``residual(X) -> (r [T+1], J [T+1, len(cols)])``, J = dr/dx[cols]."""
+    """Base of ``w sum_k r_k(x)^2`` terms; subclasses set ``n``, ``cols``, ``weight`` and define
+    ``residual(X) -> (r, J)``: one residual (r [T+1], J = dr/dx[cols] [T+1, c], cols a tuple of c
+    indices) or K of them (r [T+1, K], J [T+1, K, c], cols [K, c])."""
 
     n: int
-    cols: tuple[int, ...]
+    cols: tuple
     weight: float
 
     def residual(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def dense(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(r [T+1, K], dr/dx [T+1, K, n]): the residuals with their Jacobians in all n columns."""
+        r, J = self.residual(X)
+        cols = np.asarray(self.cols)
+        if r.ndim == 1:
+            r, J, cols = r[:, None], J[:, None, :], cols[None, :]
+        K = r.shape[1]
+        Jd = np.zeros((X.shape[0], K, self.n))
+        Jd[:, np.arange(K)[:, None], cols] = J
+        return r, Jd
+
     def value(self, X: np.ndarray) -> np.ndarray:
         r, _ = self.residual(X)
-        return self.weight * r * r
+        return self.weight * (r * r if r.ndim == 1 else np.sum(r * r, axis=1))
 
     def add_gauss_newton(self, X: np.ndarray, Q: np.ndarray, l: np.ndarray) -> None:
         if self.weight == 0.0:
             return
-        r, J = self.residual(X)
-        c = np.asarray(self.cols)
-        w2 = 2.0 * self.weight
-        JJ = w2 * J[:, :, None] * J[:, None, :]  # [T+1, c, c]
-        Q[:, c[:, None], c[None, :]] += JJ
-        l[:, c] += w2 * J * r[:, None] - np.einsum("tab,tb->ta", JJ, X[:, c])
+        r, Jd = self.dense(X)
+        _accumulate(self.weight, r, Jd, X, Q, l)
 
     def gauss_newton(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         T1 = X.shape[0]
@@ -89,6 +97,14 @@ class SquaredResidual:
         l = np.zeros((T1, self.n))
         self.add_gauss_newton(X, Q, l)
         return Q, l
+
+
+def _accumulate(w, r: np.ndarray, Jd: np.ndarray, X: np.ndarray, Q: np.ndarray, l: np.ndarray) -> None:
+    """Q += 2 w J'J, l += 2 w J'(r - J xbar) for residuals r [T+1, K], Jd [T+1, K, n]; w scalar or [K]."""
+    w = np.broadcast_to(np.asarray(w, dtype=float), (r.shape[1],))
+    WJt = (Jd * (2.0 * w)[None, :, None]).transpose(0, 2, 1)  # [T+1, n, K]
+    Q += WJt @ Jd
+    l += (WJt @ (r - (Jd @ X[:, :, None])[..., 0])[..., None])[..., 0]
 
 
 def _nonneg(name: str, w: float) -> float:
@@ -201,29 +217,34 @@ class Hinge(SquaredResidual):
 
 @dataclass(frozen=True)
 class Proximity(SquaredResidual):
-    """``w max(0, 1 - d)^2``, ``d = sqrt((dx/Lx)^2 + (dy/Ly)^2)`` between the agent at x[pi]
-    (p_x, p_y at pi, pi + 1) and the one at x[pj]; Lx, Ly [m] the ellipse half-axes."""
+    """``w sum_j max(0, 1 - d_j)^2``, ``d_j = sqrt((dx/Lx)^2 + (dy/Ly)^2)`` between the agent at
+    x[pi] (p_x, p_y at pi, pi + 1) and each other agent at x[j], j in ``pj`` (an index or a
+    tuple); Lx, Ly [m] the ellipse half-axes."""
 
     n: int
     pi: int
-    pj: int
+    pj: tuple | int
     weight: float
     Lx: float = 6.0
     Ly: float = 1.6
 
     def __post_init__(self):
-        _check_cols("proximity", self.n, self.cols)
+        pj = tuple(int(j) for j in (self.pj if isinstance(self.pj, (tuple, list)) else (self.pj,)))
+        object.__setattr__(self, "pj", pj)
+        for row in self.cols:
+            _check_cols("proximity", self.n, tuple(int(c) for c in row))
         if not (self.Lx > 0 and self.Ly > 0):
             raise ValueError("proximity: half-axes must be positive")
         object.__setattr__(self, "weight", _nonneg("proximity", self.weight))
+        object.__setattr__(self, "_j", np.array(pj))
 
     @property
-    def cols(self) -> tuple[int, ...]:
-        return (self.pi, self.pi + 1, self.pj, self.pj + 1)
+    def cols(self) -> np.ndarray:
+        return np.array([(self.pi, self.pi + 1, j, j + 1) for j in self.pj])
 
     def residual(self, X):
-        dx = X[:, self.pi] - X[:, self.pj]
-        dy = X[:, self.pi + 1] - X[:, self.pj + 1]
+        dx = X[:, self.pi, None] - X[:, self._j]
+        dy = X[:, self.pi + 1, None] - X[:, self._j + 1]
         d = np.sqrt((dx / self.Lx) ** 2 + (dy / self.Ly) ** 2)
         active = d < 1.0
         ds = np.maximum(d, 1e-9)
@@ -235,17 +256,19 @@ class Proximity(SquaredResidual):
 
 @dataclass(frozen=True)
 class Penalty(SquaredResidual):
-    """Augmented-Lagrangian term of a constraint ``g(x) <= 0`` (Nocedal & Wright 2006, eq.
-    17.65; ilqgames' constrained solver): ``(mu/2) max(0, g + lambda/mu)^2`` per step, lam [T+1]
-    the multipliers, mu > 0 the penalty. ``constraint`` is any object with ``n``, ``cols`` and
-    ``evaluate(X) -> (g [T+1], dg/dx[cols] [T+1, c])`` (``models.constraints``)."""
+    """Augmented-Lagrangian term of constraints ``g(x) <= 0`` (Nocedal & Wright 2006, eq.
+    17.65; ilqgames' constrained solver): ``(mu/2) sum_k max(0, g_k + lambda_k/mu)^2`` per step,
+    lam [T+1, K] the multipliers, mu > 0 the penalty. ``constraint`` is any object with ``n``,
+    ``cols`` [K, c], ``keys`` (K) and ``evaluate(X) -> (g [T+1, K], dg/dx[cols] [T+1, K, c])``
+    (``models.constraints``)."""
 
     constraint: object
     lam: np.ndarray
     mu: float
 
     def __post_init__(self):
-        lam = np.array(self.lam, dtype=float).ravel()
+        K = len(self.constraint.keys)
+        lam = np.array(self.lam, dtype=float).reshape(-1, K)
         if np.any(lam < 0) or not np.all(np.isfinite(lam)) or not self.mu > 0:
             raise ValueError("penalty: multipliers must be >= 0 and finite, mu > 0")
         lam.setflags(write=False)
@@ -256,7 +279,7 @@ class Penalty(SquaredResidual):
         return self.constraint.n
 
     @property
-    def cols(self) -> tuple[int, ...]:
+    def cols(self):
         return self.constraint.cols
 
     @property
@@ -267,7 +290,7 @@ class Penalty(SquaredResidual):
         g, J = self.constraint.evaluate(X)
         z = g + self.lam / self.mu
         active = z > 0
-        return np.where(active, z, 0.0), np.where(active[:, None], J, 0.0)
+        return np.where(active, z, 0.0), np.where(active[..., None], J, 0.0)
 
 
 @dataclass(frozen=True)
@@ -283,6 +306,15 @@ class PlayerCost:
             if not isinstance(t, CostTerm) or t.n != self.n:
                 raise ValueError(f"player cost: {type(t).__name__} is not a cost term over n={self.n}")
         object.__setattr__(self, "terms", terms)
+        # where each squared residual's Jacobian entries go in the stacked [K_total, n] Jacobian
+        flat, rows = [], 0
+        for t in terms:
+            if isinstance(t, SquaredResidual):
+                cols = np.atleast_2d(np.asarray(t.cols))
+                flat.append(((rows + np.arange(cols.shape[0]))[:, None] * self.n + cols).ravel())
+                rows += cols.shape[0]
+        object.__setattr__(self, "_flat", np.concatenate(flat) if flat else np.zeros(0, dtype=int))
+        object.__setattr__(self, "_rows", rows)
 
     def without(self, *kinds: type) -> "PlayerCost":
         """The same cost without the terms of the given classes."""
@@ -299,8 +331,19 @@ def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     T1, n = X.shape
     Q = np.zeros((T1, n, n))
     l = np.zeros((T1, n))
+    rs, Js = [], []  # every squared residual at once: one product for all of them
     for term in cost.terms:
-        term.add_gauss_newton(X, Q, l)
+        if isinstance(term, SquaredResidual):
+            r, J = term.residual(X)
+            sw = np.sqrt(term.weight)
+            rs.append(sw * r.reshape(T1, -1))
+            Js.append(sw * J.reshape(T1, -1))
+        else:
+            term.add_gauss_newton(X, Q, l)
+    if rs:
+        Jd = np.zeros((T1, cost._rows * n))
+        Jd[:, cost._flat] = np.concatenate(Js, axis=1)
+        _accumulate(1.0, np.concatenate(rs, axis=1), Jd.reshape(T1, cost._rows, n), X, Q, l)
     Q = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l
 

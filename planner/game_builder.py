@@ -204,7 +204,9 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             terms.append(Hinge(n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off, w.edge))
         else:
             terms.append(Hinge(n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf, w.edge))
-        terms += [Proximity(n, o + PX, NX * j + PX, w.proximity, w.prox_Lx, w.prox_Ly) for j in range(K) if j != k]
+        if K > 1:
+            terms.append(Proximity(n, o + PX, tuple(NX * j + PX for j in range(K) if j != k), w.proximity,
+                                   w.prox_Lx, w.prox_Ly))
         costs.append(PlayerCost(n, tuple(terms)))
     R = np.zeros((K, M, M))
     for k in range(K):
@@ -218,27 +220,27 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     cons = []
     for k, v in enumerate(agents):
         mine = []
-        if spacing is not None:
+        others = [(j, u) for j, u in enumerate(agents) if j != k]
+        if spacing is not None and others:
             th = spacing.time_headway if k == 0 else spacing.human_time_headway
-            for j, u in enumerate(agents):
-                if j != k:
-                    c = Spacing(n, NX * k + PX, NX * j + PX, ("gap", v.id, u.id), len_f=v.length,
-                                len_l=u.length, wid_f=v.width, wid_l=u.width, s0=spacing.s0,
-                                time_headway=th, decel=spacing.decel,
-                                lateral_gate=spacing.lateral_gate, eps=spacing.eps)
-                    mine.append(_with_recovery(c, x0, v, u, horizon, dt, spacing.recovery_time,
-                                                   (vehicle or VehicleProfile()).jerk_max))
+            c = Spacing(n, NX * k + PX, tuple(NX * j + PX for j, _ in others),
+                        tuple(("gap", v.id, u.id) for _, u in others), len_f=v.length,
+                        len_l=tuple(u.length for _, u in others), wid_f=v.width,
+                        wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
+                        decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps)
+            mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time,
+                                       (vehicle or VehicleProfile()).jerk_max))
         if vehicle is not None:
-            mine.append(Bound(n, NX * k + VX, 1.0, vehicle.v_max, ("v_max", v.id)))
-            mine.append(Bound(n, NX * k + VX, -1.0, 0.0, ("v_min", v.id)))
+            mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
+                              (("v_max", v.id), ("v_min", v.id))))
         cons.append(tuple(mine))
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
 
 
-def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, l: VehicleState, T: int, dt: float,
-                   recovery_time: float, jerk: float) -> Spacing:
-    """The constraint with a slack when the follower is behind the leader with their boxes
-    overlapping laterally at the start and the spacing is short by h_0 > 0 (the deficit exists;
+def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[VehicleState], T: int,
+                   dt: float, recovery_time: float, jerk: float) -> Spacing:
+    """The constraint with a slack for each leader that the follower is behind with their boxes
+    overlapping laterally at the start and the spacing short by h_0 > 0 (the deficit exists;
     the game did not create it):
 
         sigma_t = max(h_0 max(0, 1 - t dt / t_rec),  h_ref_t)
@@ -247,27 +249,32 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, l: VehicleState,
     current value to -decel at ``jerk`` [m/s3], the leader keeps its speed. The first term closes
     the deficit linearly over t_rec; the second keeps the constraint feasible where even that
     response cannot (the first steps after a cut-in, while the gap still shrinks)."""
-    if f.x > l.x or lateral_clearance(f.y, l.y, f.width, l.width) >= 0.0:
-        return c
-    gap0 = (x0[c.l] - x0[c.f]) - 0.5 * (c.len_f + c.len_l)
-    vf0, vl = max(float(x0[c.f + 2]), 0.0), max(float(x0[c.l + 2]), 0.0)
-    h0 = float(c.required(np.array([vf0]), np.array([vl]))[0][0] - gap0)
-    if h0 <= 0.0:
-        return c
-    # the follower's comfort response (exact ZOH steps, speed clipped at 0), leader at constant speed
-    a = f.accel if math.isfinite(f.accel) else 0.0
-    xs, vs, x, v = [0.0], [vf0], 0.0, vf0
-    for _ in range(T):
-        a = max(a - jerk * dt, -c.decel)
-        dv = max(a * dt, -v)
-        x += v * dt + 0.5 * dv * dt
-        v += dv
-        xs.append(x)
-        vs.append(v)
     t = np.arange(T + 1) * dt
-    gap = gap0 + vl * t - np.array(xs)
-    h_ref = c.required(np.array(vs), np.full(T + 1, vl))[0] - gap
-    return replace(c, slack=np.maximum(np.maximum(h0 * np.maximum(0.0, 1.0 - t / recovery_time), h_ref), 0.0))
+    slack = np.zeros((T + 1, len(leaders)))
+    vf0 = max(float(x0[c.f + 2]), 0.0)
+    xs = vs = None
+    for k, (l, j) in enumerate(zip(leaders, c.leaders)):
+        if f.x > l.x or lateral_clearance(f.y, l.y, f.width, l.width) >= 0.0:
+            continue
+        gap0 = (x0[j] - x0[c.f]) - 0.5 * (c.len_f + c.len_l[k])
+        vl = max(float(x0[j + 2]), 0.0)
+        h0 = float(c.required(vf0, vl)[0] - gap0)
+        if h0 <= 0.0:
+            continue
+        if xs is None:  # the follower's comfort response (exact ZOH steps, speed clipped at 0)
+            a = f.accel if math.isfinite(f.accel) else 0.0
+            xs, vs, x, v = [0.0], [vf0], 0.0, vf0
+            for _ in range(T):
+                a = max(a - jerk * dt, -c.decel)
+                dv = max(a * dt, -v)
+                x += v * dt + 0.5 * dv * dt
+                v += dv
+                xs.append(x)
+                vs.append(v)
+            xs, vs = np.array(xs), np.array(vs)
+        h_ref = c.required(vs, vl)[0] - (gap0 + vl * t - xs)
+        slack[:, k] = np.maximum(np.maximum(h0 * np.maximum(0.0, 1.0 - t / recovery_time), h_ref), 0.0)
+    return c if not np.any(slack) else replace(c, slack=slack)
 
 
 def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict) -> ControlBounds:

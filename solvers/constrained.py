@@ -2,7 +2,8 @@
 (ilqgames' ``AugmentedLagrangianSolver``; Nocedal & Wright 2006, Alg. 17.4 / eq. 17.65 for
 inequalities).
 
-Player i keeps its constraints ``g_c(x_t) <= 0`` (``models.constraints``). Outer iteration k adds
+Player i keeps its constraints ``g_c(x_t) <= 0`` (``models.constraints``; each object may hold
+several, one multiplier row per key). Outer iteration k adds
 to player i's cost, for each of its constraints, the Gauss–Newton term
 
     (mu_k / 2) max(0, g_c + lambda_c / mu_k)^2          (``models.costs.Penalty``)
@@ -17,7 +18,7 @@ per step, until the largest violation ``max(0, g)`` is at most ``tol`` or ``max_
 
 Control bounds are enforced exactly by the clamped rollout (``solvers.ileq.ControlBounds``); the
 LQ contract has no linear control term, so where a clamp was active (a control on its box, or
-rising in magnitude at the rate bound) the loop instead grows that control's own effort weight,
+rising in magnitude at the rate bound) each further outer iteration grows that control's own effort weight,
 ``rho_tc <- min(rho_max, max(rho0, growth rho_tc))`` (``R_push``): a quadratic push towards 0,
 which lies inside every box, so the LQ step itself stops asking for what the clamp cuts off.
 Multipliers are keyed by the constraint's ``key`` (agent ids), so a caller can warm-start them
@@ -79,10 +80,11 @@ def _violations(constraints, X: np.ndarray) -> tuple[dict, float, tuple | None]:
     for cons in constraints:
         for c in cons:
             g, _ = c.evaluate(X)
-            gs[c.key] = g
-            v = float(np.max(g))
-            if v > worst:
-                worst, worst_key = v, c.key
+            for k, key in enumerate(c.keys):
+                gs[key] = g[:, k]
+                v = float(np.max(g[:, k]))
+                if v > worst:
+                    worst, worst_key = v, key
     return gs, worst, worst_key
 
 
@@ -112,10 +114,11 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
     lam = {}
     for cons in constraints:
         for c in cons:
-            if c.key in lam:
-                raise ValueError(f"constraints: duplicate key {c.key!r}")
-            l0 = None if multipliers is None else multipliers.get(c.key)
-            lam[c.key] = np.zeros(T1) if l0 is None or np.shape(l0) != (T1,) else np.clip(l0, 0.0, settings.lambda_max)
+            for key in c.keys:
+                if key in lam:
+                    raise ValueError(f"constraints: duplicate key {key!r}")
+                l0 = None if multipliers is None else multipliers.get(key)
+                lam[key] = np.zeros(T1) if l0 is None or np.shape(l0) != (T1,) else np.clip(l0, 0.0, settings.lambda_max)
     mu = settings.mu0
     push = np.zeros((game.T, sum(game.m)))
     U = U0
@@ -123,7 +126,7 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
     iters, outer = 0, 0
     violation, worst = 0.0, None
     while outer < settings.max_outer:
-        costs = tuple(cost.plus(*(Penalty(c, lam[c.key], mu) for c in cons))
+        costs = tuple(cost.plus(*(Penalty(c, np.stack([lam[k] for k in c.keys], axis=1), mu) for c in cons))
                       for cost, cons in zip(game.costs, constraints))
         left = ileq.time_budget_s - (time.perf_counter() - t0)
         if res is not None and left <= 0:
@@ -137,10 +140,9 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         gs, violation, worst = _violations(constraints, res.X)
         for key, g in gs.items():  # lambda <- max(0, lambda + mu g)
             lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
-        clamped = _clamped(game, res.U)
-        if (violation <= settings.tol and not np.any(clamped & (push == 0))) \
-                or res.reason not in (None, "iteration limit"):
+        if violation <= settings.tol or res.reason not in (None, "iteration limit"):
             break
+        clamped = _clamped(game, res.U)
         mu = min(mu * settings.growth, settings.mu_max)
         push = np.where(clamped, np.clip(np.maximum(push * settings.growth, settings.push0), 0, settings.push_max), push)
     return ConstrainedResult(inner=res, multipliers=lam, violation=violation, worst=worst, outer=outer, mu=mu,

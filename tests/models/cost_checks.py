@@ -43,16 +43,18 @@ def check_gradient(term, X, atol=ATOL, rtol=RTOL):
 
 
 def check_gauss_newton(term, X, atol=ATOL, rtol=RTOL):
-    """Q = 2 w J'J with J = dr/dx by central differences of the residual (full n columns)."""
+    """Q = 2 w sum_k J_k'J_k with J_k = dr_k/dx by central differences of the residuals (all n
+    columns), and the analytic Jacobian on its columns."""
     Q, _ = term.gauss_newton(X)
-    cols = np.asarray(term.cols)
+    cols = np.atleast_2d(np.asarray(term.cols))
 
     def r_of(Z):
-        return term.residual(Z)[0]
+        return term.residual(Z)[0].reshape(Z.shape[0], -1)
 
-    J = central_diff(r_of, X)  # [T+1, n]
-    Q_ref = 2.0 * term.weight * J[:, :, None] * J[:, None, :]
+    J = central_diff(r_of, X)  # [T+1, K, n]
+    Q_ref = 2.0 * term.weight * np.einsum("tki,tkj->tij", J, J)
     assert_close(Q, Q_ref, atol, rtol, f"{type(term).__name__} Q = 2 w J'J")
-    # the analytic J agrees too (on its columns)
     _, Ja = term.residual(X)
-    assert_close(Ja, J[:, cols], atol, rtol, f"{type(term).__name__} residual Jacobian")
+    Ja = Ja.reshape(X.shape[0], cols.shape[0], cols.shape[1])
+    J_on_cols = np.stack([J[:, k, cols[k]] for k in range(cols.shape[0])], axis=1)
+    assert_close(Ja, J_on_cols, atol, rtol, f"{type(term).__name__} residual Jacobian")

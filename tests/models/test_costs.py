@@ -7,7 +7,7 @@ from riskgame.models.costs import CostTerm, Hinge, Path, PlayerCost, Proximity, 
 
 from cost_checks import assert_close, check_gauss_newton, check_gradient
 
-N = 8  # two agents [px, py, vx, vy]
+N = 12  # three agents [px, py, vx, vy]
 T1 = 12
 
 
@@ -18,6 +18,8 @@ def X():
     X[:, 0] = np.linspace(0.0, 12.0, T1) + 0.1 * rng.normal(size=T1)  # agent 0 px
     X[:, 4] = X[:, 0] + rng.uniform(-6, 6, size=T1)  # agent 1 px near agent 0
     X[:, 5] = X[:, 1] + rng.uniform(-1.5, 1.5, size=T1)
+    X[:, 8] = X[:, 0] + rng.uniform(-8, 8, size=T1)  # agent 2
+    X[:, 9] = X[:, 1] + rng.uniform(-2.5, 2.5, size=T1)
     return X
 
 
@@ -29,6 +31,7 @@ def terms():
         Hinge(N, 1, -1.0, -0.3, 0.1, 0, 6.05, 50.0),
         Proximity(N, 0, 4, 400.0, 9.0, 2.6),
         Proximity(N, 4, 0, 100.0, 6.0, 1.6),
+        Proximity(N, 0, (4, 8), 400.0, 9.0, 2.6),  # one term, two others
     ]
 
 

@@ -49,9 +49,9 @@ def overlap_deficit(out, follower="ego"):
         over = lateral_clearance(X[1:, f + 1], X[1:, l + 1], 1.8, 1.8) < 0
         need = required_gap(X[1:, f + 2], X[1:, l + 2], cfg.s0, th, cfg.decel)
         short = need - bumper_gap(X[1:, l], X[1:, f], 5.0, 5.0)
-        con = [c for c in spec.constraints[k] if c.key == ("gap", follower, spec.ids[j])][0]
-        if con.slack is not None:
-            short = short - con.slack[1:]
+        con = [c for c in spec.constraints[k] if ("gap", follower, spec.ids[j]) in getattr(c, "keys", ())][0]
+        if getattr(con, "slack", None) is not None:
+            short = short - con.slack[1:, con.keys.index(("gap", follower, spec.ids[j]))]
         if np.any(behind & over):
             worst = max(worst, float(np.max(short[behind & over])))
     return worst
@@ -135,8 +135,11 @@ def test_warm_start_from_the_previous_plan_converges_faster():
         VehicleState("h1", "human", X[1, 4] + 100.0, X[1, 5], math.hypot(X[1, 6], X[1, 7]), math.atan2(X[1, 7], X[1, 6]))))
     cold = plan_step(sc1, "ego", ROAD, CFG, {})
     warm = plan_step(sc1, "ego", ROAD, CFG, {}, first.warm)
-    assert warm.result.iterations <= cold.result.iterations
-    assert isinstance(first.warm, WarmStart)
+    assert warm.constrained.iterations <= cold.constrained.iterations  # LQ solves over all AL iterations
+    assert isinstance(first.warm, WarmStart) and first.warm.multipliers
+    # the multipliers come back shifted by one step, keyed by agent ids
+    key = next(iter(first.constrained.multipliers))
+    np.testing.assert_array_equal(first.warm.multipliers[key][:-1], first.constrained.multipliers[key][1:])
 
 
 def test_iteration_limit_returns_best_iterate_flagged():

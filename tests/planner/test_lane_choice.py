@@ -58,20 +58,20 @@ def test_free_road_keeps_the_lane():
 
 def test_blocked_neutral_ego_changes_lane_with_a_long_decision_horizon_only():
     short = LaneChooser("ego", ROAD, PlannerConfig())
-    short(scene(gap=45.0), {})
+    short(scene(gap=45.0, v_lead=22.0), {})
     assert short.last.target == 1  # within 3 s a lane change never pays (documented)
     long = LaneChooser("ego", ROAD, PlannerConfig(), decision_horizon=60)
-    long(scene(gap=45.0), {})
+    long(scene(gap=45.0, v_lead=22.0), {})
     assert long.last.target in (0, 2) and long.last.committed and long.lane_changes == 1
     assert long.last.costs[long.last.target] < long.last.costs[1]
 
 
 def test_commitment_until_arrival():
     ch = LaneChooser("ego", ROAD, PlannerConfig(), decision_horizon=60)
-    ch(scene(step=10), {})
+    ch(scene(gap=45.0, v_lead=22.0, step=10), {})
     target = ch.last.target
     assert target != 1
-    ch(scene(step=11), {})  # still in lane 1: committed, one solve, no candidate costs
+    ch(scene(gap=45.0, v_lead=22.0, step=11), {})  # still in lane 1: committed, one solve, no candidate costs
     assert ch.last.committed and ch.last.target == target and ch.last.costs == {}
     arrived = WorldState("w", 12, 1.2, 0.1, (VehicleState("ego", "ego", 0.0, ROAD.lane_y[target], 30.0, 0.0),))
     ch(arrived, {})
