@@ -89,11 +89,14 @@ class Spacing:
                 and self.s0 >= 0):
             raise ValueError("spacing: decel, lateral_gate, eps must be > 0; s0, time_headway >= 0")
         object.__setattr__(self, "_l", np.array(leaders))
+        cols = np.array([(self.f, self.f + 1, self.f + 2, j, j + 1, j + 2) for j in leaders])
+        cols.setflags(write=False)
+        object.__setattr__(self, "_cols", cols)
 
     @property
     def cols(self) -> np.ndarray:
         """[K, 6]: (x_f, y_f, v_f, x_l, y_l, v_l) per leader."""
-        return np.array([(self.f, self.f + 1, self.f + 2, j, j + 1, j + 2) for j in self.leaders])
+        return self._cols
 
     def required(self, vf: np.ndarray, vl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Smoothed required gap [m] and its derivatives w.r.t. v_f and v_l (broadcasting)."""
@@ -154,10 +157,11 @@ class Bound:
         object.__setattr__(self, "_i", np.array(self.index))
         object.__setattr__(self, "_s", np.array(self.sign, dtype=float))
         object.__setattr__(self, "_b", np.array(self.bound, dtype=float))
+        object.__setattr__(self, "_cols", np.array(self.index)[:, None])
 
     @property
     def cols(self) -> np.ndarray:
-        return np.array(self.index)[:, None]
+        return self._cols
 
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         g = self._s * (X[:, self._i] - self._b)

@@ -302,8 +302,9 @@ class PlayerCost:
 
     def __post_init__(self):
         terms = tuple(self.terms)
-        for t in terms:
-            if not isinstance(t, CostTerm) or t.n != self.n:
+        for t in terms:  # duck-typed (isinstance on a runtime Protocol is slow in the solver loop)
+            if not (callable(getattr(t, "value", None)) and callable(getattr(t, "add_gauss_newton", None))
+                    and getattr(t, "n", None) == self.n):
                 raise ValueError(f"player cost: {type(t).__name__} is not a cost term over n={self.n}")
         object.__setattr__(self, "terms", terms)
         # where each squared residual's Jacobian entries go in the stacked [K_total, n] Jacobian

@@ -79,16 +79,17 @@ class ControlBounds:
         if np.any(self.lo > 0) or np.any(self.hi < 0) or np.any(self.rate <= 0) or np.any(self.v_lo > self.v_hi):
             raise ValueError("control bounds: need lo <= 0 <= hi, rate > 0 and v_lo <= v_hi")
         object.__setattr__(self, "_rows", np.flatnonzero(self.vel_row >= 0))
+        object.__setattr__(self, "_vrows", self.vel_row[self._rows])
 
     def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
         """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
-        u = np.clip(u, u_before - self.rate, u_before + self.rate)
-        u = np.clip(u, self.lo, self.hi)
+        u = np.minimum(np.maximum(u, u_before - self.rate), u_before + self.rate)
+        u = np.minimum(np.maximum(u, self.lo), self.hi)
         c = self._rows
         if c.size:
-            r = self.vel_row[c]
+            r = self._vrows
             b = B[r, c]
-            u[c] = np.clip(u[c], (self.v_lo[c] - Ax[r]) / b, (self.v_hi[c] - Ax[r]) / b)
+            u[c] = np.minimum(np.maximum(u[c], (self.v_lo[c] - Ax[r]) / b), (self.v_hi[c] - Ax[r]) / b)
         return u
 
 
