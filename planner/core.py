@@ -148,7 +148,8 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                       vehicle=config.vehicle,
                       prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
     cres = solve_constrained(spec.game, spec.constraints, _warm_controls(warm, spec, config.horizon),
-                             warm.multipliers if warm else None, config.al, config.ileq)
+                             warm.multipliers if warm else None, config.al, config.ileq,
+                             checked=(0,))  # the ego's constraints decide; the humans' model them
     result = cres.inner
     humans = {h: estimates.get(h, HumanEstimate(cmetric=None, theta=0.0, cls="neutral"))
               for h in spec.ids[1:]}

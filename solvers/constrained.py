@@ -46,7 +46,8 @@ class ALSettings:
     mu_max: float = 2000.0  # penalty cap (keeps the LQ approximations well conditioned)
     lambda_max: float = 1e4  # multiplier cap
     max_outer: int = 4  # outer iterations (each an iterative LEQ solve)
-    inner_max_iter: int = 10  # LQ solves per outer iteration (the last outer one: ileq.max_iter)
+    inner_max_iter: int = 10  # LQ solves per outer iteration (at most ileq.max_iter); replans continue
+    #   from the warm start, so the iteration goes on across steps (real-time iteration, Diehl et al. 2005)
     tol: float = 0.3  # [m or m/s] largest accepted constraint violation (of a 10-70 m spacing)
     push0: float = 2.0  # first extra effort weight on a control where a bound clamp was active
     push_max: float = 200.0  # its cap
@@ -63,7 +64,7 @@ class ConstrainedResult:
 
     inner: IleqResult
     multipliers: dict = field(default_factory=dict)
-    violation: float = 0.0
+    violation: float = 0.0  # of the checked players
     worst: tuple | None = None
     outer: int = 0
     mu: float = 0.0
@@ -75,15 +76,15 @@ class ConstrainedResult:
         return self.violation <= 0.0
 
 
-def _violations(constraints, X: np.ndarray) -> tuple[dict, float, tuple | None]:
+def _violations(constraints, X: np.ndarray, checked) -> tuple[dict, float, tuple | None]:
     gs, worst, worst_key = {}, 0.0, None
-    for cons in constraints:
+    for i, cons in enumerate(constraints):
         for c in cons:
             g, _ = c.evaluate(X)
             for k, key in enumerate(c.keys):
                 gs[key] = g[:, k]
                 v = float(np.max(g[:, k]))
-                if v > worst:
+                if v > worst and (checked is None or i in checked):
                     worst, worst_key = v, key
     return gs, worst, worst_key
 
@@ -102,11 +103,12 @@ def _clamped(game: NonlinearGame, U: np.ndarray) -> np.ndarray:
 
 def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: np.ndarray | None = None,
                       multipliers: dict | None = None, settings: ALSettings = ALSettings(),
-                      ileq: IleqSettings = IleqSettings()) -> ConstrainedResult:
+                      ileq: IleqSettings = IleqSettings(), checked: tuple[int, ...] | None = None) -> ConstrainedResult:
     """Solve ``game`` with player i keeping ``constraints[i]`` (a tuple of constraints, keys
-    unique). ``multipliers``: key -> lambda [T+1] to start from (missing keys: 0). The wall-clock
-    budget ``ileq.time_budget_s`` covers all outer iterations. Never raises for numerical trouble
-    (as ``solve_ileq``)."""
+    unique). ``multipliers``: key -> lambda [T+1] to start from (missing keys: 0). ``checked``:
+    the players whose violation decides when the outer loop stops (and is reported; None: all);
+    every player's multipliers are updated alike. The wall-clock budget ``ileq.time_budget_s``
+    covers all outer iterations. Never raises for numerical trouble (as ``solve_ileq``)."""
     if len(constraints) != len(game.costs):
         raise ValueError("constraints: one tuple per player")
     t0 = time.perf_counter()
@@ -119,6 +121,8 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
                     raise ValueError(f"constraints: duplicate key {key!r}")
                 l0 = None if multipliers is None else multipliers.get(key)
                 lam[key] = np.zeros(T1) if l0 is None or np.shape(l0) != (T1,) else np.clip(l0, 0.0, settings.lambda_max)
+    checked_keys = {key for i, cons in enumerate(constraints) if checked is None or i in checked
+                    for c in cons for key in c.keys}
     mu = settings.mu0
     push = np.zeros((game.T, sum(game.m)))
     U = U0
@@ -131,15 +135,16 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         left = ileq.time_budget_s - (time.perf_counter() - t0)
         if res is not None and left <= 0:
             break
-        cap = ileq.max_iter if outer == settings.max_outer - 1 else min(ileq.max_iter, settings.inner_max_iter)
+        cap = min(ileq.max_iter, settings.inner_max_iter)
         res = solve_ileq(replace(game, costs=costs, R_push=push if np.any(push) else None), U,
                          replace(ileq, time_budget_s=max(left, 0.0), max_iter=cap))
         outer += 1
         iters += res.iterations
         U = res.U
-        gs, violation, worst = _violations(constraints, res.X)
+        gs, violation, worst = _violations(constraints, res.X, checked)
         for key, g in gs.items():  # lambda <- max(0, lambda + mu g)
-            lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
+            if checked is None or key in checked_keys:
+                lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
         if violation <= settings.tol or res.reason not in (None, "iteration limit"):
             break
         clamped = _clamped(game, res.U)
