@@ -14,7 +14,9 @@ cross-check applies to each). Then
 
     lambda_c <- min(lambda_max, max(0, lambda_c + mu_k g_c)),    mu_{k+1} = min(mu_max, growth mu_k)
 
-per step, until the largest violation ``max(0, g)`` is at most ``tol`` or ``max_outer`` is reached.
+per step, until the largest violation ``max(0, g)`` of the ``checked`` players is at most ``tol``
+or ``max_outer`` is reached. Only the checked players' multipliers are updated; the others keep
+theirs (the planner: the humans' stay 0, so their constraints act as the quadratic penalty).
 
 Control bounds are enforced exactly by the clamped rollout (``solvers.ileq.ControlBounds``); the
 LQ contract has no linear control term, so where a clamp was active (a control on its box, or
@@ -106,8 +108,8 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
                       ileq: IleqSettings = IleqSettings(), checked: tuple[int, ...] | None = None) -> ConstrainedResult:
     """Solve ``game`` with player i keeping ``constraints[i]`` (a tuple of constraints, keys
     unique). ``multipliers``: key -> lambda [T+1] to start from (missing keys: 0). ``checked``:
-    the players whose violation decides when the outer loop stops (and is reported; None: all);
-    every player's multipliers are updated alike. The wall-clock budget ``ileq.time_budget_s``
+    the players whose violation decides when the outer loop stops (and is reported) and whose
+    multipliers are updated (None: all). The wall-clock budget ``ileq.time_budget_s``
     covers all outer iterations. Never raises for numerical trouble (as ``solve_ileq``)."""
     if len(constraints) != len(game.costs):
         raise ValueError("constraints: one tuple per player")
