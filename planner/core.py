@@ -42,6 +42,8 @@ class PlannerConfig:
     spacing: SpacingSettings | None = SpacingSettings()  # spacing constraints (None: none)
     vehicle: VehicleProfile | None = VehicleProfile()  # every player's bounds (None: unbounded)
     al: ALSettings = ALSettings()  # augmented-Lagrangian outer loop of the constrained game
+    comfort_jerk: bool = True  # plan within vehicle.jerk_comfort unless a spacing deficit exists
+    #   at the start (then within vehicle.jerk_max); False: always jerk_max
 
 
 @dataclass(frozen=True)
@@ -145,7 +147,7 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                       radius_m=config.radius_m, max_humans=config.max_humans,
                       target_lane=config.target_lane, v_ref=config.v_ref, accel_std=config.accel_std,
                       lat_accel_std=config.lat_accel_std, weights=config.weights, spacing=config.spacing,
-                      vehicle=config.vehicle,
+                      vehicle=config.vehicle, comfort_jerk=config.comfort_jerk,
                       prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
     cres = solve_constrained(spec.game, spec.constraints, _warm_controls(warm, spec, config.horizon),
                              warm.multipliers if warm else None, config.al, config.ileq,

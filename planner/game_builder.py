@@ -17,7 +17,9 @@ Constraints (``models.constraints``), every player: for each other agent, the sp
 spacing ``Spacing`` as the follower (at the steps it is behind; the ego with ``time_headway``, a
 human with ``human_time_headway``), and its speed in [0, v_max]. Control bounds
 (``solvers.ileq.ControlBounds``), every player, from the ``VehicleProfile``: a_x in
-[-b_emergency, a_max], |a_y| <= a_lat_max, |u_t - u_{t-1}| <= jerk_max dt, v_x in [0, v_max].
+[-b_emergency, a_max], |a_y| <= a_lat_max, |u_t - u_{t-1}| <= j dt, v_x in [0, v_max], with
+j = jerk_comfort (ISO 15622) in normal driving and jerk_max for a player that starts with a
+spacing deficit (a cut-in: it may need the car's full braking build-up).
 
 Players (``select_humans``): first the leader and the follower of the ego in its lane (any car
 whose lateral extent overlaps the ego's or is about to counts as in its lane), in the merge target
@@ -149,12 +151,14 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                target_lane: int | None, v_ref: float | None, accel_std: float, lat_accel_std: float,
                weights: GameWeights = GameWeights(), merge_len_m: float = 60.0,
                spacing: SpacingSettings | None = SpacingSettings(), vehicle: VehicleProfile | None = VehicleProfile(),
-               prev_lat_accel: dict | None = None) -> GameSpec:
+               prev_lat_accel: dict | None = None, comfort_jerk: bool = True) -> GameSpec:
     """The game for ``ego_id`` in ``state``. ``thetas`` maps human id -> theta (missing: 0).
 
     ``spacing`` None: no spacing constraints; ``vehicle`` None: no bounds (and no speed
     constraints). ``prev_lat_accel``: id -> a_y [m/s2] of the previous plan at the step just
     executed (the jerk bound's u_{-1}; missing: 0); a_x's u_{-1} is the vehicle's ``accel``.
+    ``comfort_jerk``: a player plans within ``jerk_comfort`` unless it starts with a spacing
+    deficit (then, and always when False, within ``jerk_max``).
     """
     vehicles = state.by_id()
     ego = vehicles[ego_id]
@@ -214,9 +218,6 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
         R[k, NU * k + 1, NU * k + 1] = 2.0 * w.lat_accel
     theta = np.array([theta_ego] + [float(thetas.get(h.id, 0.0)) for h in humans])
     ids = tuple(v.id for v in agents)
-    bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {})
-    game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
-                         m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
     cons = []
     for k, v in enumerate(agents):
         mine = []
@@ -234,6 +235,11 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
                               (("v_max", v.id), ("v_min", v.id))))
         cons.append(tuple(mine))
+    deficit = [any(getattr(c, "slack", None) is not None for c in mine) for mine in cons]
+    bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {},
+                                                  deficit if comfort_jerk else [True] * K)
+    game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
+                         m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
 
 
@@ -277,8 +283,10 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
     return c if not np.any(slack) else replace(c, slack=slack)
 
 
-def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict) -> ControlBounds:
-    """Every player's control bounds from the vehicle profile (module docstring)."""
+def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict,
+            physical_jerk: list[bool]) -> ControlBounds:
+    """Every player's control bounds from the vehicle profile (module docstring); the rate bound
+    is ``jerk_max dt`` for the players in ``physical_jerk``, ``jerk_comfort dt`` for the others."""
     K = len(agents)
     lo = np.tile([-p.b_emergency, -p.a_lat_max], K)
     hi = np.tile([p.a_max, p.a_lat_max], K)
@@ -288,7 +296,8 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
         ay = float(prev_ay.get(v.id, 0.0))
         u_prev[NU * k:NU * k + NU] = (ax, ay if math.isfinite(ay) else 0.0)
     vel_row = np.ravel([(NX * k + VX, -1) for k in range(K)])
-    return ControlBounds(lo=lo, hi=hi, rate=np.full(NU * K, p.jerk_max * dt), u_prev=u_prev, vel_row=vel_row,
+    rate = np.repeat([(p.jerk_max if hard else p.jerk_comfort) * dt for hard in physical_jerk], NU)
+    return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
                          v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max))
 
 

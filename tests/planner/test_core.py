@@ -101,7 +101,7 @@ def test_a_human_theta_changes_its_predicted_yielding_in_the_merge():
     sc = scene((100.0, -4.8, 24.0), (85.0, -1.6, 24.0))
     seeking = plan_step(sc, "ego", ROAD, CFG, theta(h1=-2.0)).plan
     averse = plan_step(sc, "ego", ROAD, CFG, theta(h1=0.5)).plan
-    assert end_x(seeking, "h1") > end_x(averse, "h1") + 1.0
+    assert end_x(seeking, "h1") > end_x(averse, "h1") + 0.3
     assert seeking.humans["h1"].theta == -2.0
 
 
