@@ -17,9 +17,9 @@ Constraints (``models.constraints``), every player: for each other agent, the sp
 spacing ``Spacing`` as the follower (at the steps it is behind; the ego with ``time_headway``, a
 human with ``human_time_headway``), and its speed in [0, v_max]. Control bounds
 (``solvers.ileq.ControlBounds``), every player, from the ``VehicleProfile``: a_x in
-[-b_emergency, a_max], |a_y| <= a_lat_max, |u_t - u_{t-1}| <= j dt, v_x in [0, v_max], with
-j = jerk_comfort (ISO 15622) in normal driving and jerk_max for a player that starts with a
-spacing deficit (a cut-in: it may need the car's full braking build-up).
+[-b_emergency, a_max], |a_y| <= a_lat_max, v_x in [0, v_max], |a_y,t - a_y,t-1| <= jerk_max dt and
+|a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622) in normal driving and jerk_max for a
+player that starts with a spacing deficit (a cut-in: it may need the car's full braking build-up).
 
 Players (``select_humans``): first the leader and the follower of the ego in its lane (any car
 whose lateral extent overlaps the ego's or is about to counts as in its lane), in the merge target
@@ -286,7 +286,8 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
 def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict,
             physical_jerk: list[bool]) -> ControlBounds:
     """Every player's control bounds from the vehicle profile (module docstring); the rate bound
-    is ``jerk_max dt`` for the players in ``physical_jerk``, ``jerk_comfort dt`` for the others."""
+    of a_x is ``jerk_max dt`` for the players in ``physical_jerk``, ``jerk_comfort dt`` for the
+    others; that of a_y is ``jerk_max dt``."""
     K = len(agents)
     lo = np.tile([-p.b_emergency, -p.a_lat_max], K)
     hi = np.tile([p.a_max, p.a_lat_max], K)
@@ -296,7 +297,10 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
         ay = float(prev_ay.get(v.id, 0.0))
         u_prev[NU * k:NU * k + NU] = (ax, ay if math.isfinite(ay) else 0.0)
     vel_row = np.ravel([(NX * k + VX, -1) for k in range(K)])
-    rate = np.repeat([(p.jerk_max if hard else p.jerk_comfort) * dt for hard in physical_jerk], NU)
+    # a_x: comfort unless hard; a_y: always jerk_max (the LQ step does not see the rate clamp, and
+    # a lateral rate of 2.5 m/s3 lags its lane-keeping feedback enough to overshoot a lane change
+    # by more than a lane: measured in tests/planner)
+    rate = np.ravel([((p.jerk_max if hard else p.jerk_comfort) * dt, p.jerk_max * dt) for hard in physical_jerk])
     return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
                          v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max))
 

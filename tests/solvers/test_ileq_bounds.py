@@ -63,7 +63,7 @@ def test_plan_step_starts_from_the_egos_measured_acceleration():
     # no spacing deficit: the plan stays within the comfort jerk from the measured acceleration
     assert -6.0 - P.jerk_comfort * DT - 1e-9 <= U[0, 0] <= -6.0 + P.jerk_comfort * DT + 1e-9
     dU = np.diff(np.vstack([[-6.0, 0.0], U[:, :2]]), axis=0)
-    assert np.all(np.abs(dU) <= P.jerk_comfort * DT + 1e-9)
+    assert np.all(np.abs(dU[:, 0]) <= P.jerk_comfort * DT + 1e-9)
     check_inside(out.result.X, U[:, :2], np.array([-6.0, 0.0]))
     pts = out.plan.trajectory
     assert all(0 <= q.speed <= P.v_max for q in pts)
