@@ -7,7 +7,7 @@ own time budget; the caller keeps the returned warm start for the next step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -149,8 +149,10 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                       lat_accel_std=config.lat_accel_std, weights=config.weights, spacing=config.spacing,
                       vehicle=config.vehicle, comfort_jerk=config.comfort_jerk,
                       prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
+    al = config.al if warm is None else replace(config.al, max_outer=config.al.warm_max_outer,
+                                                inner_max_iter=config.al.warm_inner_max_iter)
     cres = solve_constrained(spec.game, spec.constraints, _warm_controls(warm, spec, config.horizon),
-                             warm.multipliers if warm else None, config.al, config.ileq,
+                             warm.multipliers if warm else None, al, config.ileq,
                              checked=(0,))  # the ego's constraints decide; the humans' model them
     result = cres.inner
     humans = {h: estimates.get(h, HumanEstimate(cmetric=None, theta=0.0, cls="neutral"))

@@ -51,6 +51,9 @@ class ALSettings:
     inner_max_iter: int = 10  # LQ solves per outer iteration (at most ileq.max_iter); replans continue
     #   from the warm start, so the iteration goes on across steps (real-time iteration, Diehl et al. 2005)
     tol: float = 0.3  # [m or m/s] largest accepted constraint violation (of a 10-70 m spacing)
+    warm_max_outer: int = 2  # the same two limits when the solve starts from the previous plan's
+    warm_inner_max_iter: int = 4  #   solution and multipliers: the iteration goes on across replans
+    #   (real-time iteration, Diehl, Bock & Schloeder 2005), so each replan does a few steps only
     push0: float = 2.0  # first extra effort weight on a control where a bound clamp was active
     push_max: float = 200.0  # its cap
 
