@@ -16,9 +16,10 @@ from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, Plan, ShieldReport, SolverReport, TrajectoryPoint, WorldState
 from riskgame.models.vehicle import VehicleProfile
-from riskgame.solvers.ileq import IleqResult, IleqSettings, solve_ileq
+from riskgame.solvers.constrained import ALSettings, ConstrainedResult, solve_constrained
+from riskgame.solvers.ileq import IleqResult, IleqSettings
 
-from .game_builder import GameSpec, GameWeights, build_game
+from .game_builder import GameSpec, GameWeights, SpacingSettings, build_game
 from .risk_scale import RiskScale, game_theta, scene_bound, user_theta
 from .shield import ShieldConfig, shield_plan
 
@@ -41,20 +42,28 @@ class PlannerConfig:
     brake_decel: float = 3.0  # [m/s2] of the fallback braking profile
     weights: GameWeights = GameWeights()
     ileq: IleqSettings = IleqSettings()
+    spacing: SpacingSettings | None = SpacingSettings()  # spacing constraints (None: none)
+    vehicle: VehicleProfile | None = VehicleProfile()  # every player's bounds (None: unbounded)
+    al: ALSettings = ALSettings()  # augmented-Lagrangian outer loop of the constrained game
+    comfort_jerk: bool = True  # plan within vehicle.jerk_comfort unless a spacing deficit exists
+    #   at the start (then within vehicle.jerk_max); False: always jerk_max
     risk_scale: RiskScale = RiskScale()  # user theta [-5, 5] -> game theta relative to the bound
     shield: ShieldConfig = ShieldConfig()  # the RSS safety shield (planner/shield.py)
 
 
 @dataclass(frozen=True)
 class WarmStart:
-    """What the next solve starts from, per agent id: controls of the previous plan [T, 2],
-    already shifted by one step; bounds: the scene's breakdown bound theta* of that plan."""
+    """What the next solve starts from, per agent id, already shifted by one step: controls
+    [T, 2]; applied: [2], the controls of the step just executed (the jerk bound's u_{-1});
+    multipliers: constraint key (agent ids) -> lambda [T+1]; bounds: the scene's breakdown bound
+    theta* of that plan (planner/risk_scale.py)."""
 
     step: int
     controls: dict = field(default_factory=dict)
-    bounds: dict = field(default_factory=dict)  # agent id -> theta* (planner/risk_scale.py)
+    applied: dict = field(default_factory=dict)
+    multipliers: dict = field(default_factory=dict)
+    bounds: dict = field(default_factory=dict)  # agent id -> theta*
     bounds_age: int = 0  # plans since the bounds were computed
-    broke_down: bool = False  # the plan's solve shrank a theta for breakdown (the bounds are refreshed)
 
 
 @dataclass(frozen=True)
@@ -63,6 +72,7 @@ class PlanOutcome:
     warm: WarmStart | None
     result: IleqResult | None = None
     spec: GameSpec | None = None
+    constrained: ConstrainedResult | None = None
 
     @property
     def shield(self) -> ShieldReport | None:
@@ -81,30 +91,52 @@ def _warm_controls(warm: WarmStart | None, spec: GameSpec, T: int) -> np.ndarray
     return U
 
 
-def _shift(result: IleqResult, spec: GameSpec, step: int, bounds: np.ndarray | None = None,
-           bounds_age: int = 0) -> WarmStart:
-    controls = {}
+RELAX = 2.0  # a carried bound may rise by this factor per refresh (planner/risk_scale.py)
+
+
+def _next_bounds(bounds: np.ndarray, age: int, mapped: np.ndarray, result: IleqResult,
+                 scale: RiskScale) -> tuple[np.ndarray, int]:
+    """The bounds carried to the next plan. A player whose theta broke down in this solve gets its
+    bound scaled by the shrink the solver applied (the next plan plays at most the theta that held);
+    a bound just computed about the initial guess is replaced by the bound of the game actually
+    solved (its constraint penalties included), never raised above what broke down."""
+    b = np.array(bounds, dtype=float)
+    for k in result.shrunk:
+        if mapped[k] != 0:
+            b[k] *= max(abs(result.theta[k] / mapped[k]), 2.0 ** -8)
+    if age == 0 and result.lq_game is not None:
+        b = np.minimum(b, scene_bound(result.lq_game, scale))
+    return b, age
+
+
+def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | None = None,
+           bounds: np.ndarray | None = None, bounds_age: int = 0) -> WarmStart:
+    controls, applied = {}, {}
     for k, vid in enumerate(spec.ids):
         u = result.U[:, NU * k:NU * k + NU]
         controls[vid] = np.vstack([u[1:], u[-1:]])
+        applied[vid] = u[0].copy()
+    lam = {key: np.concatenate([v[1:], v[-1:]]) for key, v in (multipliers or {}).items()}
     carried = {} if bounds is None or np.isnan(bounds).all() else dict(zip(spec.ids, bounds.tolist()))
-    return WarmStart(step=step, controls=controls, bounds=carried, bounds_age=bounds_age + 1,
-                     broke_down=bool(result.shrunk))
+    return WarmStart(step=step, controls=controls, applied=applied, multipliers=lam, bounds=carried,
+                     bounds_age=bounds_age + 1)
 
 
 def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0) -> tuple:
     """The game with the user's thetas mapped onto the scene's bound (``planner/risk_scale.py``),
-    and the bounds [N] used: the previous plan's while fresh, else computed about the initial guess
-    (``scene_bound``)."""
+    the bounds [N] used (the previous plan's while fresh, else computed about the initial guess,
+    ``scene_bound``) and their age."""
     N = len(ids)
     if scale.mode == "raw":
         return game, np.full(N, np.nan), 0
     carried = warm.bounds if warm is not None else {}
     b = np.array([carried.get(vid, np.nan) for vid in ids], dtype=float)
     age = warm.bounds_age if warm is not None else scale.refresh_steps
-    if np.isnan(b).any() or age >= scale.refresh_steps or (warm is not None and warm.broke_down):
-        X = game.rollout(np.zeros((game.T, sum(game.m))) if U0 is None else U0)
-        b = scene_bound(game.lq_approximation(X, np.zeros(N)), scale)
+    if np.isnan(b).any() or age >= scale.refresh_steps:
+        X, _ = game.rollout(np.zeros((game.T, sum(game.m))) if U0 is None else U0)
+        fresh = scene_bound(game.lq_approximation(X, np.zeros(N)), scale)
+        # a bound learnt from a breakdown rises again at most by RELAX per refresh
+        b = np.where(np.isnan(b), fresh, np.minimum(fresh, RELAX * b))
         age = 0
     return replace(game, theta=game_theta(game.theta, b, scale)), b, age
 
@@ -184,11 +216,16 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
     spec = build_game(state, ego_id, road, thetas, config.theta_ego, horizon=config.horizon, dt=config.dt,
                       radius_m=config.radius_m, max_humans=config.max_humans,
                       target_lane=config.target_lane, v_ref=config.v_ref, accel_std=config.accel_std,
-                      lat_accel_std=config.lat_accel_std,
-                      weights=config.weights)
+                      lat_accel_std=config.lat_accel_std, weights=config.weights, spacing=config.spacing,
+                      vehicle=config.vehicle, comfort_jerk=config.comfort_jerk,
+                      prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
+    al = config.al if warm is None else replace(config.al, max_outer=config.al.warm_max_outer,
+                                                inner_max_iter=config.al.warm_inner_max_iter)
     U0 = _warm_controls(warm, spec, config.horizon)
     game, bounds, age = _scaled_game(spec.game, spec.ids, warm, config.risk_scale, U0)
-    result = solve_ileq(game, U0, config.ileq)
+    cres = solve_constrained(game, spec.constraints, U0, warm.multipliers if warm else None, al, config.ileq,
+                             checked=(0,))  # the ego's constraints decide; the humans' model them
+    result = cres.inner
     humans = {h: estimates.get(h, HumanEstimate(cmetric=None, theta=0.0, cls="neutral"))
               for h in spec.ids[1:]}
     finite = np.all(np.isfinite(result.X)) and np.all(np.isfinite(result.U))
@@ -200,16 +237,23 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
         scale = config.risk_scale
         used = {vid: user_theta(result.theta[k], bounds[k], scale) for k, vid in enumerate(spec.ids)}
         humans = {h: HumanEstimate(e.cmetric, used[h], e.cls, e.window_s) for h, e in humans.items()}
-        report = SolverReport(method="ileq", iterations=result.iterations, converged=result.converged,
-                              solve_ms=result.solve_time_s * 1e3, breakdown_clamped=shrunk,
-                              fallback=False, reason=result.reason,
+        feasible = cres.violation <= config.al.tol
+        reason = result.reason
+        if not feasible:
+            what = "/".join(map(str, cres.worst))
+            reason = "; ".join(filter(None, [reason, f"constraint {what} violated by {cres.violation:.2f}"]))
+        report = SolverReport(method="ileq", iterations=cres.iterations, converged=result.converged and feasible,
+                              solve_ms=cres.solve_time_s * 1e3, breakdown_clamped=shrunk,
+                              fallback=False, reason=reason,
                               theta_game={vid: float(result.theta[k]) for k, vid in enumerate(spec.ids)},
                               theta_bound={} if scale.mode == "raw" else
                               {vid: float(bounds[k]) for k, vid in enumerate(spec.ids)})
-        warm_next = _shift(result, spec, state.step, bounds, age)
+        if scale.mode != "raw":
+            bounds, age = _next_bounds(bounds, age, game.theta, result, scale)
+        warm_next = _shift(result, spec, state.step, cres.multipliers, bounds, age)
         theta_ego = used[spec.ids[0]]
     else:
         return fallback_outcome(state, ego_id, config, "non-finite solution")
     plan = Plan(world=state.world, ego=ego_id, step=state.step, time=state.time, dt=config.dt,
                 trajectory=traj, predictions=preds, humans=humans, theta_ego=theta_ego, solver=report)
-    return PlanOutcome(plan=plan, warm=warm_next, result=result, spec=spec)
+    return PlanOutcome(plan=plan, warm=warm_next, result=result, spec=spec, constrained=cres)

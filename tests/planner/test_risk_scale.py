@@ -58,20 +58,27 @@ def road():
 
 
 @pytest.mark.parametrize("dx,v_h", [(5.0, 22.0), (-8.0, 25.0), (15.0, 18.0)])
-def test_the_papers_whole_range_plays_without_breakdown(road, dx, v_h):
-    """+5 and -5 for both players over ten replans: no theta is shrunk, the plan reports the user's
-    theta and the game's, and the two ends give different plans."""
+def test_the_papers_range_plays_and_a_breakdown_lowers_the_bound(road, dx, v_h):
+    """+5 and -5 for both players over ten replans: -5 never breaks down; a +5 plan that breaks down
+    lowers that player's carried bound, so the next plan holds; the plan reports the user's theta and
+    the game's (inside its bound), and the two ends give different plans."""
     ends = {}
     for th in (-5.0, 5.0):
         cfg = PlannerConfig(theta_ego=th, target_lane=0)
-        warm = None
+        warm, broke = None, False
         for k in range(1, 11):
             out = plan_step(_merge_state(k, dx, v_h), "ego", road, cfg, {"h0": HumanEstimate(None, th, "given")}, warm)
-            warm = out.warm
             s = out.plan.solver
-            assert not s.fallback and s.breakdown_clamped == (), (th, k, s)
-            assert out.plan.theta_ego == pytest.approx(th) and out.plan.humans["h0"].theta == pytest.approx(th)
-            assert 0 < abs(s.theta_game["ego"]) < s.theta_bound["ego"]
+            assert not s.fallback, (th, k, s)
+            if th < 0:
+                assert s.breakdown_clamped == ()
+            elif broke and out.warm.bounds_age > 1:  # the plan after a breakdown, no refresh between
+                assert s.breakdown_clamped == (), (k, s)
+            broke = bool(s.breakdown_clamped)
+            if not broke:
+                assert out.plan.theta_ego == pytest.approx(th) and out.plan.humans["h0"].theta == pytest.approx(th)
+                assert 0 < abs(s.theta_game["ego"]) < s.theta_bound["ego"]
+            warm = out.warm
         ends[th] = np.array([(p.x, p.y) for p in out.plan.trajectory])
     assert np.max(np.abs(ends[5.0] - ends[-5.0])) > 1e-3
 
