@@ -68,6 +68,13 @@ dispatcher thread hands it to the child while none runs, waits for the answer wi
 and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT
 of ``riskgame serve``) a check in flight is cancelled by terminating the child (its report says
 ``failed: cancelled``), an idle child is asked to exit, and the wait for either is bounded.
+
+Cost (2 cores shared with other jobs, T = 30): the best-response NLP is built once per shape
+and process -- n = 8: 2-7 s, n = 12: 15-40 s and 1.5 GB, n = 16: ~180 s -- which the worker
+does while idle for the shapes in ``prebuild``; a warm check then takes 0.1-0.5 s (n = 8,
+2 players) and 2.0-2.6 s (n = 12, 3 players). A lock-step run plans 20 steps of a two-player
+merge game in 0.2-0.5 s, faster than one check: attempts that come while a check runs and
+another waits are skipped (busy), by design.
 """
 
 from __future__ import annotations

@@ -86,7 +86,8 @@ def run(args) -> int:
             verify = replace(verify, budget_s=args.verify_budget)
     except ValueError:
         raise UserError("--verify-max-states must be >= 1 and --verify-budget > 0") from None
-    # the worker builds the NLPs of the likely game sizes while idle: ego + 1 human first
+    # while idle the worker builds the NLPs of the games it may check, the common ones first
+    # (ego + 1 human, ego alone: seconds; ego + 2 humans, n = 12: 15-40 s and 1.5 GB)
     players = [k for k in (2, 1, 3, 4) if k <= args.max_humans + 1 and NX * k <= verify.max_states]
     verify = replace(verify, prebuild=tuple((NX * k, NU, cfg.horizon) for k in players))
     try:
