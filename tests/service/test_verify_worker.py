@@ -176,3 +176,18 @@ def test_close_mid_check_cancels_it_within_a_bound(job):
     assert not proc.is_alive()
     worker.submit(job)  # after close: skipped, never queued
     assert got.get(timeout=1).reason == "the service is stopping"
+
+
+def test_the_initial_cost_to_go_gives_the_breakdown_bound_of_the_initial_state_term(job):
+    """ibr.initial_cost_to_go against the dense Gaussian integral (eq. (2) of solvers/ibr.py):
+    with x0_cov = s I the criterion is finite just below s* = 1 / max_i theta_i lam_max(Z^i_0)
+    and breaks down in the x0_cov block just above it."""
+    from riskgame.solvers.ibr import exact_risk_stacked
+
+    game = job.game
+    ric = solve_riccati(game)
+    Z0 = initial_cost_to_go(game, ric.strategy)
+    s_star = 1.0 / max(float(t) * np.linalg.eigvalsh(z).max() for t, z in zip(game.theta, Z0))
+    assert np.all(np.isfinite(exact_risk_stacked(game.with_(x0_cov=0.99 * s_star * np.eye(game.n)), ric.strategy)))
+    with pytest.raises(BreakdownError, match="x0_cov"):
+        exact_risk_stacked(game.with_(x0_cov=1.01 * s_star * np.eye(game.n)), ric.strategy)
