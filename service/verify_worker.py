@@ -62,11 +62,11 @@ The process
 -----------
 IPOPT holds the GIL for whole solves and crashed the interpreter at teardown when it ran in a
 daemon thread, so the check runs in a ``multiprocessing`` *spawn* child (SIGINT ignored: the
-parent decides when it stops; its niceness is a setting). The parent never blocks the planning thread:
-:meth:`VerifyWorker.submit` only puts the job in a queue of one (full: ``skipped (busy)``); a
-dispatcher thread hands it to the child while none runs, waits for the answer within ``budget_s``
-and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT
-of ``riskgame serve``) a check in flight is cancelled by terminating the child (its report says
+parent decides when it stops; its niceness is a setting). The parent never blocks the planning
+thread: :meth:`VerifyWorker.submit` only puts the job in a queue of one (full: ``skipped
+(busy)``); a dispatcher thread hands it to the child while none runs, waits for the answer within
+``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT of ``riskgame serve``)
+a check in flight is cancelled by terminating the child (its report says
 ``failed: cancelled``), an idle child is asked to exit, and the wait for either is bounded.
 
 Cost (2 cores shared with other jobs, T = 30): the best-response NLP is built once per shape
