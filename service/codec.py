@@ -108,6 +108,7 @@ class VerifyReport:
     x0_cov_scale: float | None = None  # [m2, (m/s)2] s of the identification covariance s I
     players: int = 0  # players N of the checked game (0: unknown)
     states: int = 0  # states n of the checked game (0: unknown)
+    ipopt_iterations: tuple[int, ...] = ()  # per player: IPOPT iterations of its best response
 
 
 #: what an attempt of the cross-check can end with
@@ -328,6 +329,7 @@ def encode_verify(report: VerifyReport, *, check: bool = True) -> bytes:
         "x0_cov_scale": report.x0_cov_scale,
         "players": report.players or None,
         "states": report.states or None,
+        "ipopt_iterations": list(report.ipopt_iterations) if report.ipopt_iterations else None,
     }
     obj.update({k: v for k, v in optional.items() if v is not None})
     return _dump(obj, decode_verify if check else None)
@@ -482,6 +484,7 @@ def decode_verify(payload: bytes) -> VerifyReport:
 
     gaps = _list(obj, "nash_gap", "", MAX_VEHICLES, required=need)
     rel = _list(obj, "nash_gap_rel", "", MAX_VEHICLES, required=False)
+    its = _list(obj, "ipopt_iterations", "", MAX_VEHICLES, required=False)
     reason = obj.get("reason")
     reason = None if reason is None else _as_text(reason, "reason")
     if status in ("failed", "skipped") and not reason:
@@ -503,6 +506,8 @@ def decode_verify(payload: bytes) -> VerifyReport:
         x0_cov_scale=opt_float("x0_cov_scale"),
         players=_int(obj, "players", "", default=0),
         states=_int(obj, "states", "", default=0),
+        ipopt_iterations=tuple(_int({f"ipopt_iterations[{i}]": k}, f"ipopt_iterations[{i}]", "")
+                               for i, k in enumerate(its)),
     )
 
 

@@ -247,7 +247,7 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
                         ms=(time.perf_counter() - t0) * 1e3, status="disagree" if beyond else "ok",
                         reason="; ".join(beyond) or None,
                         nash_gap_rel=gap_rel, max_abs_offset_diff=da, risk_diff_rel=risk_rel,
-                        x0_cov_scale=s, **base)
+                        x0_cov_scale=s, ipopt_iterations=tuple(int(b.iterations) for b in brs), **base)
 
 
 # --------------------------------------------------------------------------------- the process

@@ -55,7 +55,8 @@ def format_verify(rep) -> str:
     if rep.max_abs_gain_diff is not None:
         gap = max(rep.nash_gap_rel) if rep.nash_gap_rel else max(rep.nash_gap, default=0.0)
         kind = "rel" if rep.nash_gap_rel else "abs"
-        figures = f"  gain diff {rep.max_abs_gain_diff:.1e}, Nash gap {gap:.1e} {kind}"
+        its = f", IPOPT it={','.join(map(str, rep.ipopt_iterations))}" if rep.ipopt_iterations else ""
+        figures = f"  gain diff {rep.max_abs_gain_diff:.1e}, Nash gap {gap:.1e} {kind}{its}"
     took = f", {rep.ms / 1e3:.1f} s" if rep.ms else ""
     why = f"  ({rep.reason})" if rep.reason else ""
     return f"{head}{figures}{took}{why}"
@@ -120,7 +121,8 @@ def run(args) -> int:
             record.write(json.dumps({"verify": {"ego": rep.ego, "step": rep.step, "status": rep.status,
                                                 "reason": rep.reason, "max_abs_gain_diff": rep.max_abs_gain_diff,
                                                 "nash_gap_rel": list(rep.nash_gap_rel), "ms": rep.ms,
-                                                "players": rep.players, "states": rep.states}}) + "\n")
+                                                "players": rep.players, "states": rep.states,
+                                                "ipopt_iterations": list(rep.ipopt_iterations)}}) + "\n")
             record.flush()
 
     with open_session(conf) as session:

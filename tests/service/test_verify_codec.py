@@ -30,7 +30,8 @@ def test_an_original_message_is_an_ok_report():
 
 def test_an_ok_report_round_trips_and_an_original_receiver_reads_its_figures():
     rep = VerifyReport("default", "ego", 40, 1e-9, 2e-11, (1e-11, 0.0), 1, 900.0, nash_gap_rel=(1e-15, 0.0),
-                       max_abs_offset_diff=1e-7, risk_diff_rel=1e-16, x0_cov_scale=2.5e-5, players=2, states=8)
+                       max_abs_offset_diff=1e-7, risk_diff_rel=1e-16, x0_cov_scale=2.5e-5, players=2, states=8,
+                       ipopt_iterations=(3, 0))
     data = encode_verify(rep)
     assert decode_verify(data) == rep
     assert ORIGINAL_FIELDS <= set(json.loads(data))

@@ -49,7 +49,7 @@ def test_the_planner_game_is_ok_where_the_former_identification_covariance_broke
     assert err.value.step == -1
     rep = check(job)
     assert rep.status == "ok", rep.reason
-    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1
+    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1 and len(rep.ipopt_iterations) == 2
     assert rep.max_abs_gain_diff <= 1e-6 and rep.max_abs_offset_diff <= 1e-5 and rep.max_abs_traj_diff_m <= 1e-6
     assert len(rep.nash_gap) == 2 and max(rep.nash_gap_rel) <= 1e-8 and rep.risk_diff_rel <= 1e-9
     # the identification covariance stays a factor 100 inside the bound of that term
@@ -70,6 +70,7 @@ def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
     assert rep.status == "disagree"
     assert "gain difference" in rep.reason and "Nash gap" in rep.reason
     assert rep.max_abs_gain_diff > 1e-6 and max(rep.nash_gap_rel) > 1e-8 and rep.nash_gap[1] > 0
+    assert rep.ipopt_iterations[1] > 0  # IPOPT moved h1's gains back
 
 
 def test_a_breakdown_only_one_route_reports_is_published_as_a_disagreement(job):
