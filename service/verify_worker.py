@@ -62,12 +62,19 @@ The process
 -----------
 IPOPT holds the GIL for whole solves and crashed the interpreter at teardown when it ran in a
 daemon thread, so the check runs in a ``multiprocessing`` *spawn* child (SIGINT ignored: the
-parent decides when it stops; its niceness is a setting). The parent never blocks the planning thread:
-:meth:`VerifyWorker.submit` only puts the job in a queue of one (full: ``skipped (busy)``); a
-dispatcher thread hands it to the child while none runs, waits for the answer within ``budget_s``
-and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT
-of ``riskgame serve``) a check in flight is cancelled by terminating the child (its report says
+parent decides when it stops; its niceness is a setting). The parent never blocks the planning
+thread: :meth:`VerifyWorker.submit` only puts the job in a queue of one (full: ``skipped
+(busy)``); a dispatcher thread hands it to the child while none runs, waits for the answer within
+``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT of ``riskgame serve``)
+a check in flight is cancelled by terminating the child (its report says
 ``failed: cancelled``), an idle child is asked to exit, and the wait for either is bounded.
+
+Cost (2 cores shared with other jobs, T = 30): the best-response NLP is built once per shape
+and process -- n = 8: 2-7 s, n = 12: 15-40 s and 1.5 GB, n = 16: ~180 s -- which the worker
+does while idle for the shapes in ``prebuild``; a warm check then takes 0.1-0.5 s (n = 8,
+2 players) and 2.0-2.6 s (n = 12, 3 players). A lock-step run plans 20 steps of a two-player
+merge game in 0.2-0.5 s, faster than one check: attempts that come while a check runs and
+another waits are skipped (busy), by design.
 """
 
 from __future__ import annotations
@@ -240,7 +247,7 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
                         ms=(time.perf_counter() - t0) * 1e3, status="disagree" if beyond else "ok",
                         reason="; ".join(beyond) or None,
                         nash_gap_rel=gap_rel, max_abs_offset_diff=da, risk_diff_rel=risk_rel,
-                        x0_cov_scale=s, **base)
+                        x0_cov_scale=s, ipopt_iterations=tuple(int(b.iterations) for b in brs), **base)
 
 
 # --------------------------------------------------------------------------------- the process

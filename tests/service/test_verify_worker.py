@@ -49,7 +49,7 @@ def test_the_planner_game_is_ok_where_the_former_identification_covariance_broke
     assert err.value.step == -1
     rep = check(job)
     assert rep.status == "ok", rep.reason
-    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1
+    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1 and len(rep.ipopt_iterations) == 2
     assert rep.max_abs_gain_diff <= 1e-6 and rep.max_abs_offset_diff <= 1e-5 and rep.max_abs_traj_diff_m <= 1e-6
     assert len(rep.nash_gap) == 2 and max(rep.nash_gap_rel) <= 1e-8 and rep.risk_diff_rel <= 1e-9
     # the identification covariance stays a factor 100 inside the bound of that term
@@ -70,6 +70,7 @@ def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
     assert rep.status == "disagree"
     assert "gain difference" in rep.reason and "Nash gap" in rep.reason
     assert rep.max_abs_gain_diff > 1e-6 and max(rep.nash_gap_rel) > 1e-8 and rep.nash_gap[1] > 0
+    assert rep.ipopt_iterations[1] > 0  # IPOPT moved h1's gains back
 
 
 def test_a_breakdown_only_one_route_reports_is_published_as_a_disagreement(job):
@@ -176,3 +177,18 @@ def test_close_mid_check_cancels_it_within_a_bound(job):
     assert not proc.is_alive()
     worker.submit(job)  # after close: skipped, never queued
     assert got.get(timeout=1).reason == "the service is stopping"
+
+
+def test_the_initial_cost_to_go_gives_the_breakdown_bound_of_the_initial_state_term(job):
+    """ibr.initial_cost_to_go against the dense Gaussian integral (eq. (2) of solvers/ibr.py):
+    with x0_cov = s I the criterion is finite just below s* = 1 / max_i theta_i lam_max(Z^i_0)
+    and breaks down in the x0_cov block just above it."""
+    from riskgame.solvers.ibr import exact_risk_stacked
+
+    game = job.game
+    ric = solve_riccati(game)
+    Z0 = initial_cost_to_go(game, ric.strategy)
+    s_star = 1.0 / max(float(t) * np.linalg.eigvalsh(z).max() for t, z in zip(game.theta, Z0))
+    assert np.all(np.isfinite(exact_risk_stacked(game.with_(x0_cov=0.99 * s_star * np.eye(game.n)), ric.strategy)))
+    with pytest.raises(BreakdownError, match="x0_cov"):
+        exact_risk_stacked(game.with_(x0_cov=1.01 * s_star * np.eye(game.n)), ric.strategy)
