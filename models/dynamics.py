@@ -35,13 +35,18 @@ def joint_matrices(n_agents: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
-def velocity_noise(n_agents: int, dt: float, accel_std: float, lat_accel_std: float | None = None) -> np.ndarray:
+def velocity_noise(n_agents: int, dt: float, accel_std, lat_accel_std=None) -> np.ndarray:
     """Process noise W [4K, 4K] of an unmodelled acceleration acting over one step:
     w = B1 a with a ~ N(0, diag(s_x^2, s_y^2)) gives W = B1 diag(s_x^2, s_y^2) B1' per agent
-    (rank 2). ``accel_std`` s_x [m/s2] along x, ``lat_accel_std`` s_y across (default s_x)."""
+    (rank 2). ``accel_std`` s_x [m/s2] along x, ``lat_accel_std`` s_y across (default s_x): each a
+    number for every agent or a sequence of K, one per agent (agent k's block, rows 4k:4k+4)."""
     _, B1 = agent_matrices(dt)
-    sy = accel_std if lat_accel_std is None else lat_accel_std
-    return np.kron(np.eye(n_agents), B1 @ np.diag([accel_std ** 2, sy ** 2]) @ B1.T)
+    sx = np.broadcast_to(np.asarray(accel_std, dtype=float), (n_agents,))
+    sy = sx if lat_accel_std is None else np.broadcast_to(np.asarray(lat_accel_std, dtype=float), (n_agents,))
+    W = np.zeros((NX * n_agents, NX * n_agents))
+    for k in range(n_agents):
+        W[NX * k:NX * k + NX, NX * k:NX * k + NX] = B1 @ np.diag([sx[k] ** 2, sy[k] ** 2]) @ B1.T
+    return W
 
 
 def rollout(A: np.ndarray, B: np.ndarray, x0: np.ndarray, U: np.ndarray) -> np.ndarray:

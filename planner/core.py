@@ -35,8 +35,10 @@ class PlannerConfig:
     theta_ego: float = 0.0  # the ego's own risk attitude
     target_lane: int | None = None  # lane the ego should drive in (merge: 0); None keeps its lane
     v_ref: float | None = None  # [m/s] ego reference speed; None: the road's limit
-    accel_std: float = 0.5  # [m/s2] unmodelled longitudinal acceleration (the game's noise W)
-    lat_accel_std: float = 0.1  # [m/s2] unmodelled lateral acceleration
+    accel_std: float = 0.5  # [m/s2] the ego's unmodelled longitudinal acceleration (the game's noise W)
+    lat_accel_std: float = 0.1  # [m/s2] the ego's unmodelled lateral acceleration
+    human_accel_std: float = 1.0  # [m/s2] a human's: the planner's uncertainty about it (twice the ego's)
+    human_lat_accel_std: float = 0.2  # [m/s2] a human's lateral
     theta_min: float = -5.0  # human thetas are clamped to [theta_min, theta_max]
     theta_max: float = 5.0
     brake_decel: float = 3.0  # [m/s2] of the fallback braking profile
@@ -216,7 +218,8 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
     spec = build_game(state, ego_id, road, thetas, config.theta_ego, horizon=config.horizon, dt=config.dt,
                       radius_m=config.radius_m, max_humans=config.max_humans,
                       target_lane=config.target_lane, v_ref=config.v_ref, accel_std=config.accel_std,
-                      lat_accel_std=config.lat_accel_std, weights=config.weights, spacing=config.spacing,
+                      lat_accel_std=config.lat_accel_std, human_accel_std=config.human_accel_std,
+                      human_lat_accel_std=config.human_lat_accel_std, weights=config.weights, spacing=config.spacing,
                       vehicle=config.vehicle, comfort_jerk=config.comfort_jerk,
                       prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
     al = config.al if warm is None else replace(config.al, max_outer=config.al.warm_max_outer,

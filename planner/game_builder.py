@@ -151,14 +151,17 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                target_lane: int | None, v_ref: float | None, accel_std: float, lat_accel_std: float,
                weights: GameWeights = GameWeights(), merge_len_m: float = 60.0,
                spacing: SpacingSettings | None = SpacingSettings(), vehicle: VehicleProfile | None = VehicleProfile(),
-               prev_lat_accel: dict | None = None, comfort_jerk: bool = True) -> GameSpec:
+               prev_lat_accel: dict | None = None, comfort_jerk: bool = True,
+               human_accel_std: float | None = None, human_lat_accel_std: float | None = None) -> GameSpec:
     """The game for ``ego_id`` in ``state``. ``thetas`` maps human id -> theta (missing: 0).
 
     ``spacing`` None: no spacing constraints; ``vehicle`` None: no bounds (and no speed
     constraints). ``prev_lat_accel``: id -> a_y [m/s2] of the previous plan at the step just
     executed (the jerk bound's u_{-1}; missing: 0); a_x's u_{-1} is the vehicle's ``accel``.
     ``comfort_jerk``: a player plans within ``jerk_comfort`` unless it starts with a spacing
-    deficit (then, and always when False, within ``jerk_max``).
+    deficit (then, and always when False, within ``jerk_max``). ``human_accel_std``,
+    ``human_lat_accel_std`` [m/s2]: the humans' noise (None: the ego's), the planner's uncertainty
+    about what they will do.
     """
     vehicles = state.by_id()
     ego = vehicles[ego_id]
@@ -170,7 +173,9 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     x_off = ego.x
     x0 = np.concatenate([_agent_state(v, x_off) for v in agents])
     A, B = joint_matrices(K, dt)
-    W = velocity_noise(K, dt, accel_std, lat_accel_std)
+    hx = accel_std if human_accel_std is None else human_accel_std
+    hy = lat_accel_std if human_lat_accel_std is None else human_lat_accel_std
+    W = velocity_noise(K, dt, [accel_std] + [hx] * (K - 1), [lat_accel_std] + [hy] * (K - 1))
     w = weights
     half_w = 0.5 * max(ego.width, 1.0)
     costs = []

@@ -7,9 +7,10 @@ The entry points, imported on first use (``import riskgame`` itself loads nothin
     config = riskgame.PlannerConfig(target_lane=0)
     outcome = riskgame.plan_step(world_state, "ego", road, config, estimates={})
 
-Planning: :class:`PlannerConfig`, :func:`plan_step`, :func:`load_config`.
+Planning: :class:`PlannerConfig`, :func:`plan_step`, :class:`PlannerLoop` (history, thetas, warm
+start: the one planning loop), :class:`CMetricTheta`, :class:`FixedTheta`, :func:`load_config`.
 Scenarios and co-simulation: :func:`make_scenario`, :func:`road_for_scenario`,
-:class:`CoSimulation`, :func:`run_loop`.
+:class:`CoSimulation`, :func:`run_loop`, :func:`run_headless`.
 Solvers: :class:`LQGame`, :func:`solve_riccati`, :func:`solve_ileq`, :func:`iterated_best_response`,
 :func:`nash_gap`. Behaviour model: :func:`cmetric`. The command line: :func:`main`.
 """
@@ -29,6 +30,10 @@ _EXPORTS = {
     "plan_step": "riskgame.planner.core",
     "PlanOutcome": "riskgame.planner.core",
     "load_config": "riskgame.planner.config",
+    "PlannerLoop": "riskgame.planner.loop",
+    "CMetricTheta": "riskgame.planner.cmetric_source",
+    "FixedTheta": "riskgame.planner.estimates",
+    "run_headless": "riskgame.sumo_scenarios",
     "make_scenario": "riskgame.sumo_scenarios",
     "CoSimulation": "riskgame.sumo_scenarios",
     "run_loop": "riskgame.sumo_scenarios",

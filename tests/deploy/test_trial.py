@@ -76,7 +76,8 @@ def check_trial(folder, steps: int, timeout: float) -> None:
     assert bridge["plans_received"] == steps - 1 and bridge["fallback_steps"] == 0, bridge
     # `riskgame status` as the viewer: the router and the planner answered
     assert re.search(r"^router +\S+ +up .* links \(", out, re.MULTILINE), out[-3000:]
-    assert re.search(rf"^planner +ego +up .* states, {steps - 1} plans \(0 fallback\)", out, re.MULTILINE), out[-3000:]
+    assert re.search(rf"^planner +ego +up .* states, (1 before the ego appeared, )?{steps - 1} plans \(0 fallback\)", out,
+                     re.MULTILINE), out[-3000:]
 
     # the router saw each process by its identity, and nothing denied, nothing of no identity
     router = logs["router.log"]

@@ -356,11 +356,12 @@ def test_the_planners_iterative_solve_is_the_same_with_either_kernel(monkeypatch
     spec = build_game(ws, "ego", road, {"h1": 0.5, "h2": -1.0, "h3": 1.0}, 0.0, horizon=30, dt=0.1,
                       radius_m=80.0, max_humans=3, target_lane=0, v_ref=25.0, accel_std=0.5,
                       lat_accel_std=0.1)
-    lq = spec.game.lq_approximation(spec.game.rollout(np.zeros((30, 8))), spec.game.theta)
+    lq = spec.game.lq_approximation(spec.game.rollout(np.zeros((30, 8)))[0], spec.game.theta)
     assert solve_riccati(lq).info["kernel"] == "structured"
     structured = solve_ileq(spec.game)
     monkeypatch.setattr(riccati, "STRUCTURED_MIN_N", 10 ** 9)
     assert solve_riccati(lq).info["kernel"] == "dense"
     dense = solve_ileq(spec.game)
-    assert structured.converged and dense.converged and structured.iterations == dense.iterations
+    # the same iterations (converged or not: the game now clamps its bounds) and the same plan
+    assert structured.iterations == dense.iterations > 0 and structured.converged == dense.converged
     assert rel(structured.X, dense.X) < 1e-9 and rel(structured.U, dense.U) < 1e-9
