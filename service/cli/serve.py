@@ -1,4 +1,5 @@
-"""``riskgame serve``: the planner service for one ego."""
+"""``riskgame serve``: the planner service for one ego, or for many from one subscription
+(``--ego A --ego B ...``, ``--all-egos``: :class:`~riskgame.service.planner_node.MultiPlannerService`)."""
 
 from __future__ import annotations
 
@@ -14,11 +15,20 @@ _LOG = logging.getLogger("riskgame.serve")
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("serve", help="run the planner service for one ego",
-                       description="Subscribe to the world's states, plan for one ego every step and publish "
-                                   "riskgame.plan/1. Stops on SIGINT/SIGTERM.")
+    p = sub.add_parser("serve", help="run the planner service for one ego or many",
+                       description="Subscribe to the world's states, plan for each ego every step and publish "
+                                   "riskgame.plan/1 per ego. Several egos share one subscription and a pool of "
+                                   "planning processes. Stops on SIGINT/SIGTERM.")
     add_zenoh_args(p)
-    p.add_argument("--ego", default="ego", help="the ego's SUMO vehicle id (default 'ego')")
+    p.add_argument("--ego", action="append", default=None, metavar="ID",
+                   help="an ego's SUMO vehicle id (repeatable; default 'ego')")
+    p.add_argument("--all-egos", action="store_true",
+                   help="also plan for every ego that appears in the states (role 'ego') and that no other "
+                        "planner serves yet")
+    p.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="several egos: planning processes (default: one per core, at most one per ego)")
+    p.add_argument("--threads", action="store_true",
+                   help="several egos: plan in threads of this process instead of processes (for comparison)")
     p.add_argument("--scenario", default="merge", help="scenario whose road the planner models (default merge)")
     p.add_argument("--lanes", type=int, default=None, help="lanes of the highway scenario")
     p.add_argument("--config", metavar="FILE", default=None,
@@ -41,13 +51,24 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def theta_factory(args):
+    """A picklable callable making the theta source of the arguments (one per planning process)."""
+    from functools import partial
+
+    from riskgame.planner.estimates import FixedTheta
+
+    if args.theta_human is not None:
+        return partial(FixedTheta, args.theta_human)
+    from riskgame.planner.cmetric_source import CMetricTheta
+    return CMetricTheta.default
+
+
 def build_service_parts(args):
     """(road, planner config, theta source) from the arguments."""
     from dataclasses import replace
 
     from riskgame.planner.config import ConfigError, load_config
     from riskgame.planner.core import PlannerConfig
-    from riskgame.planner.estimates import FixedTheta
     from riskgame.sumo_scenarios.roads import road_for_scenario
 
     try:
@@ -70,17 +91,11 @@ def build_service_parts(args):
     if target is not None and not 0 <= target < len(road.lane_y):
         raise UserError(f"--target-lane {target}: the road has lanes 0..{len(road.lane_y) - 1}")
     cfg = replace(base, target_lane=target, **given)
-    if args.theta_human is not None:
-        source = FixedTheta(args.theta_human)
-    else:
-        from riskgame.planner.cmetric_source import CMetricTheta
-        source = CMetricTheta.default()
-    return road, cfg, source
+    return road, cfg, theta_factory(args)()
 
 
 def run(args) -> int:
-    from riskgame.service.keys import InvalidKeyChunk
-    from riskgame.service.planner_node import PlannerService, ServiceConfig
+    from riskgame.service.keys import InvalidKeyChunk, validate_chunk
 
     road, cfg, source = build_service_parts(args)
     conf = zenoh_config(args)
@@ -101,8 +116,44 @@ def run(args) -> int:
     # the worker builds the NLPs of the likely game sizes while idle: ego + 1 human first
     players = [k for k in (2, 1, 3, 4) if k <= cfg.max_humans + 1 and NX * k <= verify.max_states]
     verify = replace(verify, prebuild=tuple((NX * k, NU, cfg.horizon) for k in players))
+    egos = args.ego or ([] if args.all_egos else ["ego"])
+    if args.workers < 0:
+        raise UserError("--workers must be >= 0")
+    if len(egos) == 1 and not args.all_egos:
+        return _serve_one(conf, stop, egos[0], args, road, cfg, source, verify)
+    from riskgame.service.planner_node import MultiPlannerService, MultiServiceConfig
+
     try:
-        svc_cfg = ServiceConfig(world=args.world, ego=args.ego, verify_every=args.verify_every, verify=verify)
+        multi = MultiServiceConfig(world=args.world, egos=tuple(egos), all_egos=args.all_egos, workers=args.workers,
+                                   threads=args.threads, verify_every=args.verify_every, verify=verify)
+        for ego in egos:
+            validate_chunk("ego", ego)
+    except (InvalidKeyChunk, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    with open_session(conf) as session:
+        with MultiPlannerService(session, multi, road, cfg, theta_factory(args)) as service:
+            names = ", ".join(repr(e) for e in egos)
+            more = (" and every other ego that appears" if egos else "every ego that appears") if args.all_egos else ""
+            for ego in egos:
+                print(f"riskgame serve: planning for ego {ego!r} in world {args.world!r}", flush=True)
+            print(f"riskgame serve: {names}{more} in world {args.world!r}, one subscription, "
+                  f"{len(service._planners) if not args.threads else len(egos)} "
+                  f"planning {'threads' if args.threads else 'processes'}", flush=True)
+            service.run(stop)
+            statuses = service.status()
+    for ego, st in statuses.items():
+        c = st["counters"]
+        print(f"riskgame serve: {ego}: stopped after {c['plans']} plans ({c['fallback_plans']} fallback), "
+              f"solve median {c['solve_ms_median']:.1f} ms", flush=True)
+    return 0
+
+
+def _serve_one(conf, stop, ego, args, road, cfg, source, verify) -> int:
+    from riskgame.service.keys import InvalidKeyChunk
+    from riskgame.service.planner_node import PlannerService, ServiceConfig
+
+    try:
+        svc_cfg = ServiceConfig(world=args.world, ego=ego, verify_every=args.verify_every, verify=verify)
     except InvalidKeyChunk as exc:
         raise UserError(str(exc)) from None
     with open_session(conf) as session:
@@ -111,7 +162,7 @@ def run(args) -> int:
         except InvalidKeyChunk as exc:
             raise UserError(str(exc)) from None
         with service:
-            print(f"riskgame serve: planning for ego {args.ego!r} in world {args.world!r}", flush=True)
+            print(f"riskgame serve: planning for ego {ego!r} in world {args.world!r}", flush=True)
             service.run(stop)
             st = service.status()["counters"]
     print(f"riskgame serve: stopped after {st['plans']} plans ({st['fallback_plans']} fallback), "
