@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = ("bench_riccati", "bench_loop", "bench_bridge", "bench_cmetric")
+BENCHMARKS = ("bench_riccati", "bench_loop", "bench_bridge", "bench_cmetric", "bench_multi_ego")
 
 
 def main(argv: list[str]) -> int:
