@@ -555,16 +555,22 @@ class MultiPlannerService:
         self._discovered: list[tuple[str, int]] = []  # egos found in a state (at that step), to declare
         self._admit_lock = threading.Lock()  # one state handed to the egos at a time
         self._latest: tuple[WorldState, str] | None = None  # the last state of this world, and its key
-        for k, ego in enumerate(config.egos):
-            self._add_ego(ego)
+        # subscribed before any token is declared: a bridge that sees a token may publish at once
         self._sub = declare_decoding_subscriber(session, keys.state_key(config.world),
                                                 partial(decode_state, limits=self.limits), self._on_state,
                                                 self.rejects)
+        for ego in config.egos:
+            self._add_ego(ego)
         _LOG.info("multi-ego planner in world %s: %s, %s%s", config.world, ", ".join(config.egos) or "no ego yet",
                   f"{len(self._planners)} planning processes" if not config.threads else "one thread per ego",
                   "; also every ego that appears" if config.all_egos else "")
 
     # --------------------------------------------------------------------------------- egos
+    @property
+    def planners(self) -> int:
+        """Planning processes (or, with ``threads``, planning threads)."""
+        return len(self._planners)
+
     @property
     def egos(self) -> list[str]:
         """The egos this service plans for now."""

@@ -137,8 +137,7 @@ def run(args) -> int:
             for ego in egos:
                 print(f"riskgame serve: planning for ego {ego!r} in world {args.world!r}", flush=True)
             print(f"riskgame serve: {names}{more} in world {args.world!r}, one subscription, "
-                  f"{len(service._planners) if not args.threads else len(egos)} "
-                  f"planning {'threads' if args.threads else 'processes'}", flush=True)
+                  f"{service.planners} planning {'threads' if args.threads else 'processes'}", flush=True)
             service.run(stop)
             statuses = service.status()
     for ego, st in statuses.items():

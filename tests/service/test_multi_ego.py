@@ -84,6 +84,27 @@ def test_three_egos_in_one_service_each_get_a_plan_every_step_with_their_own_sta
     assert serve.output.count("planner for ego") == 3
 
 
+def test_two_egos_of_the_merge_in_one_service_are_planned_every_step(tmp_path):
+    """The merge scenario with `ego` and `ego2` in one service, 60 lock-step steps."""
+    egos, steps = ["ego", "ego2"], 60
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(listen=[endpoint])) as session:
+        serve = Serve(tmp_path, "serve", "--ego", "ego", "--ego", "ego2", "--connect", endpoint)
+        try:
+            bridge = run_sim(endpoint, tmp_path / "run", "merge", steps, "--wait-planners", "180",
+                             "--param", 'ego_ids=["ego","ego2"]')
+            statuses = {s["id"]: s["counters"] for s in query_status(session, keys.planner_status_wildcard("default"),
+                                                                      5.0)}
+        finally:
+            rc = serve.stop()
+    assert rc == 0, serve.output[-3000:]
+    assert bridge["fallback_steps_by_ego"] == {"ego": 0, "ego2": 0} and bridge["plan_timeouts"] == 0, bridge
+    assert sorted(statuses) == egos
+    for e, c in statuses.items():
+        assert c["plans"] == c["states"] == steps - c["ego_absent"] and c["superseded"] == 0, (e, c)
+    assert bridge["plans_applied"] == sum(c["plans"] for c in statuses.values())
+
+
 def test_killing_a_multi_ego_service_makes_the_bridge_fall_back_for_all_its_egos(tmp_path):
     """The merge scenario with two egos in one service, real time at 2x: kill -9 the service
     mid-run; both tokens go, and the bridge drives both egos by SUMO for the rest of the run."""

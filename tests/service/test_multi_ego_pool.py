@@ -111,3 +111,31 @@ def test_settings_are_checked():
         MultiServiceConfig()
     with pytest.raises(ValueError, match="egos given twice: a"):
         MultiServiceConfig(egos=("a", "b", "a"))
+
+
+@pytest.mark.slow  # about 30 s: IPOPT
+@pytest.mark.parametrize("pool", [MultiServiceConfig(egos=("ego", "ego2"), workers=1, verify_every=1)], indirect=True)
+def test_cross_checks_of_every_ego_are_published_on_its_own_key(pool):
+    """One CasADi check at a time for the process: each ego's reports come on its own key, named
+    for it, ``ok`` or ``skipped`` (busy with the other ego's)."""
+    from riskgame.service.codec import decode_verify
+
+    svc, client, pub, plans, _ = pool
+    reports: queue.Queue = queue.Queue()
+    sub = client.declare_subscriber("riskgame/default/verify/*",
+                                    lambda s: reports.put((keys.ego_of_key(s.key_expr), decode_verify(s.payload.to_bytes()))))
+    answers(pub, plans, state(1), ("ego", "ego2"))
+    seen: dict[str, set] = {"ego": set(), "ego2": set()}
+    k = 2
+    while not all("ok" in v for v in seen.values()) and k < 200:
+        put_json(pub, None, encode_state(state(k)))
+        try:
+            while True:
+                ego, rep = reports.get(timeout=0.3)
+                assert rep.ego == ego
+                seen[ego].add(rep.status)
+        except queue.Empty:
+            pass
+        k += 1
+    sub.undeclare()
+    assert all("ok" in v and v <= {"ok", "skipped"} for v in seen.values()), seen
