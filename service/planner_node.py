@@ -45,7 +45,8 @@ from . import keys
 from .codec import VerifyReport, decode_state, encode_plan, encode_verify
 from .counters import RejectCounter
 from .verify_worker import VerifyJob, VerifySettings, VerifyWorker, job_from_outcome
-from .zenoh_session import LivelinessWatch, declare_decoding_subscriber, declare_json_publisher, put_json, status_queryable
+from .zenoh_session import (LivelinessWatch, declare_decoding_subscriber, declare_json_publisher, put_json,
+                            status_queryable)
 
 _LOG = logging.getLogger("riskgame.planner")
 

@@ -9,7 +9,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 import zenoh
 
 from riskgame.service import keys

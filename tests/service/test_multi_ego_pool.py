@@ -122,8 +122,10 @@ def test_cross_checks_of_every_ego_are_published_on_its_own_key(pool):
 
     svc, client, pub, plans, _ = pool
     reports: queue.Queue = queue.Queue()
-    sub = client.declare_subscriber("riskgame/default/verify/*",
-                                    lambda s: reports.put((keys.ego_of_key(s.key_expr), decode_verify(s.payload.to_bytes()))))
+    def on_report(sample):
+        reports.put((keys.ego_of_key(sample.key_expr), decode_verify(sample.payload.to_bytes())))
+
+    sub = client.declare_subscriber("riskgame/default/verify/*", on_report)
     answers(pub, plans, state(1), ("ego", "ego2"))
     seen: dict[str, set] = {"ego": set(), "ego2": set()}
     k = 2
