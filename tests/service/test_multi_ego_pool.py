@@ -141,3 +141,19 @@ def test_cross_checks_of_every_ego_are_published_on_its_own_key(pool):
         k += 1
     sub.undeclare()
     assert all("ok" in v and v <= {"ok", "skipped"} for v in seen.values()), seen
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--ego", "a", "--ego", "b", "--ego", "a"], "egos given twice: a"),
+    (["--ego", "a/b", "--ego", "c"], "invalid ego 'a/b': contains '/'"),
+    (["--ego", "a", "--ego", "b", "--workers", "-1"], "--workers must be >= 0"),
+])
+def test_serve_refuses_bad_ego_lists_in_one_line(args, message):
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "riskgame.service.cli", "serve", *args, "--listen",
+                          "tcp/127.0.0.1:0"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith("riskgame serve: error: ") and message in last, res.stderr
