@@ -1,4 +1,6 @@
-"""The planner service: one ego's planner on a Zenoh network.
+"""The planner service: one ego's planner on a Zenoh network (:class:`PlannerService`), or many
+egos' from one state subscription (:class:`MultiPlannerService`, a pool of planning processes).
+Either way each ego is one :class:`EgoEndpoint` with the keys, status and token below.
 
 Subscribes to ``riskgame/<world>/state``, plans for its ego on every valid state, publishes
 ``riskgame.plan/1`` on ``riskgame/<world>/plan/<ego>`` (and, at a configured rate, the CasADi
@@ -196,18 +198,18 @@ class EgoEndpoint:
                 self.counters["plan_failed"] += 1
                 first = self.counters["plan_failed"] == 1
             if first:
-                _LOG.error("step %d: planning failed, no plan sent (later failures: one line each, rate-limited)\n%s",
-                           result.step, trace.rstrip())
+                _LOG.error("step %d: ego %s: planning failed, no plan sent (later failures: one line each, "
+                           "rate-limited)\n%s", result.step, self.config.ego, trace.rstrip())
             self._plan_failures.reject(kind, f"step {result.step}: {message}")
             return
         failed = result.estimate_failures
         if bool(failed) != self._estimates_failing:  # one line per streak, not one per step
             self._estimates_failing = bool(failed)
             if failed:
-                _LOG.warning("step %d: %d human estimate(s) failed, neutral theta instead: %s", result.step, failed,
-                             result.estimate_why)
+                _LOG.warning("step %d: ego %s: %d human estimate(s) failed, neutral theta instead: %s", result.step,
+                             self.config.ego, failed, result.estimate_why)
             else:
-                _LOG.info("step %d: human estimates recovered", result.step)
+                _LOG.info("step %d: ego %s: human estimates recovered", result.step, self.config.ego)
         with self._lock:
             self.counters["estimate_failures"] += failed
             self.counters["plans"] += 1
@@ -220,7 +222,8 @@ class EgoEndpoint:
         if result.fallback:
             _LOG.warning("step %d: fallback plan for %s (%s)", result.step, self.config.ego, result.reason)
         elif result.breakdown_clamped:
-            _LOG.info("step %d: breakdown, theta shrunk for %s", result.step, ", ".join(result.breakdown_clamped))
+            _LOG.info("step %d: ego %s: breakdown, theta shrunk for %s", result.step, self.config.ego,
+                      ", ".join(result.breakdown_clamped))
         if result.checked and self._verifier is not None:
             if result.job is None:
                 self._verifier.skip(self.config.world, self.config.ego, result.step, "no game solved (fallback plan)")
