@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import zenoh
 
 from riskgame.service import keys
@@ -51,36 +52,60 @@ def run_sim(endpoint, log_dir, scenario, steps, *extra, timeout=600):
     return json.loads((log_dir / "bridge_status.json").read_text())["counters"]
 
 
-def test_three_egos_in_one_service_each_get_a_plan_every_step_with_their_own_status_and_token(tmp_path):
-    """3 egos, one `riskgame serve` (2 planning processes, one state subscription), 6 humans,
-    40 lock-step highway steps: every ego is planned every step (from step 1, when it departs),
-    nothing is dropped, and each ego answers its own status queryable and holds its own token."""
-    egos, steps = ["ego", "ego2", "ego3"], 40
+def lockstep_many(tmp_path, egos, humans, steps, lanes=3):
+    """One `riskgame serve` for ``egos`` (2 planning processes) on a lock-step highway run: the
+    bridge's counters, each ego's status, the service's exit status and output."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(make_config(listen=[endpoint])) as session, \
             LivelinessWatch(session, keys.planner_alive_wildcard("default")) as alive:
         serve = Serve(tmp_path, "serve", *(a for e in egos for a in ("--ego", e)), "--connect", endpoint,
-                      "--scenario", "highway", "--lanes", "3", "--theta-human", "0.5", "--workers", "2")
+                      "--scenario", "highway", "--lanes", str(lanes), "--theta-human", "0.5", "--workers", "2")
         try:
             for e in egos:
                 assert alive.wait_alive(180.0, keys.planner_alive_key("default", e)), serve.output[-3000:]
-            bridge = run_sim(endpoint, tmp_path / "run", "highway", steps, "--wait-planners", "60",
-                             *highway_params(egos, 6))
+            params = ["--param", "ego_in_highway=true", "--param", f"ego_ids={json.dumps(egos)}",
+                      "--param", f"humans={humans}", "--param", f"lanes={lanes}"]
+            bridge = run_sim(endpoint, tmp_path / "run", "highway", steps, "--wait-planners", "60", *params,
+                             timeout=600 + 5 * steps)
             statuses = {s["id"]: s for s in query_status(session, keys.planner_status_wildcard("default"), 5.0)}
         finally:
             rc = serve.stop()
-    assert rc == 0, serve.output[-3000:]
-    assert bridge["fallback_steps_by_ego"] == {e: 0 for e in egos}, bridge
+    return bridge, statuses, rc, serve.output
+
+
+def check_every_step(bridge, statuses, egos, steps):
+    assert bridge["fallback_steps_by_ego"] == {e: 0 for e in egos}, bridge["fallback_steps_by_ego"]
     assert bridge["plans_applied"] == len(egos) * (steps - 1)
     assert bridge["plan_timeouts"] == 0 and bridge["late_plans"] == 0 and bridge["rejected"] == {}
-    assert sorted(statuses) == egos
+    assert sorted(statuses) == sorted(egos)
     for e, st in statuses.items():
         c = st["counters"]
         assert st["config"]["ego"] == e and st["config"]["service"] == {"mode": "processes", "planners": 2}
         assert c["plans"] == steps - 1 and c["ego_absent"] == 1 and c["rejected"] == {}, (e, c)
         assert c["superseded"] == 0 and c["plan_failed"] == 0, (e, c)
     assert bridge["plans_received"] == sum(s["counters"]["plans"] for s in statuses.values())
-    assert serve.output.count("planner for ego") == 3
+
+
+@pytest.mark.slow
+def test_ten_egos_among_100_humans_in_one_service_each_get_a_plan_every_step(tmp_path):
+    """The issue's load in lock-step: 10 egos, 100 humans, 4 lanes, 100 steps, one service."""
+    egos, steps = [f"ego{k}" for k in range(10)], 100
+    bridge, statuses, rc, out = lockstep_many(tmp_path, egos, 100, steps, lanes=4)
+    assert rc == 0, out[-3000:]
+    check_every_step(bridge, statuses, egos, steps)
+    print(f"\nMULTI 10 egos x {steps} steps, 100 humans, one service: plan latency median "
+          f"{bridge['plan_latency_ms_median']:.1f} ms, p99 {bridge['plan_latency_ms_p99']:.1f} ms")
+
+
+def test_three_egos_in_one_service_each_get_a_plan_every_step_with_their_own_status_and_token(tmp_path):
+    """3 egos, one `riskgame serve` (2 planning processes, one state subscription), 6 humans,
+    40 lock-step highway steps: every ego is planned every step (from step 1, when it departs),
+    nothing is dropped, and each ego answers its own status queryable and holds its own token."""
+    egos, steps = ["ego", "ego2", "ego3"], 40
+    bridge, statuses, rc, out = lockstep_many(tmp_path, egos, 6, steps)
+    assert rc == 0, out[-3000:]
+    check_every_step(bridge, statuses, egos, steps)
+    assert out.count("planner for ego") == 3
 
 
 def test_two_egos_of_the_merge_in_one_service_are_planned_every_step(tmp_path):
