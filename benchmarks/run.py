@@ -14,10 +14,10 @@ import sys
 import time
 from pathlib import Path
 
-BENCHMARKS = ("bench_riccati", "bench_loop", "bench_bridge", "bench_cmetric", "bench_shield")
+BENCHMARKS = ("bench_riccati", "bench_loop", "bench_bridge", "bench_cmetric", "bench_shield", "bench_multi_ego")
 RESULTS = Path(__file__).resolve().parent / "results"
 #: a results file for the many-egos target, written by the benchmark that measures it
-MULTI_EGO = "multi_ego.json"
+MULTI_EGO = "multi_ego_realtime.json"  # benchmarks/bench_multi_ego.py, real-time pacing
 
 
 def _load() -> str:
@@ -70,17 +70,15 @@ def target_rows(fresh: set[str]) -> list[tuple[str, str, str, str, str]]:
                      f"p50 {c['latency_ms_median']:.1f} ms, p99 {c['latency_ms_p99']:.1f} ms", tgt, _verdict(ok),
                      src + " (without the safety issue's constraints unless that file says otherwise)"))
     multi, src = _read(MULTI_EGO, fresh, "bench_multi_ego")
-    if multi is None:
-        rows.append(("10 egos + 100 humans, riskgame sim --realtime", "-",
-                     "every ego a plan every step, median latency <= 50 ms", "n/a",
-                     "not measured by make bench (issue 14 item 3, multi-ego serve)"))
+    case = next((c for c in (multi or {}).get("cases", []) if c.get("case") == "multi"), None)
+    if case is None:
+        rows.append(("10 egos + 100 humans, riskgame sim --realtime, one multi-ego serve", "-",
+                     "every ego a plan every step, median latency <= 50 ms", "n/a", src))
     else:
-        med = multi.get("latency_ms_median")
-        every = multi.get("every_ego_every_step")
-        ok = None if med is None else (med <= 50.0 and bool(every))
-        rows.append(("10 egos + 100 humans, riskgame sim --realtime",
-                     f"median {med} ms, every ego every step: {every}",
-                     "every ego a plan every step, median latency <= 50 ms", _verdict(ok), src))
+        med, every = case["latency_ms_median"], bool(case["every_ego_every_step"])
+        rows.append(("10 egos + 100 humans, riskgame sim --realtime, one multi-ego serve",
+                     f"median {med:.1f} ms, p99 {case['latency_ms_p99']:.1f} ms, every ego every step: {every}",
+                     "every ego a plan every step, median latency <= 50 ms", _verdict(med <= 50.0 and every), src))
     return rows
 
 
