@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: all install demo test test-all bench reproduce clean
+.PHONY: all install demo lint test test-all bench reproduce clean
 
 all: test
 
@@ -19,6 +19,9 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/riskgame demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 # CI-sized: slow end-to-end tests are deselected here; `make test-all` runs them.
 test: $(STAMP)

@@ -422,7 +422,6 @@ def fit_calibration(records: Sequence[dict], test_seeds: Iterable[int] = (), *, 
     k = min(n_clusters, int(np.unique(train[:, 0]).size))
     if k < 2:
         raise ValueError("the training runs' zeta values are all equal: no line can be fitted")
-    notes = []
     seeds_info = {
         "scenario": SCENARIO,
         "train_seeds": sorted({r["cell"]["seed"] for r in train_rec}),

@@ -34,8 +34,6 @@ Pure functions; ``service/cli/validate.py`` is the command.
 from __future__ import annotations
 
 import datetime as _dt
-import json
-import math
 import shutil
 import tempfile
 import time

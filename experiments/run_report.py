@@ -103,7 +103,6 @@ def summarize_run(log_dir: str | Path, plans: list[dict], ego: str = "ego") -> d
     meta = read_run_json(log_dir)
     events = read_events(log_dir)
     geom = meta["scenario"]["geometry"]
-    lane0 = geom["lane_centers_y"][0]
     y_min = geom["road_y_min"]
     merge_x = geom.get("merge_x")
     e = table.vehicle(ego)

@@ -35,7 +35,7 @@ from .counters import RejectCounter
 from .zenoh_session import LivelinessWatch, declare_decoding_subscriber, declare_json_publisher, put_json, \
     status_queryable
 
-_LOG = logging.getLogger("riskgame.bridge")
+_LOG = logging.getLogger(__name__)
 
 
 def publish_state(publisher: zenoh.Publisher, ws: WorldState) -> None:
@@ -170,10 +170,6 @@ class BridgeNode:
         return {"role": "bridge", "world": self.world, "id": "bridge", "uptime_s": time.monotonic() - self._started,
                 "config": {"scenario": self.sim.scenario.name, "seed": self.sim.scenario.seed, **asdict(self.pacing)},
                 "counters": c}
-
-    def latencies_ms(self) -> list[float]:
-        with self._cond:
-            return list(self._latency_ms)
 
     def close(self) -> None:
         for ent in (self._token, self._status, self._plan_sub, self._state_pub):

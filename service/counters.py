@@ -7,7 +7,7 @@ import threading
 import time
 from collections.abc import Callable
 
-_LOG = logging.getLogger("riskgame.service.rejects")
+_LOG = logging.getLogger(__name__)
 
 
 class RejectCounter:

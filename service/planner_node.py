@@ -49,7 +49,7 @@ from .verify_worker import VerifyJob, VerifySettings, VerifyWorker, job_from_out
 from .zenoh_session import (LivelinessWatch, declare_decoding_subscriber, declare_json_publisher, put_json,
                             status_queryable)
 
-_LOG = logging.getLogger("riskgame.planner")
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,7 @@ class ServiceConfig:
     history_s: float = 5.0  # [s] of history kept per vehicle (the CMetric window)
     limits: StateLimits | None = None  # plausibility bounds of a state; None: from the road (StateLimits.for_road)
     max_step_gap: int = 10  # [steps] a state further ahead of the last is taken only once another follows it
+    dump_games: str | None = None  # folder: every LQ game solved (its last approximation) as riskgame.lq_game/1
 
 
 class EgoEndpoint:
@@ -297,9 +298,29 @@ class EgoPlan:
     shield_unresolved: bool = False
 
 
-def plan_for(loop: PlannerLoop, world: str, state: WorldState, reset: bool, check: bool) -> EgoPlan:
+def dump_game(folder: str, world: str, ego: str, step: int, out) -> None:
+    """Write the LQ game the plan came from (the iterative solve's last approximation, the thetas
+    it played) to ``folder/<world>-<ego>-<step>.json`` as ``riskgame.lq_game/1``, readable by
+    ``riskgame solve`` and ``riskgame verify``."""
+    from pathlib import Path
+
+    from riskgame.solvers.game_io import game_to_dict
+
+    game = None if out.result is None else out.result.lq_game
+    if game is None:
+        return
+    path = Path(folder) / f"{world}-{ego}-{step:06d}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(game_to_dict(game)))
+    tmp.replace(path)
+
+
+def plan_for(loop: PlannerLoop, world: str, state: WorldState, reset: bool, check: bool,
+             dump_games: str | None = None) -> EgoPlan:
     """Step ``loop`` on ``state`` (after a reset if ``reset``) and encode its plan; never raises
-    for one state the loop cannot plan for."""
+    for one state the loop cannot plan for. ``dump_games``: a folder for the game solved
+    (:func:`dump_game`)."""
     ego = loop.ego_id
     try:
         if reset:
@@ -310,6 +331,8 @@ def plan_for(loop: PlannerLoop, world: str, state: WorldState, reset: bool, chec
         except StateRefused as err:
             return EgoPlan(ego, state.step, refused=(err.reason, err.detail))
         s = out.plan.solver
+        if dump_games is not None:
+            dump_game(dump_games, world, ego, state.step, out)
         failed = loop.counters.estimate_failures - failures
         why = ""
         if failed:
@@ -367,7 +390,7 @@ class PlannerService(EgoEndpoint):
             self._new_run = False
             if check is None:
                 check = self._verifier is not None and (self.counters["plans"] + 1) % self.config.verify_every == 0
-        self.publish(plan_for(self.loop, self.config.world, state, reset, check))
+        self.publish(plan_for(self.loop, self.config.world, state, reset, check, self.config.dump_games))
 
     def close(self) -> None:
         if self._verifier is not None:  # first: a cancelled check is still published

@@ -94,7 +94,7 @@ from riskgame.solvers.lq_game import LQGame
 
 from .codec import VERIFY_STATUSES, VerifyReport
 
-_LOG = logging.getLogger("riskgame.verify")
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

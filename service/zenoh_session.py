@@ -32,7 +32,7 @@ from riskgame.service.codec import MessageError, decode_status, encode_status
 from riskgame.service.counters import RejectCounter
 from riskgame.service.keys import InvalidKeyChunk
 
-_LOG = logging.getLogger("riskgame.service.zenoh")
+_LOG = logging.getLogger(__name__)
 
 MODES = ("peer", "client", "router")
 # listen endpoints when neither the caller nor a config file gives any: loopback only

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from riskgame.models.costs import PlayerCost, quadratize, state_cost
+from riskgame.models.costs import PlayerCost, quadratize
 
 from .lq_game import BreakdownError, LQGame, NonUniqueEquilibriumError
 from .riccati import riccati_gains
@@ -152,14 +152,6 @@ class NonlinearGame:
             c = np.arange(off[i], off[i + 1])
             R[i][:, c, c] += self.R_push[:, c]
         return R
-
-    def path_costs(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """Deterministic cost of each player along (X [T+1, n], U [T, M]): [N]."""
-        out = np.empty(len(self.costs))
-        for i, c in enumerate(self.costs):
-            effort = 0.5 * np.einsum("ta,ab,tb->", U, self.R[i], U)
-            out[i] = state_cost(c, X)[: self.T].sum() + state_cost(c, X)[self.T] + effort
-        return out
 
     def rollout(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(X [T+1, n], U [T, M]) from x0 under U [T, M], clamped to the bounds."""

@@ -153,7 +153,7 @@ def cached_structure(game: LQGame) -> GameStructure:
 
 def _full_structure(game: LQGame) -> GameStructure:
     """Full patterns: the structured kernel as a dense pass (for the bound on a dense game)."""
-    T, n, M = game.T, game.n, game.M
+    n, M = game.n, game.M
     Phi = np.concatenate([game.A, game.B], axis=2)
     cols, rows = np.meshgrid(np.arange(n + M), np.arange(n), indexing="ij")
     G = np.array(game.noise_factor)

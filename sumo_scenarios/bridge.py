@@ -525,14 +525,6 @@ class CoSimulation:
     def collisions(self) -> int:
         return self._n["collisions"]
 
-    def driving_mode(self, ego: str) -> str | None:
-        """``"plan"``, ``"sumo"``, or None if the ego has not been driven yet (always ``"sumo"``
-        for the reference ego, ``ego_driver="sumo"``)."""
-        if self.ego_driver == "sumo":
-            return "sumo"
-        return self._mode.get(ego)
-
-    @property
     def ssm_file(self) -> Path | None:
         """SUMO's SSM output of this run (complete after ``close()``), None without ``ssm``."""
         return self.log_dir / SSM_FILE if self.config.ssm and self.log_dir is not None else None

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import json
 import shutil
 import tempfile
 import xml.etree.ElementTree as ET
@@ -477,5 +476,3 @@ def make_scenario(name: str, seed: int = 0, **params: Any) -> Scenario:
     return spec.factory(int(seed), **params)
 
 
-def scenario_json(scenario: Scenario) -> str:
-    return json.dumps(scenario.to_dict(), indent=2, sort_keys=True)

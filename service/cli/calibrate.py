@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import shlex
-import sys
 from pathlib import Path
 
 from riskgame.service.errors import UserError
@@ -145,7 +144,6 @@ def format_result(cal, run, out: Path, figure: Path, points: Path) -> str:
 
 
 def run(args) -> int:
-    import numpy as np
 
     from riskgame.experiments.calibration import fit_calibration, run_grid
     from riskgame.experiments.figures import plot_risk_map

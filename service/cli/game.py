@@ -84,7 +84,7 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def run_verify(args) -> int:
-    from riskgame.solvers.ibr import iterated_best_response, nash_gap
+    from riskgame.solvers.ibr import nash_gap
 
     game = _load(args.game)
     if game is None:

@@ -27,7 +27,7 @@ from riskgame.service.errors import UserError
 
 from .router_log import RouterLog, StdoutFilter, link_line
 
-_LOG = logging.getLogger("riskgame.router")
+_LOG = logging.getLogger(__name__)
 
 # zenoh's own log: INFO shows the listen address, clients that match no ACL subject, TLS failures
 ZENOH_LOG = "info"

@@ -11,7 +11,7 @@ from dataclasses import replace
 from riskgame.service.errors import UserError
 from .common import add_zenoh_args, open_session, zenoh_config
 
-_LOG = logging.getLogger("riskgame.serve")
+_LOG = logging.getLogger(__name__)
 
 
 def add_parser(sub) -> None:
@@ -44,6 +44,9 @@ def add_parser(sub) -> None:
     p.add_argument("--horizon", type=int, default=None, help="planning horizon in 0.1 s steps (default 30)")
     p.add_argument("--verify-every", type=int, default=0,
                    help="CasADi cross-check every k-th plan (default 0: never)")
+    p.add_argument("--dump-games", metavar="DIR", default=None,
+                   help="write every LQ game solved (riskgame.lq_game/1, one file per step; `riskgame solve` "
+                        "reads them); one ego per process only")
     p.add_argument("--verify-max-states", type=int, default=None, metavar="N",
                    help="skip the cross-check of games with more states (default 12: up to 2 humans)")
     p.add_argument("--verify-budget", type=float, default=None, metavar="SECONDS",
@@ -124,6 +127,8 @@ def run(args) -> int:
         return _serve_one(conf, stop, egos[0], args, road, cfg, source, verify)
     from riskgame.service.planner_node import MultiPlannerService, MultiServiceConfig
 
+    if args.dump_games:
+        raise UserError("--dump-games serves one ego per process; drop the extra --ego or --all-egos")
     try:
         multi = MultiServiceConfig(world=args.world, egos=tuple(egos), all_egos=args.all_egos, workers=args.workers,
                                    threads=args.threads, verify_every=args.verify_every, verify=verify)
@@ -153,7 +158,8 @@ def _serve_one(conf, stop, ego, args, road, cfg, source, verify) -> int:
     from riskgame.service.planner_node import PlannerService, ServiceConfig
 
     try:
-        svc_cfg = ServiceConfig(world=args.world, ego=ego, verify_every=args.verify_every, verify=verify)
+        svc_cfg = ServiceConfig(world=args.world, ego=ego, verify_every=args.verify_every, verify=verify,
+                                dump_games=args.dump_games)
     except InvalidKeyChunk as exc:
         raise UserError(str(exc)) from None
     with open_session(conf) as session:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import queue
 import shutil
-import signal
 import stat
 import subprocess
 import threading

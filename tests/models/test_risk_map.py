@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from riskgame.models.risk_map import (CLASS_NAMES, SCHEMA, RiskMap, default_risk_map, fit_risk_map, load_risk_map)
+from riskgame.models.risk_map import (CLASS_NAMES, RiskMap, default_risk_map, fit_risk_map, load_risk_map)
 
 
 @pytest.fixture

@@ -6,7 +6,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dataclasses import replace
 
 from riskgame.models.road import RoadModel
 from riskgame.models.spacing import bumper_gap, lateral_clearance, required_gap

@@ -162,7 +162,9 @@ def test_required_braking_is_the_smallest_sufficient_level():
     assert ok and 4.5 < b <= 9.0
     levels = np.linspace(4.5, 9.0, 10)
     i = int(np.argmin(np.abs(levels - b)))
-    tau = lambda bb: bb / 20.0  # half the ramp at 10 m/s3 from 0
+    def tau(bb):  # half the ramp at 10 m/s3 from 0
+        return bb / 20.0
+
     assert _min_gap_by_simulation(15.0, 30.0, 30.0, b, 8.0, tau(b), 0.0) >= 1.0 - 1e-2
     assert _min_gap_by_simulation(15.0, 30.0, 30.0, levels[i - 1], 8.0, tau(levels[i - 1]), 0.0) < 1.0
     # hopeless: 2 m behind a car that stops at 9 m/s2

@@ -32,7 +32,7 @@ def test_counts_by_reason_and_snapshot_is_a_copy():
 def test_a_flood_logs_one_line_per_interval_per_reason(caplog):
     clock = FakeClock()
     counter = RejectCounter(interval_s=10.0, clock=clock)
-    with caplog.at_level(logging.WARNING, logger="riskgame.service.rejects"):
+    with caplog.at_level(logging.WARNING, logger="riskgame.service.counters"):
         for _ in range(1000):
             counter.reject("not_json", "payload: garbage", key="riskgame/default/state")
         counter.reject("bad_type", "step: expected an integer")  # another reason logs at once
@@ -52,7 +52,7 @@ def test_flush_reports_what_was_not_logged(caplog):
     for _ in range(5):
         counter.reject("too_large", "payload: 20000000 bytes")
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="riskgame.service.rejects"):
+    with caplog.at_level(logging.WARNING, logger="riskgame.service.counters"):
         counter.flush()
         counter.flush()  # nothing pending the second time
     assert [r.getMessage() for r in caplog.records] == [

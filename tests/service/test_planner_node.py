@@ -138,7 +138,7 @@ def test_an_ego_not_in_the_world_yet_is_one_info_line_and_a_counter_not_a_reject
     def humans_only(step):
         return WorldState("default", step, step * 0.1, 0.1, (VehicleState("h1", "human", 400.0 + step, -1.6, 28.0, 0.0),))
 
-    with caplog.at_level(logging.INFO, logger="riskgame.planner"):
+    with caplog.at_level(logging.INFO, logger="riskgame.service.planner_node"):
         for k in range(0, 6):  # a new run (step 0) whose ego departs at step 6
             put_json(pub, None, encode_state(humans_only(k)))
         put_json(pub, None, encode_state(state(6)))

@@ -50,6 +50,7 @@ def test_gui_runs_the_same_cosimulation_in_sumo_gui(tmp_path):
             *listen(), prefix=("xvfb-run", "-a"))
     assert a.returncode == 0, a.stderr
     b = sim("merge", "--ego-driver", "sumo", "--steps", "40", "--log", str(tmp_path / "lib"), *listen())
+    assert b.returncode == 0, b.stderr
     meta = json.loads((tmp_path / "gui" / "run.json").read_text())
     assert meta["bridge"]["backend"] == "traci" and meta["sumo_args"][0].endswith("sumo-gui")
     assert (tmp_path / "gui" / "trajectories.csv").read_bytes() == (tmp_path / "lib" / "trajectories.csv").read_bytes()

@@ -18,7 +18,7 @@ from test_planner_node import _publish_until_answered, network, state  # noqa: F
 
 @pytest.mark.parametrize("network", [ServiceConfig(verify_every=1, verify=VerifySettings(max_states=4))],
                          indirect=True)
-def test_every_attempt_is_published_and_counted(network):
+def test_every_attempt_is_published_and_counted(network):  # noqa: F811 -- the imported fixture
     """A two-player game above the size limit: skipped (too large), published and counted."""
     svc, client, pub, plans = network
     reports: queue.Queue = queue.Queue()

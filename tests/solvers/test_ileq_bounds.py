@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from riskgame.models.costs import Path, PlayerCost, Tracking
-from riskgame.models.dynamics import NU, NX, PY, VX, joint_matrices, velocity_noise
+from riskgame.models.dynamics import NU, NX, VX, joint_matrices, velocity_noise
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import VehicleState, WorldState
 from riskgame.models.vehicle import VehicleProfile
