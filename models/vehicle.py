@@ -11,6 +11,9 @@ what a planner should stay within in normal driving. Sources:
 * ``a_lat_comfort`` 2.0 m/s2: comfort studies of lane changes (about 1-2 m/s2).
 * ``a_lat_max`` 4.0 m/s2: well inside a car's tyre limit (about 8 m/s2 on dry asphalt) for lane
   keeping and lane changes on a highway.
+* ``heading_max`` 0.35 rad (20 deg): a highway lane change turns the car by a few degrees; the
+  merge's on-ramp meets the road at 11 deg. Bounding ``|v_y| <= tan(heading_max) v_x`` keeps a
+  point-mass plan from moving a car sideways at standstill (its box would turn across a lane).
 * ``jerk_max`` 10 m/s3: a firm brake application (emergency braking builds up within about
   0.5-1 s); longer rises are a comfort question, not a physical one.
 """
@@ -33,6 +36,8 @@ class VehicleProfile:
     a_lat_max: float = 4.0  # [m/s2] largest lateral acceleration planned at all
     a_lat_comfort: float = 2.0  # [m/s2] comfortable lateral acceleration
     v_max: float = 50.0  # [m/s] top speed planned
+    heading_max: float = 0.35  # [rad] about 20 deg: largest heading against the road's x (the merge's
+    #                            on-ramp runs at 11 deg); a car moves sideways only while moving forward
     length: float = 5.0  # [m]
     width: float = 1.8  # [m]
 

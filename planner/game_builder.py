@@ -306,8 +306,11 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
     # a lateral rate of 2.5 m/s3 lags its lane-keeping feedback enough to overshoot a lane change
     # by more than a lane: measured in tests/planner)
     rate = np.ravel([((p.jerk_max if hard else p.jerk_comfort) * dt, p.jerk_max * dt) for hard in physical_jerk])
+    lon_of = np.ravel([(-1, NU * k) for k in range(K)])  # a_y of agent k pairs with its a_x
+    lat_row = np.ravel([(-1, NX * k + VY) for k in range(K)])
     return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
-                         v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max))
+                         v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max), lon_of=lon_of, lat_row=lat_row,
+                         lat_ratio=math.tan(p.heading_max))
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,

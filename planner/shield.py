@@ -651,6 +651,24 @@ def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego,
     return np.array(x), np.array(vx), against, (b if braked else 0.0), ok
 
 
+def _heading_limited(t: np.ndarray, y: np.ndarray, vy: np.ndarray, vx: np.ndarray, tan_max: float,
+                     a_lat_max: float):
+    """(y, vy) [K] with ``|vy| <= tan_max * max(vx, 0)`` where the car can get there (its lateral
+    speed changes by at most ``a_lat_max`` [m/s2]): a car braking to a stop also stops its lateral
+    motion, it moves sideways only while it moves forward. y is integrated again from y[0]."""
+    lim = tan_max * np.maximum(vx, 0.0)
+    if np.all(np.abs(vy) <= lim):
+        return y, vy
+    vy_l = np.array(vy, dtype=float)
+    dts = np.diff(t)
+    for k in range(1, vy_l.size):
+        step = a_lat_max * dts[k - 1]
+        v = min(max(vy[k], -lim[k]), lim[k])
+        vy_l[k] = min(max(v, vy_l[k - 1] - step), vy_l[k - 1] + step)
+    y_l = y[0] + np.concatenate([[0.0], np.cumsum(0.5 * (vy_l[1:] + vy_l[:-1]) * dts)])
+    return y_l, vy_l
+
+
 def _points(path: _Path, t0: float, h0: float) -> tuple:
     pts = []
     heading = h0
@@ -720,7 +738,9 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
                                                           config)
     if against is None:
         against = braked_for if braked_for is not None else o.ids[int(np.argwhere(danger)[0][1])]
-    response = _path(path.t, x, lateral.y, vx, lateral.vy, road)
+    y, vy = _heading_limited(path.t, lateral.y, lateral.vy, vx, math.tan(ego_profile.heading_max),
+                             ego_profile.a_lat_max)
+    response = _path(path.t, x, y, vx, vy, road)
     if not all(np.all(np.isfinite(a)) for a in (response.x, response.y, response.vx, response.vy)):
         # unreachable for states the codec accepts; a plan is never replaced by a non-finite one
         return _with(plan, ShieldReport(intervened=False, against=against, unresolved=True))

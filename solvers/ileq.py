@@ -27,6 +27,7 @@ On a neurotic breakdown of player i the loop halves theta_i (Wang et al.) and re
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -68,18 +69,30 @@ class ControlBounds:
     vel_row: np.ndarray
     v_lo: np.ndarray
     v_hi: np.ndarray
+    lon_of: np.ndarray | None = None
+    lat_row: np.ndarray | None = None
+    lat_ratio: float = math.inf
 
     def __post_init__(self):
-        for name in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi"):
-            a = np.array(getattr(self, name), dtype=np.int64 if name == "vel_row" else np.float64).ravel()
+        M = np.size(self.lo)
+        for name in ("lon_of", "lat_row"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(M, -1))
+        for name in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi", "lon_of", "lat_row"):
+            a = np.array(getattr(self, name), dtype=np.int64 if name in ("vel_row", "lon_of", "lat_row")
+                         else np.float64).ravel()
             a.setflags(write=False)
             object.__setattr__(self, name, a)
             if a.shape != self.lo.shape:
                 raise ValueError(f"control bounds: {name} must have one entry per control")
         if np.any(self.lo > 0) or np.any(self.hi < 0) or np.any(self.rate <= 0) or np.any(self.v_lo > self.v_hi):
             raise ValueError("control bounds: need lo <= 0 <= hi, rate > 0 and v_lo <= v_hi")
+        if not self.lat_ratio > 0:
+            raise ValueError("control bounds: lat_ratio must be > 0")
         object.__setattr__(self, "_rows", np.flatnonzero(self.vel_row >= 0))
         object.__setattr__(self, "_vrows", self.vel_row[self._rows])
+        lat = np.flatnonzero((self.lon_of >= 0) & (self.lat_row >= 0)) if math.isfinite(self.lat_ratio) else np.array([], int)
+        object.__setattr__(self, "_lat", lat)
 
     def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
         """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
@@ -90,6 +103,14 @@ class ControlBounds:
             r = self._vrows
             b = B[r, c]
             u[c] = np.minimum(np.maximum(u[c], (self.v_lo[c] - Ax[r]) / b), (self.v_hi[c] - Ax[r]) / b)
+        cy = self._lat
+        if cy.size:  # |v_y| <= lat_ratio * max(v_x, 0) at the next step (after the v_x clamp above)
+            cx, ry = self.lon_of[cy], self.lat_row[cy]
+            rx = self.vel_row[cx]
+            vx = Ax[rx] + B[rx, cx] * u[cx]
+            vmax = self.lat_ratio * np.maximum(vx, 0.0)
+            b = B[ry, cy]
+            u[cy] = np.minimum(np.maximum(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
         return u
 
 

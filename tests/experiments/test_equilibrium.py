@@ -31,7 +31,7 @@ def test_same_seed_same_run_other_seed_other_noise(road):
 def test_no_interaction_when_far_apart_and_no_noise(road):
     """Agent 2 far ahead and no noise: agent 1 merges, agent 2 passes the merge point first, and
     agent 1's own prediction of the distance at the start matches the noiseless outcome."""
-    cfg = replace(PlannerConfig(), accel_std=1e-6, lat_accel_std=1e-6)
+    cfg = replace(PlannerConfig(), accel_std=1e-6, lat_accel_std=1e-6, human_accel_std=1e-6, human_lat_accel_std=1e-6)
     out = simulate_merge(0.0, 0.0, 0, road, cfg, MergeSetup(duration_s=3.0, human_offset_m=60.0))
     assert out.agent1_yields and not out.contact and out.fallback_steps == 0
     assert out.min_box_distance_m > 50.0
@@ -40,7 +40,8 @@ def test_no_interaction_when_far_apart_and_no_noise(road):
 
 def test_noise_is_the_games_noise(road):
     """With the game's noise switched off two seeds give the same run; with it on they differ."""
-    quiet = replace(PlannerConfig(), accel_std=1e-9, lat_accel_std=1e-9)
+    quiet = replace(PlannerConfig(), accel_std=1e-9, lat_accel_std=1e-9, human_accel_std=1e-9,
+                    human_lat_accel_std=1e-9)
     setup = MergeSetup(duration_s=1.0, human_offset_m=150.0)
     q = [simulate_merge(0.0, 0.0, s, road, quiet, setup).min_box_distance_m for s in (0, 1)]
     n = [simulate_merge(0.0, 0.0, s, road, PlannerConfig(), setup).min_box_distance_m for s in (0, 1)]

@@ -25,7 +25,8 @@ def scene(gap=15.0, v_lead=25.0, v_ego=25.0, side=None, step=10):
 
 
 def test_lq_path_cost_matches_the_solver_at_zero_noise():
-    out = plan_step(scene(), "ego", ROAD, PlannerConfig(target_lane=1, accel_std=0.0, lat_accel_std=0.0), {})
+    out = plan_step(scene(), "ego", ROAD, PlannerConfig(target_lane=1, accel_std=0.0, lat_accel_std=0.0, human_accel_std=0.0,
+                                                                 human_lat_accel_std=0.0), {})
     lq = out.result.lq_game
     sol = solve_riccati(lq)
     assert lq_path_cost(lq, sol.x_mean, sol.u_mean, 0) == pytest.approx(float(sol.risk_cost[0]), rel=1e-9, abs=1e-9)

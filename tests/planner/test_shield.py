@@ -329,7 +329,11 @@ def test_random_scenes_give_finite_plans_within_the_profile(rng):
             jerk = np.diff(np.r_[min(max(ego.accel, -9.0), 2.6), ax]) / DT
             moving = vx[1:] > 1e-9  # coming to a standstill ends the braking at once (the brake holds)
             assert np.all(np.abs(jerk[moving]) <= CAR.jerk_max + 1e-6)
-            assert np.max(np.abs(ay)) <= max(CAR.a_lat_comfort, np.max(np.abs(kinematics(state, plan)[3]))) + 1e-9
+            # lateral: the plan's own, the comfort band, or what braking with the heading bound asks
+            # (|v_y| <= tan(heading_max) v_x: the lateral speed falls with the speed, at most a_lat_max)
+            coupled = min(math.tan(CAR.heading_max) * np.max(np.abs(ax)), CAR.a_lat_max)
+            assert np.max(np.abs(ay)) <= max(CAR.a_lat_comfort, np.max(np.abs(kinematics(state, plan)[3])),
+                                             coupled) + 1e-6
 
 
 def test_a_disabled_shield_leaves_the_plan_unchecked():

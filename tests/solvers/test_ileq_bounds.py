@@ -67,3 +67,28 @@ def test_plan_step_starts_from_the_egos_measured_acceleration():
     check_inside(out.result.X, U[:, :2], np.array([-6.0, 0.0]))
     pts = out.plan.trajectory
     assert all(0 <= q.speed <= P.v_max for q in pts)
+
+
+def test_no_sideways_motion_without_forward_motion_and_heading_within_bound():
+    """A car nearly stopped at the end of an acceleration lane, asked to move 3 m sideways: its
+    lateral speed stays within tan(heading_max) of its forward speed at every step of the plan, so
+    its heading (and its box) never turns across the next lane; a moving car may steer."""
+    import math
+
+    from riskgame.models.road import RoadModel
+    from riskgame.models.scene import VehicleState, WorldState
+    from riskgame.models.vehicle import VehicleProfile
+    from riskgame.planner.core import PlannerConfig, plan_step
+
+    road = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=596.0, speed_limit=25.0)
+    cfg = PlannerConfig(target_lane=0)
+    k = math.tan(VehicleProfile().heading_max)
+    for speed in (0.3, 20.0):
+        ws = WorldState("w", 1, 0.1, 0.1, (VehicleState("ego", "ego", 590.0, -4.8, speed, 0.0),))
+        out = plan_step(ws, "ego", road, cfg, {})
+        X = out.result.X
+        vx, vy = X[1:, 2], X[1:, 3]
+        assert np.all(np.abs(vy) <= k * np.maximum(vx, 0.0) + 1e-9), speed
+        assert all(abs(p.heading) <= VehicleProfile().heading_max + 1e-9 for p in out.plan.trajectory)
+        if speed > 10:
+            assert np.max(np.abs(vy)) > 0.1  # a moving car still changes lanes
