@@ -19,10 +19,13 @@ Z from theta = 0; but Z grows with a positive theta (the risk-averse cost-to-go 
 recursion breaks down well before b0 (measured in the merge: b0 about 19, breakdown between 1.7
 and 3.3). The bound used is therefore s* b0, s* the largest fraction (bisection, ``iterations``
 passes) at which the recursion with every player at s b0_i at once still holds: the tightest case,
-all players averse together. The planner computes it about its initial guess, carries it over
-between plans (``WarmStart.bounds``) and refreshes it every ``refresh_steps`` plans, or at once
-when a new player appears or a solve broke down. The iterative solve still halves a theta that
-breaks down (and says so). ``mode = "raw"`` plays the user's theta as given.
+all players averse together. The planner computes it about its initial guess and then on the game
+actually solved (its constraint penalties included), carries it over between plans
+(``WarmStart.bounds``) and refreshes it every ``refresh_steps`` plans or when a new player appears.
+The constraint penalties' curvature can lower the breakdown point during a solve below that bound:
+a solve that still breaks down halves the theta (and says so), and that player's carried bound is
+lowered by the same factor, rising again by at most 2x per refresh (``planner.core``).
+``mode = "raw"`` plays the user's theta as given.
 """
 
 from __future__ import annotations
