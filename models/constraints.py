@@ -50,7 +50,14 @@ class Spacing:
     ``keys`` (one hashable tuple each).
     Lengths L, widths W [m] (per leader for the leaders); s0 [m], time_headway T_h [s], decel b
     [m/s2] > 0; lateral_gate [m] > 0; eps [m] the smoothing of the braking-distance max;
-    slack [T+1, K] sigma_t >= 0 (None: 0)."""
+    slack [T+1, K] sigma_t >= 0 (None: 0).
+
+    ``lateral_push`` False: the Jacobian leaves out the gate's lateral derivative (``d gamma /
+    d y`` times h), the gate is frozen at the nominal path: the follower keeps the spacing by its
+    speed, and a deficit never pushes it sideways (off the road, out of its lane); the value
+    still gates by the lateral clearance of the path, so a lane change ends or starts the pair's
+    constraint. Which lane a car drives in is the lane choice's and the path cost's to decide.
+    True: the exact Jacobian."""
 
     n: int
     f: int
@@ -66,6 +73,7 @@ class Spacing:
     lateral_gate: float = 1.0
     eps: float = 0.5
     slack: np.ndarray | None = None
+    lateral_push: bool = True
 
     def __post_init__(self):
         leaders = tuple(int(j) for j in self.leaders)
@@ -128,7 +136,8 @@ class Spacing:
             h = h - self.slack
         gam, dgam = self.gate(yf - yl)
         g = gam * h
-        J = np.stack([gam, dgam * h, gam * dreq_vf, -gam, -dgam * h, gam * dreq_vl], axis=-1)
+        lat = dgam * h if self.lateral_push else np.zeros_like(h)
+        J = np.stack([gam, lat, gam * dreq_vf, -gam, -lat, gam * dreq_vl], axis=-1)
         on = xf <= xl
         on[0] = False
         return np.where(on, g, INACTIVE), np.where(on[..., None], J, 0.0)

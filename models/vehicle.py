@@ -22,6 +22,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import numpy as np
+
+RELEASE_MARGIN = 0.8  # the brake release uses 80 % of the jerk bound: the rest absorbs the steps
+
 
 @dataclass(frozen=True)
 class VehicleProfile:
@@ -64,3 +68,34 @@ class VehicleProfile:
         b_max = values.get("b_max", p.b_max)
         values["b_comfort"] = min(p.b_comfort, b_max)
         return replace(p, **values)
+
+
+def release_decel(v, dt: float, jerk: float):
+    """The largest deceleration [m/s2] at speed ``v`` [m/s] from which a car, releasing its brake
+    by ``RELEASE_MARGIN * jerk * dt`` per step of ``dt`` [s], stands still with zero acceleration.
+
+    Braking at d and releasing it by J dt per step loses ``d^2 / (2 J) + d dt / 2`` of speed
+    before the acceleration is back at 0, and one step at d loses ``d dt``; so
+    ``d = min(v / dt, J (sqrt(dt^2 / 4 + 2 v / J) - dt / 2))`` with ``J = RELEASE_MARGIN * jerk``.
+    Bounding the braking by it keeps the stop itself within the jerk bound (without it, the
+    braking ends in one step when the speed reaches 0: a jerk of b / dt, 45 m/s3 from 4.5 m/s2).
+    Arrays broadcast; ``v`` <= 0 gives 0.
+    """
+    v = np.maximum(np.asarray(v, dtype=float), 0.0)
+    J = RELEASE_MARGIN * jerk
+    d = np.minimum(v / dt, J * (np.sqrt(0.25 * dt * dt + 2.0 * v / J) - 0.5 * dt))
+    return float(d) if d.ndim == 0 else d
+
+
+def release_extra_distance(b, jerk: float):
+    """Extra stopping distance [m] of a stop from braking ``b`` [m/s2] whose brake is released at
+    ``RELEASE_MARGIN * jerk`` [m/s3] before standstill (``release_decel``), over braking at ``b``
+    to the stop: ``b^3 / (24 J^2)`` (the release ramp covers ``b^3 / (6 J^2)``, constant braking
+    over the same speed ``b^3 / (8 J^2)``). 0.3 m from 9 m/s2 at 10 m/s3 with the margin."""
+    J = RELEASE_MARGIN * jerk
+    b = np.maximum(np.asarray(b, dtype=float), 0.0)
+    e = b ** 3 / (24.0 * J * J)
+    return float(e) if e.ndim == 0 else e
+
+
+__all__ = ["VehicleProfile", "release_decel", "release_extra_distance", "RELEASE_MARGIN"]

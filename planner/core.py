@@ -15,7 +15,7 @@ import numpy as np
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, Plan, ShieldReport, SolverReport, TrajectoryPoint, WorldState
-from riskgame.models.vehicle import VehicleProfile
+from riskgame.models.vehicle import VehicleProfile, release_decel
 from riskgame.solvers.constrained import ALSettings, ConstrainedResult, solve_constrained
 from riskgame.solvers.ileq import IleqResult, IleqSettings
 
@@ -158,19 +158,24 @@ def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: f
     return tuple(pts)
 
 
-def braking_profile(state: WorldState, ego_id: str, horizon: int, dt: float, decel: float) -> tuple:
-    """A safe fallback: keep the heading, brake at ``decel`` [m/s2] to a stop."""
+def braking_profile(state: WorldState, ego_id: str, horizon: int, dt: float, decel: float,
+                    jerk: float = VehicleProfile().jerk_max) -> tuple:
+    """A safe fallback: keep the heading, brake at ``decel`` [m/s2] to a stop, the braking built
+    up from the ego's acceleration and released before standstill within ``jerk`` [m/s3]
+    (``models.vehicle.release_decel``)."""
     ego = state.by_id()[ego_id]
     v = ego.speed if math.isfinite(ego.speed) and ego.speed > 0 else 0.0
+    a = ego.accel if math.isfinite(ego.accel) else 0.0
     pts, x, y = [], ego.x, ego.y
     h = ego.heading if math.isfinite(ego.heading) else 0.0
     for s in range(1, horizon + 1):
-        a = -decel if v > 0 else 0.0
-        dv = max(-v, a * dt)
+        a = min(max(-decel, a - jerk * dt), a + jerk * dt)
+        a = max(a, -release_decel(v, dt, jerk), -v / dt)
+        dv = a * dt
         x += (v + 0.5 * dv) * dt * math.cos(h)
         y += (v + 0.5 * dv) * dt * math.sin(h)
-        v += dv
-        pts.append(TrajectoryPoint(t=state.time + s * dt, x=x, y=y, speed=v, heading=h, accel=a if v > 0 else 0.0))
+        v = max(v + dv, 0.0)
+        pts.append(TrajectoryPoint(t=state.time + s * dt, x=x, y=y, speed=v, heading=h, accel=a))
     return tuple(pts)
 
 
@@ -207,7 +212,8 @@ def _shielded(out: PlanOutcome, state: WorldState, road: RoadModel, config: Plan
 
 def fallback_outcome(state: WorldState, ego_id: str, config: PlannerConfig, reason: str) -> PlanOutcome:
     """The braking-profile plan, flagged with ``reason``."""
-    traj = braking_profile(state, ego_id, config.horizon, config.dt, config.brake_decel)
+    traj = braking_profile(state, ego_id, config.horizon, config.dt, config.brake_decel,
+                           (config.vehicle or VehicleProfile()).jerk_max)
     report = SolverReport(method="ileq", converged=False, fallback=True, reason=reason)
     plan = Plan(world=state.world, ego=ego_id, step=state.step, time=state.time, dt=config.dt,
                 trajectory=traj, theta_ego=config.theta_ego, solver=report)

@@ -75,6 +75,9 @@ class SpacingSettings:
     #   e.g. after a cut-in) must not grow and is closed linearly over this time (ISO 15622 ACC
     #   re-opens a gap after a cut-in at bounded deceleration; collision avoidance proper is the
     #   RSS shield's job)
+    lateral_push: bool = True  # the gate's lateral derivative in the constraint's linearization
+    #   (True: exact, a deficit may also be resolved sideways, within the road's edges; False: by
+    #   speed only, models.constraints.Spacing)
 
 
 @dataclass(frozen=True)
@@ -233,12 +236,28 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                         tuple(("gap", v.id, u.id) for _, u in others), len_f=v.length,
                         len_l=tuple(u.length for _, u in others), wid_f=v.width,
                         wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
-                        decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps)
+                        decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
+                        lateral_push=spacing.lateral_push)
             mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time,
                                        (vehicle or VehicleProfile()).jerk_max))
         if vehicle is not None:
             mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
                               (("v_max", v.id), ("v_min", v.id))))
+        # the road's edges as hard bounds (the edge hinges above only price them): the left edge
+        # always; the right one of lane 0, or on the ramp side that of the acceleration lane
+        # (none on the on-ramp proper, whose path keeps the car on it)
+        hw = 0.5 * v.width
+        if not road.on_ramp_side(v.y):
+            right = road.y_min + hw
+        elif road.acc_start_x is None or v.x >= road.acc_start_x:
+            right = road.ramp_y_min + hw
+        else:
+            right = None
+        if right is None:
+            mine.append(Bound(n, (NX * k + PY,), (1.0,), (max(road.y_max - hw, v.y),), (("road_left", v.id),)))
+        else:
+            mine.append(Bound(n, (NX * k + PY,) * 2, (1.0, -1.0), (max(road.y_max - hw, v.y), min(right, v.y)),
+                              (("road_left", v.id), ("road_right", v.id))))
         cons.append(tuple(mine))
     deficit = [any(getattr(c, "slack", None) is not None for c in mine) for mine in cons]
     bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {},
@@ -250,8 +269,9 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
 
 def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[VehicleState], T: int,
                    dt: float, recovery_time: float, jerk: float) -> Spacing:
-    """The constraint with a slack for each leader that the follower is behind with their boxes
-    overlapping laterally at the start and the spacing short by h_0 > 0 (the deficit exists;
+    """The constraint with a slack for each leader that the follower is behind, within the
+    lateral gate at the start (boxes overlapping or closer than ``lateral_gate`` across: a car
+    cutting in counts before it overlaps) and the spacing short by h_0 > 0 (the deficit exists;
     the game did not create it):
 
         sigma_t = max(h_0 max(0, 1 - t dt / t_rec),  h_ref_t)
@@ -265,7 +285,7 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
     vf0 = max(float(x0[c.f + 2]), 0.0)
     xs = vs = None
     for k, (l, j) in enumerate(zip(leaders, c.leaders)):
-        if f.x > l.x or lateral_clearance(f.y, l.y, f.width, l.width) >= 0.0:
+        if f.x > l.x or lateral_clearance(f.y, l.y, f.width, l.width) >= c.lateral_gate:
             continue
         gap0 = (x0[j] - x0[c.f]) - 0.5 * (c.len_f + c.len_l[k])
         vl = max(float(x0[j + 2]), 0.0)
@@ -310,7 +330,7 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
     lat_row = np.ravel([(-1, NX * k + VY) for k in range(K)])
     return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
                          v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max), lon_of=lon_of, lat_row=lat_row,
-                         lat_ratio=math.tan(p.heading_max))
+                         lat_ratio=math.tan(p.heading_max), release_dt=dt)
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,

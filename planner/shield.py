@@ -79,7 +79,7 @@ from dataclasses import dataclass
 import numpy as np
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import Plan, ShieldReport, TrajectoryPoint, WorldState
-from riskgame.models.vehicle import VehicleProfile
+from riskgame.models.vehicle import VehicleProfile, release_decel, release_extra_distance
 
 __all__ = [
     "RssParams",
@@ -308,11 +308,13 @@ def required_braking(gap, v_rear, v_front, b_front, a_now, jerk_max, b_min, b_ca
     ``b_min`` to ``b_cap`` with which the rear car keeps at least ``s0`` [m] of gap to every front
     car (arrays over cars) braking at ``b_front`` from now, its own brake ramping from ``a_now``
     at ``jerk_max`` [m/s3] (modelled as ``a_now`` held for half the ramp). Returns ``(b, ok)``;
-    ``ok`` False when even ``b_cap`` is not enough (then ``b = b_cap``)."""
+    ``ok`` False when even ``b_cap`` is not enough (then ``b = b_cap``). The rear car's stop
+    releases its brake within the jerk bound (``models.vehicle.release_extra_distance``)."""
     bs = np.linspace(b_min, b_cap, levels) if levels > 1 and b_cap > b_min else np.array([max(b_min, b_cap)])
     tau = np.maximum(a_now + bs, 0.0) / (2.0 * jerk_max)
     g = min_gap_under_braking(np.asarray(gap)[None, :], v_rear, np.asarray(v_front)[None, :], bs[:, None],
                               np.asarray(b_front)[None, :], tau[:, None], a_now)
+    g = g - release_extra_distance(bs, jerk_max)[:, None]  # the brake is released before the car stands
     ok = np.all(g >= s0, axis=1)
     if not ok.any():
         return float(bs[-1]), False
@@ -567,6 +569,7 @@ def _plan_prefix(path: _Path, a_now: float, lat_unsafe: np.ndarray, o: _Others, 
     eps = 1e-9
     jerk_ok = np.abs(np.diff(np.r_[a_now, a])) <= profile.jerk_max * dts + eps
     fine = jerk_ok & (a >= -p.b_emergency_ego - eps) & (a <= profile.a_max + eps) & (path.vx[1:] >= -eps) \
+        & (a >= -release_decel(path.vx[:-1], float(dts.mean()), profile.jerk_max) - 1e-6) \
         & (path.vx[1:] <= profile.v_max + eps)
     bad = np.flatnonzero(~fine)
     n = int(bad[0]) if bad.size else K - 1  # steps 0..n-1 are within the profile
@@ -643,7 +646,7 @@ def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego,
         else:
             target = a_plan[k]
         a = min(max(target, a_prev - jerk * dt), a_prev + jerk * dt)
-        a = min(max(a, -p.b_emergency_ego), profile.a_max)
+        a = min(max(a, -p.b_emergency_ego, -release_decel(vk, dt, jerk)), profile.a_max)
         v_next = min(max(vk + a * dt, 0.0), profile.v_max)
         vx.append(v_next)
         x.append(xk + 0.5 * (vk + v_next) * dt)

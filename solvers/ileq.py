@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from riskgame.models.costs import PlayerCost, quadratize
+from riskgame.models.vehicle import release_decel
 
 from .lq_game import BreakdownError, LQGame, NonUniqueEquilibriumError
 from .riccati import riccati_gains
@@ -59,7 +60,17 @@ class ControlBounds:
     lo, hi [M]: box; rate [M]: largest |u_t - u_{t-1}| (jerk bound times dt); u_prev [M]: the
     controls just before step 0; vel_row [M]: the state row of the velocity that control c drives
     (``x_{t+1}[row] = (A x_t)[row] + B[row, c] u_c``, B[row, c] > 0), -1 for none; v_lo, v_hi [M]:
-    the bounds of that velocity.
+    the bounds of that velocity. lon_of [M]: for a lateral control, its agent's longitudinal
+    control (-1 for none); lat_row [M]: the lateral velocity row it drives; lat_ratio: the
+    largest |v_y| / v_x (the heading bound).
+
+    For each (a_x, a_y) pair of a moving car the rate bounds apply along and across its direction
+    of travel (the velocity at step t; a_x's rate along, a_y's across), and the acceleration
+    along the path is kept in [lo, hi] of a_x, so a car on a slanted ramp or in a lane change does not
+    accelerate along its path beyond its a_max; with ``release_dt`` finite, a longitudinal
+    control whose velocity has v_lo = 0 brakes at most ``models.vehicle.release_decel(v,
+    release_dt, rate / release_dt)``, so the car releases its brake before it stands within the
+    rate bound (a stop would otherwise end the braking in one step).
     """
 
     lo: np.ndarray
@@ -72,6 +83,7 @@ class ControlBounds:
     lon_of: np.ndarray | None = None
     lat_row: np.ndarray | None = None
     lat_ratio: float = math.inf
+    release_dt: float = math.nan  # [s] finite: the brake release near standstill (below)
 
     def __post_init__(self):
         M = np.size(self.lo)
@@ -93,11 +105,36 @@ class ControlBounds:
         object.__setattr__(self, "_vrows", self.vel_row[self._rows])
         lat = np.flatnonzero((self.lon_of >= 0) & (self.lat_row >= 0)) if math.isfinite(self.lat_ratio) else np.array([], int)
         object.__setattr__(self, "_lat", lat)
+        stop = self._rows[self.v_lo[self._rows] == 0.0] if math.isfinite(self.release_dt) else np.array([], int)
+        object.__setattr__(self, "_stop", stop)
 
     def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
         """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
+        u_in = u
         u = np.minimum(np.maximum(u, u_before - self.rate), u_before + self.rate)
+        cy = self._lat
+        if cy.size:
+            cx, ry = self.lon_of[cy], self.lat_row[cy]
+            vx, vy = Ax[self.vel_row[cx]], Ax[ry]
+            speed = np.hypot(vx, vy)
+            moving = (vx > 0.0) & (speed > 1e-6)
+            if moving.any():  # the rates along and across the path (not the road's x and y)
+                cxm, cym, vxm, vym, sm = cx[moving], cy[moving], vx[moving], vy[moving], speed[moving]
+                dx, dy = u_in[cxm] - u_before[cxm], u_in[cym] - u_before[cym]
+                along = np.clip((vxm * dx + vym * dy) / sm, -self.rate[cxm], self.rate[cxm])
+                across = np.clip((vxm * dy - vym * dx) / sm, -self.rate[cym], self.rate[cym])
+                u[cxm] = u_before[cxm] + (vxm * along - vym * across) / sm
+                u[cym] = u_before[cym] + (vym * along + vxm * across) / sm
         u = np.minimum(np.maximum(u, self.lo), self.hi)
+        if cy.size:  # the acceleration along the path within [lo, hi] of a_x, changing a_x only
+            if moving.any():
+                along = (vxm * u[cxm] + vym * u[cym]) / sm
+                over = np.maximum(along - self.hi[cxm], 0.0) - np.maximum(self.lo[cxm] - along, 0.0)
+                u[cxm] = u[cxm] - over * sm / vxm
+        cs = self._stop
+        if cs.size:
+            r = self.vel_row[cs]
+            u[cs] = np.maximum(u[cs], -release_decel(Ax[r], self.release_dt, self.rate[cs] / self.release_dt))
         c = self._rows
         if c.size:
             r = self._vrows

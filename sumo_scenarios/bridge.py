@@ -704,12 +704,18 @@ class CoSimulation:
             vehicles = self._vehicles(results, order)
         keep = self.config.staleness_limit_steps + 1
         egos = set()
-        for v in vehicles:  # egos sort first
+        for i, v in enumerate(vehicles):  # egos sort first
             if v.role != ROLE_EGO:
                 break
             egos.add(v.id)
-            self._last[v.id] = v
             hist = self._history.setdefault(v.id, {})
+            before = hist.get(self.step_index - 1)
+            if before is not None and self._mode.get(v.id) == "plan":
+                # moveToXY'd: SUMO's own acceleration is unreliable (0 after a lane or edge
+                # change); the executed one is the change of the executed speed
+                v = dataclasses.replace(v, accel=(v.speed - before.speed) / self.dt)
+                vehicles[i] = v
+            self._last[v.id] = v
             hist[self.step_index] = TrajectoryPoint(self.time, v.x, v.y, v.speed, v.heading, v.accel)
             hist.pop(self.step_index - keep, None)
         if len(self._last) != len(egos):

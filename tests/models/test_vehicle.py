@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 import pytest
 
 from riskgame.models.vehicle import VehicleProfile
@@ -29,3 +31,16 @@ def test_from_sumo_vtype_keeps_what_is_not_given():
     p = VehicleProfile.from_sumo_vtype(accel=3.0, decel=3.0, emergency_decel=7.5)
     assert (p.a_max, p.b_max, p.b_emergency, p.b_comfort) == (3.0, 3.0, 7.5, 3.0)
     assert p.jerk_comfort == VehicleProfile().jerk_comfort
+
+
+def test_release_decel_and_its_extra_distance():
+    from riskgame.models.vehicle import RELEASE_MARGIN, release_decel, release_extra_distance
+
+    dt, J = 0.1, 10.0
+    assert release_decel(0.0, dt, J) == 0.0 and release_decel(-1.0, dt, J) == 0.0
+    assert release_decel(0.05, dt, J) == pytest.approx(0.5)  # one step to the stop: v / dt
+    d = release_decel(4.0, dt, J)
+    Jm = RELEASE_MARGIN * J
+    assert d * d / (2 * Jm) + d * dt / 2 == pytest.approx(4.0)  # the speed the release needs
+    assert np.all(np.diff(release_decel(np.linspace(0, 30, 50), dt, J)) > 0)
+    assert release_extra_distance(9.0, J) == pytest.approx(9.0 ** 3 / (24 * Jm * Jm))

@@ -15,7 +15,7 @@ from riskgame.planner.risk_scale import RiskScale
 from riskgame.solvers.ileq import IleqSettings
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=250.0, speed_limit=30.0)
-CFG = PlannerConfig(target_lane=0, v_ref=25.0)
+CFG = PlannerConfig(target_lane=0, v_ref=25.0, ileq=IleqSettings(time_budget_s=3600.0))  # the iteration cap binds
 
 
 def scene(ego, *humans, step=0):

@@ -10,6 +10,9 @@ from riskgame.models.scene import VehicleState, WorldState
 from riskgame.planner.core import PlannerConfig, plan_step
 from riskgame.planner.lane_choice import LaneChooser, _aged, ego_criterion, lq_path_cost
 from riskgame.solvers.riccati import solve_riccati
+from riskgame.solvers.ileq import IleqSettings
+
+UNTIMED = PlannerConfig(ileq=IleqSettings(time_budget_s=3600.0))  # the iteration cap binds, not the load
 
 ROAD = RoadModel(lane_y=(-3.2, 0.0, 3.2), speed_limit=30.0)
 
@@ -35,7 +38,7 @@ def test_lq_path_cost_matches_the_solver_at_zero_noise():
 def test_risk_premium_grows_with_theta():
     premiums = []
     for theta in (-2.0, 0.0, 1.0):
-        out = plan_step(scene(gap=12.0), "ego", ROAD, PlannerConfig(theta_ego=theta, target_lane=1), {})
+        out = plan_step(scene(gap=12.0), "ego", ROAD, PlannerConfig(theta_ego=theta, target_lane=1, ileq=UNTIMED.ileq), {})
         premiums.append(ego_criterion(out)[1])
     assert premiums[0] < premiums[1] < premiums[2]
     assert premiums[1] > 0  # theta = 0: 1/2 tr(W Z) terms
@@ -50,7 +53,7 @@ def test_fallback_costs_infinity():
 
 
 def test_free_road_keeps_the_lane():
-    ch = LaneChooser("ego", ROAD, PlannerConfig(), decision_horizon=60)
+    ch = LaneChooser("ego", ROAD, UNTIMED, decision_horizon=60)
     out = ch(scene(gap=60.0, v_lead=30.0, v_ego=30.0), {})
     assert ch.last.target == 1 and not ch.last.committed and ch.lane_changes == 0
     assert set(ch.last.costs) == {0, 1, 2}
@@ -61,14 +64,14 @@ def test_blocked_neutral_ego_changes_lane_with_a_long_decision_horizon_only():
     short = LaneChooser("ego", ROAD, PlannerConfig())
     short(scene(gap=45.0, v_lead=22.0), {})
     assert short.last.target == 1  # within 3 s a lane change never pays (documented)
-    long = LaneChooser("ego", ROAD, PlannerConfig(), decision_horizon=60)
+    long = LaneChooser("ego", ROAD, UNTIMED, decision_horizon=60)
     long(scene(gap=45.0, v_lead=22.0), {})
     assert long.last.target in (0, 2) and long.last.committed and long.lane_changes == 1
     assert long.last.costs[long.last.target] < long.last.costs[1]
 
 
 def test_commitment_until_arrival():
-    ch = LaneChooser("ego", ROAD, PlannerConfig(), decision_horizon=60)
+    ch = LaneChooser("ego", ROAD, UNTIMED, decision_horizon=60)
     ch(scene(gap=45.0, v_lead=22.0, step=10), {})
     target = ch.last.target
     assert target != 1
@@ -80,7 +83,7 @@ def test_commitment_until_arrival():
 
 
 def test_decide_every_skips_decisions():
-    ch = LaneChooser("ego", ROAD, PlannerConfig(), decide_every=5)
+    ch = LaneChooser("ego", ROAD, UNTIMED, decide_every=5)
     ch(scene(gap=60.0, v_lead=30.0, v_ego=30.0, step=10), {})
     assert ch.last.costs
     for k in range(11, 15):
@@ -103,8 +106,8 @@ def test_aged_warm_start_shifts():
 
 def test_bad_arguments():
     with pytest.raises(ValueError):
-        LaneChooser("ego", ROAD, PlannerConfig(), decide_every=0)
+        LaneChooser("ego", ROAD, UNTIMED, decide_every=0)
     with pytest.raises(ValueError):
-        LaneChooser("ego", ROAD, PlannerConfig(), decision_horizon=1)
+        LaneChooser("ego", ROAD, UNTIMED, decision_horizon=1)
     with pytest.raises(ValueError):
-        LaneChooser("ego", ROAD, PlannerConfig(), arrive_tol_m=0.0)
+        LaneChooser("ego", ROAD, UNTIMED, arrive_tol_m=0.0)

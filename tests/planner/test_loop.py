@@ -20,9 +20,10 @@ from riskgame.planner.core import PlannerConfig, plan_step
 from riskgame.planner.estimates import ConfiguredTheta, FixedTheta, estimate_each, is_neutral_fallback, neutral
 from riskgame.planner.history import History
 from riskgame.planner.loop import PlannerLoop, StateRefused
+from riskgame.solvers.ileq import IleqSettings
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=600.0, speed_limit=25.0)
-CFG = PlannerConfig(target_lane=0)
+CFG = PlannerConfig(target_lane=0, ileq=IleqSettings(time_budget_s=3600.0))  # the iteration cap binds, not the load
 
 
 def world(step, h2_y=1.6, ego=True, time=None):

@@ -92,3 +92,41 @@ def test_no_sideways_motion_without_forward_motion_and_heading_within_bound():
         assert all(abs(p.heading) <= VehicleProfile().heading_max + 1e-9 for p in out.plan.trajectory)
         if speed > 10:
             assert np.max(np.abs(vy)) > 0.1  # a moving car still changes lanes
+
+
+def bounds_pair(release_dt=float("nan"), u_prev=(0.0, 0.0)):
+    return ControlBounds(lo=[-P.b_emergency, -P.a_lat_max], hi=[P.a_max, P.a_lat_max], rate=[P.jerk_max * DT] * 2,
+                         u_prev=u_prev, vel_row=[VX, -1], v_lo=[0.0, -np.inf], v_hi=[P.v_max, np.inf],
+                         lon_of=[-1, 0], lat_row=[-1, 3], lat_ratio=np.tan(P.heading_max), release_dt=release_dt)
+
+
+def test_rates_and_acceleration_hold_along_and_across_a_slanted_path():
+    """On a path at 15 deg to the road's x, the rate and a_max bounds hold along the path, not
+    along x: a wanted jump (+5, +3) becomes a change of exactly rate along and across it."""
+    A, B = joint_matrices(1, DT)
+    h = np.radians(15.0)
+    x = np.array([0.0, 0.0, 10 * np.cos(h), 10 * np.sin(h)])
+    b = bounds_pair()
+    u = b.clamp(np.array([5.0, 3.0]), np.zeros(2), A @ x, B)
+    t, nrm = np.array([np.cos(h), np.sin(h)]), np.array([-np.sin(h), np.cos(h)])
+    assert abs(u @ t - P.jerk_max * DT) < 1e-12 and abs(u @ nrm - P.jerk_max * DT) < 1e-12
+    # far from the rate bound: the along-path acceleration is capped at a_max
+    u = b.clamp(np.array([4.0, 1.0]), np.array([2.6, 0.5]), A @ x, B)
+    assert u @ t <= P.a_max + 1e-12
+
+
+def test_a_stop_releases_the_brake_within_the_jerk_bound():
+    """Braking hard to a standstill: with the release, every change of acceleration (the last
+    one at the stop included) stays within jerk_max dt; without it the stop ends the braking
+    in one step."""
+    A, B = joint_matrices(1, DT)
+    for release, within in ((DT, True), (float("nan"), False)):
+        b = bounds_pair(release, u_prev=(-8.0, 0.0))
+        x, a, jumps = np.array([0.0, 0.0, 6.0, 0.0]), np.array([-8.0, 0.0]), []
+        for _ in range(60):
+            Ax = A @ x
+            u = b.clamp(np.array([-9.0, 0.0]), a, Ax, B)
+            jumps.append(abs(u[0] - a[0]))
+            x, a = Ax + B @ u, u
+        assert x[VX] < 1e-9  # it stands
+        assert (max(jumps) <= P.jerk_max * DT + 1e-9) == within
