@@ -330,7 +330,7 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
     lat_row = np.ravel([(-1, NX * k + VY) for k in range(K)])
     return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
                          v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max), lon_of=lon_of, lat_row=lat_row,
-                         lat_ratio=math.tan(p.heading_max), release_dt=dt)
+                         lat_ratio=math.tan(p.heading_max))  # the brake release: the shield's (planner/shield.py)
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,

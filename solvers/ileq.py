@@ -64,9 +64,8 @@ class ControlBounds:
     control (-1 for none); lat_row [M]: the lateral velocity row it drives; lat_ratio: the
     largest |v_y| / v_x (the heading bound).
 
-    For each (a_x, a_y) pair of a moving car the rate bounds apply along and across its direction
-    of travel (the velocity at step t; a_x's rate along, a_y's across), and the acceleration
-    along the path is kept in [lo, hi] of a_x, so a car on a slanted ramp or in a lane change does not
+    For each (a_x, a_y) pair of a moving car the acceleration along its direction of travel (the
+    velocity at step t) is kept in [lo, hi] of a_x, so a car on a slanted ramp or in a lane change does not
     accelerate along its path beyond its a_max; with ``release_dt`` finite, a longitudinal
     control whose velocity has v_lo = 0 brakes at most ``models.vehicle.release_decel(v,
     release_dt, rate / release_dt)``, so the car releases its brake before it stands within the
@@ -110,7 +109,6 @@ class ControlBounds:
 
     def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
         """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
-        u_in = u
         u = np.minimum(np.maximum(u, u_before - self.rate), u_before + self.rate)
         cy = self._lat
         if cy.size:
@@ -118,13 +116,7 @@ class ControlBounds:
             vx, vy = Ax[self.vel_row[cx]], Ax[ry]
             speed = np.hypot(vx, vy)
             moving = (vx > 0.0) & (speed > 1e-6)
-            if moving.any():  # the rates along and across the path (not the road's x and y)
-                cxm, cym, vxm, vym, sm = cx[moving], cy[moving], vx[moving], vy[moving], speed[moving]
-                dx, dy = u_in[cxm] - u_before[cxm], u_in[cym] - u_before[cym]
-                along = np.clip((vxm * dx + vym * dy) / sm, -self.rate[cxm], self.rate[cxm])
-                across = np.clip((vxm * dy - vym * dx) / sm, -self.rate[cym], self.rate[cym])
-                u[cxm] = u_before[cxm] + (vxm * along - vym * across) / sm
-                u[cym] = u_before[cym] + (vym * along + vxm * across) / sm
+            cxm, cym, vxm, vym, sm = cx[moving], cy[moving], vx[moving], vy[moving], speed[moving]
         u = np.minimum(np.maximum(u, self.lo), self.hi)
         if cy.size:  # the acceleration along the path within [lo, hi] of a_x, changing a_x only
             if moving.any():

@@ -409,6 +409,7 @@ class CoSimulation:
         self._plans: dict[str, Plan] = {}
         self._plans_lock = threading.Lock()  # apply() may run on another thread (a Zenoh callback)
         self._mode: dict[str, str] = {}  # ego -> "plan" | "sumo" (absent: not yet decided)
+        self._applied: dict[str, TrajectoryPoint] = {}  # ego -> the plan point it was moved to this step
         self._last: dict[str, VehicleState] = {}
         self._history: dict[str, dict[int, TrajectoryPoint]] = {}  # ego -> step -> observed state, recent steps
         self._collision_pairs: set[tuple[str, str]] = set()
@@ -594,6 +595,7 @@ class CoSimulation:
             except ls.TraCIException as exc:
                 pt, reason = None, f"moveToXY failed at step {self.step_index}: {exc}"
         if pt is not None:
+            self._applied[ego] = pt
             self._n["plans_applied"] += 1
             if self._mode.get(ego) != "plan":
                 first = ego not in self._mode
@@ -710,10 +712,12 @@ class CoSimulation:
             egos.add(v.id)
             hist = self._history.setdefault(v.id, {})
             before = hist.get(self.step_index - 1)
-            if before is not None and self._mode.get(v.id) == "plan":
-                # moveToXY'd: SUMO's own acceleration is unreliable (0 after a lane or edge
-                # change); the executed one is the change of the executed speed
-                v = dataclasses.replace(v, accel=(v.speed - before.speed) / self.dt)
+            pt = self._applied.pop(v.id, None)
+            if before is not None and pt is not None and self._mode.get(v.id) == "plan":
+                # moveToXY'd to the plan's point: that point's speed is what the ego did (SUMO
+                # keeps its old speed where the ego comes back onto a lane), and the executed
+                # acceleration is the change of that speed (SUMO reports 0 there)
+                v = dataclasses.replace(v, speed=pt.speed, accel=(pt.speed - before.speed) / self.dt)
                 vehicles[i] = v
             self._last[v.id] = v
             hist[self.step_index] = TrajectoryPoint(self.time, v.x, v.y, v.speed, v.heading, v.accel)

@@ -100,19 +100,17 @@ def bounds_pair(release_dt=float("nan"), u_prev=(0.0, 0.0)):
                          lon_of=[-1, 0], lat_row=[-1, 3], lat_ratio=np.tan(P.heading_max), release_dt=release_dt)
 
 
-def test_rates_and_acceleration_hold_along_and_across_a_slanted_path():
-    """On a path at 15 deg to the road's x, the rate and a_max bounds hold along the path, not
-    along x: a wanted jump (+5, +3) becomes a change of exactly rate along and across it."""
+def test_the_acceleration_along_a_slanted_path_stays_within_a_max():
+    """On a path at 15 deg to the road's x, a_x = a_max plus a lateral a_y would accelerate the
+    car along its path beyond a_max: a_x gives way, a_y is kept."""
     A, B = joint_matrices(1, DT)
     h = np.radians(15.0)
     x = np.array([0.0, 0.0, 10 * np.cos(h), 10 * np.sin(h)])
-    b = bounds_pair()
-    u = b.clamp(np.array([5.0, 3.0]), np.zeros(2), A @ x, B)
-    t, nrm = np.array([np.cos(h), np.sin(h)]), np.array([-np.sin(h), np.cos(h)])
-    assert abs(u @ t - P.jerk_max * DT) < 1e-12 and abs(u @ nrm - P.jerk_max * DT) < 1e-12
-    # far from the rate bound: the along-path acceleration is capped at a_max
-    u = b.clamp(np.array([4.0, 1.0]), np.array([2.6, 0.5]), A @ x, B)
-    assert u @ t <= P.a_max + 1e-12
+    t = np.array([np.cos(h), np.sin(h)])
+    u = bounds_pair().clamp(np.array([2.6, 1.0]), np.array([2.6, 1.0]), A @ x, B)
+    assert u @ t == pytest.approx(P.a_max) and u[1] == 1.0 and u[0] < 2.6
+    u = bounds_pair().clamp(np.array([-9.0, -1.0]), np.array([-9.0, -1.0]), A @ x, B)
+    assert u @ t >= -P.b_emergency - 1e-12
 
 
 def test_a_stop_releases_the_brake_within_the_jerk_bound():

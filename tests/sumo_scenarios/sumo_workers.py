@@ -83,6 +83,38 @@ class LaneChangePlanner:
         return {self.ego: Plan(ws.world, self.ego, ws.step, ws.time, ws.dt, tuple(pts))}
 
 
+class AcceleratingLaneChangePlanner(LaneChangePlanner):
+    """The lane change of ``LaneChangePlanner`` while speeding up at ``accel`` [m/s2] from the
+    ego's speed at the first plan (and, after ``back_after`` s, the same way back); records the ego's (speed, accel) as each state reports them
+    (``seen[step]``)."""
+
+    def __init__(self, accel: float, y1: float, duration: float = 3.0, back_after: float | None = None,
+                 ego: str = "ego"):
+        super().__init__(0.0, y1, duration, ego)
+        self.accel, self.v0, self.back_after = accel, None, back_after
+        self.seen: dict[int, tuple[float, float]] = {}
+
+    def __call__(self, ws):
+        ego = ws.by_id().get(self.ego)
+        if ego is None:
+            return {}
+        self.seen[ws.step] = (ego.speed, ego.accel)
+        if self.ref is None:
+            self.ref, self.v0 = (ws.time, ego.x, ego.y), ego.speed
+        t0, x0, _ = self.ref
+        pts = []
+        for i in range(HORIZON):
+            t = ws.time + (i + 1) * ws.dt
+            _, y, _ = self.state(t)
+            if self.back_after is not None and t - t0 > self.back_after:  # and back, as it came
+                _, y, _ = self.state(max(t0, t0 + 2 * self.back_after - (t - t0)))
+            v = self.v0 + self.accel * (t - t0)
+            x = x0 + self.v0 * (t - t0) + 0.5 * self.accel * (t - t0) ** 2
+            pts.append(TrajectoryPoint(t=t, x=x, y=y, speed=v, heading=0.0, accel=self.accel))
+        self.plans[ws.step] = tuple(pts)
+        return {self.ego: Plan(ws.world, self.ego, ws.step, ws.time, ws.dt, tuple(pts))}
+
+
 class MergeLaneChangePlanner(LaneChangePlanner):
     """SUMO drives the ego up the ramp; from its first step on the acceleration lane on, the
     lane-change plans take over."""
@@ -160,6 +192,8 @@ def run_job(name: str, steps: int, seed: int, log_dir: str, controller=None, sce
         "run_json": read_run_json(r.log_dir),
         "wall_s": r.wall_s,
     }
+    if controller is not None and hasattr(controller, "seen"):
+        result["seen"] = dict(controller.seen)
     if controller is not None and hasattr(controller, "plans"):
         result["plans"] = {k: [(p.t, p.x, p.y) for p in v] for k, v in controller.plans.items()}
     return result

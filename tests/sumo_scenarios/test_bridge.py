@@ -119,6 +119,23 @@ def test_straight_plan_is_followed(sumo, tmp_path, dt_plan):
     assert r["counters"]["plans_applied"] == 149 and r["counters"]["fallback_steps"] == 0
 
 
+def test_a_planned_egos_acceleration_is_its_executed_one(sumo, tmp_path):
+    """SUMO's reported acceleration of a moveToXY'd vehicle is not what it did (0 where it comes
+    back onto a lane from beside the road); the state the planner gets says what the ego did:
+    the change of its speed over the step."""
+    ctl = w.AcceleratingLaneChangePlanner(accel=1.5, y1=4.4, duration=1.0, back_after=2.0)
+    r = sumo.run(w.run_job, "highway", 40, 1, str(tmp_path), ctl, {"ego_in_highway": True, "lanes": 2})
+    seen = r["seen"]
+    steps = sorted(seen)[2:]  # planned from the second state on
+    assert len(steps) > 30
+    for k in steps:
+        (v0, _), (v1, a1) = seen[k - 1], seen[k]
+        assert a1 == pytest.approx((v1 - v0) / 0.1, abs=1e-9)
+        assert a1 == pytest.approx(1.5, abs=1e-6)  # the plan's, across the lane change too
+    assert -1 in set(r["log"]["ego"]["lane_index"])  # it was beside the road and came back
+    assert r["log"]["ego"]["lane_index"][-1] == 1
+
+
 def test_merge_lane_change_plan(sumo, tmp_path):
     """SUMO merges the ego by itself; a planned move from the acceleration lane into the target
     lane is followed, and SUMO maps the ego onto the highway's right lane afterwards."""
