@@ -13,12 +13,16 @@ vehicle, so only the bridge's reading, logging and publishing costs differ):
   it whose subscriber receives and counts every sample (``received`` in the table);
 * ``bridge+csv+custom``  ``bridge+csv`` plus a caller's ``publish(world_state)``, if given.
 
+``codec`` rows (``--codec-states K``, default 300): the messages alone, on ``K`` states of the
+same run: ``encode_state`` (the bridge's send, with its check) and ``decode_state`` (the planner
+service's receive, form only and with its road's plausibility bounds), microseconds per message.
+
 ``ratio`` is the bridge's cost over SUMO's: ``(ms/step - plain ms/step) / plain ms/step``
 (the co-simulation issue's target: under 0.20), from wall-clock time; ``cpu ratio`` the same
 from the stepping thread's CPU time (``time.thread_time``), which other load on the machine
 disturbs less. Zenoh's own I/O threads and the subscriber are not in the CPU figure.
 
-Run: ``python -m benchmarks.bench_bridge [--steps N] [--repeats R] [--no-zenoh]``; prints a
+Run: ``python -m benchmarks.bench_bridge [--steps N] [--repeats R] [--no-zenoh] [--codec-states K]``; prints a
 table and writes ``benchmarks/results/bridge.json``. The variants run interleaved, ``R`` rounds
 of all of them, and the median per variant is reported.
 """
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import tempfile
@@ -68,6 +73,37 @@ def _bridge(scenario, steps: int, log: bool, publish: Callable[[WorldState], Non
                 if publish is not None:
                     publish(ws)
             return time.perf_counter() - t0, time.thread_time() - c0
+
+
+def _codec(scenario, states: int, repeats: int) -> dict[str, float]:
+    """[us] per message of ``encode_state`` / ``decode_state`` over ``states`` states of a bridge run
+    (best of ``repeats`` passes: the codec's cost without the machine's other load)."""
+    from riskgame.planner.plausibility import StateLimits
+    from riskgame.service.codec import decode_state, encode_state
+
+    with tempfile.TemporaryDirectory() as tmp:
+        with CoSimulation(scenario, Path(tmp) / "log") as sim:
+            world_states = [sim.step() for _ in range(states)]
+    limits = StateLimits()
+    payloads = [encode_state(ws) for ws in world_states]
+    assert all(decode_state(p) == ws for p, ws in zip(payloads, world_states))
+    best = {"encode_state": math.inf, "decode_state": math.inf, "decode_state+limits": math.inf}
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for ws in world_states:
+            encode_state(ws)
+        t1 = time.perf_counter()
+        for p in payloads:
+            decode_state(p)
+        t2 = time.perf_counter()
+        for p in payloads:
+            decode_state(p, limits)
+        t3 = time.perf_counter()
+        for name, dt in (("encode_state", t1 - t0), ("decode_state", t2 - t1), ("decode_state+limits", t3 - t2)):
+            best[name] = min(best[name], 1e6 * dt / states)
+    mean_vehicles = statistics.mean(len(ws.vehicles) for ws in world_states)
+    return {**{k: round(v, 2) for k, v in best.items()}, "mean_vehicles": round(mean_vehicles, 1),
+            "mean_bytes": round(statistics.mean(map(len, payloads)))}
 
 
 class ZenohLoopback:
@@ -140,9 +176,11 @@ def run_benchmark(
     repeats: int = 3,
     publish: Callable[[WorldState], None] | None = None,
     zenoh: bool = True,
+    codec_states: int = 300,
 ) -> dict:
     """Measure every variant for each vehicle count; returns the JSON-able result."""
     rows = []
+    codec_rows = []
     loop = ZenohLoopback() if zenoh else None
     try:
         for n in vehicle_counts:
@@ -174,6 +212,9 @@ def run_benchmark(
                 if name == "bridge+csv+publish":
                     row["received"] = min(received)  # samples the subscriber got, worst run
                 rows.append(row)
+            if codec_states > 0:
+                codec_rows.append({"vehicles": n, "states": codec_states,
+                                   **_codec(scenario, codec_states, repeats)})
     finally:
         if loop is not None:
             loop.close()
@@ -193,6 +234,8 @@ def run_benchmark(
         "python": platform.python_version(),
         "machine": platform.machine(),
         "rows": rows,
+        "codec": "[us] per message over the states of one bridge run, best of the repeats",
+        "codec_rows": codec_rows,
     }
 
 
@@ -204,6 +247,11 @@ def print_table(result: dict) -> None:
         print(f"{r['vehicles']:>8}  {r['variant']:<20} {r['steps_per_s']:>10.1f} {r['ms_per_step']:>9.4f} "
               f"{r['overhead_ms_per_step']:>9.4f} {r['ratio']:>7.3f} {r['cpu_ms_per_step']:>9.4f} "
               f"{r['cpu_overhead_ms_per_step']:>9.4f} {r['cpu_ratio']:>9.3f} {got:>9}")
+    if result.get("codec_rows"):
+        print(f"\n{'vehicles':>8}  {'mean veh':>8} {'bytes':>8} {'encode us':>10} {'decode us':>10} {'+limits us':>10}")
+        for r in result["codec_rows"]:
+            print(f"{r['vehicles']:>8}  {r['mean_vehicles']:>8.1f} {r['mean_bytes']:>8} {r['encode_state']:>10.2f} "
+                  f"{r['decode_state']:>10.2f} {r['decode_state+limits']:>10.2f}")
 
 
 def main(argv: list[str] | None = None, publish: Callable[[WorldState], None] | None = None) -> dict:
@@ -212,10 +260,12 @@ def main(argv: list[str] | None = None, publish: Callable[[WorldState], None] | 
     parser.add_argument("--repeats", type=int, default=5, help="interleaved rounds of all variants (median reported)")
     parser.add_argument("--vehicles", type=int, nargs="+", default=[11, 100], help="humans in the highway")
     parser.add_argument("--no-zenoh", action="store_true", help="skip the bridge+csv+publish variant")
+    parser.add_argument("--codec-states", type=int, default=300,
+                        help="states of the codec-only rows (encode_state, decode_state); 0: none")
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON result file")
     args = parser.parse_args(argv)
     result = run_benchmark(tuple(args.vehicles), steps=args.steps, repeats=args.repeats, publish=publish,
-                           zenoh=not args.no_zenoh)
+                           zenoh=not args.no_zenoh, codec_states=args.codec_states)
     print_table(result)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
