@@ -35,7 +35,6 @@ import hashlib
 import json
 import logging
 import math
-import os
 import shutil
 import tempfile
 import time
@@ -44,6 +43,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from riskgame.models.json_file import write_json
 
 CELL_SCHEMA = "riskgame.calibration_cell/1"
 SCENARIO = "highway"
@@ -287,15 +288,6 @@ def cell_file(cache_dir: str | Path, cell: Cell, settings: CellSettings) -> Path
     return Path(cache_dir) / f"{cell.key}_{settings.digest}.json"
 
 
-def _write_atomic(path: Path, obj: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(obj, fh, indent=1)
-        fh.write("\n")
-    os.replace(tmp, path)
-
-
 def load_cached(cache_dir: str | Path, cell: Cell, settings: CellSettings) -> dict | None:
     """The cached record of ``cell`` (None if absent, unreadable or made with other settings)."""
     path = cell_file(cache_dir, cell, settings)
@@ -314,7 +306,7 @@ def _cell_task(cell: Cell, settings: CellSettings, cache_dir: str) -> dict:
 
     logging.getLogger("riskgame").setLevel(logging.ERROR)  # a failing step is counted, not printed
     rec = run_cell(cell, settings)
-    _write_atomic(cell_file(cache_dir, cell, settings), rec)
+    write_json(cell_file(cache_dir, cell, settings), rec, indent=1)
     return rec
 
 

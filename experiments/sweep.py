@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from riskgame.models.json_file import write_json
+
 from .cells import Cell, execute
 
 
@@ -90,9 +92,7 @@ def load_cached(cache_dir: Path, cell: Cell) -> dict | None:
 def _store(cache_dir: Path, cell: Cell, result: dict) -> dict:
     result = json.loads(json.dumps(clean(result), allow_nan=False))
     path = _cache_path(cache_dir, cell)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps({"cell": cell.to_json(), "result": result}, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    write_json(path, {"cell": cell.to_json(), "result": result}, sort_keys=True)
     return result
 
 

@@ -35,6 +35,7 @@ from functools import partial
 import numpy as np
 import zenoh
 
+from riskgame.models.json_file import write_json
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import WorldState
 from riskgame.planner.core import PlannerConfig, shield_settings
@@ -309,11 +310,7 @@ def dump_game(folder: str, world: str, ego: str, step: int, out) -> None:
     game = None if out.result is None else out.result.lq_game
     if game is None:
         return
-    path = Path(folder) / f"{world}-{ego}-{step:06d}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(game_to_dict(game)))
-    tmp.replace(path)
+    write_json(Path(folder) / f"{world}-{ego}-{step:06d}.json", game_to_dict(game))
 
 
 def plan_for(loop: PlannerLoop, world: str, state: WorldState, reset: bool, check: bool,

@@ -41,7 +41,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -51,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from riskgame.models.json_file import write_json
 from riskgame.models.scene import WorldState
 
 TRAJECTORY_COLUMNS = (
@@ -75,12 +75,6 @@ EVENTS_CSV = "events.csv"
 COLLISIONS_CSV = "collisions.csv"
 RUN_JSON = "run.json"
 SSM_XML = "ssm.xml"
-
-
-def _write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
 
 
 class RunLogWriter:
@@ -194,7 +188,7 @@ class RunLogWriter:
         self._events.flush()
         self._collisions.flush()
         if self._meta_dirty:
-            _write_json_atomic(self.log_dir / RUN_JSON, self._meta)
+            write_json(self.log_dir / RUN_JSON, self._meta, indent=2, sort_keys=True)
             self._meta_dirty = False
         self._steps_since_flush = 0
 
