@@ -13,3 +13,7 @@ _os.environ.setdefault(
     "NUMBA_CACHE_DIR",
     str(_Path(_os.environ.get("XDG_CACHE_HOME") or _Path.home() / ".cache") / "riskgame" / "numba"),
 )
+
+from . import _compile_notice
+
+_compile_notice.arm()  # one line on stderr while a cold cache compiles the kernels (not numba's import)
