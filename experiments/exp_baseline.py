@@ -31,7 +31,7 @@ from riskgame.models.risk_map import RiskMap
 from . import report as R
 from .cells import Cell
 from .exp_merge import offset
-from .metrics import mean_ci, rmse
+from .metrics import mean_ci, paired_bootstrap_ci, rmse
 from .truth import risk_map_spec, theta_of_aggressiveness
 
 NAME = "baseline"
@@ -151,15 +151,13 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
             "rel_estimated": rel_e, "collisions": col}
 
 
+def _rms_diff(en: np.ndarray, ee: np.ndarray, axis: int = -1) -> np.ndarray:
+    """RMS(en) - RMS(ee) along ``axis``."""
+    return np.sqrt(np.mean(en ** 2, axis=axis)) - np.sqrt(np.mean(ee ** 2, axis=axis))
+
+
 def _bootstrap_rmse_diff(en: np.ndarray, ee: np.ndarray) -> dict:
-    if en.size < 2:
-        d = float(math.sqrt(np.mean(en ** 2)) - math.sqrt(np.mean(ee ** 2))) if en.size else math.nan
-        return {"diff": d, "low": math.nan, "high": math.nan}
-    rng = np.random.default_rng(0)
-    idx = rng.integers(0, en.size, size=(BOOTSTRAP, en.size))
-    d = np.sqrt(np.mean(en[idx] ** 2, axis=1)) - np.sqrt(np.mean(ee[idx] ** 2, axis=1))
-    return {"diff": float(math.sqrt(np.mean(en ** 2)) - math.sqrt(np.mean(ee ** 2))),
-            "low": float(np.quantile(d, 0.025)), "high": float(np.quantile(d, 0.975))}
+    return paired_bootstrap_ci(_rms_diff, en, ee, resamples=BOOTSTRAP, seed=0)
 
 
 def _figure(path: Path, rows: list[dict], per: list[dict]) -> None:

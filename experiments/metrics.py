@@ -62,7 +62,7 @@ def lane_changes(y: np.ndarray, lane_y, settle_m: float = 0.8) -> int:
 
 def mean_ci(values, level: float = 0.95) -> tuple[float, float, float, int]:
     """(mean, low, high, n): Student-t interval of the mean of the finite ``values``
-    (low = high = mean for n = 1; all NaN for n = 0)."""
+    (``scipy.stats.ttest_1samp``; low = high = mean for n = 1 or equal values; all NaN for n = 0)."""
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
     n = v.size
     if n == 0:
@@ -70,37 +70,54 @@ def mean_ci(values, level: float = 0.95) -> tuple[float, float, float, int]:
     m = float(v.mean())
     if n == 1 or np.all(v == v[0]):
         return m, m, m, n
-    h = float(stats.t.ppf(0.5 + level / 2, n - 1) * v.std(ddof=1) / math.sqrt(n))
-    return m, m - h, m + h, n
+    ci = stats.ttest_1samp(v, m).confidence_interval(confidence_level=level)
+    return m, float(ci.low), float(ci.high), n
 
 
 def proportion_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
-    """(p, low, high): Wilson score interval of a proportion k / n (NaN for n = 0)."""
+    """(p, low, high): Wilson score interval of a proportion k / n
+    (``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``; NaN for n = 0)."""
     if n == 0:
         return math.nan, math.nan, math.nan
-    z = float(stats.norm.ppf(0.5 + level / 2))
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return p, max(0.0, c - h), min(1.0, c + h)
+    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return k / n, max(0.0, float(ci.low)), min(1.0, float(ci.high))
 
 
 def welch(a, b, level: float = 0.95) -> dict:
-    """Difference of means ``mean(a) - mean(b)`` with its Welch-t interval and two-sided p-value."""
+    """Difference of means ``mean(a) - mean(b)`` of the finite values with its Welch-t interval and
+    two-sided p-value (``scipy.stats.ttest_ind(equal_var=False)``). Fewer than two values on a
+    side: NaN interval and p; no variance on either side: the difference itself, p 1 or 0."""
     x = np.asarray([v for v in a if math.isfinite(v)], float)
     y = np.asarray([v for v in b if math.isfinite(v)], float)
     d = float(x.mean() - y.mean()) if x.size and y.size else math.nan
+    counts = {"n_a": int(x.size), "n_b": int(y.size)}
     if x.size < 2 or y.size < 2:
-        return {"diff": d, "low": math.nan, "high": math.nan, "p": math.nan, "n_a": int(x.size), "n_b": int(y.size)}
-    va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
-    se = math.sqrt(va + vb)
-    if se == 0:
-        return {"diff": d, "low": d, "high": d, "p": 1.0 if d == 0 else 0.0, "n_a": int(x.size), "n_b": int(y.size)}
-    dof = (va + vb) ** 2 / (va ** 2 / (x.size - 1) + vb ** 2 / (y.size - 1))
-    h = float(stats.t.ppf(0.5 + level / 2, dof) * se)
-    p = float(2 * stats.t.sf(abs(d) / se, dof))
-    return {"diff": d, "low": d - h, "high": d + h, "p": p, "n_a": int(x.size), "n_b": int(y.size)}
+        return {"diff": d, "low": math.nan, "high": math.nan, "p": math.nan, **counts}
+    if x.var() == 0 and y.var() == 0:  # a zero standard error: scipy's t is 0/0
+        return {"diff": d, "low": d, "high": d, "p": 1.0 if d == 0 else 0.0, **counts}
+    res = stats.ttest_ind(x, y, equal_var=False)
+    ci = res.confidence_interval(confidence_level=level)
+    return {"diff": d, "low": float(ci.low), "high": float(ci.high), "p": float(res.pvalue), **counts}
+
+
+def paired_bootstrap_ci(statistic, a, b, level: float = 0.95, resamples: int = 2000, seed: int = 0) -> dict:
+    """``statistic(a, b)`` with its percentile bootstrap interval over pairs ``(a[i], b[i])``
+    (``scipy.stats.bootstrap(paired=True, method="percentile")``, ``resamples`` draws from
+    ``numpy.random.default_rng(seed)``: the same seed gives the same interval).
+
+    ``statistic(a, b, axis)`` is vectorised along ``axis``; ``a``, ``b`` are 1-D of one length.
+    Fewer than two pairs: the statistic (NaN for none) with a NaN interval.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired samples need one 1-D shape, got {a.shape} and {b.shape}")
+    d = float(statistic(a, b, axis=-1)) if a.size else math.nan
+    if a.size < 2:
+        return {"diff": d, "low": math.nan, "high": math.nan}
+    res = stats.bootstrap((a, b), statistic, n_resamples=resamples, paired=True, vectorized=True,
+                          confidence_level=level, method="percentile", rng=np.random.default_rng(seed))
+    ci = res.confidence_interval
+    return {"diff": d, "low": float(ci.low), "high": float(ci.high)}
 
 
 def rmse(errors) -> tuple[float, int]:
