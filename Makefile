@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: all install demo lint test test-all bench reproduce clean
+.PHONY: all install demo lint test test-all bench schema reproduce clean
 
 all: test
 
@@ -32,6 +32,11 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run
+
+# JSON Schema of the Zenoh messages, generated from their msgspec types (service/codec.py);
+# tests/service/test_codec_types.py fails until the committed files match.
+schema: $(STAMP)
+	$(BIN)/python -m riskgame.service.codec --write-schema docs/contracts/schema
 
 # The paper's experiments on the full grids, on a local Dask cluster of 2 workers (about 40 min on
 # 2 cores; the safety stress test adds 852 runs, about 2.4 h of run time, 1.2 h on 2 workers), with the paper's zeta -> theta line (the humans' true theta and the estimates; see

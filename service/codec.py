@@ -1,11 +1,21 @@
-"""JSON codec of the messages in ``docs/contracts/messages.md``.
+"""JSON codec of the messages in ``docs/contracts/messages.md``, on msgspec types.
+
+The messages are declared once, as :mod:`msgspec` structs (:class:`StateMsg`, :class:`PlanMsg`,
+:class:`VerifyMsg`, :class:`StatusMsg` and their parts): field names, order, JSON types,
+defaults and bounds. The encoders convert the model objects (``models.scene``) into them and write
+them with msgspec; the decoders convert the parsed payload into them and build the model objects;
+``docs/contracts/schema/*.json`` is generated from them (``make schema``, :func:`json_schemas`).
 
 Every payload is one UTF-8 JSON object with ``"schema": "<name>/<major>[.<minor>]"``. Encoders
-write floats by ``repr`` (so ``decode(encode(x)) == x`` exactly), ASCII only, compact. Decoders
-are strict and raise only :class:`MessageError`:
+write compact ASCII JSON (non-ASCII text as ``\\uXXXX`` escapes), fields in the order of the
+types, floats in the shortest form that reads back to the same float (``decode(encode(x)) == x``
+exactly; msgspec writes ``1e16`` and ``1e-05`` as ``1e16`` and ``0.00001``). Decoders are strict
+and raise only :class:`MessageError`:
 
 * the payload is at most :data:`MAX_PAYLOAD_BYTES`, valid UTF-8, one JSON object, without
-  duplicate keys, ``NaN``/``Infinity`` or numbers that overflow a float;
+  duplicate keys, ``NaN``/``Infinity`` or numbers that overflow a float, anywhere (the envelope,
+  read by :mod:`json` with hooks: msgspec keeps the last of duplicate keys and skips ignored
+  fields unread);
 * the schema name matches and its major version is the one this codec speaks (any minor);
 * required fields are present with the right JSON type (a bool is not a number, an integer
   field takes no fraction); fields whose model type has a default are optional;
@@ -13,8 +23,10 @@ are strict and raise only :class:`MessageError`:
   roles ``ego`` or ``human``, lists at most :data:`MAX_VEHICLES` / :data:`MAX_POINTS` long,
   trajectory times strictly increasing, counts and durations non-negative, ``dt`` positive.
 
-Unknown fields are ignored, so a minor version may add fields. Encoders run the decoder on their
-own output (``check=True``), so a sender cannot emit what a receiver would drop for its form.
+Unknown fields are ignored, so a minor version may add fields. Encoders check what they write
+(``check=True``: the types' bounds and the rules across fields - valid and unique ids, increasing
+times), so a sender cannot emit what a receiver would drop for its form; ``check=False`` keeps
+the types (JSON types, finite numbers, bounds) and skips the rules across fields.
 
 Plausibility (``decode_state(payload, limits=...)``, a receiver's choice): with
 ``planner.plausibility.StateLimits`` given, a well-formed state is also checked against them
@@ -31,14 +43,20 @@ Rejection reasons (``MessageError.reason``), stable tokens for counters and test
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import math
 import numbers
 import re
-from collections.abc import Callable, Mapping
+import sys
+import types
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from itertools import chain
-from operator import attrgetter
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import UNSET, Meta, Struct, UnsetType, field
 
 from riskgame.models.scene import (
     HumanEstimate,
@@ -46,11 +64,10 @@ from riskgame.models.scene import (
     ShieldReport,
     SolverReport,
     TrajectoryPoint,
-    VehicleState,
     WorldState,
 )
 from riskgame.planner.plausibility import StateLimits, state_problem
-from riskgame.service.keys import InvalidKeyChunk, is_valid_chunk, validate_chunk
+from riskgame.service.keys import MAX_ID_LEN, InvalidKeyChunk, is_valid_chunk, validate_chunk
 
 STATE_SCHEMA = "riskgame.state/1"
 PLAN_SCHEMA = "riskgame.plan/1"
@@ -62,6 +79,7 @@ MAX_VEHICLES = 10_000  # vehicles of a state; predictions, humans, players of a 
 MAX_POINTS = 1_000  # samples of one trajectory
 MAX_TEXT = 1_024  # [characters] of a free-text field (edge, method, reason, class)
 _INT64 = 2**63 - 1
+_DBL_MAX = sys.float_info.max
 
 ROLES = ("ego", "human")
 REASONS = (
@@ -126,238 +144,242 @@ class VerifyReport:
 VERIFY_STATUSES = ("ok", "disagree", "failed", "skipped")
 
 
+
+#: what an attempt of the cross-check can end with
+VERIFY_STATUSES = ("ok", "disagree", "failed", "skipped")
+
+
+# ----------------------------------------------------------------------------- message types
+
+# A key chunk (``service/keys.py``), as JSON Schema states it; the decoders check ids with
+# ``is_valid_chunk`` (which also refuses non-printable Unicode, beyond a pattern's reach).
+_ID_SCHEMA = {"minLength": 1, "maxLength": MAX_ID_LEN, "pattern": r"^[^@*$?#/\s\x00-\x1f\x7f][^*$?#/\s\x00-\x1f\x7f]*$",
+              "description": "a Zenoh key chunk: no * $ ? # / or whitespace, not starting with @"}
+Id = Annotated[str, Meta(extra_json_schema=_ID_SCHEMA)]
+Number = Annotated[float, Meta(ge=-_DBL_MAX, le=_DBL_MAX)]  # finite (JSON has no NaN; msgspec writes it as null)
+NonNegative = Annotated[float, Meta(ge=0.0, le=_DBL_MAX)]
+Positive = Annotated[float, Meta(gt=0.0, le=_DBL_MAX)]
+Count = Annotated[int, Meta(ge=0, le=_INT64)]
+Text = Annotated[str, Meta(max_length=MAX_TEXT)]
+Label = Annotated[str, Meta(min_length=1, max_length=MAX_TEXT)]  # a text that is not empty
+
+
+def _doc(kind, text: str):
+    """``kind`` with a one-line description in the JSON Schema (units first)."""
+    return Annotated[kind, Meta(description=text)]
+
+
+class VehicleMsg(Struct, kw_only=True):
+    """One vehicle of a ``riskgame.state/1`` (the fields of ``models.scene.VehicleState``, in order)."""
+
+    id: _doc(Id, "SUMO vehicle id")
+    role: Literal["ego", "human"]
+    x: _doc(Number, "[m] centre of the vehicle's box, network x")
+    y: _doc(Number, "[m] centre of the vehicle's box, network y")
+    speed: _doc(Number, "[m/s]")
+    heading: _doc(Number, "[rad] counter-clockwise from +x")
+    accel: _doc(Number, "[m/s2]") = 0.0
+    edge: _doc(Text, "SUMO edge id; empty off the network") = ""
+    lane_index: _doc(Annotated[int, Meta(ge=-1, le=_INT64)], "lane index on the edge; -1 off the network") = 0
+    lane_pos: _doc(Number, "[m] SUMO's front-bumper position along the lane") = 0.0
+    lateral_offset: _doc(Number, "[m] from the lane's centre line") = 0.0
+    length: _doc(Positive, "[m]") = 5.0
+    width: _doc(Positive, "[m]") = 1.8
+
+
+class StateMsg(Struct, kw_only=True):
+    """``riskgame.state/1``: the world at one simulation step, bridge -> planners."""
+
+    schema: str = STATE_SCHEMA
+    world: Id
+    step: Count
+    time: _doc(Number, "[s] simulation time (step * dt)")
+    dt: _doc(Positive, "[s] step period")
+    vehicles: Annotated[list[VehicleMsg], Meta(max_length=MAX_VEHICLES)]
+
+
+class PointMsg(Struct, kw_only=True):
+    """One sample of a planned or predicted trajectory (``models.scene.TrajectoryPoint``)."""
+
+    t: _doc(Number, "[s] simulation time, strictly increasing along a trajectory")
+    x: _doc(Number, "[m] centre of the box")
+    y: _doc(Number, "[m] centre of the box")
+    speed: _doc(Number, "[m/s]")
+    heading: _doc(Number, "[rad]") = 0.0
+    accel: _doc(Number, "[m/s2]") = 0.0
+
+
+Points = Annotated[list[PointMsg], Meta(max_length=MAX_POINTS)]
+
+
+class HumanMsg(Struct, kw_only=True):
+    """The planner's estimate of one human (``models.scene.HumanEstimate``)."""
+
+    cmetric: _doc(Number | None, "CMetric aggressiveness; null when not estimated")
+    theta: _doc(Number, "risk parameter on the user's scale")
+    cls: _doc(Label, "class, or 'neutral (<reason>)'") = field(name="class")
+    window_s: _doc(NonNegative, "[s] history window of the estimate") = 0.0
+
+
+ThetaMap = Annotated[dict[str, Number | None], Meta(max_length=MAX_VEHICLES)]
+
+
+class SolverMsg(Struct, kw_only=True):
+    """What the game solver did (``models.scene.SolverReport``)."""
+
+    method: Label = "ileq"
+    iterations: Count = 0
+    converged: bool = False
+    solve_ms: _doc(NonNegative, "[ms]") = 0.0
+    breakdown_clamped: Annotated[list[Label], Meta(max_length=MAX_VEHICLES)] = []
+    fallback: bool = False
+    reason: Text | None = None
+    theta_game: _doc(ThetaMap | None | UnsetType, "player id -> theta the game played (null: NaN)") = UNSET
+    theta_bound: _doc(ThetaMap | None | UnsetType, "player id -> breakdown bound theta* (null: none)") = UNSET
+
+
+class ShieldMsg(Struct, kw_only=True):
+    """What the safety shield did to the plan (``models.scene.ShieldReport``)."""
+
+    intervened: bool = False
+    rule: Label | None = None
+    against: Text | None = None
+    min_margin_m: _doc(Number | None, "[m] smallest RSS margin of the plan sent") = None
+    decel: _doc(NonNegative, "[m/s2] braking of the response") = 0.0
+    unresolved: bool = False
+    first_danger_s: _doc(Number | None, "[s] from the plan's time") = None
+
+
+class PlanMsg(Struct, kw_only=True):
+    """``riskgame.plan/1``: the ego's plan for one state, planner -> bridge and viewers."""
+
+    schema: str = PLAN_SCHEMA
+    world: Id
+    ego: Id
+    step: Count
+    time: _doc(Number, "[s]")
+    dt: _doc(Positive, "[s]")
+    horizon: _doc(Count | UnsetType, "number of trajectory points (if given, must match)") = UNSET
+    trajectory: Annotated[list[PointMsg], Meta(min_length=1, max_length=MAX_POINTS)]
+    predictions: _doc(Annotated[dict[str, Points], Meta(max_length=MAX_VEHICLES)], "human id -> points") = {}
+    humans: _doc(Annotated[dict[str, HumanMsg], Meta(max_length=MAX_VEHICLES)], "human id -> estimate") = {}
+    theta_ego: Number = 0.0
+    solver: SolverMsg = field(default_factory=SolverMsg)
+    shield: ShieldMsg | None | UnsetType = UNSET
+
+
+class VerifyMsg(Struct, kw_only=True):
+    """``riskgame.verify/1``: one attempt of the CasADi cross-check (:class:`VerifyReport`)."""
+
+    schema: str = VERIFY_SCHEMA
+    world: Id
+    ego: Id
+    step: Count
+    status: Literal["ok", "disagree", "failed", "skipped"] = "ok"
+    max_abs_gain_diff: NonNegative | UnsetType = UNSET
+    max_abs_traj_diff_m: _doc(NonNegative | UnsetType, "[m]") = UNSET
+    nash_gap: Annotated[list[Number], Meta(max_length=MAX_VEHICLES)] | UnsetType = UNSET
+    ibr_iterations: Count | UnsetType = UNSET
+    ms: _doc(NonNegative | UnsetType, "[ms] wall time of the attempt") = UNSET
+    reason: Text | None | UnsetType = UNSET
+    nash_gap_rel: Annotated[list[Number], Meta(max_length=MAX_VEHICLES)] | UnsetType = UNSET
+    max_abs_offset_diff: _doc(NonNegative | UnsetType, "[m/s2]") = UNSET
+    risk_diff_rel: NonNegative | UnsetType = UNSET
+    x0_cov_scale: NonNegative | UnsetType = UNSET
+    players: Count | UnsetType = UNSET
+    states: Count | UnsetType = UNSET
+    ipopt_iterations: Annotated[list[Count], Meta(max_length=MAX_VEHICLES)] | UnsetType = UNSET
+
+
+class StatusMsg(Struct, kw_only=True):
+    """``riskgame.status/1``: a planner's or bridge's status queryable."""
+
+    schema: str = STATUS_SCHEMA
+    role: _doc(Label, "planner | bridge")
+    world: Id
+    id: _doc(Id, "the ego of a planner; a name for a bridge")
+    uptime_s: _doc(NonNegative, "[s]")
+    config: dict[str, Any]
+    counters: dict[str, Any]
+
+
+#: the message types by schema, for the JSON Schema files
+MESSAGES = {STATE_SCHEMA: StateMsg, PLAN_SCHEMA: PlanMsg, VERIFY_SCHEMA: VerifyMsg, STATUS_SCHEMA: StatusMsg}
+#: the figures an ``ok`` report must carry (the fields of the original message)
+_VERIFY_REQUIRED = ("max_abs_gain_diff", "max_abs_traj_diff_m", "nash_gap", "ibr_iterations", "ms")
+#: the value type of each map field, by its name (to name the key of a bad value)
+_MAP_VALUES = {"predictions": Points, "humans": HumanMsg, "theta_game": Number | None, "theta_bound": Number | None}
+#: the allowed values of each enumerated field, by its name (for the message)
+_CHOICES = {"role": ROLES, "status": VERIFY_STATUSES}
+
+
 # ---------------------------------------------------------------------------------- encoders
 
-
-def encode_state(state: WorldState, *, check: bool = True) -> bytes:
-    """``riskgame.state/1`` bytes of ``state``; raises :class:`MessageError` if invalid.
-
-    A state of plain values (``str`` ids, ``float`` numbers, ``int`` step and lane index, as
-    the bridge builds them) that passes the decoder's rules takes :func:`_fast_state`: the same
-    bytes, without building the JSON object tree or running the decoder on them. Anything else
-    takes the general path below, whose errors are the reference.
-    """
-    data = _fast_state(state)
-    return data if data is not None else _encode_state_general(state, check)
-
-
-def _encode_state_general(state: WorldState, check: bool) -> bytes:
-    obj = {
-        "schema": STATE_SCHEMA,
-        "world": state.world,
-        "step": state.step,
-        "time": state.time,
-        "dt": state.dt,
-        "vehicles": [
-            {
-                "id": v.id,
-                "role": v.role,
-                "x": v.x,
-                "y": v.y,
-                "speed": v.speed,
-                "heading": v.heading,
-                "accel": v.accel,
-                "edge": v.edge,
-                "lane_index": v.lane_index,
-                "lane_pos": v.lane_pos,
-                "lateral_offset": v.lateral_offset,
-                "length": v.length,
-                "width": v.width,
-            }
-            for v in state.vehicles
-        ],
-    }
-    return _dump(obj, decode_state if check else None)
-
-
-# The fast path of encode_state. It writes exactly what json.dumps writes for the object of
-# encode_state - keys in the same order, compact separators, numbers by float.__repr__ and
-# int.__repr__ (json's C encoder; "%r" and "%d" of an exact float or int), strings that need no
-# JSON escape between quotes - and only for a state that decode_state accepts: every rule of
-# decode_state that a state of exact str, float and int values can break is checked below, on
-# whole columns at once (slices of one flat list of the vehicles' fields). Anything else - a
-# bool, a numpy scalar, a subclass, a string that needs escaping, an invalid value - and it
-# returns None: the general path, the reference for bytes and errors, takes over.
-_VEHICLE_FIELDS = ("id", "role", "x", "y", "speed", "heading", "accel", "edge", "lane_index",
-                   "lane_pos", "lateral_offset", "length", "width")  # fmt: skip
-_NF = len(_VEHICLE_FIELDS)
-_vehicle_fields = attrgetter(*_VEHICLE_FIELDS)
-_PLAIN_TYPES = frozenset((str, float, int))
-_STATE_HEAD = '{"schema":"%s","world":"%%s","step":%%d,"time":%%r,"dt":%%r,"vehicles":[' % STATE_SCHEMA
-# one vehicle: id, role, length and width filled in once per fleet, the rest per state
-_VEHICLE_JSON = ('{"id":"%s","role":"%s","x":%%r,"y":%%r,"speed":%%r,"heading":%%r,"accel":%%r,"edge":"%%s",'
-                 '"lane_index":%%d,"lane_pos":%%r,"lateral_offset":%%r,"length":%r,"width":%r}')  # fmt: skip
-_PER_STATE_COLUMNS = (2, 3, 4, 5, 6, 9, 10)  # the number columns of _VEHICLE_FIELDS but length, width
-# the last fleet (ids, roles, lengths, widths, the "vehicles" format): the bridge sends the same
-# vehicles step after step, so their fixed part is checked and written once
-_fleet: tuple | None = None
-_ROLE_SET = frozenset(ROLES)
-_MAX_KNOWN = 100_000  # strings remembered per set below (then it starts over)
-_known_ids: set[str] = set()  # valid key chunks that JSON writes as '"' + s + '"'
-_known_texts: set[str] = set()  # texts up to MAX_TEXT characters that JSON writes as '"' + s + '"'
+_ENCODER = msgspec.json.Encoder()
+_NON_ASCII = re.compile(r"[^\x00-\x7f]")
 _encode_str = json.encoder.encode_basestring_ascii
 
 
-def _learn(strings: list, known: set[str], accept: Callable[[str], bool]) -> bool:
-    """Whether every string is in ``known``, adding those of type ``str`` that ``accept`` and JSON
-    writes without escapes."""
-    for value in strings:
-        if value not in known:
-            if type(value) is not str or not accept(value) or _encode_str(value) != f'"{value}"':
-                return False
-            if len(known) >= _MAX_KNOWN:
-                known.clear()
-            known.add(value)
-    return True
-
-
-def _is_text(value: str) -> bool:
-    return len(value) <= MAX_TEXT
-
-
-def _fleet_format(ids: list, roles: list, lengths: list, widths: list) -> str | None:
-    """The format of the "vehicles" list for these fixed fields (None: not for the fast path)."""
-    if not (
-        _ROLE_SET.issuperset(roles)
-        and (_known_ids.issuperset(ids) or _learn(ids, _known_ids, is_valid_chunk))
-        and len(set(ids)) == len(ids)
-        and min(lengths) > 0.0
-        and min(widths) > 0.0
-        and math.isfinite(sum(lengths) + sum(widths))
-    ):
-        return None
-    return ",".join([_VEHICLE_JSON % (vid.replace("%", "%%"), *fixed) for vid, *fixed in zip(ids, roles, lengths, widths)])
-
-
-def _fast_state(state: WorldState) -> bytes | None:
-    """``encode_state(state)`` for a plainly typed, valid state; None for anything else."""
-    global _fleet
-    try:
-        world, step, time, dt, vehicles = state.world, state.step, state.time, state.dt, state.vehicles
-        if not (type(step) is int and 0 <= step <= _INT64 and type(time) is float and type(dt) is float and dt > 0.0):
-            return None
-        if not (type(world) is str and (world in _known_ids or _learn([world], _known_ids, is_valid_chunk))):
-            return None
-        n = len(vehicles)
-        if n > MAX_VEHICLES:
-            return None
-        flat = list(chain.from_iterable(map(_vehicle_fields, vehicles)))
-        if len(flat) != n * _NF:
-            return None
-        total = time + dt
-        body = ""
-        if n:
-            # exact str, float, int only (no bool, no subclass); the strings must be known (so
-            # str) in the string columns; a sum of a number column fails on a str, and it is
-            # finite only if every term is finite (an int too large for a float raises)
-            ids, roles, lengths, widths = flat[0::_NF], flat[1::_NF], flat[11::_NF], flat[12::_NF]
-            edges, lanes = flat[7::_NF], flat[8::_NF]
-            if not (
-                _PLAIN_TYPES.issuperset(map(type, flat))
-                and set(map(type, lanes)) == {int}
-                and 0 <= min(lanes)
-                and max(lanes) <= _INT64
-                and (_known_texts.issuperset(edges) or _learn(edges, _known_texts, _is_text))
-                and set(map(type, lengths)) == {float}  # (5 == 5.0, but json writes 5)
-                and set(map(type, widths)) == {float}
-            ):
-                return None
-            for i in _PER_STATE_COLUMNS:
-                total += sum(flat[i::_NF])
-            fleet = _fleet
-            if fleet is None or fleet[0] != ids or fleet[1] != roles or fleet[2] != lengths or fleet[3] != widths:
-                body = _fleet_format(ids, roles, lengths, widths)
-                if body is None:
-                    return None
-                _fleet = fleet = (ids, roles, lengths, widths, body)
-            body = fleet[4]
-            # what is left per vehicle: x, y, speed, heading, accel, edge, lane_index, lane_pos, lateral_offset
-            del flat[12::13], flat[11::12], flat[1::11], flat[0::10]
-        if not math.isfinite(total):
-            return None
-        data = (_STATE_HEAD % (world, step, time, dt) + body % tuple(flat) + "]}").encode("ascii")
-    except Exception:  # whatever it is, the general path meets it again and reports it
-        return None
-    return data if len(data) <= MAX_PAYLOAD_BYTES else None
+def encode_state(state: WorldState, *, check: bool = True) -> bytes:
+    """``riskgame.state/1`` bytes of ``state``; raises :class:`MessageError` if invalid."""
+    msg = _to_msg(state, StateMsg, STATE_SCHEMA)
+    if check:
+        _state_rules(msg)
+    return _write(msg, STATE_SCHEMA)
 
 
 def encode_plan(plan: Plan, *, check: bool = True) -> bytes:
-    """``riskgame.plan/1`` bytes of ``plan``; raises :class:`MessageError` if invalid."""
+    """``riskgame.plan/1`` bytes of ``plan``; raises :class:`MessageError` if invalid.
+
+    ``horizon`` is the number of trajectory points; ``solver.theta_game`` / ``theta_bound`` are
+    written when not empty (a non-finite value as null); ``shield`` when the plan has one."""
     solver = plan.solver
-    obj = {
-        "schema": PLAN_SCHEMA,
-        "world": plan.world,
-        "ego": plan.ego,
-        "step": plan.step,
-        "time": plan.time,
-        "dt": plan.dt,
-        "horizon": len(plan.trajectory),
-        "trajectory": _enc_points(plan.trajectory),
-        "predictions": {h: _enc_points(points) for h, points in plan.predictions.items()},
-        "humans": {
-            h: {"cmetric": e.cmetric, "theta": e.theta, "class": e.cls, "window_s": e.window_s}
-            for h, e in plan.humans.items()
-        },
-        "theta_ego": plan.theta_ego,
-        "solver": {
-            "method": solver.method,
-            "iterations": solver.iterations,
-            "converged": solver.converged,
-            "solve_ms": solver.solve_ms,
-            "breakdown_clamped": list(solver.breakdown_clamped),
-            "fallback": solver.fallback,
-            "reason": solver.reason,
-            **({"theta_game": {k: _finite_or_none(v) for k, v in solver.theta_game.items()}} if solver.theta_game else {}),
-            **({"theta_bound": {k: _finite_or_none(v) for k, v in solver.theta_bound.items()}}
-               if solver.theta_bound else {}),
-        },
-    }
+    obj = {"world": plan.world, "ego": plan.ego, "step": plan.step, "time": plan.time, "dt": plan.dt,
+           "horizon": len(plan.trajectory), "trajectory": plan.trajectory, "predictions": plan.predictions,
+           "humans": plan.humans, "theta_ego": plan.theta_ego,
+           "solver": {"method": solver.method, "iterations": solver.iterations, "converged": solver.converged,
+                      "solve_ms": solver.solve_ms, "breakdown_clamped": solver.breakdown_clamped,
+                      "fallback": solver.fallback, "reason": solver.reason}}  # fmt: skip
+    for key in ("theta_game", "theta_bound"):
+        values = getattr(solver, key)
+        if values:
+            obj["solver"][key] = {k: _finite_or_none(v) for k, v in values.items()}
     if plan.shield is not None:  # optional (absent: the plan was not checked by a shield)
-        sh = plan.shield
-        obj["shield"] = {
-            "intervened": sh.intervened,
-            "rule": sh.rule,
-            "against": sh.against,
-            "min_margin_m": sh.min_margin_m,
-            "decel": sh.decel,
-            "unresolved": sh.unresolved,
-            "first_danger_s": sh.first_danger_s,
-        }
-    return _dump(obj, decode_plan if check else None)
-
-
-def _enc_points(points) -> list:
-    return [
-        {"t": p.t, "x": p.x, "y": p.y, "speed": p.speed, "heading": p.heading, "accel": p.accel}
-        for p in points
-    ]
+        obj["shield"] = plan.shield
+    msg = _to_msg(obj, PlanMsg, PLAN_SCHEMA)
+    if check:
+        _plan_rules(msg)
+    return _write(msg, PLAN_SCHEMA)
 
 
 def encode_verify(report: VerifyReport, *, check: bool = True) -> bytes:
     """``riskgame.verify/1`` bytes of ``report``; raises :class:`MessageError` if invalid.
 
-    Absent figures (``None``) are left out of the message, so a receiver that predates ``status``
-    drops a ``failed`` or ``skipped`` report as incomplete instead of reading it as a success.
+    Absent figures (``None``, empty, 0 players/states) are left out of the message, so a receiver
+    that predates ``status`` drops a ``failed`` or ``skipped`` report as incomplete instead of
+    reading it as a success; ``status`` is always written.
     """
-    obj = {"schema": VERIFY_SCHEMA, "world": report.world, "ego": report.ego, "step": report.step,
-           "status": report.status}
+    obj = {"world": report.world, "ego": report.ego, "step": report.step, "status": report.status}
     optional = {
         "max_abs_gain_diff": report.max_abs_gain_diff,
         "max_abs_traj_diff_m": report.max_abs_traj_diff_m,
-        "nash_gap": list(report.nash_gap) if report.nash_gap else None,
+        "nash_gap": report.nash_gap or None,
         "ibr_iterations": report.ibr_iterations,
         "ms": report.ms,
         "reason": report.reason,
-        "nash_gap_rel": list(report.nash_gap_rel) if report.nash_gap_rel else None,
+        "nash_gap_rel": report.nash_gap_rel or None,
         "max_abs_offset_diff": report.max_abs_offset_diff,
         "risk_diff_rel": report.risk_diff_rel,
         "x0_cov_scale": report.x0_cov_scale,
         "players": report.players or None,
         "states": report.states or None,
-        "ipopt_iterations": list(report.ipopt_iterations) if report.ipopt_iterations else None,
+        "ipopt_iterations": report.ipopt_iterations or None,
     }
     obj.update({k: v for k, v in optional.items() if v is not None})
-    return _dump(obj, decode_verify if check else None)
+    msg = _to_msg(obj, VerifyMsg, VERIFY_SCHEMA)
+    if check:
+        _verify_rules(msg)
+    return _write(msg, VERIFY_SCHEMA)
 
 
 def encode_status(status: Mapping[str, object], *, check: bool = True) -> bytes:
@@ -365,7 +387,9 @@ def encode_status(status: Mapping[str, object], *, check: bool = True) -> bytes:
 
     ``status`` holds ``role`` (``"planner"``, ``"bridge"``), ``world``, ``id`` (the ego of a
     planner; a name for a bridge), ``uptime_s`` [s], ``config`` and ``counters`` (JSON objects);
-    ``schema`` is added (if given, it must be :data:`STATUS_SCHEMA`).
+    ``schema`` is added (if given, it must be :data:`STATUS_SCHEMA`). Every key of ``status`` is
+    written (``config`` and ``counters`` are free-form: :mod:`json` writes them, naming the path
+    of a NaN; msgspec would write it as null).
     """
     if not isinstance(status, Mapping):
         raise MessageError("bad_type", f"status: expected a mapping, got {type(status).__name__}")
@@ -375,57 +399,62 @@ def encode_status(status: Mapping[str, object], *, check: bool = True) -> bytes:
     return _dump(obj, decode_status if check else None)
 
 
-def _dump(obj: dict, check: Callable[[bytes], object] | None) -> bytes:
-    """Compact ASCII JSON of ``obj``, then (``check``) the decoder's verdict on it."""
-    schema = obj["schema"]
+def _to_msg(obj: object, kind: type, schema: str):
+    """``obj`` (a model object, or a dict of fields and model objects) as the message type ``kind``,
+    its JSON types and bounds checked; numpy scalars and other numbers are taken as Python's."""
     try:
-        text = json.dumps(
-            obj, allow_nan=False, ensure_ascii=True, separators=(",", ":"), default=_json_default
-        )
-    except ValueError as exc:  # NaN/infinity, or a circular reference
-        path = _safe_non_finite_path(obj)
+        return msgspec.convert(obj, kind, from_attributes=True)
+    except msgspec.ValidationError:
+        plain = _plain(obj)  # numpy scalars (not float, int or bool subclasses) as Python scalars
+    except RecursionError:
+        raise MessageError("bad_type", f"{schema}: nested too deeply") from None
+    try:
+        return msgspec.convert(plain, kind, from_attributes=True)
+    except msgspec.ValidationError as exc:
+        path = _safe_non_finite_path(plain)  # first, as a receiver's JSON reader would refuse it
         if path:
             raise MessageError("non_finite", f"{schema}: {path} is not finite") from None
-        raise MessageError("bad_type", f"{schema}: not JSON-serializable: {exc}") from None
-    except (TypeError, RecursionError) as exc:
-        raise MessageError("bad_type", f"{schema}: not JSON-serializable: {exc}") from None
-    data = text.encode("ascii")
-    if check is not None:
-        check(data)
-    return data
+        raise _validation_error(exc, plain) from None
 
 
-def _json_default(value: object) -> object:
-    """Scalars json does not know (numpy's), as Python scalars; anything else is a TypeError."""
+def _plain(value: object) -> object:
+    """``value`` with numbers as exact Python scalars and model objects as namespaces (what
+    :func:`msgspec.convert` takes), everything else as it was."""
+    if isinstance(value, bool | str) or value is None:
+        return value
     if type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"):
         return bool(value)
     if isinstance(value, numbers.Integral):
         return int(value)
     if isinstance(value, numbers.Real):
         return float(value)
-    raise TypeError(f"{type(value).__name__} is not JSON-serializable")
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return types.SimpleNamespace(**{f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)})
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, Iterable) and not isinstance(value, bytes | bytearray):
+        return [_plain(v) for v in value]  # a list, tuple, generator (the old encoders took any iterable)
+    return value
 
 
-def _safe_non_finite_path(obj: object) -> str:
+def _write(msg: Struct, schema: str) -> bytes:
+    """Compact ASCII JSON of ``msg``."""
     try:
-        return _non_finite_path(obj)
-    except RecursionError:  # nested too deeply (or circular): name no path
-        return ""
+        data = _ENCODER.encode(msg)
+    except UnicodeEncodeError:  # a lone surrogate in a text: json writes it as an escape
+        data = json.dumps(msgspec.to_builtins(msg), separators=(",", ":"), allow_nan=False).encode("ascii")
+    if not data.isascii():  # non-ASCII text, only inside strings: as json's \uXXXX escapes
+        data = _NON_ASCII.sub(lambda m: _encode_str(m.group())[1:-1], data.decode("utf-8")).encode("ascii")
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise MessageError("too_large", f"{schema}: {len(data)} bytes, limit {MAX_PAYLOAD_BYTES}")
+    return data
 
 
-def _non_finite_path(obj: object, path: str = "") -> str:
-    """Path of the first NaN/infinity inside ``obj``, ``""`` if none (for the messages)."""
-    if isinstance(obj, _NonFinite) or isinstance(obj, float) and not math.isfinite(obj):
-        return path or "payload"
-    if isinstance(obj, numbers.Real) and not isinstance(obj, numbers.Integral):
-        if not math.isfinite(float(obj)):  # numpy float32 NaN and the like
-            return path or "payload"
-    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list | tuple) else ()
-    for key, value in items:
-        found = _non_finite_path(value, f"{path}[{key}]" if not isinstance(key, str) else _join(path, key))
-        if found:
-            return found
-    return ""
+def _finite_or_none(v: object) -> object:
+    """A number as itself, a non-finite one as None (null); anything else for the type check to refuse."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        return v
+    return v if math.isfinite(v) else None
 
 
 # ---------------------------------------------------------------------------------- decoders
@@ -436,19 +465,11 @@ def decode_state(payload: bytes, limits: StateLimits | None = None) -> WorldStat
 
     ``limits``: also refuse a well-formed state outside these plausibility bounds (reason
     ``implausible``, the detail naming the value and the bound); None: the form only."""
-    obj = _load(payload, STATE_SCHEMA)
-    world = _id(obj, "world", "")
-    step = _int(obj, "step", "")
-    time = _float(obj, "time", "")
-    dt = _float(obj, "dt", "", positive=True)
-    vehicles_raw = _list(obj, "vehicles", "", MAX_VEHICLES)
-    vehicles = tuple(_vehicle(v, f"vehicles[{i}]") for i, v in enumerate(vehicles_raw))
-    seen: set[str] = set()
-    for i, v in enumerate(vehicles):
-        if v.id in seen:
-            raise MessageError("duplicate_id", f"vehicles[{i}].id: {_show(v.id)} appears twice")
-        seen.add(v.id)
-    state = WorldState(world=world, step=step, time=time, dt=dt, vehicles=vehicles)
+    msg = _read(payload, STATE_SCHEMA, StateMsg)
+    _state_rules(msg)
+    # msgspec builds the frozen dataclasses (the fields of VehicleMsg are VehicleState's) without
+    # their __init__, the cost of which is most of a state's decoding otherwise
+    state = msgspec.convert(msg, WorldState, from_attributes=True)
     if limits is not None:
         problem = state_problem(state, limits)
         if problem is not None:
@@ -461,42 +482,23 @@ def decode_plan(payload: bytes) -> Plan:
 
     ``horizon``, if present, must equal the number of trajectory points (``Plan.horizon``).
     """
-    obj = _load(payload, PLAN_SCHEMA)
-    world = _id(obj, "world", "")
-    ego = _id(obj, "ego", "")
-    step = _int(obj, "step", "")
-    time = _float(obj, "time", "")
-    dt = _float(obj, "dt", "", positive=True)
-    trajectory = _points(_get(obj, "trajectory", ""), "trajectory")
-    if not trajectory:
-        raise MessageError("bad_value", "trajectory: empty (a plan has at least one point)")
-    if "horizon" in obj:
-        horizon = _int(obj, "horizon", "")
-        if horizon != len(trajectory):
-            raise MessageError(
-                "bad_value", f"horizon: {horizon} but trajectory has {len(trajectory)} points"
-            )
-    predictions = {
-        human: _points(raw, f"predictions[{_show(human)}]")
-        for human, raw in _id_map(obj, "predictions", "").items()
-    }
-    humans = {
-        human: _human(raw, f"humans[{_show(human)}]")
-        for human, raw in _id_map(obj, "humans", "").items()
-    }
+    msg = _read(payload, PLAN_SCHEMA, PlanMsg)
+    _plan_rules(msg)
+    s, sh = msg.solver, msg.shield
+    solver = SolverReport(method=s.method, iterations=s.iterations, converged=s.converged, solve_ms=s.solve_ms,
+                          breakdown_clamped=tuple(s.breakdown_clamped), fallback=s.fallback, reason=s.reason,
+                          theta_game=_theta_map(s.theta_game, math.nan), theta_bound=_theta_map(s.theta_bound, math.inf))
+    shield = None if sh is None or sh is UNSET else ShieldReport(
+        intervened=sh.intervened, rule=sh.rule, against=sh.against, min_margin_m=sh.min_margin_m, decel=sh.decel,
+        unresolved=sh.unresolved, first_danger_s=sh.first_danger_s)  # fmt: skip
     return Plan(
-        world=world,
-        ego=ego,
-        step=step,
-        time=time,
-        dt=dt,
-        trajectory=trajectory,
-        predictions=predictions,
-        humans=humans,
-        theta_ego=_float(obj, "theta_ego", "", default=0.0),
-        solver=_solver(obj["solver"], "solver") if "solver" in obj else SolverReport(),
-        shield=_shield(obj["shield"], "shield") if obj.get("shield") is not None else None,
-    )
+        world=msg.world, ego=msg.ego, step=msg.step, time=msg.time, dt=msg.dt,
+        trajectory=_trajectory(msg.trajectory),
+        predictions={h: _trajectory(points) for h, points in msg.predictions.items()},
+        humans={h: HumanEstimate(cmetric=e.cmetric, theta=e.theta, cls=e.cls, window_s=e.window_s)
+                for h, e in msg.humans.items()},
+        theta_ego=msg.theta_ego, solver=solver, shield=shield,
+    )  # fmt: skip
 
 
 def decode_verify(payload: bytes) -> VerifyReport:
@@ -506,64 +508,209 @@ def decode_verify(payload: bytes) -> VerifyReport:
     required, as they are for every ``ok``; ``disagree`` may carry them, ``failed`` and
     ``skipped`` need a ``reason``.
     """
-    obj = _load(payload, VERIFY_SCHEMA)
-    status = _text(obj, "status", "", default="ok")
-    if status not in VERIFY_STATUSES:
-        raise MessageError("bad_value", f"status: {_show(status)} is not one of {', '.join(VERIFY_STATUSES)}")
-    need = status == "ok"
-    absent = None if not need else _MISSING
+    msg = _read(payload, VERIFY_SCHEMA, VerifyMsg)
+    _verify_rules(msg)
 
-    def opt_float(key):
-        return _float(obj, key, "", default=absent if key in _VERIFY_FIGURES else None, minimum=0.0)
+    def opt(value, absent=None):
+        return absent if value is UNSET else value
 
-    gaps = _list(obj, "nash_gap", "", MAX_VEHICLES, required=need)
-    rel = _list(obj, "nash_gap_rel", "", MAX_VEHICLES, required=False)
-    its = _list(obj, "ipopt_iterations", "", MAX_VEHICLES, required=False)
-    reason = obj.get("reason")
-    reason = None if reason is None else _as_text(reason, "reason")
-    if status in ("failed", "skipped") and not reason:
-        raise MessageError("missing_field", f"reason: a {status} report needs one")
     return VerifyReport(
-        world=_id(obj, "world", ""),
-        ego=_id(obj, "ego", ""),
-        step=_int(obj, "step", ""),
-        max_abs_gain_diff=opt_float("max_abs_gain_diff"),
-        max_abs_traj_diff_m=opt_float("max_abs_traj_diff_m"),
-        nash_gap=tuple(_as_float(g, f"nash_gap[{i}]") for i, g in enumerate(gaps)),
-        ibr_iterations=_int(obj, "ibr_iterations", "", default=absent),
-        ms=_float(obj, "ms", "", default=absent if need else 0.0, minimum=0.0),
-        status=status,
-        reason=reason,
-        nash_gap_rel=tuple(_as_float(g, f"nash_gap_rel[{i}]") for i, g in enumerate(rel)),
-        max_abs_offset_diff=opt_float("max_abs_offset_diff"),
-        risk_diff_rel=opt_float("risk_diff_rel"),
-        x0_cov_scale=opt_float("x0_cov_scale"),
-        players=_int(obj, "players", "", default=0),
-        states=_int(obj, "states", "", default=0),
-        ipopt_iterations=tuple(_int({f"ipopt_iterations[{i}]": k}, f"ipopt_iterations[{i}]", "")
-                               for i, k in enumerate(its)),
-    )
-
-
-#: the figures an ``ok`` report must carry (the fields of the original message)
-_VERIFY_FIGURES = ("max_abs_gain_diff", "max_abs_traj_diff_m")
+        world=msg.world, ego=msg.ego, step=msg.step,
+        max_abs_gain_diff=opt(msg.max_abs_gain_diff), max_abs_traj_diff_m=opt(msg.max_abs_traj_diff_m),
+        nash_gap=tuple(opt(msg.nash_gap, ())), ibr_iterations=opt(msg.ibr_iterations), ms=opt(msg.ms, 0.0),
+        status=msg.status, reason=opt(msg.reason), nash_gap_rel=tuple(opt(msg.nash_gap_rel, ())),
+        max_abs_offset_diff=opt(msg.max_abs_offset_diff), risk_diff_rel=opt(msg.risk_diff_rel),
+        x0_cov_scale=opt(msg.x0_cov_scale), players=opt(msg.players, 0), states=opt(msg.states, 0),
+        ipopt_iterations=tuple(opt(msg.ipopt_iterations, ())),
+    )  # fmt: skip
 
 
 def decode_status(payload: bytes) -> dict:
     """The fields of a ``riskgame.status/1`` payload as a dict; raises :class:`MessageError`."""
     obj = _load(payload, STATUS_SCHEMA)
-    return {
-        "schema": obj["schema"],
-        "role": _text(obj, "role", "", nonempty=True),
-        "world": _id(obj, "world", ""),
-        "id": _id(obj, "id", ""),
-        "uptime_s": _float(obj, "uptime_s", "", minimum=0.0),
-        "config": _object(obj, "config", ""),
-        "counters": _object(obj, "counters", ""),
-    }
+    msg = _convert(obj, StatusMsg)
+    _ids((("world", msg.world), ("id", msg.id)))
+    return {"schema": obj["schema"], "role": msg.role, "world": msg.world, "id": msg.id,
+            "uptime_s": msg.uptime_s, "config": msg.config, "counters": msg.counters}
 
 
-# ------------------------------------------------------------------------- parsing helpers
+def _read(payload: bytes, schema: str, kind: type):
+    """The message of type ``kind`` in ``payload``: the envelope by :func:`_load`, the fields by msgspec."""
+    return _convert(_load(payload, schema), kind)
+
+
+def _convert(obj: dict, kind: type):
+    try:
+        return msgspec.convert(obj, kind)
+    except msgspec.ValidationError as exc:
+        raise _validation_error(exc, obj) from None
+
+
+def _trajectory(points: list[PointMsg]) -> tuple[TrajectoryPoint, ...]:
+    astuple = msgspec.structs.astuple
+    return tuple(TrajectoryPoint(*astuple(p)) for p in points)
+
+
+def _theta_map(values: dict | None | UnsetType, none_is: float) -> dict:
+    """``solver.theta_game`` / ``theta_bound`` as the model holds them (null: ``none_is``)."""
+    if values is None or values is UNSET:
+        return {}
+    return {k: none_is if v is None else v for k, v in values.items()}
+
+
+# --------------------------------------------------------------------- rules across fields
+
+
+# is_valid_chunk, remembered: the same vehicles' ids come step after step (the regex is most of the check)
+_valid_id = functools.lru_cache(maxsize=1 << 16)(is_valid_chunk)
+
+
+def _ids(pairs: Iterable[tuple[str, str]]) -> None:
+    """Refuse the first ``(where, id)`` that is not a key chunk (``bad_id``)."""
+    for where, value in pairs:
+        if not _valid_id(value):
+            try:
+                validate_chunk(where, value)
+            except InvalidKeyChunk as exc:
+                raise MessageError("bad_id", str(exc)) from None
+
+
+def _state_rules(msg: StateMsg) -> None:
+    """Valid and unique ids."""
+    ids = [v.id for v in msg.vehicles]
+    if not (_valid_id(msg.world) and all(map(_valid_id, ids))):
+        _ids((("world", msg.world), *((f"vehicles[{i}].id", vid) for i, vid in enumerate(ids))))
+    if len(set(ids)) != len(ids):
+        seen: set[str] = set()
+        for i, vid in enumerate(ids):
+            if vid in seen:
+                raise MessageError("duplicate_id", f"vehicles[{i}].id: {_show(vid)} appears twice")
+            seen.add(vid)
+
+
+def _increasing(points: list[PointMsg], where: str) -> None:
+    previous = -math.inf
+    for i, p in enumerate(points):
+        if not p.t > previous:
+            raise MessageError("non_monotone", f"{where}[{i}].t: {p.t!r} does not exceed the previous {previous!r}")
+        previous = p.t
+
+
+def _plan_rules(msg: PlanMsg) -> None:
+    """Valid ids (world, ego, the keys of ``predictions`` and ``humans``), increasing times, the horizon."""
+    _ids((("world", msg.world), ("ego", msg.ego)))
+    _increasing(msg.trajectory, "trajectory")
+    if msg.horizon is not UNSET and msg.horizon != len(msg.trajectory):
+        raise MessageError("bad_value", f"horizon: {msg.horizon} but trajectory has {len(msg.trajectory)} points")
+    _ids((("predictions key", h) for h in msg.predictions))
+    for human, points in msg.predictions.items():
+        _increasing(points, f"predictions[{_show(human)}]")
+    _ids((("humans key", h) for h in msg.humans))
+
+
+def _verify_rules(msg: VerifyMsg) -> None:
+    """Valid ids; an ``ok`` report carries the original figures, ``failed`` and ``skipped`` a reason."""
+    _ids((("world", msg.world), ("ego", msg.ego)))
+    if msg.status == "ok":
+        for key in _VERIFY_REQUIRED:
+            if getattr(msg, key) is UNSET:
+                raise MessageError("missing_field", f"{key}: required field missing")
+    if msg.status in ("failed", "skipped") and not (isinstance(msg.reason, str) and msg.reason):
+        raise MessageError("missing_field", f"reason: a {msg.status} report needs one")
+
+
+# ------------------------------------------------------------------ msgspec's errors, as ours
+
+_AT = re.compile(r"^(?P<what>.*?)(?: - at `(?P<path>\$[^`]*)`)?$", re.S)
+_PATH_PART = re.compile(r"\.([^.\[]+)|\[(\d+)\]|\[(\.\.\.)\]")
+_EXPECTED_GOT = re.compile(r"^Expected `(?P<want>[^`]+)`, got `(?P<got>[^`]+)`$")
+_BOUND = re.compile(r"^Expected `(?P<kind>int|float)` (?P<op>>=|>|<=|<) (?P<bound>\S+)$")
+_LENGTH = re.compile(r"^Expected `(?P<kind>str|array|object)` of length (?P<op>>=|<=) (?P<bound>\d+)$")
+_MISSING_FIELD = re.compile(r"^Object missing required field `(?P<name>[^`]+)`$")
+_ENUM = re.compile(r"^Invalid enum value (?P<value>.+)$")
+_JSON_TYPES = {"float": "a number", "int": "an integer", "str": "a string", "bool": "a boolean", "array": "an array",
+               "object": "an object", "null": "null"}
+_JSON_KINDS = {"float": "number", "int": "number", "str": "string", "bool": "boolean"}
+
+
+def _validation_error(exc: msgspec.ValidationError, root: object, prefix: str = "") -> MessageError:
+    """The :class:`MessageError` of msgspec's ``exc`` about ``root`` (what was converted): the
+    reason, and the path in the codec's form (``vehicles[0].x``, ``humans['h3'].cmetric``) with
+    the value where it helps."""
+    text = " ".join(str(exc).splitlines())
+    m = _AT.match(text)
+    what, raw_path = (m.group("what"), m.group("path") or "$") if m else (text, "$")
+    parts: list[object] = []
+    value: object = root
+    for name, index, unknown in _PATH_PART.findall(raw_path[1:]):
+        if unknown:  # a value of a map: msgspec does not say which; find it again
+            mapping, kind = value, _MAP_VALUES.get(str(parts[-1]) if parts else "")
+            if isinstance(mapping, Mapping) and kind is not None:
+                where = _render(prefix, parts)
+                for key, item in mapping.items():
+                    try:
+                        msgspec.convert(item, kind, from_attributes=True)
+                    except msgspec.ValidationError as inner:
+                        return _validation_error(inner, item, f"{where}[{_show(key)}]")
+            parts.append("[...]")
+            value = _MISSING
+            continue
+        part: object = int(index) if index else name
+        parts.append(part)
+        value = _at(value, part)
+    return _message(what, _render(prefix, parts), value)
+
+
+def _render(prefix: str, parts: list) -> str:
+    """``prefix`` and the path ``parts`` in the codec's form: ``vehicles[0].x``."""
+    out = prefix
+    for p in parts:
+        out = f"{out}[{p}]" if isinstance(p, int) else out + p if p == "[...]" else _join(out, p)
+    return out
+
+
+def _at(value: object, part: object) -> object:
+    """``value[part]`` / ``value.part`` (what a path names), or :data:`_MISSING`."""
+    try:
+        if isinstance(part, int):
+            return value[part]  # type: ignore[index]
+        if isinstance(value, Mapping):
+            return value.get(part, _MISSING)
+        return getattr(value, "cls" if part == "class" else str(part), _MISSING)
+    except (TypeError, IndexError, KeyError):
+        return _MISSING
+
+
+def _message(what: str, path: str, value: object) -> MessageError:
+    """The error of msgspec's message ``what`` about ``value`` at ``path`` ("" for the message itself)."""
+    shown = "" if value is _MISSING else f"{_show(value)} "
+    where = path or "payload"
+    if m := _MISSING_FIELD.match(what):
+        return MessageError("missing_field", f"{_join(path, m['name'])}: required field missing")
+    if m := _EXPECTED_GOT.match(what):
+        want = " or ".join(_JSON_TYPES.get(w, f"`{w}`") for w in m["want"].split(" | "))
+        got = m["got"] if value is _MISSING else _kind(value)
+        return MessageError("bad_type", f"{where}: expected {want}, got {_JSON_KINDS.get(got, got)}")
+    if m := _BOUND.match(what):
+        if m["kind"] == "float" and abs(float(m["bound"])) == _DBL_MAX:
+            return MessageError("non_finite", f"{where}: {shown}is not a finite number")
+        return MessageError("bad_value", f"{where}: {shown}is not {m['op']} {m['bound']}")
+    if m := _LENGTH.match(what):
+        size = f"{len(value)} " if isinstance(value, str | list | tuple | Mapping) else ""
+        unit = "characters" if m["kind"] == "str" else "entries"
+        if m["op"] == "<=":
+            return MessageError("too_large", f"{where}: {size}{unit}, limit {m['bound']}")
+        return MessageError("bad_value", f"{where}: empty")
+    if m := _ENUM.match(what):
+        choices = _CHOICES.get(where.rpartition(".")[2])
+        return MessageError("bad_value", f"{where}: {m['value']} is not one of {', '.join(choices)}" if choices
+                            else f"{where}: {m['value']} is not allowed")
+    if what == "Number out of range":
+        return MessageError("non_finite", f"{where}: integer too large for a float")
+    return MessageError("bad_value", f"{where}: {what}")
+
+
+# --------------------------------------------------------------------------- the envelope
 
 _MISSING = object()
 _VERSION = re.compile(r"(\d+)(?:\.(\d+))?")
@@ -675,245 +822,100 @@ def _kind(value: object) -> str:
     return "object"
 
 
-def _get(obj: dict, key: str, path: str) -> object:
-    if key not in obj:
-        raise MessageError("missing_field", f"{_join(path, key)}: required field missing")
-    return obj[key]
 
-
-def _as_float(value: object, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise MessageError("bad_type", f"{where}: expected a number, got {_kind(value)}")
+def _dump(obj: dict, check: Callable[[bytes], object] | None) -> bytes:
+    """Compact ASCII JSON of ``obj``, then (``check``) the decoder's verdict on it."""
+    schema = obj["schema"]
     try:
-        result = float(value)
-    except OverflowError:
-        raise MessageError("non_finite", f"{where}: integer too large for a float") from None
-    if not math.isfinite(result):  # unreachable: the parser marks these; kept as the invariant
-        raise MessageError("non_finite", f"{where}: not finite")
-    return result
-
-
-def _float(obj: dict, key: str, path: str, *, default: object = _MISSING,
-           minimum: float | None = None, positive: bool = False) -> float:
-    value = obj.get(key, _MISSING)
-    if type(value) is not float:  # the parser's floats are finite; the rest takes the slow path
-        if value is _MISSING and default is not _MISSING:
-            return default  # type: ignore[return-value]
-        value = _as_float(_get(obj, key, path), _join(path, key))
-    if positive and not value > 0.0:
-        raise MessageError("bad_value", f"{_join(path, key)}: {value!r} is not positive")
-    if minimum is not None and value < minimum:
-        raise MessageError("bad_value", f"{_join(path, key)}: {value!r} is below {minimum!r}")
-    return value
-
-
-def _int(obj: dict, key: str, path: str, *, default: object = _MISSING, minimum: int = 0) -> int:
-    value = obj.get(key, _MISSING)
-    if type(value) is int and minimum <= value <= _INT64:
-        return value
-    if value is _MISSING and default is not _MISSING:
-        return default  # type: ignore[return-value]
-    where = _join(path, key)
-    value = _get(obj, key, path)
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise MessageError("bad_type", f"{where}: expected an integer, got {_kind(value)}")
-    raise MessageError("bad_value", f"{where}: {_show(value)} is outside [{minimum}, 2**63-1]")
-
-
-def _bool(obj: dict, key: str, path: str, *, default: bool) -> bool:
-    if key not in obj:
-        return default
-    value = obj[key]
-    if not isinstance(value, bool):
-        raise MessageError("bad_type", f"{_join(path, key)}: expected a boolean, got {_kind(value)}")
-    return value
-
-
-def _as_text(value: object, where: str, *, nonempty: bool = False) -> str:
-    if not isinstance(value, str):
-        raise MessageError("bad_type", f"{where}: expected a string, got {_kind(value)}")
-    if len(value) > MAX_TEXT:
-        raise MessageError("too_large", f"{where}: {len(value)} characters, limit {MAX_TEXT}")
-    if nonempty and not value:
-        raise MessageError("bad_value", f"{where}: empty")
-    return value
-
-
-def _text(obj: dict, key: str, path: str, *, default: object = _MISSING, nonempty: bool = False) -> str:
-    value = obj.get(key, _MISSING)
-    if type(value) is str and len(value) <= MAX_TEXT and (value or not nonempty):
-        return value
-    if value is _MISSING and default is not _MISSING:
-        return default  # type: ignore[return-value]
-    return _as_text(_get(obj, key, path), _join(path, key), nonempty=nonempty)
-
-
-def _as_id(value: object, where: str) -> str:
-    if type(value) is str and is_valid_chunk(value):
-        return value
-    if not isinstance(value, str):
-        raise MessageError("bad_type", f"{where}: expected a string, got {_kind(value)}")
-    try:
-        return validate_chunk(where, value)
-    except InvalidKeyChunk as exc:
-        raise MessageError("bad_id", str(exc)) from None
-
-
-def _id(obj: dict, key: str, path: str) -> str:
-    return _as_id(_get(obj, key, path), _join(path, key))
-
-
-def _list(obj: dict, key: str, path: str, limit: int, *, required: bool = True) -> list:
-    if key not in obj and not required:
-        return []
-    where = _join(path, key)
-    return _as_list(_get(obj, key, path), where, limit)
-
-
-def _as_list(value: object, where: str, limit: int) -> list:
-    if not isinstance(value, list):
-        raise MessageError("bad_type", f"{where}: expected an array, got {_kind(value)}")
-    if len(value) > limit:
-        raise MessageError("too_large", f"{where}: {len(value)} entries, limit {limit}")
-    return value
-
-
-def _object(obj: dict, key: str, path: str) -> dict:
-    value = _get(obj, key, path)
-    if not isinstance(value, dict):
-        raise MessageError("bad_type", f"{_join(path, key)}: expected an object, got {_kind(value)}")
-    return value
-
-
-def _id_map(obj: dict, key: str, path: str) -> dict:
-    """An optional object keyed by vehicle ids (``predictions``, ``humans``)."""
-    if key not in obj:
-        return {}
-    where = _join(path, key)
-    value = _object(obj, key, path)
-    if len(value) > MAX_VEHICLES:
-        raise MessageError("too_large", f"{where}: {len(value)} entries, limit {MAX_VEHICLES}")
-    for vid in value:
-        _as_id(vid, f"{where} key")
-    return value
-
-
-def _vehicle(raw: object, where: str) -> VehicleState:
-    if not isinstance(raw, dict):
-        raise MessageError("bad_type", f"{where}: expected an object, got {_kind(raw)}")
-    role = _text(raw, "role", where)
-    if role not in ROLES:
-        raise MessageError("bad_value", f"{where}.role: {_show(role)} is not one of {', '.join(ROLES)}")
-    return VehicleState(
-        id=_id(raw, "id", where),
-        role=role,
-        x=_float(raw, "x", where),
-        y=_float(raw, "y", where),
-        speed=_float(raw, "speed", where),
-        heading=_float(raw, "heading", where),
-        accel=_float(raw, "accel", where, default=0.0),
-        edge=_text(raw, "edge", where, default=""),
-        lane_index=_int(raw, "lane_index", where, default=0, minimum=-1),  # -1: off the road (the bridge's convention)
-        lane_pos=_float(raw, "lane_pos", where, default=0.0),
-        lateral_offset=_float(raw, "lateral_offset", where, default=0.0),
-        length=_float(raw, "length", where, default=5.0, positive=True),
-        width=_float(raw, "width", where, default=1.8, positive=True),
-    )
-
-
-def _points(raw: object, where: str) -> tuple[TrajectoryPoint, ...]:
-    points = []
-    previous = -math.inf
-    for i, p in enumerate(_as_list(raw, where, MAX_POINTS)):
-        at = f"{where}[{i}]"
-        if not isinstance(p, dict):
-            raise MessageError("bad_type", f"{at}: expected an object, got {_kind(p)}")
-        point = TrajectoryPoint(
-            t=_float(p, "t", at),
-            x=_float(p, "x", at),
-            y=_float(p, "y", at),
-            speed=_float(p, "speed", at),
-            heading=_float(p, "heading", at, default=0.0),
-            accel=_float(p, "accel", at, default=0.0),
+        text = json.dumps(
+            obj, allow_nan=False, ensure_ascii=True, separators=(",", ":"), default=_json_default
         )
-        if not point.t > previous:
-            raise MessageError("non_monotone", f"{at}.t: {point.t!r} does not exceed the previous {previous!r}")
-        previous = point.t
-        points.append(point)
-    return tuple(points)
+    except ValueError as exc:  # NaN/infinity, or a circular reference
+        path = _safe_non_finite_path(obj)
+        if path:
+            raise MessageError("non_finite", f"{schema}: {path} is not finite") from None
+        raise MessageError("bad_type", f"{schema}: not JSON-serializable: {exc}") from None
+    except (TypeError, RecursionError) as exc:
+        raise MessageError("bad_type", f"{schema}: not JSON-serializable: {exc}") from None
+    data = text.encode("ascii")
+    if check is not None:
+        check(data)
+    return data
 
 
-def _human(raw: object, where: str) -> HumanEstimate:
-    if not isinstance(raw, dict):
-        raise MessageError("bad_type", f"{where}: expected an object, got {_kind(raw)}")
-    cmetric = _get(raw, "cmetric", where)
-    return HumanEstimate(
-        cmetric=None if cmetric is None else _as_float(cmetric, f"{where}.cmetric"),
-        theta=_float(raw, "theta", where),
-        cls=_text(raw, "class", where, nonempty=True),
-        window_s=_float(raw, "window_s", where, default=0.0, minimum=0.0),
-    )
+def _json_default(value: object) -> object:
+    """Scalars json does not know (numpy's), as Python scalars; anything else is a TypeError."""
+    if type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"):
+        return bool(value)
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value)
+    raise TypeError(f"{type(value).__name__} is not JSON-serializable")
 
 
-def _solver(raw: object, where: str) -> SolverReport:
-    if not isinstance(raw, dict):
-        raise MessageError("bad_type", f"{where}: expected an object, got {_kind(raw)}")
-    clamped = _list(raw, "breakdown_clamped", where, MAX_VEHICLES, required=False)
-    reason = raw.get("reason")
-    return SolverReport(
-        method=_text(raw, "method", where, default="ileq", nonempty=True),
-        iterations=_int(raw, "iterations", where, default=0),
-        converged=_bool(raw, "converged", where, default=False),
-        solve_ms=_float(raw, "solve_ms", where, default=0.0, minimum=0.0),
-        breakdown_clamped=tuple(
-            _as_text(p, f"{where}.breakdown_clamped[{i}]", nonempty=True) for i, p in enumerate(clamped)
-        ),
-        fallback=_bool(raw, "fallback", where, default=False),
-        reason=None if reason is None else _as_text(reason, f"{where}.reason"),
-        theta_game=_id_numbers(raw, "theta_game", where, none_is=math.nan),
-        theta_bound=_id_numbers(raw, "theta_bound", where, none_is=math.inf),
-    )
+def _safe_non_finite_path(obj: object) -> str:
+    try:
+        return _non_finite_path(obj)
+    except RecursionError:  # nested too deeply (or circular): name no path
+        return ""
 
 
-def _finite_or_none(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
+def _non_finite_path(obj: object, path: str = "") -> str:
+    """Path of the first NaN/infinity inside ``obj``, ``""`` if none (for the messages)."""
+    if isinstance(obj, _NonFinite) or isinstance(obj, float) and not math.isfinite(obj):
+        return path or "payload"
+    if isinstance(obj, numbers.Real) and not isinstance(obj, numbers.Integral):
+        if not math.isfinite(float(obj)):  # numpy float32 NaN and the like
+            return path or "payload"
+    if isinstance(obj, types.SimpleNamespace):  # a model object, as _plain gives it
+        obj = vars(obj)
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list | tuple) else ()
+    for key, value in items:
+        found = _non_finite_path(value, f"{path}[{key}]" if not isinstance(key, str) else _join(path, key))
+        if found:
+            return found
+    return ""
 
 
-def _id_numbers(raw: dict, key: str, where: str, none_is: float) -> dict:
-    """An optional object of vehicle id -> number (null: ``none_is``, e.g. an infinite bound)."""
-    obj = raw.get(key)
-    if obj is None:
-        return {}
-    path = _join(where, key)
-    if not isinstance(obj, dict):
-        raise MessageError("bad_type", f"{path}: expected an object, got {_kind(obj)}")
-    if len(obj) > MAX_VEHICLES:
-        raise MessageError("bad_value", f"{path}: more than {MAX_VEHICLES} entries")
+
+
+# --------------------------------------------------------------------------------- JSON Schema
+
+
+def json_schemas() -> dict[str, dict]:
+    """JSON Schema (draft 2020-12) of each message, by schema name, generated from the types.
+
+    ``schema`` is required and names the message (any minor version); the rest is msgspec's
+    schema of the type. Written to ``docs/contracts/schema/<name>.json`` by ``make schema``
+    (``python -m riskgame.service.codec --write-schema DIR``)."""
     out = {}
-    for vid, v in obj.items():
-        if v is None:
-            out[vid] = none_is
-        elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
-            out[vid] = float(v)
-        else:
-            raise MessageError("bad_value", f"{path}.{vid}: expected a finite number or null, got {v!r}")
+    for name, kind in MESSAGES.items():
+        base, _, major = name.rpartition("/")
+        schema = msgspec.json.schema(kind)
+        top = schema["$defs"][kind.__name__]
+        top["properties"]["schema"] = {"type": "string", "pattern": f"^{re.escape(base)}/{major}(\\.[0-9]+)?$",
+                                       "description": f"{name}, any minor version"}
+        top["required"] = ["schema", *top.get("required", [])]
+        out[name] = {"$schema": "https://json-schema.org/draft/2020-12/schema", "$id": f"{base}.json",
+                     "title": name, **schema}
     return out
 
 
-def _optional(raw: dict, key: str, where: str, convert: Callable[[object, str], object]) -> object:
-    value = raw.get(key)
-    return None if value is None else convert(value, _join(where, key))
+def write_json_schemas(folder: str) -> list[str]:
+    """Write :func:`json_schemas` as ``<folder>/<name>.json`` (``riskgame.state.json``, ...); the paths."""
+    from pathlib import Path
+
+    from riskgame.models.json_file import write_json
+
+    return [str(write_json(Path(folder) / f"{name.rpartition('/')[0]}.json", schema, indent=2))
+            for name, schema in json_schemas().items()]
 
 
-def _shield(raw: object, where: str) -> ShieldReport:
-    if not isinstance(raw, dict):
-        raise MessageError("bad_type", f"{where}: expected an object, got {_kind(raw)}")
-    return ShieldReport(
-        intervened=_bool(raw, "intervened", where, default=False),
-        rule=_optional(raw, "rule", where, lambda v, w: _as_text(v, w, nonempty=True)),
-        against=_optional(raw, "against", where, _as_text),
-        min_margin_m=_optional(raw, "min_margin_m", where, _as_float),
-        decel=_float(raw, "decel", where, default=0.0, minimum=0.0),
-        unresolved=_bool(raw, "unresolved", where, default=False),
-        first_danger_s=_optional(raw, "first_danger_s", where, _as_float),
-    )
+if __name__ == "__main__":  # python -m riskgame.service.codec --write-schema docs/contracts/schema
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Write the JSON Schema of the messages, generated from their types.")
+    parser.add_argument("--write-schema", metavar="DIR", required=True, help="folder of the .json files")
+    for path in write_json_schemas(parser.parse_args().write_schema):
+        print(path)
