@@ -9,8 +9,9 @@ them with msgspec; the decoders convert the parsed payload into them and build t
 Every payload is one UTF-8 JSON object with ``"schema": "<name>/<major>[.<minor>]"``. Encoders
 write compact ASCII JSON (non-ASCII text as ``\\uXXXX`` escapes), fields in the order of the
 types, floats in the shortest form that reads back to the same float (``decode(encode(x)) == x``
-exactly; msgspec writes ``1e16`` and ``1e-05`` as ``1e16`` and ``0.00001``). Decoders are strict
-and raise only :class:`MessageError`:
+exactly; the digits of Python's ``repr``, the notation msgspec's: ``1e16`` and ``0.00001`` where
+``repr`` writes ``1e+16`` and ``1e-05``, the same numbers for any JSON reader).
+Decoders are strict and raise only :class:`MessageError`:
 
 * the payload is at most :data:`MAX_PAYLOAD_BYTES`, valid UTF-8, one JSON object, without
   duplicate keys, ``NaN``/``Infinity`` or numbers that overflow a float, anywhere (the envelope,
