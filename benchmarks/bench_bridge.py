@@ -15,7 +15,7 @@ vehicle, so only the bridge's reading, logging and publishing costs differ):
 
 ``codec`` rows (``--codec-states K``, default 300): the messages alone, on ``K`` states of the
 same run: ``encode_state`` (the bridge's send, with its check) and ``decode_state`` (the planner
-service's receive, form only and with its road's plausibility bounds), microseconds per message.
+service's receive, form only and with its road's plausibility bounds), CPU microseconds per message.
 
 ``ratio`` is the bridge's cost over SUMO's: ``(ms/step - plain ms/step) / plain ms/step``
 (the co-simulation issue's target: under 0.20), from wall-clock time; ``cpu ratio`` the same
@@ -76,8 +76,9 @@ def _bridge(scenario, steps: int, log: bool, publish: Callable[[WorldState], Non
 
 
 def _codec(scenario, states: int, repeats: int) -> dict[str, float]:
-    """[us] per message of ``encode_state`` / ``decode_state`` over ``states`` states of a bridge run
-    (best of ``repeats`` passes: the codec's cost without the machine's other load)."""
+    """[us] per message of ``encode_state`` / ``decode_state`` over ``states`` states of a bridge run:
+    the thread's CPU time (``time.thread_time``), best of ``repeats`` passes (the codec's cost, as
+    far as possible without the machine's other load)."""
     from riskgame.planner.plausibility import StateLimits
     from riskgame.service.codec import decode_state, encode_state
 
@@ -89,16 +90,16 @@ def _codec(scenario, states: int, repeats: int) -> dict[str, float]:
     assert all(decode_state(p) == ws for p, ws in zip(payloads, world_states))
     best = {"encode_state": math.inf, "decode_state": math.inf, "decode_state+limits": math.inf}
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for ws in world_states:
             encode_state(ws)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         for p in payloads:
             decode_state(p)
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         for p in payloads:
             decode_state(p, limits)
-        t3 = time.perf_counter()
+        t3 = time.thread_time()
         for name, dt in (("encode_state", t1 - t0), ("decode_state", t2 - t1), ("decode_state+limits", t3 - t2)):
             best[name] = min(best[name], 1e6 * dt / states)
     mean_vehicles = statistics.mean(len(ws.vehicles) for ws in world_states)
@@ -234,7 +235,7 @@ def run_benchmark(
         "python": platform.python_version(),
         "machine": platform.machine(),
         "rows": rows,
-        "codec": "[us] per message over the states of one bridge run, best of the repeats",
+        "codec": "[us] CPU time per message over the states of one bridge run, best of the repeats",
         "codec_rows": codec_rows,
     }
 
