@@ -405,12 +405,13 @@ def _to_msg(obj: object, kind: type, schema: str):
     its JSON types and bounds checked; numpy scalars and other numbers are taken as Python's."""
     try:
         return msgspec.convert(obj, kind, from_attributes=True)
-    except msgspec.ValidationError:
+    except (msgspec.ValidationError, RecursionError):
+        pass
+    try:
         plain = _plain(obj)  # numpy scalars (not float, int or bool subclasses) as Python scalars
+        return msgspec.convert(plain, kind, from_attributes=True)
     except RecursionError:
         raise MessageError("bad_type", f"{schema}: nested too deeply") from None
-    try:
-        return msgspec.convert(plain, kind, from_attributes=True)
     except msgspec.ValidationError as exc:
         path = _safe_non_finite_path(plain)  # first, as a receiver's JSON reader would refuse it
         if path:
