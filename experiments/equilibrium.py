@@ -1,53 +1,90 @@
-"""The merge in the paper's setting: two agents that both follow the feedback equilibrium of the
-risk-sensitive game, with the game's noise sampled (Chandra et al. 2022, claims 3-5; Wang et al.
-2020, Sec. VI).
+"""The merge in the paper's setting: two agents that both follow the feedback Nash equilibrium of
+one risk-sensitive game, with the game's noise sampled (Chandra et al. 2022, claims 3-5; Wang et
+al. 2020, Sec. VI).
 
-No SUMO driver model: agent 1 (``ego``) comes up the acceleration lane and must merge into lane 0,
-agent 2 (``h0``) drives in lane 0. Every 0.1 s step, each agent solves the game of the scene with
-the planner's own pipeline (``planner.core.plan_step``: the same costs, constraints, bounds and
-theta scale as the planner service) and applies the first control of *its own* equilibrium
-strategy; then each agent's unmodelled acceleration ``a ~ N(0, diag(s_x^2, s_y^2))`` (the game's
-noise model, ``models.dynamics.velocity_noise``) is sampled and the double integrator steps:
+The scene is a symmetric zipper merge (``ZipperMerge``): two approach lanes side by side (centres
+at y = -c for agent 1, +c for agent 2) converge over a taper into one lane (y = 0) at the merge
+point ``x_m``. Both agents start at the same speed, which both want to keep, agent 1 ``d`` before
+the merge point and agent 2 ``offset`` ahead of it: the geometry forces neither to yield, so who
+passes the merge point first and how close they come are decided by the game (and the offset).
 
-    p' = p + v dt + 1/2 (u + a) dt^2,    v' = v + (u + a) dt
+Each agent's cost is the same structure (``planner.game_builder.GameWeights``, the planner's
+own weights): its speed, lateral speed 0, the centre line of its lane into the merged lane, the
+road edges, proximity to the other (an ellipse along the road), effort. The noise is each agent's
+unmodelled acceleration ``a ~ N(0, diag(s_x^2, s_y^2))`` (``models.dynamics.velocity_noise``):
+what the other cannot predict about it, the same for both (the planner's figure for a human,
+``PlannerConfig.human_accel_std``). Each player's risk term acts on the whole noise: a risk-averse
+player weighs the other's unpredictability (and its own) in its cost-to-go.
 
-Agent i's game is the scene seen from agent i: its own costs and the other's, its own theta and
-its belief about the other's theta. In claims 3-4 both beliefs are the truth (one shared game, as
-in the paper); in claim 5 agent 1 believes the human's theta is 0 (Wang et al.'s neutral baseline)
-or the true one, while the human plays its true theta.
+theta is on the scene's scale (``planner.risk_scale``): the bound theta*_i of the risk-neutral
+equilibrium's LQ game (``scene_bound``), and ``theta_game_i = (theta_i / 5) rho theta*_i``. The
+equilibrium is the iterative LEQ solution (``solvers.ileq``) from the risk-neutral one; a theta
+shrunk there for breakdown is reported (``shrunk``).
 
-Pure and deterministic: a function of its arguments and seed (the solver runs on iteration
-limits, its wall-clock budget off); no files.
+Both agents then follow their feedback strategy ``u_t = U_t - P_t (x_t - X_t)`` (nominal path X,
+U and gains P of the equilibrium; no replanning: the strategy is the equilibrium's feedback law)
+while the sampled noise acts:
+
+    x_{t+1} = A x_t + B (u_t + a_t)
+
+In claims 3-4 both play one game (both thetas known to both). In claim 5 agent 1 plays the
+equilibrium of the game in which agent 2's theta is its belief (0: Wang et al.'s neutral
+baseline, or the truth) and expects that game's minimum distance; agent 2 plays the equilibrium of
+the true game.
+
+Pure and deterministic: a function of its arguments and seed; no files, no clocks.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from riskgame.models.dynamics import NU
-from riskgame.models.road import RoadModel
-from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
-from riskgame.models.spacing import box_distance, bumper_gap, lateral_clearance
-from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
-
-EGO, HUMAN = "ego", "h0"
+from riskgame.models.costs import Hinge, Path, PlayerCost, Proximity, Tracking
+from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY, joint_matrices, velocity_noise
+from riskgame.models.spacing import box_distance
+from riskgame.planner.game_builder import GameWeights
+from riskgame.planner.risk_scale import RiskScale, game_theta, scene_bound
+from riskgame.solvers.ileq import IleqResult, IleqSettings, NonlinearGame, solve_ileq
 
 
 @dataclass(frozen=True)
-class MergeSetup:
-    """Initial conditions of the two-agent merge (units in the comments)."""
+class ZipperMerge:
+    """The symmetric merge and its noise (units in the comments)."""
 
-    ego_x: float = 420.0  # [m] agent 1's start on the acceleration lane
-    ego_speed: float = 20.0  # [m/s]
-    human_speed: float = 22.0  # [m/s] agent 2 in lane 0
-    human_offset_m: float = 0.0  # [m] agent 2's start relative to agent 1 (positive: ahead)
-    duration_s: float = 9.0  # [s] simulated
+    lane_offset_m: float = 1.6  # [m] |y| of each approach lane's centre (two 3.2 m lanes side by side)
+    merged_half_width_m: float = 1.6  # [m] half width of the merged lane (centre y = 0)
+    merge_x_m: float = 60.0  # [m] the merge point, ahead of agent 1's start (x = 0)
+    taper_m: float = 40.0  # [m] the approach lanes converge over this length before the merge point
+    speed: float = 20.0  # [m/s] both agents' start speed and the speed each wants
+    offset_m: float = 0.0  # [m] agent 2's start ahead of agent 1 (negative: behind)
+    horizon_s: float = 8.0  # [s] the game's horizon and the simulated time
     dt: float = 0.1  # [s]
     length: float = 5.0  # [m] both cars
     width: float = 1.8  # [m]
+    accel_std: float = 1.0  # [m/s2] each agent's unmodelled longitudinal acceleration (the noise)
+    lat_accel_std: float = 0.2  # [m/s2] its unmodelled lateral acceleration
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.horizon_s / self.dt))
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """One solved game: nominal path X [T+1, 8], U [T, 4], gains P [T, 4, 8]; the game thetas
+    played [2] (after any shrink), the bounds theta* [2], the players shrunk for breakdown."""
+
+    X: np.ndarray
+    U: np.ndarray
+    P: np.ndarray
+    theta_game: np.ndarray
+    bound: np.ndarray
+    shrunk: tuple[int, ...]
+    converged: bool
 
 
 @dataclass(frozen=True)
@@ -55,121 +92,183 @@ class MergeOutcome:
     """What one sampled run of the merge did."""
 
     min_box_distance_m: float  # smallest box-to-box distance over the run
-    min_gap_m: float  # smallest bumper gap while the cars overlap across the road (nan: never)
-    agent1_yields: bool  # agent 2 passed the merge point (the acceleration lane's end) first
-    agent1_merged: bool  # agent 1 reached lane 0 before the acceleration lane ended
+    agent1_yields: bool  # agent 2 passed the merge point first
     contact: bool  # the boxes overlapped at some step
-    expected_min_box_distance_m: float  # agent 1's own prediction at the start (its game)
-    fallback_steps: int  # steps at which a solve failed (that agent braked)
-    shrunk_steps: int  # steps at which a theta was shrunk for breakdown
+    expected_min_box_distance_m: float  # along agent 1's equilibrium (its game's nominal path)
+    expected_agent1_yields: bool  # in agent 1's equilibrium
+    theta_game_1: float  # the game thetas agent 1's equilibrium was solved with
+    theta_game_2: float
+    bound_1: float  # theta* of the scene per player
+    bound_2: float
+    shrunk: int  # players whose theta was shrunk for breakdown (both equilibria)
+    converged: bool  # both equilibria converged
+    max_abs_accel: float  # [m/s2] largest |control| applied (the equilibrium's demand)
+    agent1_share: float  # agent 1's share of the separation gained over the run (``separation_share``)
     steps: int
 
 
-def _vehicle(vid: str, role: str, p: np.ndarray, v: np.ndarray, road: RoadModel, setup: MergeSetup) -> VehicleState:
-    speed = float(math.hypot(v[0], v[1]))
-    heading = float(math.atan2(v[1], v[0])) if speed > 1e-3 else 0.0
-    return VehicleState(id=vid, role=role, x=float(p[0]), y=float(p[1]), speed=speed, heading=heading,
-                        lane_index=road.nearest_lane(float(p[1])), length=setup.length, width=setup.width)
+def merge_game(setup: ZipperMerge, weights: GameWeights = GameWeights()) -> NonlinearGame:
+    """The two-player game of the zipper merge, thetas 0 (set them with ``replace``)."""
+    n = 2 * NX
+    A, B = joint_matrices(2, setup.dt)
+    W = velocity_noise(2, setup.dt, setup.accel_std, setup.lat_accel_std)
+    x0 = np.array([0.0, -setup.lane_offset_m, setup.speed, 0.0,
+                   setup.offset_m, setup.lane_offset_m, setup.speed, 0.0])
+    xm, taper = setup.merge_x_m, setup.taper_m
+    half = 0.5 * setup.width
+    costs = []
+    for k, side in enumerate((-1.0, 1.0)):
+        o = NX * k
+        lane = side * setup.lane_offset_m
+        path_x = np.array([xm - taper, xm])
+        path_y = np.array([lane, 0.0])
+        outer = lane + side * setup.merged_half_width_m  # the approach lane's outer edge
+        terms = [Tracking(n, o + VX, setup.speed, weights.speed),
+                 Tracking(n, o + VY, 0.0, weights.lateral_speed),
+                 Path(n, o + PX, path_x, path_y, weights.lane),
+                 # the outer edge: the approach lane's until the merge point, then the merged lane's
+                 Hinge(n, o + PY, side, side * (abs(outer) - half), side * (setup.merged_half_width_m - half),
+                       o + PX, xm, weights.edge),
+                 Proximity(n, o + PX, (NX * (1 - k) + PX,), weights.proximity, weights.prox_Lx, weights.prox_Ly)]
+        costs.append(PlayerCost(n, tuple(terms)))
+    R = np.zeros((2, 2 * NU, 2 * NU))
+    for k in range(2):
+        R[k, NU * k, NU * k] = 2.0 * weights.accel
+        R[k, NU * k + 1, NU * k + 1] = 2.0 * weights.lat_accel
+    return NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=np.zeros(2), x0=x0, m=(NU, NU),
+                         T=setup.steps, dt=setup.dt, names=("agent1", "agent2"))
 
 
-def _world(step: int, pos: dict, vel: dict, road: RoadModel, setup: MergeSetup, ego_role: str) -> WorldState:
-    vehicles = tuple(_vehicle(vid, "ego" if vid == ego_role else "human", pos[vid], vel[vid], road, setup)
-                     for vid in (EGO, HUMAN))
-    return WorldState(world="equilibrium", step=step, time=step * setup.dt, dt=setup.dt, vehicles=vehicles)
+SETTINGS = IleqSettings(max_iter=60, tol=0.01, time_budget_s=math.inf)  # iteration limits only
 
 
-def _first_control(outcome, me: str, U_prev: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Agent ``me``'s first control from its solve (the braking fallback when it failed)."""
-    result, spec = outcome.result, outcome.spec
-    if result is None or spec is None or outcome.plan.solver.fallback:
-        first = outcome.plan.trajectory[0]
-        return np.array([first.accel, 0.0]), True
-    k = spec.ids.index(me)
-    return np.array(result.U[0, NU * k:NU * k + NU]), False
+BOUND_ROUNDS = 4  # re-solves with the bound lowered to the played game's (see solve_equilibrium)
 
 
-def simulate_merge(theta_1: float, theta_2: float, seed: int, road: RoadModel, config: PlannerConfig,
-                   setup: MergeSetup = MergeSetup(), belief_2: float | None = None) -> MergeOutcome:
-    """One sampled run: agent 1 with ``theta_1`` believing agent 2's theta is ``belief_2``
-    (default: the truth ``theta_2``), agent 2 with ``theta_2`` believing the truth about agent 1."""
+def solve_equilibrium(game: NonlinearGame, theta_user: tuple[float, float], scale: RiskScale = RiskScale(),
+                      settings: IleqSettings = SETTINGS, neutral: IleqResult | None = None) -> tuple[Equilibrium, IleqResult]:
+    """The feedback equilibrium with the users' thetas [2] mapped onto the scene's bound, and the
+    risk-neutral solution it started from (pass ``neutral`` to reuse it).
+
+    The bound theta*_i is ``worst_case_bound`` of the risk-neutral equilibrium's LQ game: the same
+    in every cell of the grid (a property of the scene, not of the thetas played), so -5 is as
+    strongly risk-seeking as +5 is averse. A risk-sensitive equilibrium moves the path, and the LQ
+    game about the moved path can break down below that bound: the solver then halves the theta.
+    Then the bound is lowered to that of the game actually played (``worst_case_bound`` of the
+    last LQ game solved) and the game re-solved from the neutral solution, at most
+    ``BOUND_ROUNDS`` times, as the planner carries the solved game's bound (``planner.core``). A
+    shrink left after that is reported."""
+    if neutral is None:
+        neutral = solve_ileq(replace(game, theta=np.zeros(2)), None, settings)
+    user = np.asarray(theta_user, float)
+    bound = worst_case_bound(neutral.lq_game, scale)
+    res = neutral
+    for _ in range(BOUND_ROUNDS):
+        theta = game_theta(user, bound, scale)
+        if not np.any(theta):
+            break
+        res = solve_ileq(replace(game, theta=theta), neutral.U, settings)
+        if not res.shrunk:
+            break
+        bound = np.minimum(bound, worst_case_bound(res.lq_game, scale))
+    return Equilibrium(X=res.X, U=res.U, P=res.P, theta_game=np.array(res.theta), bound=bound,
+                       shrunk=tuple(res.shrunk), converged=bool(res.converged and neutral.converged)), neutral
+
+
+def worst_case_bound(lq, scale: RiskScale) -> np.ndarray:
+    """theta*_i [N]: the largest fraction of player i's neutral margin b0_i at which it does not
+    break down whatever the others play at the ends of their range, averse or seeking
+    (``scene_bound`` along every sign pattern with player i averse; the minimum over them).
+
+    ``scene_bound`` alone tests all players averse together; in the merge a risk-seeking opponent
+    breaks an averse player down earlier (about 0.26 against 0.44 at offset -6 m), so that bound
+    played at rho = 0.7 still broke down whenever the other was risk-seeking."""
+    N = lq.N
+    out = np.full(N, np.inf)
+    for signs in itertools.product((1.0, -1.0), repeat=N):
+        b = scene_bound(lq, scale, np.array(signs))
+        for i in range(N):
+            if signs[i] > 0:  # only an averse player can break down: the pattern bounds it
+                out[i] = min(out[i], b[i])
+    return out
+
+
+def _min_distance(X: np.ndarray, setup: ZipperMerge) -> float:
+    d = box_distance(X[:, PX], X[:, PY], setup.length, setup.width,
+                     X[:, NX + PX], X[:, NX + PY], setup.length, setup.width)
+    return float(np.min(d))
+
+
+def _passes_first(X: np.ndarray, setup: ZipperMerge) -> int:
+    """0 or 1: the agent that reaches the merge point first (the one ahead at the end if neither
+    or only one reaches it; ties to agent 1)."""
+    t = []
+    for k in range(2):
+        x = X[:, NX * k + PX]
+        hit = np.nonzero(x >= setup.merge_x_m)[0]
+        if hit.size == 0:
+            t.append(math.inf)
+        elif hit[0] == 0:
+            t.append(0.0)
+        else:
+            i = hit[0]  # linear interpolation of the crossing within the step
+            t.append(i - 1 + (setup.merge_x_m - x[i - 1]) / (x[i] - x[i - 1]))
+    if math.isinf(t[0]) and math.isinf(t[1]):
+        return int(X[-1, NX + PX] > X[-1, PX])
+    return int(t[1] < t[0])
+
+
+def separation_share(X: np.ndarray, setup: ZipperMerge) -> float:
+    """Agent 1's share of the separation along the road gained over the run: each agent's
+    displacement against driving on at its start speed, signed so that opening the gap counts
+    positive (the one behind falling back, the one ahead pulling away); NaN when the two together
+    opened less than 0.1 m. 1: agent 1 made all the room, 0: agent 2 did."""
+    drift = X[-1, [PX, NX + PX]] - (X[0, [PX, NX + PX]] + X[0, [VX, NX + VX]] * setup.steps * setup.dt)
+    ahead2 = 1.0 if X[-1, NX + PX] >= X[-1, PX] else -1.0
+    e1, e2 = -ahead2 * drift[0], ahead2 * drift[1]
+    return float(e1 / (e1 + e2)) if e1 + e2 > 0.1 else math.nan
+
+
+def sample_run(plays: tuple[Equilibrium, Equilibrium], game: NonlinearGame, setup: ZipperMerge,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One run with the noise sampled: agent k follows the feedback strategy of ``plays[k]``.
+    Returns X [T+1, 8] and the applied controls U [T, 4]."""
+    T = setup.steps
+    X = np.empty((T + 1, 2 * NX))
+    U = np.empty((T, 2 * NU))
+    X[0] = game.x0
+    noise = rng.normal(0.0, 1.0, (T, 2 * NU)) * np.tile([setup.accel_std, setup.lat_accel_std], 2)
+    for t in range(T):
+        for k, eq in enumerate(plays):
+            c = slice(NU * k, NU * k + NU)
+            U[t, c] = eq.U[t, c] - eq.P[t, c] @ (X[t] - eq.X[t])
+        X[t + 1] = game.A @ X[t] + game.B @ (U[t] + noise[t])
+    return X, U
+
+
+def simulate_merge(theta_1: float, theta_2: float, seed: int, setup: ZipperMerge = ZipperMerge(),
+                   belief_2: float | None = None, samples: int = 1,
+                   scale: RiskScale = RiskScale()) -> list[MergeOutcome]:
+    """``samples`` sampled runs of the merge for one offset: agent 1 (theta_1) plays the
+    equilibrium of the game in which agent 2's theta is ``belief_2`` (default: the truth
+    ``theta_2``), agent 2 that of the true game. Noise seeded by ``seed``."""
+    game = merge_game(setup)
+    true_eq, neutral = solve_equilibrium(game, (theta_1, theta_2), scale)
+    belief_eq = true_eq if belief_2 is None or belief_2 == theta_2 else \
+        solve_equilibrium(game, (theta_1, belief_2), scale, neutral=neutral)[0]
+    expected = _min_distance(belief_eq.X, setup)
+    expected_yield = _passes_first(belief_eq.X, setup) == 1
     rng = np.random.default_rng(seed)
-    belief_2 = theta_2 if belief_2 is None else belief_2
-    pos = {EGO: np.array([setup.ego_x, road.ramp_y]),
-           HUMAN: np.array([setup.ego_x + setup.human_offset_m, road.lane_y[0]])}
-    vel = {EGO: np.array([setup.ego_speed, 0.0]), HUMAN: np.array([setup.human_speed, 0.0])}
-    # iteration limits only, no wall-clock budget: a run is a function of its arguments and seed
-    config = replace(config, ileq=replace(config.ileq, time_budget_s=math.inf))
-    cfg = {EGO: replace(config, theta_ego=theta_1, target_lane=0),
-           HUMAN: replace(config, theta_ego=theta_2, target_lane=0, v_ref=setup.human_speed)}
-    beliefs = {EGO: {HUMAN: HumanEstimate(cmetric=None, theta=belief_2, cls="given")},
-               HUMAN: {EGO: HumanEstimate(cmetric=None, theta=theta_1, cls="given")}}
-    noise_std = {EGO: (config.accel_std, config.lat_accel_std),
-                 HUMAN: (getattr(config, "human_accel_std", config.accel_std),
-                         getattr(config, "human_lat_accel_std", config.lat_accel_std))}
-    warm: dict[str, WarmStart | None] = {EGO: None, HUMAN: None}
-    steps = int(round(setup.duration_s / setup.dt))
-    dt = setup.dt
-    min_box, min_gap, contact = math.inf, math.inf, False
-    fallback = shrunk = 0
-    passed: dict[str, int] = {}
-    merged = False
-    expected = math.nan
-    U_prev = {EGO: np.zeros(NU), HUMAN: np.zeros(NU)}
-    for k in range(steps):
-        controls = {}
-        for me in (EGO, HUMAN):
-            ws = _world(k, pos, vel, road, setup, ego_role=me)
-            out = plan_step(ws, me, road, cfg[me], beliefs[me], warm[me])
-            warm[me] = out.warm
-            u, failed = _first_control(out, me, U_prev[me])
-            fallback += failed
-            shrunk += bool(out.plan.solver.breakdown_clamped)
-            controls[me] = u
-            if k == 0 and me == EGO:
-                expected = _predicted_min_distance(out, setup)
-        for vid in (EGO, HUMAN):
-            sx, sy = noise_std[vid]
-            a = controls[vid] + rng.normal(0.0, [sx, sy])
-            pos[vid] = pos[vid] + vel[vid] * dt + 0.5 * a * dt * dt
-            vel[vid] = vel[vid] + a * dt
-            vel[vid][0] = max(vel[vid][0], 0.0)  # cars do not reverse
-            U_prev[vid] = controls[vid]
-        pe, ph = pos[EGO], pos[HUMAN]
-        d = float(box_distance(pe[0], pe[1], setup.length, setup.width, ph[0], ph[1], setup.length, setup.width))
-        min_box = min(min_box, d)
-        contact |= d <= 0.0
-        if lateral_clearance(pe[1], ph[1], setup.width, setup.width) < 0:
-            front, rear = (ph, pe) if ph[0] >= pe[0] else (pe, ph)
-            min_gap = min(min_gap, float(bumper_gap(front[0], rear[0], setup.length, setup.length)))
-        if road.nearest_lane(float(pe[1])) == 0 and road.ramp_end_x is not None and pe[0] < road.ramp_end_x:
-            merged = True
-        for vid in (EGO, HUMAN):
-            if vid not in passed and road.ramp_end_x is not None and pos[vid][0] >= road.ramp_end_x:
-                passed[vid] = k
-    yields = _yields(passed, pos)
-    return MergeOutcome(min_box_distance_m=min_box, min_gap_m=min_gap if math.isfinite(min_gap) else math.nan,
-                        agent1_yields=yields, agent1_merged=merged, contact=contact,
-                        expected_min_box_distance_m=expected, fallback_steps=fallback, shrunk_steps=shrunk,
-                        steps=steps)
-
-
-def _yields(passed: dict[str, int], pos: dict) -> bool:
-    """Agent 1 yields when agent 2 passes the merge point first (or is ahead at the end when
-    one of them never reached it)."""
-    if EGO in passed and HUMAN in passed and passed[EGO] != passed[HUMAN]:
-        return passed[HUMAN] < passed[EGO]
-    if (EGO in passed) != (HUMAN in passed):
-        return HUMAN in passed
-    return bool(pos[HUMAN][0] > pos[EGO][0])
-
-
-def _predicted_min_distance(outcome, setup: MergeSetup) -> float:
-    """The smallest box distance between the two agents along agent 1's own equilibrium
-    prediction (its plan and its prediction of agent 2)."""
-    pred = outcome.plan.predictions.get(HUMAN)
-    if not pred or outcome.plan.solver.fallback:
-        return math.nan
-    ego = outcome.plan.trajectory
-    n = min(len(ego), len(pred))
-    return float(min(box_distance(ego[s].x, ego[s].y, setup.length, setup.width,
-                                  pred[s].x, pred[s].y, setup.length, setup.width) for s in range(n)))
+    shrunk = len(set(true_eq.shrunk)) + (len(set(belief_eq.shrunk)) if belief_eq is not true_eq else 0)
+    out = []
+    for _ in range(samples):
+        X, U = sample_run((belief_eq, true_eq), game, setup, rng)
+        d = _min_distance(X, setup)
+        out.append(MergeOutcome(
+            min_box_distance_m=d, agent1_yields=_passes_first(X, setup) == 1, contact=d <= 0.0,
+            expected_min_box_distance_m=expected, expected_agent1_yields=expected_yield,
+            theta_game_1=float(belief_eq.theta_game[0]), theta_game_2=float(belief_eq.theta_game[1]),
+            bound_1=float(true_eq.bound[0]), bound_2=float(true_eq.bound[1]), shrunk=shrunk,
+            converged=true_eq.converged and belief_eq.converged,
+            max_abs_accel=float(np.max(np.abs(U))), agent1_share=separation_share(X, setup), steps=setup.steps))
+    return out

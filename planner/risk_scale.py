@@ -56,9 +56,16 @@ class RiskScale:
             raise ValueError("risk scale: need iterations >= 1 and refresh_steps >= 1")
 
 
-def scene_bound(lq, scale: RiskScale) -> np.ndarray:
+def scene_bound(lq, scale: RiskScale, direction=None) -> np.ndarray:
     """theta*_i [N] of the LQ game ``lq`` (its own thetas ignored): s* b0_i, see the module
-    docstring. A player on whose cost no noise acts has b0 = inf (reported as inf)."""
+    docstring. A player on whose cost no noise acts has b0 = inf (reported as inf).
+
+    ``direction`` [N] in [-1, 1] (default: all 1, every player averse together): s* is the
+    largest fraction at which the recursion with player i at ``s direction_i b0_i`` still holds,
+    i.e. the bound along the thetas actually played (``theta_user / user_max``). A risk-seeking
+    opponent can break an averse player down earlier than an averse one (measured in the
+    equilibrium merge, ``experiments/equilibrium.py``), so the all-averse case is not always the
+    tightest."""
     from riskgame.solvers.lq_game import BreakdownError, NonUniqueEquilibriumError
     from riskgame.solvers.riccati import riccati_pass
 
@@ -68,11 +75,12 @@ def scene_bound(lq, scale: RiskScale) -> np.ndarray:
     except (BreakdownError, NonUniqueEquilibriumError):  # a singular coupled system: no bound known
         return np.full(N, np.inf)
     capped = np.where(np.isfinite(b0) & (b0 > 0), np.minimum(b0, scale.max_bound), scale.max_bound)
+    d = np.ones(N) if direction is None else np.clip(np.asarray(direction, float), -1.0, 1.0)
     lo, hi = 0.0, 1.0
     for _ in range(scale.iterations):
         mid = 0.5 * (lo + hi)
         try:
-            riccati_pass(lq.with_theta(mid * capped), bound=False)
+            riccati_pass(lq.with_theta(mid * d * capped), bound=False)
             lo = mid
         except BreakdownError:
             hi = mid
