@@ -4,8 +4,9 @@ al. 2020, Sec. VI).
 
 The scene is a symmetric zipper merge (``ZipperMerge``): two approach lanes side by side (centres
 at y = -c for agent 1, +c for agent 2) converge over a taper into one lane (y = 0) at the merge
-point ``x_m``. Both agents start at the same speed, which both want to keep, agent 1 ``d`` before
-the merge point and agent 2 ``offset`` ahead of it: the geometry forces neither to yield, so who
+point ``x_m``. Both agents start at the same speed, which both want to keep, ``x_m`` before the
+merge point give or take half the ``offset`` (agent 2 ``offset`` ahead of agent 1): mirroring the
+scene (y -> -y) swaps the two agents exactly, the geometry forces neither to yield, so who
 passes the merge point first and how close they come are decided by the game (and the offset).
 
 Each agent's cost is the same structure (``planner.game_builder.GameWeights``, the planner's
@@ -57,7 +58,8 @@ class ZipperMerge:
 
     lane_offset_m: float = 1.6  # [m] |y| of each approach lane's centre (two 3.2 m lanes side by side)
     merged_half_width_m: float = 1.6  # [m] half width of the merged lane (centre y = 0)
-    merge_x_m: float = 60.0  # [m] the merge point, ahead of agent 1's start (x = 0)
+    merge_x_m: float = 60.0  # [m] the merge point, ahead of the pair's centre (agent 1 starts at -offset/2,
+    #                          agent 2 at +offset/2)
     taper_m: float = 40.0  # [m] the approach lanes converge over this length before the merge point
     speed: float = 20.0  # [m/s] both agents' start speed and the speed each wants
     offset_m: float = 0.0  # [m] agent 2's start ahead of agent 1 (negative: behind)
@@ -112,8 +114,8 @@ def merge_game(setup: ZipperMerge, weights: GameWeights = GameWeights()) -> Nonl
     n = 2 * NX
     A, B = joint_matrices(2, setup.dt)
     W = velocity_noise(2, setup.dt, setup.accel_std, setup.lat_accel_std)
-    x0 = np.array([0.0, -setup.lane_offset_m, setup.speed, 0.0,
-                   setup.offset_m, setup.lane_offset_m, setup.speed, 0.0])
+    h = 0.5 * setup.offset_m  # the pair is centred on x = 0: mirroring the scene swaps the agents exactly
+    x0 = np.array([-h, -setup.lane_offset_m, setup.speed, 0.0, h, setup.lane_offset_m, setup.speed, 0.0])
     xm, taper = setup.merge_x_m, setup.taper_m
     half = 0.5 * setup.width
     costs = []

@@ -30,6 +30,7 @@ TWO_EGO_SETUP = ("SUMO merge: agent 1 (`ego`) on the ramp, agent 2 (`ego2`) in l
 OFFSET_RANGE = (-9.0, 9.0)  # [m] agent 2's start relative to agent 1: where the merge is contested (at
 #   constant speeds they reach the merge point inside each other's proximity ellipse, |dx| < prox_Lx = 9 m)
 OFFSET_SEED = 20200601
+MODEL_VERSION = 2  # of the zipper merge (``experiments.equilibrium``): in the cell key, so a change is re-run
 GRIDS = {
     "tiny": {"thetas": [-5.0, 5.0], "runs": 1, "samples": 2, "duration_s": 8.0},
     "full": {"thetas": [-5.0, -3.0, -1.0, 1.0, 3.0, 5.0], "runs": 20, "samples": 10, "duration_s": 8.0},
@@ -46,7 +47,7 @@ def _cell(theta_1: float, theta_2: float, run: int, g: dict, belief_2: float | N
     """Run ``run`` of a cell: one offset, its equilibria solved once, ``samples`` noise draws."""
     return Cell("equilibrium", {"theta_1": theta_1, "theta_2": theta_2, "belief_2": belief_2, "seed": run,
                                 "human_offset_m": offset(run), "duration_s": g["duration_s"],
-                                "samples": g["samples"], "setting": "zipper"})
+                                "samples": g["samples"], "setting": f"zipper-{MODEL_VERSION}"})
 
 
 def cells(grid: str, runs: int | None, risk_map=None, name: str = "equilibrium-merge") -> list[Cell]:
@@ -267,7 +268,7 @@ def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equ
 
 EQ_SETUP = ("A symmetric zipper merge (`experiments/equilibrium.py`, `ZipperMerge`): two approach lanes side by side "
             "(centres y = -1.6 m for agent 1, +1.6 m for agent 2) converge over 40 m into one lane at the merge point, "
-            "60 m ahead of agent 1's start; both start at 20 m/s and want 20 m/s; agent 2 starts offset uniform on "
+            "60 m ahead of the pair's centre; both start at 20 m/s and want 20 m/s; agent 2 starts ahead of agent 1 by an offset uniform on "
             f"{OFFSET_RANGE} m (one offset per run, the same in every cell). Both agents have the same cost structure "
             "(the planner's `GameWeights`) and the same noise (unmodelled acceleration, 1.0 m/s2 along, 0.2 m/s2 across: "
             "the planner's figure for a human). theta on the scene's scale: theta_game = (theta / 5) 0.7 theta*, theta* "

@@ -1,49 +1,121 @@
-"""The merge at the feedback equilibrium (both agents play the game, noise sampled): determinism,
-physics sanity, and the experiment's analysis on the tiny grid."""
+"""The zipper merge at the feedback equilibrium (both agents play one risk-sensitive game, noise
+sampled): determinism, the strategy reproducing its own path without noise, the mirror symmetry of
+the scene, the worst-case theta bound, and the experiment's analysis on the tiny grid."""
 
+import itertools
 import math
 from dataclasses import astuple, replace
 
 import numpy as np
 import pytest
 
-from riskgame.experiments.equilibrium import MergeSetup, simulate_merge
-from riskgame.planner.core import PlannerConfig
+from riskgame.experiments.equilibrium import (
+    ZipperMerge,
+    merge_game,
+    sample_run,
+    separation_share,
+    simulate_merge,
+    solve_equilibrium,
+    worst_case_bound,
+)
+from riskgame.planner.risk_scale import RiskScale, scene_bound
+from riskgame.solvers.lq_game import BreakdownError
+from riskgame.solvers.riccati import riccati_pass
+
+CONTESTED = ZipperMerge(offset_m=1.5)  # the two reach the merge point nearly together
 
 
-@pytest.fixture(scope="module")
-def road():
-    from riskgame.sumo_scenarios.roads import road_for_scenario
-
-    return road_for_scenario("merge")
-
-
-def test_same_seed_same_run_other_seed_other_noise(road):
-    setup = MergeSetup(duration_s=1.5, human_offset_m=5.0)
-    a = simulate_merge(1.0, -1.0, 3, road, PlannerConfig(), setup)
-    b = simulate_merge(1.0, -1.0, 3, road, PlannerConfig(), setup)
-    c = simulate_merge(1.0, -1.0, 4, road, PlannerConfig(), setup)
-    np.testing.assert_equal(astuple(a), astuple(b))  # NaN == NaN here (no overlap across the road)
-    assert a.min_box_distance_m != c.min_box_distance_m
-    assert math.isfinite(a.min_box_distance_m) and a.steps == 15
+def test_same_seed_same_runs_other_seed_other_noise():
+    a = simulate_merge(1.0, -1.0, 3, CONTESTED, samples=2)
+    b = simulate_merge(1.0, -1.0, 3, CONTESTED, samples=2)
+    c = simulate_merge(1.0, -1.0, 4, CONTESTED, samples=2)
+    assert [astuple(o) for o in a] == [astuple(o) for o in b]
+    assert a[0].min_box_distance_m != c[0].min_box_distance_m
+    assert a[0].min_box_distance_m != a[1].min_box_distance_m  # two draws of one run differ
+    assert a[0].expected_min_box_distance_m == c[0].expected_min_box_distance_m  # the equilibrium is noise-free
+    assert a[0].steps == CONTESTED.steps and a[0].converged
 
 
-def test_no_interaction_when_far_apart_and_no_noise(road):
-    """Agent 2 far ahead and no noise: agent 1 merges, agent 2 passes the merge point first, and
-    agent 1's own prediction of the distance at the start matches the noiseless outcome."""
-    cfg = replace(PlannerConfig(), accel_std=1e-6, lat_accel_std=1e-6, human_accel_std=1e-6, human_lat_accel_std=1e-6)
-    out = simulate_merge(0.0, 0.0, 0, road, cfg, MergeSetup(duration_s=3.0, human_offset_m=60.0))
-    assert out.agent1_yields and not out.contact and out.fallback_steps == 0
-    assert out.min_box_distance_m > 50.0
-    assert out.expected_min_box_distance_m == pytest.approx(out.min_box_distance_m, rel=0.05)
+def test_without_noise_the_feedback_strategy_follows_its_own_nominal_path():
+    """Noise off: both agents following the feedback strategy drive exactly the equilibrium's
+    nominal path (the deviation the gains act on stays 0), so observed = expected."""
+    quiet = replace(CONTESTED, accel_std=0.0, lat_accel_std=0.0)
+    game = merge_game(quiet)
+    eq, _ = solve_equilibrium(game, (3.0, -3.0))
+    X, U = sample_run((eq, eq), game, quiet, np.random.default_rng(0))
+    np.testing.assert_allclose(X, eq.X, atol=1e-9)
+    np.testing.assert_allclose(U, eq.U, atol=1e-9)
+    out = simulate_merge(3.0, -3.0, 0, quiet)[0]
+    assert out.min_box_distance_m == pytest.approx(out.expected_min_box_distance_m, abs=1e-9)
+    assert out.agent1_yields == out.expected_agent1_yields
 
 
-def test_noise_is_the_games_noise(road):
-    """With the game's noise switched off two seeds give the same run; with it on they differ."""
-    quiet = replace(PlannerConfig(), accel_std=1e-9, lat_accel_std=1e-9, human_accel_std=1e-9,
-                    human_lat_accel_std=1e-9)
-    setup = MergeSetup(duration_s=1.0, human_offset_m=150.0)
-    q = [simulate_merge(0.0, 0.0, s, road, quiet, setup).min_box_distance_m for s in (0, 1)]
-    n = [simulate_merge(0.0, 0.0, s, road, PlannerConfig(), setup).min_box_distance_m for s in (0, 1)]
-    assert q[0] == pytest.approx(q[1], abs=1e-6)
-    assert abs(n[0] - n[1]) > 1e-3
+@pytest.mark.parametrize("thetas", [(5.0, -3.0), (-1.0, 3.0)])
+def test_mirroring_the_scene_swaps_the_agents(thetas):
+    """y -> -y with the thetas swapped and the offset negated is the same merge with the agents'
+    roles exchanged: the same minimum distance, the other agent passes first, the shares swap."""
+    setup = ZipperMerge(offset_m=2.0, accel_std=0.0, lat_accel_std=0.0)
+    mirror = replace(setup, offset_m=-2.0)
+    a = simulate_merge(thetas[0], thetas[1], 0, setup)[0]
+    b = simulate_merge(thetas[1], thetas[0], 0, mirror)[0]
+    assert a.expected_min_box_distance_m == pytest.approx(b.expected_min_box_distance_m, abs=1e-6)
+    assert a.expected_agent1_yields != b.expected_agent1_yields
+    assert a.agent1_share == pytest.approx(1.0 - b.agent1_share, abs=1e-6)
+
+
+def test_theta_changes_the_equilibrium_and_never_breaks_down_on_the_scale():
+    """On the scene's scale no |theta| <= 5 pair breaks down (no shrink), and the risk attitude
+    moves the equilibrium: the averse agent makes more of the room than the seeking one."""
+    game = merge_game(CONTESTED)
+    neutral = None
+    eqs = {}
+    for pair in itertools.product((-5.0, 5.0), repeat=2):
+        eqs[pair], neutral = solve_equilibrium(game, pair, neutral=neutral)
+        assert eqs[pair].shrunk == () and eqs[pair].converged
+        assert np.all(np.abs(eqs[pair].theta_game) < eqs[pair].bound)
+    assert np.max(np.abs(eqs[(5.0, 5.0)].U - eqs[(-5.0, -5.0)].U)) > 0.1  # [m/s2]
+    share_averse = separation_share(eqs[(5.0, -5.0)].X, CONTESTED)
+    share_seeking = separation_share(eqs[(-5.0, 5.0)].X, CONTESTED)
+    assert share_averse > share_seeking
+
+
+def test_worst_case_bound_holds_for_every_sign_pattern_and_is_tight():
+    """At theta* every pattern of averse / seeking players at +-theta* passes the recursion; 10 %
+    beyond it some pattern breaks down (the bisection's precision is 2^-6); and a risk-seeking
+    opponent lowers the bound below the all-averse one of ``scene_bound``."""
+    game = merge_game(CONTESTED)
+    _, neutral = solve_equilibrium(game, (0.0, 0.0))
+    lq = neutral.lq_game
+    scale = RiskScale()
+    b = worst_case_bound(lq, scale)
+    assert np.all(np.isfinite(b)) and np.all(b > 0)
+    for signs in itertools.product((1.0, -1.0), repeat=2):
+        riccati_pass(lq.with_theta(np.array(signs) * b), bound=False)  # does not raise
+    broke = 0
+    for signs in itertools.product((1.0, -1.0), repeat=2):
+        try:
+            riccati_pass(lq.with_theta(1.1 * np.array(signs) * b), bound=False)
+        except BreakdownError:
+            broke += 1
+    assert broke >= 1
+    assert np.all(b <= scene_bound(lq, scale) + 1e-12)
+    assert np.all(b < scene_bound(lq, scale))  # measured here: about 0.27 against 0.46
+
+
+def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
+    from riskgame.experiments import exp_equilibrium as E
+
+    cells = E.cells("tiny", None)
+    results = [E.run_cell(c.params) for c in cells]
+    again = [E.run_cell(c.params) for c in cells[:1]]
+    assert again[0]["samples"] == results[0]["samples"]  # determinism for a fixed seed
+    summary = E.analyse_merge(cells, results, tmp_path, {})
+    assert (tmp_path / "equilibrium_merge.png").stat().st_size > 0
+    text = (tmp_path / "report.md").read_text()
+    assert "claim 3" in text and "claim 4" in text
+    assert summary["total_runs"] == len(cells) * E.GRIDS["tiny"]["samples"]
+    assert summary["verdict_claim3"] == "inconclusive"  # one offset: no interval
+    assert math.isfinite(summary["variance_explained_by_thetas"])
+    base = E.baseline_cells("tiny", None)
+    out = E.analyse_baseline(base, [E.run_cell(c.params) for c in base], tmp_path, {})
+    assert out["rmse_true_m"] >= 0 and out["rmse_neutral_m"] >= 0
