@@ -110,12 +110,12 @@ def _num(v) -> float:
     return math.nan if v is None else float(v)
 
 
-def _heat(ax, plt, axis, M, title, label, fmt):
+def _heat(ax, plt, axis, M, title, label, fmt, roles=("agent 1, merging", "agent 2, lane 0")):
     im = ax.imshow(M, origin="lower", cmap="viridis", aspect="auto")
     ax.set_xticks(range(len(axis)), [f"{v:g}" for v in axis])
     ax.set_yticks(range(len(axis)), [f"{v:g}" for v in axis])
-    ax.set_xlabel("theta_2 (agent 2, lane 0)")
-    ax.set_ylabel("theta_1 (agent 1, merging)")
+    ax.set_xlabel(f"theta_2 ({roles[1]})")
+    ax.set_ylabel(f"theta_1 ({roles[0]})")
     ax.set_title(title, fontsize=10)
     for i in range(M.shape[0]):
         for j in range(M.shape[1]):
@@ -185,12 +185,14 @@ def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equ
                           sum(bool(r["contact"]) for r in sel)) + extra)
     plt = R.pyplot()
     fig, axes = plt.subplots(1, 3 if eq else 2, figsize=(18 if eq else 12, 4.6))
-    _heat(axes[0], plt, axis, dist, "mean minimum box distance [m]", "m", "{:.2f}")
-    _heat(axes[1], plt, axis, yld, "P(agent 1 yields: agent 2 passes the merge point first)", "probability", "{:.2f}")
+    roles = ("agent 1, left approach lane", "agent 2, right approach lane") if eq else ("agent 1, merging", "agent 2, lane 0")
+    _heat(axes[0], plt, axis, dist, "mean minimum box distance [m]", "m", "{:.2f}", roles)
+    _heat(axes[1], plt, axis, yld, "P(agent 1 yields: agent 2 passes the merge point first)", "probability", "{:.2f}",
+          roles)
     if eq:
         share_m = np.array([[np.nanmean([_num(r["agent1_share"]) for r in rows if r["theta_1"] == a and r["theta_2"] == b])
                              for b in axis] for a in axis])
-        _heat(axes[2], plt, axis, share_m, "agent 1's share of the room made", "share", "{:.2f}")
+        _heat(axes[2], plt, axis, share_m, "agent 1's share of the room made", "share", "{:.2f}", roles)
     fig.suptitle("zipper merge, both agents at the feedback equilibrium (noise sampled)" if eq
                  else "SUMO merge, both agents planned by their own planner (two egos)")
     fig.tight_layout()
@@ -339,7 +341,13 @@ def analyse_baseline(cells_, results, out: Path, context: dict) -> dict:
     fig.savefig(out / "equilibrium_baseline.png", dpi=110)
     plt.close(fig)
     R.write_report(out / "report.md", "Neutral vs true theta for the human, at the feedback equilibrium", claims,
-                   [("RMSE by the human's true theta", R.md_table(("theta_2", "RMSE neutral [m]", "RMSE true [m]"), by))],
+                   [("RMSE by the human's true theta", R.md_table(("theta_2", "RMSE neutral [m]", "RMSE true [m]"), by)),
+                    ("Set-up", "The zipper merge of `equilibrium-merge` (below). Agent 1 (the ego) plays theta 0 and "
+                               "the equilibrium of the game in which agent 2's theta is 0 (Wang et al.'s neutral "
+                               "baseline) or agent 2's true theta; agent 2 plays the equilibrium of the true game. "
+                               "Expected: the minimum box distance along agent 1's own equilibrium; observed: that "
+                               "of each sampled run (the neutral and the true run of one offset share the noise "
+                               "draws). Figure: `equilibrium_baseline.png`.\n\n" + EQ_SETUP)],
                    context)
     return {"verdict": verdict, "rmse_neutral_m": rn, "rmse_true_m": rt, "rmse_neutral_run_mean_m": rn_m,
             "rmse_true_run_mean_m": rt_m, "mean_observed_min_distance_m": observed, "total_runs": len(rows)}
