@@ -19,9 +19,10 @@ One *cell* is one run: ``(theta, lanes, density, seed)``.
 * ``zeta`` of the cell is the ego's windowed-mean CMetric over the whole run (``score_log``,
   5 s windows, 1 s stride: the same definition that scores humans online).
 
-Each cell is a pure task run in its own process (libsumo: one simulation per process), writes
-its result as one JSON file in the cache folder (atomically) and returns it; a cell whose file
-exists with the same settings is not run again, so an interrupted calibration resumes.
+The grid runs on the one sweep engine (``experiments.sweep``: Dask, a worker runs one cell at a
+time and closes its SUMO simulation before the next), each run a ``calibration`` cell
+(``experiments.cells``) whose key hashes the run and the shared settings; every result is cached
+as one JSON file (atomically), so an interrupted calibration resumes.
 
 Functions here are pure (no argument parsing, no printing); ``service/cli/calibrate.py`` is the
 command. Results and what they mean: ``docs/calibration.md``.
@@ -35,11 +36,10 @@ import hashlib
 import json
 import logging
 import math
-import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -279,43 +279,21 @@ def run_cell(cell: Cell, settings: CellSettings = CellSettings(), *, keep_dir: s
 
 
 # --------------------------------------------------------------------------------------------
-# cache and the parallel grid
+# the grid on the sweep engine (experiments/sweep.py)
 
 
-def cell_file(cache_dir: str | Path, cell: Cell, settings: CellSettings) -> Path:
-    """Where a cell's record lives: one JSON per cell and settings digest."""
-    return Path(cache_dir) / f"{cell.key}_{settings.digest}.json"
+def sweep_cell(cell: Cell, settings: CellSettings):
+    """The sweep engine's cell (kind ``calibration``) of one calibration run: its key hashes the
+    run and the shared settings, so a cache entry is reused only for the same settings."""
+    from .cells import Cell as SweepCell
+
+    return SweepCell("calibration", {"run": cell.to_json(), "settings": settings.to_json()})
 
 
-def _write_atomic(path: Path, obj: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(obj, fh, indent=1)
-        fh.write("\n")
-    os.replace(tmp, path)
-
-
-def load_cached(cache_dir: str | Path, cell: Cell, settings: CellSettings) -> dict | None:
-    """The cached record of ``cell`` (None if absent, unreadable or made with other settings)."""
-    path = cell_file(cache_dir, cell, settings)
-    try:
-        rec = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    if rec.get("schema") != CELL_SCHEMA or rec.get("settings_digest") != settings.digest or rec.get("key") != cell.key:
-        return None
-    return rec
-
-
-def _cell_task(cell: Cell, settings: CellSettings, cache_dir: str) -> dict:
-    """Worker entry point (module level: spawn pickles it by reference)."""
-    import logging
-
+def run_sweep_cell(params: dict) -> dict:
+    """The ``calibration`` cell kind (``experiments.cells``): one run's record."""
     logging.getLogger("riskgame").setLevel(logging.ERROR)  # a failing step is counted, not printed
-    rec = run_cell(cell, settings)
-    _write_atomic(cell_file(cache_dir, cell, settings), rec)
-    return rec
+    return run_cell(Cell(**params["run"]), CellSettings(**params["settings"]))
 
 
 @dataclass
@@ -329,53 +307,28 @@ class GridRun:
     wall_s: float = 0.0
 
 
-def run_grid(cells: Sequence[Cell], settings: CellSettings, cache_dir: str | Path, *, jobs: int = 1,
-             progress: bool | Callable = False) -> GridRun:
-    """Run every cell not yet cached, ``jobs`` at a time, each in a fresh spawned process
-    (``ProcessPoolExecutor(max_tasks_per_child=1)``: one libsumo simulation per process).
+def run_grid(cells: Sequence[Cell], settings: CellSettings, cache_dir: str | Path, *, workers: int = 1,
+             scheduler: str | None = None, isolate: bool = False, progress: bool = False) -> GridRun:
+    """Run every cell not yet cached on the sweep engine (``experiments.sweep.run_sweep``: a Dask
+    ``LocalCluster`` of ``workers`` processes, or the ``scheduler`` at that address), one JSON per
+    run in ``cache_dir``. A failed run is reported in ``failed``; the others are returned."""
+    from .sweep import SweepError, load_cached, run_sweep
 
-    ``progress``: True for a tqdm bar on stderr, or a callable ``(done, total)``.
-    """
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
-    if jobs < 1:
-        raise ValueError("jobs must be at least 1")
     t0 = time.perf_counter()
-    cache_dir = Path(cache_dir)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    records: dict[Cell, dict] = {}
-    todo = []
-    for c in cells:
-        rec = load_cached(cache_dir, c, settings)
-        if rec is None:
-            todo.append(c)
-        else:
-            records[c] = rec
-    cached = len(records)
+    jobs = [sweep_cell(c, settings) for c in cells]
+    cache = Path(cache_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    cached = sum(load_cached(cache, j) is not None for j in jobs)
     failed: list[tuple[str, str]] = []
-    bar = None
-    if progress is True:
-        from tqdm import tqdm
-        bar = tqdm(total=len(cells), initial=cached, unit="run", desc="calibration", dynamic_ncols=True)
-    if todo:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx, max_tasks_per_child=1) as pool:
-            futures = {pool.submit(_cell_task, c, settings, str(cache_dir)): c for c in todo}
-            for fut in cf.as_completed(futures):
-                c = futures[fut]
-                try:
-                    records[c] = fut.result()
-                except Exception as exc:  # a crashed cell is reported, the others go on
-                    failed.append((c.key, f"{type(exc).__name__}: {exc}"))
-                if bar is not None:
-                    bar.update(1)
-                elif callable(progress):
-                    progress(len(records) + len(failed), len(cells))
-    if bar is not None:
-        bar.close()
-    ordered = [records[c] for c in cells if c in records]
-    return GridRun(ordered, computed=len(todo) - len(failed), cached=cached, failed=failed,
+    try:
+        results, _ = run_sweep(jobs, cache, scheduler=scheduler, workers=workers, isolate=isolate,
+                               progress=progress, desc="calibration")
+    except SweepError as exc:  # the successes are cached
+        results = [load_cached(cache, j) for j in jobs]
+        by_key = {j.key: c.key for j, c in zip(jobs, cells)}
+        failed = [(by_key.get(k, k), err) for k, err in sorted(exc.failures.items())]
+    records = [r for r in results if r is not None]
+    return GridRun(records, computed=len(records) - cached, cached=cached, failed=failed,
                    wall_s=time.perf_counter() - t0)
 
 

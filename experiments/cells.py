@@ -25,15 +25,16 @@ _LOCK = threading.Lock()
 
 
 def _runners() -> dict:
+    from .calibration import run_sweep_cell as run_calibration
     from .closed_loop import run_closed_loop, run_sumo_only
     from .exp_equilibrium import run_cell as run_equilibrium
     from .two_egos import run_two_egos
 
     return {"closed_loop": run_closed_loop, "sumo_only": run_sumo_only, "equilibrium": run_equilibrium,
-            "two_egos": run_two_egos}
+            "two_egos": run_two_egos, "calibration": run_calibration}
 
 
-KINDS = ("closed_loop", "sumo_only", "equilibrium", "two_egos")
+KINDS = ("closed_loop", "sumo_only", "equilibrium", "two_egos", "calibration")
 
 
 def canonical(obj) -> str:

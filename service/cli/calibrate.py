@@ -1,7 +1,8 @@
 """``riskgame calibrate``: regenerate the zeta -> theta map from planner-driven highway runs.
 
-Runs the grid of ``experiments/calibration.py`` (each run in its own process, ``--jobs`` at a time,
-cached per run in ``--cache`` so an interrupted calibration resumes), fits the map, writes it with
+Runs the grid of ``experiments/calibration.py`` on the sweep engine (``experiments/sweep.py``: a
+Dask cluster of ``--jobs`` worker processes, or ``--scheduler``; cached per run in ``--cache`` so an
+interrupted calibration resumes), fits the map, writes it with
 its provenance, a Fig. 3a-like PNG (training runs hollow, held-out seeds filled) and a JSON of
 every point, and prints slope, intercept, R^2 and the class boundaries.
 """
@@ -32,7 +33,11 @@ def add_parser(sub) -> None:
     p.add_argument("--figure", metavar="FILE", default=None, help="PNG to write (default: --out with .png)")
     p.add_argument("--points", metavar="FILE", default=None,
                    help="JSON of every run's point and statistics (default: --out with .points.json)")
-    p.add_argument("--jobs", type=int, default=1, help="runs in parallel, one process each (default 1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="runs in parallel: Dask worker processes of a local cluster (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="an existing Dask scheduler, e.g. tcp://host:8786, instead of a local cluster")
+    p.add_argument("--isolate", action="store_true", help="run every cell in a fresh subprocess")
     p.add_argument("--grid", choices=("small", "full"), default="small",
                    help="small: 5 thetas x 4 traffic conditions, 40 s runs (~6 min at --jobs 2); "
                         "full: 11 thetas x 8 conditions, 60 s runs (~30 min at --jobs 2)")
@@ -94,11 +99,14 @@ def _command(args) -> str:
     parts = ["riskgame calibrate", f"--grid {args.grid}", f"--jobs {args.jobs}"]
     for flag, value in (("--out", args.out), ("--figure", args.figure), ("--points", args.points),
                         ("--cache", args.cache), ("--duration", args.duration), ("--thetas", args.thetas),
-                        ("--conditions", args.conditions), ("--test-seeds", args.test_seeds)):
+                        ("--conditions", args.conditions), ("--test-seeds", args.test_seeds),
+                        ("--scheduler", args.scheduler)):
         if value is not None:
             parts.append(f"{flag}={value}" if str(value).startswith("-") else f"{flag} {shlex.quote(str(value))}")
     if args.no_lane_choice:
         parts.append("--no-lane-choice")
+    if args.isolate:
+        parts.append("--isolate")
     return " ".join(parts)
 
 
@@ -163,7 +171,8 @@ def run(args) -> int:
     print(f"riskgame calibrate: grid {grid.name}: {len(grid.thetas)} thetas x {len(grid.conditions)} traffic "
           f"conditions = {len(cells)} runs of {grid.settings.duration_s:g} s, --jobs {args.jobs}, cache {args.cache}",
           flush=True)
-    run_ = run_grid(cells, grid.settings, args.cache, jobs=args.jobs, progress=not args.no_progress)
+    run_ = run_grid(cells, grid.settings, args.cache, workers=args.jobs, scheduler=args.scheduler,
+                    isolate=args.isolate, progress=not args.no_progress)
     command = _command(args)
     try:
         cal = fit_calibration(run_.records, grid.test_seeds, command=command, grid=grid.to_json())

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from riskgame.models.risk_map import load_risk_map
-from riskgame.experiments.calibration import (GRIDS, Cell, CellSettings, cell_file, fit_calibration, load_cached,
-                                        run_grid)
+from riskgame.experiments.calibration import GRIDS, Cell, CellSettings, fit_calibration, run_grid
+from riskgame.experiments.sweep import load_cached
 from riskgame.service.cli import main
 
 # two thetas x one traffic condition (2 lanes, 25 veh/km/lane, seed 3), 30 s simulated: their zetas differ
@@ -51,20 +51,24 @@ def test_end_to_end_tiny_grid_and_resume(tmp_path, capsys):
 
 
 def test_cache_is_keyed_by_settings(tmp_path):
+    """One sweep cell per run, keyed by the run and the shared settings; a cached record is
+    returned without starting a cluster; an unreadable entry is not used."""
+    from riskgame.experiments.calibration import sweep_cell
+    from riskgame.experiments.sweep import _cache_path, _store
+
     cell, settings = Cell(1.0, 3, 20.0, 4), CellSettings(duration_s=10.0)
-    path = cell_file(tmp_path, cell, settings)
+    job = sweep_cell(cell, settings)
     rec = {"schema": "riskgame.calibration_cell/1", "key": cell.key, "settings_digest": settings.digest, "zeta": 3.2,
-           "cell": cell.to_json()}
-    path.write_text(json.dumps(rec))
-    assert load_cached(tmp_path, cell, settings) == rec
+           "cell": cell.to_json(), "wall_s": 1.0}
+    _store(tmp_path, job, rec)
+    assert load_cached(tmp_path, job) == rec
     other = CellSettings(duration_s=20.0)
-    assert other.digest != settings.digest and load_cached(tmp_path, cell, other) is None
-    path.write_text("{not json")
-    assert load_cached(tmp_path, cell, settings) is None
-    # every cell cached: run_grid starts no process
-    path.write_text(json.dumps(rec))
-    run = run_grid([cell], settings, tmp_path, jobs=2)
+    assert sweep_cell(cell, other).key != job.key and load_cached(tmp_path, sweep_cell(cell, other)) is None
+    # every cell cached: run_grid starts no cluster (the scheduler address would fail to connect)
+    run = run_grid([cell], settings, tmp_path, workers=2, scheduler="tcp://127.0.0.1:1")
     assert (run.computed, run.cached, run.records) == (0, 1, [rec])
+    _cache_path(tmp_path, job).write_text("{not json")
+    assert load_cached(tmp_path, job) is None
 
 
 def test_fit_on_synthetic_records_with_held_out_seeds(rng):
