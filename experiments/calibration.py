@@ -359,6 +359,18 @@ def _spearman(x, y) -> float | None:
     return float(spearmanr(x, y).statistic)
 
 
+def class_accuracy(risk_map, points: np.ndarray) -> dict:
+    """The k-class accuracy on held-out runs ``points`` [M, 2] (zeta, theta): a run's predicted class
+    is the map's class of its zeta (``classify``); its true class the one whose training runs' mean
+    theta (``centers``) is nearest to the theta it drove with. Chance: 1/k for balanced classes."""
+    if risk_map.centers is None or not len(points):
+        return {"class_accuracy": None, "classes_n": 0}
+    centre_theta = np.array([t for _, t in risk_map.centers])
+    names = list(risk_map.classes)
+    hits = [names.index(risk_map.classify(float(z))) == int(np.argmin(np.abs(centre_theta - t))) for z, t in points]
+    return {"class_accuracy": float(np.mean(hits)), "classes_n": len(names)}
+
+
 def fit_calibration(records: Sequence[dict], test_seeds: Iterable[int] = (), *, command: str | None = None,
                     grid: dict | None = None, n_clusters: int = 4) -> Calibration:
     """Fit ``theta = beta1 zeta + beta0`` (and the KMeans classes) on the records whose seed is not
@@ -403,7 +415,8 @@ def fit_calibration(records: Sequence[dict], test_seeds: Iterable[int] = (), *, 
         ss_res = float(np.sum((test[:, 1] - pred) ** 2))
         ss_tot = float(np.sum((test[:, 1] - test[:, 1].mean()) ** 2))
         test_stats = {"n": int(len(test)), "r2": None if ss_tot == 0 else 1.0 - ss_res / ss_tot,
-                      "rmse_theta": math.sqrt(ss_res / len(test)), "spearman": _spearman(test[:, 0], test[:, 1])}
+                      "rmse_theta": math.sqrt(ss_res / len(test)), "spearman": _spearman(test[:, 0], test[:, 1]),
+                      **class_accuracy(m, test)}
     per_theta = {}
     for r in records:
         if r.get("zeta") is None:

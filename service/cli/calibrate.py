@@ -122,7 +122,9 @@ def format_result(cal, run, out: Path, figure: Path, points: Path) -> str:
     if s["test"]:
         t = s["test"]
         r2 = "n/a" if t["r2"] is None else f"{t['r2']:.4f}"
-        lines.append(f"  held-out seeds: {t['n']} runs, R^2 {r2}, theta RMSE {t['rmse_theta']:.3f}")
+        acc = "n/a" if t.get("class_accuracy") is None else f"{t['class_accuracy']:.2f}"
+        lines.append(f"  held-out seeds: {t['n']} runs, R^2 {r2}, theta RMSE {t['rmse_theta']:.3f}, "
+                     f"{t.get('classes_n', 0)}-class accuracy {acc} (true class: the one whose mean theta is nearest)")
     bounds = ", ".join(f"{b:.3f}" for b in m.thresholds)
     lines.append(f"  class boundaries (zeta): {bounds}")
     for name, (z, th) in zip(m.classes, m.centers):

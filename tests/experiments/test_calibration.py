@@ -83,6 +83,15 @@ def test_fit_on_synthetic_records_with_held_out_seeds(rng):
     assert cal.summary["test"]["r2"] > 0.9 and cal.summary["warnings"] == []
     assert m.provenance["seeds"]["test_seeds"] == [3] and m.provenance["command"] == "riskgame calibrate --test"
     assert len(m.thresholds) == 3 and m.classes[0] == "very conservative"
+    assert cal.summary["test"]["class_accuracy"] >= 0.8 and cal.summary["test"]["classes_n"] == 4
+
+
+def test_class_accuracy_is_near_chance_when_zeta_ignores_theta(rng):
+    """Held-out runs whose zeta has nothing to do with their theta are classified at about chance
+    (1/4); the same runs with the line's zeta nearly all correctly."""
+    recs = [_record(float(t), float(rng.uniform(3.0, 4.0)), seed) for seed in range(8) for t in np.linspace(-5, 5, 11)]
+    acc = fit_calibration(recs, test_seeds=(6, 7)).summary["test"]["class_accuracy"]
+    assert acc < 0.5
 
 
 def test_fit_says_loudly_when_the_relation_is_not_the_papers():
