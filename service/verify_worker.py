@@ -1,12 +1,12 @@
-"""The live Riccati-vs-CasADi cross-check of the planner service, in a process of its own.
+"""The live cross-check of the planner service's Riccati solutions, in a process of its own.
 
 Every k-th plan the planner hands the LQ game it solved to :class:`VerifyWorker`, which checks it
 in a spawned process and publishes one ``riskgame.verify/1`` report per attempt:
 
 * ``ok`` / ``disagree``: the figures (gain difference, Nash gap absolute and relative, risk
   agreement, time); ``disagree`` names what is beyond tolerance, or which route alone broke down;
-* ``failed``: the check could not be carried out (IPOPT did not converge, the time budget ran out,
-  the worker died, the service stopped mid-check), with the reason;
+* ``failed``: the check could not be carried out (a best response is not unique, the time budget
+  ran out, the worker died, the service stopped mid-check), with the reason;
 * ``skipped``: not attempted, with the reason (``busy``: a check runs and the queue of one holds
   the next; ``too large``: more states than the configured limit; no game: a fallback plan).
 
@@ -16,65 +16,50 @@ Exactly the game the planner solved: ``IleqResult.lq_game`` is the last LQ appro
 Riccati core solved, with the thetas it was solved with (after any breakdown shrinking). The
 check re-solves it by Riccati and first asserts the gains equal the planner's ``IleqResult.P``
 (else the game is not the one solved: ``failed``). Then, by routes that share no code with the
-Riccati recursion (:mod:`riskgame.solvers.ibr`):
+Riccati recursion, in the planner's game as it is (``x0_cov = 0``, no term added):
 
-1. the exact risk ``J^i`` of the Riccati strategies in the planner's game, unchanged
-   (``x0_cov = 0``), by the sequential Gaussian integration of the fixed closed loop; a
-   breakdown here, which the Riccati route did not report, is a real finding: ``disagree``;
-2. each player's IPOPT best response to the others' Riccati strategies, started at its own
-   Riccati strategy (one Jacobi sweep of iterated best response): the Nash gap
-   ``J^i(Riccati) - J^i(best response)`` and the gain difference.
+1. the exact risk ``J^i`` of the Riccati strategies, by the sequential Gaussian integration of
+   the fixed closed loop (:func:`riskgame.solvers.ibr.exact_risk_sequential`); a breakdown here,
+   which the Riccati route did not report, is a real finding: ``disagree``;
+2. each player's best response to the others' Riccati strategies by risk-sensitive certainty
+   equivalence (:mod:`riskgame.solvers.saddle`): for every step t, the stationary point of the
+   player's whole-horizon stress (its cost minus the noise penalty ``|v|^2 / (2 theta)``) over
+   its own remaining controls and the noise sequence, one linear solve per step; the affine map
+   ``x_t -> u_t`` of that point is the best-response feedback ``-P_t x_t - alpha_t``. Then the
+   gain difference, and the Nash gap ``J^i(Riccati) - J^i(player i deviates to its best
+   response)``, both risks by route 1's exact integration; a best response whose risk breaks
+   down, or whose stress has the wrong inertia (not a minimum in the player's controls and a
+   maximum in the noise), while the Riccati route solved the game, is a ``disagree``.
 
-Identification. With a known initial state (``x0_cov = 0``) ``P^i_0`` acts only on ``x0`` and
-is not determined by the criterion, and with the rank-2-per-car acceleration noise ``P^i_1`` is
-determined only on the range of ``W_0``; IPOPT then returns one of many equally good gains. The
-feedback Nash gains and every best response do not depend on the initial-state distribution
-(dynamic programming: the optimal feedback from step t on is the same for every distribution of
-``x_t`` with finite risk), so the best responses are computed in the same game with
-``x0_cov = s I``, which makes every gain identified (``x_t`` then has full-rank covariance for
-all t) and changes no gain, no theta and no cost term. The initial-state term of the criterion
-is finite iff ``I - theta_i s Z^i_0`` is positive definite, ``Z^i_0`` the initial cost-to-go of
-the Riccati strategies (:func:`riskgame.solvers.ibr.initial_cost_to_go`); ``s`` is chosen as
+No start point, no identification term. Route 2 is not an iteration started anywhere: each
+step's gains are the solution of a linear system built from the game data and the *others'*
+gains only -- player i's Riccati gains are never an input of its own best response, so a check
+cannot pass by confirming optimality at the point it was handed (the former IPOPT check started
+at the Riccati strategy and mostly confirmed KKT there, 0 iterations). Every gain is determined
+for every state (the feedback law is read off as a function of ``x_t``), so the game needs no
+initial covariance to make gains identifiable, and nothing of the risk criterion is changed.
 
-    s = min(s_max, rho / max_i (max(theta_i, 0) lam_max(Z^i_0)))     (rho = 1e-2),
-
-so that term stays a factor 1/rho inside its breakdown bound. (The former check used
-``s = 1e-2`` whatever ``Z_0``: with the proximity cost ``theta Z_0`` is often above 100 and the
-initial-state term -- not the planner's game -- broke down, ``step -1``.) The Nash gap is reported
-in that game; it is zero at a feedback Nash equilibrium for every ``s``.
-
-IPOPT's tolerance. At an exact equilibrium the gradient of player i's best-response NLP is
-roundoff, about ``1e-16 |J^i|`` times the conditioning: 2.5e-12 in a merge game with
-``|J| ~ 3e4``, above the solver's default ``tol = 1e-12``, so IPOPT spent five Hessian
-evaluations (0.5 s each at n = 8) moving gains by roundoff before it stopped at its acceptable
-level. The check uses ``tol = 1e-11`` (``ipopt_tol``): an exact Riccati answer passes IPOPT's
-optimality test at once, and a strategy that is not a best response to this precision makes
-IPOPT move (tested: a gain changed by 1e-3 at one step is reported as a disagreement). The gains
-that only the identification covariance determines (``P^i_0``) are tested less sharply: a
-gradient below ``tol`` leaves room for errors up to about ``tol / (s lam_min(R^ii + B'ZB))``
-in them (a limitation of the small ``s`` the breakdown bound allows).
-
-Verdict: ``ok`` when ``max |P_riccati - P_ipopt| <= gain_tol`` (1e-6), every
+Verdict: ``ok`` when ``max |P_riccati - P_br| <= gain_tol`` (1e-6), every
 ``gap_i / (1 + |J^i|) <= gap_rtol`` (1e-8) and the two risk evaluations agree to ``risk_rtol``;
-``disagree`` otherwise.
+``disagree`` otherwise. Measured on the planner's merge and highway games (n = 8 .. 16): gain
+differences 1e-15 .. 1e-12, relative gaps ~1e-16.
 
 The process
 -----------
-IPOPT holds the GIL for whole solves and crashed the interpreter at teardown when it ran in a
-daemon thread, so the check runs in a ``multiprocessing`` *spawn* child (SIGINT ignored: the
-parent decides when it stops; its niceness is a setting). The parent never blocks the planning
+A check is CPU work that must never delay planning (and the former IPOPT check, run in a daemon
+thread, held the GIL and crashed the interpreter at teardown), so it runs in a
+``multiprocessing`` *spawn* child (SIGINT ignored: the parent decides when it stops; one BLAS
+thread, so that it takes one core at most; its niceness is a setting). The parent never blocks the planning
 thread: :meth:`VerifyWorker.submit` only puts the job in a queue of one (full: ``skipped
 (busy)``); a dispatcher thread hands it to the child while none runs, waits for the answer within
 ``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT of ``riskgame serve``)
 a check in flight is cancelled by terminating the child (its report says
 ``failed: cancelled``), an idle child is asked to exit, and the wait for either is bounded.
 
-Cost (2 cores shared with other jobs, T = 30): the best-response NLP is built once per shape
-and process -- n = 8: 2-7 s, n = 12: 15-40 s and 1.5 GB, n = 16: ~180 s -- which the worker
-does while idle for the shapes in ``prebuild``; a warm check then takes 0.1-0.5 s (n = 8,
-2 players) and 2.0-2.6 s (n = 12, 3 players). A lock-step run plans 20 steps of a two-player
-merge game in 0.2-0.5 s, faster than one check: attempts that come while a check runs and
-another waits are skipped (busy), by design.
+Cost (T = 30, one BLAS thread in the worker, 2 cores shared with other jobs): a whole check
+(Riccati re-solve, exact risks, best responses, gaps) of the highway game, 4 players and 16
+states, takes 0.15-0.25 s; 2 players and 8 states 0.02-0.05 s. Nothing is built or cached per
+game size. A check that comes while one runs and another waits is skipped (busy), by design.
 """
 
 from __future__ import annotations
@@ -101,22 +86,18 @@ _LOG = logging.getLogger(__name__)
 class VerifySettings:
     """Settings of the live cross-check."""
 
-    max_states: int = 12  # games with more states are skipped (IPOPT's NLP: n = 12, T = 30 holds ~1.5 GB)
+    max_states: int = 24  # games with more states are skipped (a check's cost grows ~ n^4: n = 16: 0.2-0.8 s)
     budget_s: float = 120.0  # [s] a check running longer is cancelled and reported failed
-    gain_tol: float = 1e-6  # ok needs max |P_riccati - P_ipopt| <= this (P in 1/s2 and 1/s)
+    gain_tol: float = 1e-6  # ok needs max |P_riccati - P_br| <= this (P in 1/s2 and 1/s)
     gap_rtol: float = 1e-8  # ok needs every Nash gap <= this * (1 + |J^i|)
     risk_rtol: float = 1e-9  # ok needs |J^i Riccati - J^i exact| <= this * (1 + |J^i|)
-    ipopt_tol: float = 1e-11  # IPOPT's tol (overall NLP error, absolute): see the module docstring
-    x0_rho: float = 1e-2  # identification covariance s I: theta_i s lam_max(Z^i_0) <= rho
-    x0_cov_max: float = 1e-2  # [m2, (m/s)2] largest s (risk-neutral or risk-seeking players)
     stop_timeout_s: float = 3.0  # [s] at shutdown, wait this long for the worker process to end
-    prebuild: tuple[tuple[int, int, int], ...] = ()  # (n, m_i, T) best-response NLPs to build while idle
     nice: int = 0  # added to the worker process's niceness (> 0 yields the CPU to planning on a
-    #                one-core machine; on a loaded machine it starves the check: 10 took minutes)
+    #                one-core machine; on a loaded machine it starves the check)
 
     def __post_init__(self):
-        if self.max_states < 1 or not self.budget_s > 0 or not 0 < self.x0_rho < 1:
-            raise ValueError("verify settings: max_states >= 1, budget_s > 0, 0 < x0_rho < 1")
+        if self.max_states < 1 or not self.budget_s > 0:
+            raise ValueError("verify settings: max_states >= 1, budget_s > 0")
 
 
 @dataclass(frozen=True)
@@ -153,17 +134,6 @@ def _one_line(text: object, limit: int = 300) -> str:
     return s if len(s) <= limit else s[:limit - 3] + "..."
 
 
-def identification_scale(theta: np.ndarray, Z0: np.ndarray, rho: float, s_max: float) -> float:
-    """``s`` of the identification covariance ``s I`` (module docstring): [m2, (m/s)2].
-
-    theta [N]; Z0 [N, n, n] the players' initial cost-to-go. ``theta_i s lam_max(Z^i_0) <= rho``
-    for every risk-averse player; ``s_max`` when no player can break down in that term.
-    """
-    lam = np.array([np.linalg.eigvalsh(0.5 * (z + z.T)).max() for z in Z0])
-    worst = float(np.max(np.maximum(theta, 0.0) * np.maximum(lam, 0.0), initial=0.0))
-    return s_max if worst <= rho / s_max else rho / worst
-
-
 def check(job: VerifyJob, settings: VerifySettings = VerifySettings()) -> VerifyReport:
     """Cross-check one solved game (module docstring); never raises for numerical trouble."""
     from riskgame.solvers.lq_game import BreakdownError, NonUniqueEquilibriumError
@@ -194,7 +164,7 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
     """Steps 1-2 of the module docstring for any strategy profile claimed to be the feedback Nash
     equilibrium of ``game`` with risks ``J_riccati`` [N] (:func:`check` passes the Riccati
     solution). ``base``: world, ego, step, players, states of the report."""
-    from riskgame.solvers import ibr
+    from riskgame.solvers import ibr, saddle
     from riskgame.solvers.lq_game import BreakdownError
 
     t0 = time.perf_counter() if t0 is None else t0
@@ -205,32 +175,34 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
                             ms=(time.perf_counter() - t0) * 1e3, status=status, reason=_one_line(reason), **base)
 
     try:  # route 1: exact risk of the Riccati strategies in the planner's own game
-        J_exact = ibr.exact_risk_sequential(game, strategy)
+        J = ibr.exact_risk_sequential(game, strategy)
     except BreakdownError as exc:
-        return bare("disagree", f"breakdown only in the CasADi route (the Riccati route solved it): {exc}")
-    risk_rel = float(np.max(np.abs(J_riccati - J_exact) / (1.0 + np.abs(J_exact))))
-    try:  # route 2: best responses, every gain identified by x0_cov = s I (module docstring)
-        s = identification_scale(game.theta, ibr.initial_cost_to_go(game, strategy),
-                                 settings.x0_rho, settings.x0_cov_max)
-        gv = game.with_(x0_cov=game.x0_cov + s * np.eye(game.n))
-        J = ibr.exact_risk_sequential(gv, strategy)
-        opts = {"tol": settings.ipopt_tol}
-        brs = [ibr.BestResponseSolver(gv, i, opts)(strategy) for i in range(game.N)]
-    except BreakdownError as exc:
-        return bare("disagree", f"breakdown only in the CasADi route (best responses): {exc}")
-    except (ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
+        return bare("disagree", f"breakdown only in the independent route (the Riccati route solved it): {exc}")
+    risk_rel = float(np.max(np.abs(J_riccati - J) / (1.0 + np.abs(J))))
+    try:  # route 2: every player's best response by certainty equivalence
+        brs = saddle.best_responses(game, strategy)
+    except saddle.SingularStressError as exc:
+        return bare("failed", f"best responses: {exc}")
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
         return bare("failed", f"best responses: {type(exc).__name__}: {exc}")
-    bad = [f"player {b.player}: IPOPT {b.status}" for b in brs if not b.success]
-    if bad:
-        return bare("failed", "; ".join(bad))
+    not_saddle = [b.player for b in brs if not b.saddle]
+    if not_saddle:
+        return bare("disagree", f"players {not_saddle}: the stationary point of the stress is not a best response "
+                                "(wrong inertia): the best-response problem is ill-posed, the Riccati route solved it")
     dP = da = 0.0
     profile = strategy
+    gap = []
     for b in brs:
         P_i, a_i = strategy.player(game, b.player)
         dP = max(dP, float(np.abs(b.P - P_i).max()))
         da = max(da, float(np.abs(b.alpha - a_i).max()))
         profile = b.apply(game, profile)
-    gap = tuple(float(J[b.player] - b.risk) for b in brs)
+        try:
+            J_dev = ibr.exact_risk_player(game, b.apply(game, strategy), b.player)
+        except BreakdownError as exc:
+            return bare("disagree", f"breakdown only in the independent route (player {b.player}'s best "
+                                    f"response): {exc}")
+        gap.append(float(J[b.player] - J_dev))
     gap_rel = tuple(g / (1.0 + abs(float(J[i]))) for i, g in enumerate(gap))
     x_ric, _ = ibr.mean_path(game, strategy)
     x_br, _ = ibr.mean_path(game, profile)
@@ -239,48 +211,37 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
     beyond = []
     if not dP <= settings.gain_tol:
         beyond.append(f"gain difference {dP:.3g} > {settings.gain_tol:g}")
-    if not max(gap_rel, default=0.0) <= settings.gap_rtol:
-        beyond.append(f"Nash gap {max(gap_rel):.3g} relative > {settings.gap_rtol:g}")
+    if not max(abs(g) for g in gap_rel) <= settings.gap_rtol:
+        beyond.append(f"Nash gap {max(gap_rel, key=abs):.3g} relative, beyond {settings.gap_rtol:g}")
     if not risk_rel <= settings.risk_rtol:
         beyond.append(f"risk of the Riccati strategies differs by {risk_rel:.3g} relative > {settings.risk_rtol:g}")
-    return VerifyReport(max_abs_gain_diff=dP, max_abs_traj_diff_m=traj, nash_gap=gap, ibr_iterations=1,
+    return VerifyReport(max_abs_gain_diff=dP, max_abs_traj_diff_m=traj, nash_gap=tuple(gap), ibr_iterations=1,
                         ms=(time.perf_counter() - t0) * 1e3, status="disagree" if beyond else "ok",
                         reason="; ".join(beyond) or None,
-                        nash_gap_rel=gap_rel, max_abs_offset_diff=da, risk_diff_rel=risk_rel,
-                        x0_cov_scale=s, ipopt_iterations=tuple(int(b.iterations) for b in brs), **base)
+                        nash_gap_rel=gap_rel, max_abs_offset_diff=da, risk_diff_rel=risk_rel, **base)
 
 
 # --------------------------------------------------------------------------------- the process
-def _build(n: int, m: int, T: int, ipopt_tol: float) -> None:
-    """Build (and cache in this process) the best-response NLP of one shape, as :func:`check`
-    will use it: a player with ``m`` of ``n + ...`` controls, ``n`` states, horizon ``T``."""
-    from riskgame.solvers import ibr
-
-    t0 = time.perf_counter()
-    game = LQGame(A=np.tile(np.eye(n), (T, 1, 1)), B=np.tile(np.eye(n, m), (T, 1, 1)), W=np.zeros((T, n, n)),
-                  Q=np.zeros((1, T + 1, n, n)), l=np.zeros((1, T + 1, n)), R=np.tile(np.eye(m), (1, T, 1, 1)),
-                  theta=np.zeros(1), x0=np.zeros(n), x0_cov=np.eye(n), m=(m,))
-    ibr.BestResponseSolver(game, 0, {"tol": ipopt_tol})
-    _LOG.info("best-response NLP n=%d m=%d T=%d built in %.1f s", n, m, T, time.perf_counter() - t0)
-
-
-def _worker_main(conn, nice: int, prebuild: tuple = (), ipopt_tol: float = 1e-11) -> None:
+def _worker_main(conn, nice: int) -> None:
     """The child: answer each (job, settings) with a report until told to stop (``None``) or the
-    parent is gone. SIGINT is the parent's to handle (a Ctrl-C reaches the whole process group)."""
+    parent is gone. SIGINT is the parent's to handle (a Ctrl-C reaches the whole process group).
+    One BLAS thread: the check takes one core at most (and runs 2-4x faster than with a pool of
+    threads competing on a loaded machine)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if nice > 0:
         try:
             os.nice(nice)
         except OSError:
             pass
+    from threadpoolctl import threadpool_limits
+
+    from riskgame.solvers import saddle  # noqa: F401 -- imported before the first job
     from riskgame.solvers.riccati import warm_up
 
-    warm_up()  # load the kernels and import CasADi before the first job
-    todo = list(prebuild)
+    threadpool_limits(1)
+    warm_up()  # load the kernels before the first job
     while True:
         try:
-            while todo and not conn.poll(0):  # idle: build the next NLP a job will need
-                _build(*todo.pop(0), ipopt_tol)
             msg = conn.recv()
         except (EOFError, OSError):
             return
@@ -367,7 +328,7 @@ class VerifyWorker:
     # ------------------------------------------------------------------------------ process
     def _start_process(self) -> None:
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_worker_main, args=(child, self.settings.nice, self.settings.prebuild, self.settings.ipopt_tol),
+        proc = self._ctx.Process(target=_worker_main, args=(child, self.settings.nice),
                                  name="riskgame-verify", daemon=True)
         proc.start()
         child.close()

@@ -115,6 +115,7 @@ __all__ = [
     "BestResponse",
     "BestResponseSolver",
     "best_response",
+    "exact_risk_player",
     "exact_risk_sequential",
     "exact_risk_stacked",
     "initial_cost_to_go",
@@ -352,6 +353,13 @@ def exact_risk_sequential(game: LQGame, strategy: Strategy) -> np.ndarray:
     """
     _check_strategy(game, strategy)
     return np.array([_policy_values(game, strategy, i)[3] for i in range(game.N)])
+
+
+def exact_risk_player(game: LQGame, strategy: Strategy, i: int) -> float:
+    """Player i's exact risk ``J^i`` alone, as :func:`exact_risk_sequential` computes it (a
+    Nash gap needs only the deviating player's risk)."""
+    _check_strategy(game, strategy)
+    return _policy_values(game, strategy, i)[3]
 
 
 def initial_cost_to_go(game: LQGame, strategy: Strategy) -> np.ndarray:

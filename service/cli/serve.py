@@ -43,12 +43,12 @@ def add_parser(sub) -> None:
     p.add_argument("--radius", type=float, default=None, help="[m] humans within this radius (default 80)")
     p.add_argument("--horizon", type=int, default=None, help="planning horizon in 0.1 s steps (default 30)")
     p.add_argument("--verify-every", type=int, default=0,
-                   help="CasADi cross-check every k-th plan (default 0: never)")
+                   help="cross-check every k-th plan by an independent route (default 0: never)")
     p.add_argument("--dump-games", metavar="DIR", default=None,
                    help="write every LQ game solved (riskgame.lq_game/1, one file per step; `riskgame solve` "
                         "reads them); one ego per process only")
     p.add_argument("--verify-max-states", type=int, default=None, metavar="N",
-                   help="skip the cross-check of games with more states (default 12: up to 2 humans)")
+                   help="skip the cross-check of games with more states (default 24: up to 5 humans)")
     p.add_argument("--verify-budget", type=float, default=None, metavar="SECONDS",
                    help="cancel a cross-check running longer than this (default 120)")
     p.set_defaults(func=run)
@@ -105,7 +105,6 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    from riskgame.models.dynamics import NU, NX
     from riskgame.service.verify_worker import VerifySettings
 
     verify = VerifySettings()
@@ -116,10 +115,6 @@ def run(args) -> int:
             verify = replace(verify, budget_s=args.verify_budget)
     except ValueError:
         raise UserError("--verify-max-states must be >= 1 and --verify-budget > 0") from None
-    # while idle the worker builds the NLPs of the games it may check, the common ones first
-    # (ego + 1 human, ego alone: seconds; ego + 2 humans, n = 12: 15-40 s and 1.5 GB)
-    players = [k for k in (2, 1, 3, 4) if k <= cfg.max_humans + 1 and NX * k <= verify.max_states]
-    verify = replace(verify, prebuild=tuple((NX * k, NU, cfg.horizon) for k in players))
     egos = args.ego or ([] if args.all_egos else ["ego"])
     if args.workers < 0:
         raise UserError("--workers must be >= 0")

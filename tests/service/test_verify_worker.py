@@ -1,6 +1,8 @@
 """The live cross-check (service/verify_worker.py): it checks exactly the game the planner solved,
 its verdicts (ok, disagree on a non-equilibrium or a one-route breakdown, failed, skipped), and
-the worker process (queue of one, time budget, cancel at close). IPOPT really solves."""
+the worker process (queue of one, time budget, cancel at close). The worker really runs in a
+spawned process; a deliberately large game (32 states, a minute per check) keeps a check in flight
+where a test needs one."""
 
 from __future__ import annotations
 
@@ -16,10 +18,10 @@ from riskgame.planner.core import PlannerConfig, plan_step
 from riskgame.planner.estimates import FixedTheta
 from riskgame.solvers.ibr import exact_risk_sequential, initial_cost_to_go
 from riskgame.solvers.lq_game import BreakdownError, Strategy
+from riskgame.solvers.random_games import random_game
 from riskgame.solvers.riccati import solve_riccati
 from riskgame.service.codec import decode_verify, encode_verify
-from riskgame.service.verify_worker import (VerifyJob, VerifySettings, VerifyWorker, check, cross_check,
-                                            identification_scale, job_from_outcome)
+from riskgame.service.verify_worker import VerifyJob, VerifySettings, VerifyWorker, check, cross_check, job_from_outcome
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=600.0, speed_limit=25.0)
 
@@ -39,9 +41,18 @@ def job() -> VerifyJob:
     return merge_job()
 
 
-def test_the_planner_game_is_ok_where_the_former_identification_covariance_broke_down(job):
-    """The issue's fake finding: x0_cov = 1e-2 I breaks the initial-state term (step -1) of a game
-    the planner solved without breakdown; the scaled covariance checks the same game, ok."""
+@pytest.fixture(scope="module")
+def slow_job() -> VerifyJob:
+    """A game large enough that its check takes a minute (N = 4, n = 32, full-rank noise, T = 30)."""
+    game = random_game(np.random.default_rng(3), N=4, n=32, m=2, T=30, theta_range=(0.0, 0.2))
+    ric = solve_riccati(game)
+    return VerifyJob("default", "ego", 1, game, np.asarray(ric.strategy.P), game.theta, ())
+
+
+def test_the_planner_game_is_checked_as_it_is(job):
+    """The planner's game with x0_cov = 0 and the thetas used: ok, with figures far inside the
+    tolerances. (The former check added x0_cov = 1e-2 I, which broke this game's initial-state
+    term down, step -1: the new route adds nothing to the game.)"""
     game = job.game
     assert not np.any(game.x0_cov) and np.array_equal(game.theta, job.theta)
     with pytest.raises(BreakdownError) as err:
@@ -49,14 +60,27 @@ def test_the_planner_game_is_ok_where_the_former_identification_covariance_broke
     assert err.value.step == -1
     rep = check(job)
     assert rep.status == "ok", rep.reason
-    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1 and len(rep.ipopt_iterations) == 2
-    assert rep.max_abs_gain_diff <= 1e-6 and rep.max_abs_offset_diff <= 1e-5 and rep.max_abs_traj_diff_m <= 1e-6
-    assert len(rep.nash_gap) == 2 and max(rep.nash_gap_rel) <= 1e-8 and rep.risk_diff_rel <= 1e-9
-    # the identification covariance stays a factor 100 inside the bound of that term
-    Z0 = initial_cost_to_go(game, solve_riccati(game).strategy)
-    lam = np.array([np.linalg.eigvalsh(z).max() for z in Z0])
-    assert np.max(game.theta * rep.x0_cov_scale * lam) <= 1e-2 * (1 + 1e-12)
+    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1 and rep.ipopt_iterations == ()
+    assert rep.max_abs_gain_diff <= 1e-9 and rep.max_abs_offset_diff <= 1e-8 and rep.max_abs_traj_diff_m <= 1e-8
+    assert len(rep.nash_gap) == 2 and max(map(abs, rep.nash_gap_rel)) <= 1e-12 and rep.risk_diff_rel <= 1e-9
+    assert rep.x0_cov_scale is None
     assert decode_verify(encode_verify(rep)) == rep
+
+
+def test_the_highway_game_of_16_states_is_checked():
+    """The issue's 'always skipped: too large' game: ego and 3 humans."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "solvers"))
+    from test_saddle import highway_game
+
+    game = highway_game()
+    ric = solve_riccati(game)
+    rep = check(VerifyJob("default", "ego", 1, game, np.asarray(ric.strategy.P), game.theta, ()))
+    assert rep.status == "ok", rep.reason
+    assert (rep.players, rep.states) == (4, 16) and rep.max_abs_gain_diff <= 1e-9
+    assert max(map(abs, rep.nash_gap_rel)) <= 1e-12
 
 
 def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
@@ -70,7 +94,8 @@ def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
     assert rep.status == "disagree"
     assert "gain difference" in rep.reason and "Nash gap" in rep.reason
     assert rep.max_abs_gain_diff > 1e-6 and max(rep.nash_gap_rel) > 1e-8 and rep.nash_gap[1] > 0
-    assert rep.ipopt_iterations[1] > 0  # IPOPT moved h1's gains back
+    # the others' gains are the equilibrium ones: the ego's best response to them is its own
+    assert abs(rep.nash_gap_rel[0]) <= 1e-12
 
 
 def test_a_breakdown_only_one_route_reports_is_published_as_a_disagreement(job):
@@ -78,7 +103,7 @@ def test_a_breakdown_only_one_route_reports_is_published_as_a_disagreement(job):
     game = job.game.with_theta([1e3, 1e3])
     ric = solve_riccati(job.game)
     rep = cross_check(game, ric.strategy, ric.risk_cost, job.positions)
-    assert rep.status == "disagree" and "breakdown only in the CasADi route" in rep.reason
+    assert rep.status == "disagree" and "breakdown only in the independent route" in rep.reason
     assert rep.max_abs_gain_diff is None and rep.nash_gap == ()
 
 
@@ -91,27 +116,19 @@ def test_a_game_other_than_the_solved_one_is_refused(job):
     assert rep.status == "failed" and "thetas" in rep.reason
 
 
-def test_identification_scale_stays_inside_the_bound():
-    Z0 = np.stack([np.diag([4.0, 1.0]), np.diag([2.0, 8.0])])
-    # player 1 is the binding one: theta s lam_max = 0.5 s 8 = rho
-    assert identification_scale(np.array([0.25, 0.5]), Z0, 1e-2, 1.0) == pytest.approx(1e-2 / 4.0)
-    # nobody can break down in that term: the largest scale
-    assert identification_scale(np.array([0.0, -2.0]), Z0, 1e-2, 1e-2) == 1e-2
-    assert identification_scale(np.array([1e-6, 0.0]), Z0, 1e-2, 1e-2) == 1e-2
-
-
 # ------------------------------------------------------------------------------ the worker process
 def _collect():
     got: queue.Queue = queue.Queue()
     return got, lambda rep: got.put(decode_verify(encode_verify(rep)))  # what a subscriber would decode
 
 
-def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(job):
+def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(slow_job):
     """While one check runs, one more waits; a third attempt is skipped (busy) at once; a game
     above the size limit is skipped (too large); at close the running one is cancelled and the
     waiting one skipped: every attempt gets its report."""
     got, publish = _collect()
-    worker = VerifyWorker(VerifySettings(max_states=8), publish)
+    worker = VerifyWorker(VerifySettings(max_states=40), publish)
+    job = slow_job
 
     def attempt(step):
         return VerifyJob("default", "ego", step, job.game, job.P, job.theta, job.positions)
@@ -125,7 +142,7 @@ def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(job):
     assert time.perf_counter() - t0 < 2.0  # never waits for the check
     skipped = got.get(timeout=5)
     assert (skipped.step, skipped.status) == (3, "skipped") and skipped.reason.startswith("busy")
-    assert skipped.max_abs_gain_diff is None and (skipped.players, skipped.states) == (2, 8)
+    assert skipped.max_abs_gain_diff is None and (skipped.players, skipped.states) == (4, 32)
     worker.close()
     rest = {}
     for _ in range(2):
@@ -134,38 +151,38 @@ def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(job):
     assert rest[1].status == "failed" and rest[1].reason.startswith("cancelled")
     assert rest[2].status == "skipped" and rest[2].reason == "the service is stopping"
     assert worker.counts() == {"ok": 0, "disagree": 0, "failed": 1, "skipped": 2}
-    with VerifyWorker(VerifySettings(max_states=4), publish) as small:
+    with VerifyWorker(VerifySettings(max_states=16), publish) as small:
         small.submit(attempt(4))
         rep = got.get(timeout=5)
-        assert rep.status == "skipped" and rep.reason.startswith("too large: 8 states > 4")
+        assert rep.status == "skipped" and rep.reason.startswith("too large: 32 states > 16")
         assert small.counts()["skipped"] == 1
 
 
-@pytest.mark.slow
 def test_the_worker_process_checks_a_game_and_takes_the_next_one(job):
-    """The check really runs in the child (IPOPT there), and the slot frees for the next job."""
+    """The check really runs in the child, and the slot frees for the next job."""
     got, publish = _collect()
     with VerifyWorker(VerifySettings(), publish) as worker:
         for step in (1, 2):
             worker.submit(VerifyJob("default", "ego", step, job.game, job.P, job.theta, job.positions))
-            rep = got.get(timeout=300)
+            rep = got.get(timeout=120)
             assert (rep.step, rep.status) == (step, "ok"), rep.reason
             assert rep.max_abs_gain_diff <= 1e-6 and max(rep.nash_gap_rel) <= 1e-8
         assert worker.counts() == {"ok": 2, "disagree": 0, "failed": 0, "skipped": 0}
 
 
-def test_a_check_beyond_its_time_budget_is_cancelled_and_reported(job):
+def test_a_check_beyond_its_time_budget_is_cancelled_and_reported(slow_job):
     got, publish = _collect()
-    with VerifyWorker(VerifySettings(budget_s=0.3, stop_timeout_s=2.0), publish) as worker:
-        worker.submit(job)
+    with VerifyWorker(VerifySettings(max_states=40, budget_s=0.3, stop_timeout_s=2.0), publish) as worker:
+        worker.submit(slow_job)
         rep = got.get(timeout=30)
         assert rep.status == "failed" and "time budget of 0.3 s exceeded" in rep.reason
         assert worker.counts()["failed"] == 1
 
 
-def test_close_mid_check_cancels_it_within_a_bound(job):
+def test_close_mid_check_cancels_it_within_a_bound(slow_job):
     got, publish = _collect()
-    worker = VerifyWorker(VerifySettings(stop_timeout_s=2.0), publish)
+    job = slow_job
+    worker = VerifyWorker(VerifySettings(max_states=40, stop_timeout_s=2.0), publish)
     worker.submit(job)
     time.sleep(0.5)
     proc = worker._proc
