@@ -71,7 +71,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -225,20 +225,21 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
 def _worker_main(conn, nice: int) -> None:
     """The child: answer each (job, settings) with a report until told to stop (``None``) or the
     parent is gone. SIGINT is the parent's to handle (a Ctrl-C reaches the whole process group).
-    One BLAS thread: the check takes one core at most (and runs 2-4x faster than with a pool of
-    threads competing on a loaded machine)."""
+    One BLAS thread: the check takes one core at most (measured on the loaded 2-core machine: a
+    16-state check 0.35-0.45 s with one thread, 2-34 s with OpenBLAS's default pool)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if nice > 0:
         try:
             os.nice(nice)
         except OSError:
             pass
+    import scipy.linalg  # noqa: F401 -- loads scipy's own BLAS, which the limit must see
     from threadpoolctl import threadpool_limits
 
     from riskgame.solvers import saddle  # noqa: F401 -- imported before the first job
     from riskgame.solvers.riccati import warm_up
 
-    threadpool_limits(1)
+    threadpool_limits(1)  # applies to the BLAS libraries loaded by now (numpy's and scipy's)
     warm_up()  # load the kernels before the first job
     while True:
         try:
@@ -249,6 +250,10 @@ def _worker_main(conn, nice: int) -> None:
             return
         job, settings = msg
         try:
+            # unpickled arrays are writable, which numba types apart from the planner's read-only
+            # ones: the Riccati kernels would be compiled anew in this process (55 s measured on a
+            # loaded machine). LQGame makes its arrays read-only again.
+            job = replace(job, game=job.game.with_())
             report = check(job, settings)
         except Exception as exc:  # noqa: BLE001 -- any failure of one check is that attempt's report
             report = VerifyReport(job.world, job.ego, job.step, None, None, (), None, 0.0, status="failed",
