@@ -9,7 +9,7 @@ the planner's exit code after SIGTERM (must be 0, no crash marks on stderr).
 Target (issue 16): >= 90 % ok on games of >= 2 players, 0 crashes at shutdown.
 
 Run: ``python -m benchmarks.verify_live [--scenarios merge,highway] [--steps 400] [--every 20]
-[--max-rate R]``; writes ``benchmarks/results/verify_live.json``.
+[--max-rate R]`` (the highway with ``--param ego_in_highway=true``); writes ``benchmarks/results/verify_live.json``.
 """
 
 from __future__ import annotations
@@ -39,10 +39,15 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "riskgame.service.cli", *args]
 
 
+#: per scenario, the sim parameters that put an ego in it (the highway has none by default)
+SIM_PARAMS = {"highway": ["--param", "ego_in_highway=true"]}
+
+
 def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     serve = _cli("serve", "--scenario", scenario, "--listen", endpoint, "--verify-every", str(every))
-    sim = _cli("sim", scenario, "--connect", endpoint, "--lockstep", "--steps", str(steps), "--wait-planners", "60")
+    sim = _cli("sim", scenario, "--connect", endpoint, "--lockstep", "--steps", str(steps), "--wait-planners", "60",
+                *SIM_PARAMS.get(scenario, []))
     if max_rate:
         sim += ["--max-rate", str(max_rate)]
     reports: queue.Queue = queue.Queue()
