@@ -3,7 +3,7 @@ egos' from one state subscription (:class:`MultiPlannerService`, a pool of plann
 Either way each ego is one :class:`EgoEndpoint` with the keys, status and token below.
 
 Subscribes to ``riskgame/<world>/state``, plans for its ego on every valid state, publishes
-``riskgame.plan/1`` on ``riskgame/<world>/plan/<ego>`` (and, at a configured rate, the CasADi
+``riskgame.plan/1`` on ``riskgame/<world>/plan/<ego>`` (and, at a configured rate, the
 cross-check ``riskgame.verify/1``, run by :mod:`riskgame.service.verify_worker` in a process of
 its own), answers its status queryable and holds its liveliness token.
 
@@ -58,7 +58,7 @@ class ServiceConfig:
 
     world: str = "default"
     ego: str = "ego"
-    verify_every: int = 0  # cross-check every k-th plan with CasADi (0: never)
+    verify_every: int = 0  # cross-check every k-th plan by an independent route (0: never)
     verify: VerifySettings = field(default_factory=VerifySettings)  # size limit, time budget, tolerances
     history_s: float = 5.0  # [s] of history kept per vehicle (the CMetric window)
     limits: StateLimits | None = None  # plausibility bounds of a state; None: from the road (StateLimits.for_road)
@@ -419,7 +419,7 @@ class MultiServiceConfig:
     all_egos: bool = False  # also every ego (role "ego") that appears in a state, unless another planner serves it
     workers: int = 0  # planning processes, each owning some egos' loops; 0: one per core (at most one per ego given)
     threads: bool = False  # plan in this process, one thread per ego, instead (the GIL serializes most of it)
-    verify_every: int = 0  # cross-check every k-th plan of each ego with CasADi (0: never); one check at a time
+    verify_every: int = 0  # cross-check every k-th plan of each ego independently (0: never); one check at a time
     verify: VerifySettings = field(default_factory=VerifySettings)
     history_s: float = 5.0  # [s] of history kept per vehicle (the CMetric window)
     limits: StateLimits | None = None  # plausibility bounds; None: from the road
