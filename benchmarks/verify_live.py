@@ -9,7 +9,8 @@ the planner's exit code after SIGTERM (must be 0, no crash marks on stderr).
 Target (issue 16): >= 90 % ok on games of >= 2 players, 0 crashes at shutdown.
 
 Run: ``python -m benchmarks.verify_live [--scenarios merge,highway] [--steps 400] [--every 20]
-[--max-rate R]`` (the highway with ``--param ego_in_highway=true``); writes ``benchmarks/results/verify_live.json``.
+[--max-rate R] [--serve-args '--max-humans 5'] [--out FILE]`` (the highway with ``--param
+ego_in_highway=true``); writes ``benchmarks/results/verify_live.json`` (or ``FILE`` there).
 """
 
 from __future__ import annotations
@@ -43,9 +44,9 @@ def _cli(*args: str) -> list[str]:
 SIM_PARAMS = {"highway": ["--param", "ego_in_highway=true"]}
 
 
-def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None) -> dict:
+def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None, serve_args: tuple = ()) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    serve = _cli("serve", "--scenario", scenario, "--listen", endpoint, "--verify-every", str(every))
+    serve = _cli("serve", "--scenario", scenario, "--listen", endpoint, "--verify-every", str(every), *serve_args)
     sim = _cli("sim", scenario, "--connect", endpoint, "--lockstep", "--steps", str(steps), "--wait-planners", "60",
                 *SIM_PARAMS.get(scenario, []))
     if max_rate:
@@ -112,10 +113,13 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--every", type=int, default=20)
     ap.add_argument("--max-rate", type=float, default=None)
+    ap.add_argument("--serve-args", default="", help="extra arguments of riskgame serve, e.g. '--max-humans 5'")
+    ap.add_argument("--out", default="verify_live.json", help="file name under benchmarks/results/")
     args = ap.parse_args(argv)
-    res = [run_scenario(s, args.steps, args.every, args.max_rate) for s in args.scenarios.split(",")]
+    extra = tuple(args.serve_args.split())
+    res = [run_scenario(s, args.steps, args.every, args.max_rate, extra) for s in args.scenarios.split(",")]
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "verify_live.json").write_text(json.dumps(res, indent=1) + "\n")
+    (RESULTS / args.out).write_text(json.dumps(res, indent=1) + "\n")
     print(json.dumps(res, indent=1))
     return 0
 
