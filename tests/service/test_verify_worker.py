@@ -24,16 +24,23 @@ from riskgame.service.codec import decode_verify, encode_verify
 from riskgame.service.verify_worker import VerifyJob, VerifySettings, VerifyWorker, check, cross_check, job_from_outcome
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=600.0, speed_limit=25.0)
+HIGHWAY = RoadModel(lane_y=(-4.8, -1.6, 1.6, 4.8), lane_width=3.2, ramp_y=None, ramp_end_x=None, speed_limit=25.0)
+
+
+def planner_job(road: RoadModel, vehicles: tuple, theta: float, step: int = 1) -> VerifyJob:
+    """The job the service would hand over for the plan of one scene (the ego first)."""
+    state = WorldState("default", step, step * 0.1, 0.1, vehicles)
+    humans = [v.id for v in vehicles[1:]]
+    out = plan_step(state, "ego", road, PlannerConfig(theta_ego=theta), FixedTheta(theta)(None, humans), None)
+    job = job_from_outcome("default", "ego", step, out)
+    assert job is not None
+    return job
 
 
 def merge_job(theta: float = 0.5, step: int = 1) -> VerifyJob:
     """The planner's game of a merge scene: the ego on the ramp, one human 10 m ahead in lane 0."""
-    veh = (VehicleState("ego", "ego", 400.0, -4.8, 25.0, 0.0), VehicleState("h1", "human", 410.0, -1.6, 28.0, 0.0))
-    state = WorldState("default", step, step * 0.1, 0.1, veh)
-    out = plan_step(state, "ego", ROAD, PlannerConfig(theta_ego=theta), FixedTheta(theta)(None, ["h1"]), None)
-    job = job_from_outcome("default", "ego", step, out)
-    assert job is not None
-    return job
+    return planner_job(ROAD, (VehicleState("ego", "ego", 400.0, -4.8, 25.0, 0.0),
+                              VehicleState("h1", "human", 410.0, -1.6, 28.0, 0.0)), theta, step)
 
 
 @pytest.fixture(scope="module")
@@ -68,19 +75,15 @@ def test_the_planner_game_is_checked_as_it_is(job):
 
 
 def test_the_highway_game_of_16_states_is_checked():
-    """The issue's 'always skipped: too large' game: ego and 3 humans."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "solvers"))
-    from test_saddle import highway_game
-
-    game = highway_game()
-    ric = solve_riccati(game)
-    rep = check(VerifyJob("default", "ego", 1, game, np.asarray(ric.strategy.P), game.theta, ()))
+    """The issue's 'always skipped: too large' game: the ego and 3 humans on the 4-lane highway."""
+    job = planner_job(HIGHWAY, (VehicleState("ego", "ego", 400.0, -1.6, 24.0, 0.0),
+                                VehicleState("h0", "human", 388.0, -1.6, 26.0, 0.0),
+                                VehicleState("h1", "human", 405.0, 1.6, 25.0, 0.0),
+                                VehicleState("h2", "human", 415.0, -4.8, 22.0, 0.0)), 0.5)
+    rep = check(job)
     assert rep.status == "ok", rep.reason
     assert (rep.players, rep.states) == (4, 16) and rep.max_abs_gain_diff <= 1e-9
-    assert max(map(abs, rep.nash_gap_rel)) <= 1e-12
+    assert max(map(abs, rep.nash_gap_rel)) <= 1e-12 and rep.risk_diff_rel <= 1e-9
 
 
 def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
@@ -94,8 +97,9 @@ def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
     assert rep.status == "disagree"
     assert "gain difference" in rep.reason and "Nash gap" in rep.reason
     assert rep.max_abs_gain_diff > 1e-6 and max(rep.nash_gap_rel) > 1e-8 and rep.nash_gap[1] > 0
-    # the others' gains are the equilibrium ones: the ego's best response to them is its own
-    assert abs(rep.nash_gap_rel[0]) <= 1e-12
+    # a best response never does worse than the strategy it replaces (the ego's changes too: one
+    # of its opponents' gains moved)
+    assert min(rep.nash_gap_rel) >= -1e-12
 
 
 def test_a_breakdown_only_one_route_reports_is_published_as_a_disagreement(job):
