@@ -86,7 +86,7 @@ _LOG = logging.getLogger(__name__)
 class VerifySettings:
     """Settings of the live cross-check."""
 
-    max_states: int = 24  # games with more states are skipped (a check's cost grows ~ n^4: n = 16: 0.2-0.8 s)
+    max_states: int = 32  # games with more states are skipped (cost grows ~ n^4; live: n = 16 0.2 s, n = 32 2-3 s)
     budget_s: float = 120.0  # [s] a check running longer is cancelled and reported failed
     gain_tol: float = 1e-6  # ok needs max |P_riccati - P_br| <= this (P in 1/s2 and 1/s)
     gap_rtol: float = 1e-8  # ok needs every Nash gap <= this * (1 + |J^i|)

@@ -48,7 +48,7 @@ def add_parser(sub) -> None:
                    help="write every LQ game solved (riskgame.lq_game/1, one file per step; `riskgame solve` "
                         "reads them); one ego per process only")
     p.add_argument("--verify-max-states", type=int, default=None, metavar="N",
-                   help="skip the cross-check of games with more states (default 24: up to 5 humans)")
+                   help="skip the cross-check of games with more states (default 32: up to 7 humans)")
     p.add_argument("--verify-budget", type=float, default=None, metavar="SECONDS",
                    help="cancel a cross-check running longer than this (default 120)")
     p.set_defaults(func=run)
