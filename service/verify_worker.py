@@ -41,25 +41,26 @@ initial covariance to make gains identifiable, and nothing of the risk criterion
 
 Verdict: ``ok`` when ``max |P_riccati - P_br| <= gain_tol`` (1e-6), every
 ``gap_i / (1 + |J^i|) <= gap_rtol`` (1e-8) and the two risk evaluations agree to ``risk_rtol``;
-``disagree`` otherwise. Measured on the planner's merge and highway games (n = 8 .. 16): gain
-differences 1e-15 .. 1e-12, relative gaps ~1e-16.
+``disagree`` otherwise. Measured live on merge and highway runs (n = 8 .. 32): gain differences
+1e-15 .. 4e-13, relative gaps below 2e-15 (``benchmarks/verify_live.py``).
 
 The process
 -----------
 A check is CPU work that must never delay planning (and the former IPOPT check, run in a daemon
 thread, held the GIL and crashed the interpreter at teardown), so it runs in a
 ``multiprocessing`` *spawn* child (SIGINT ignored: the parent decides when it stops; one BLAS
-thread, so that it takes one core at most; its niceness is a setting). The parent never blocks the planning
-thread: :meth:`VerifyWorker.submit` only puts the job in a queue of one (full: ``skipped
-(busy)``); a dispatcher thread hands it to the child while none runs, waits for the answer within
-``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT of ``riskgame serve``)
-a check in flight is cancelled by terminating the child (its report says
+thread, so that it takes one core at most; its niceness is a setting). The parent never blocks
+the planning thread: :meth:`VerifyWorker.submit` only puts the job in a queue of one (full:
+``skipped (busy)``); a dispatcher thread hands it to the child while none runs, waits for the
+answer within ``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT of
+``riskgame serve``) a check in flight is cancelled by terminating the child (its report says
 ``failed: cancelled``), an idle child is asked to exit, and the wait for either is bounded.
 
-Cost (T = 30, one BLAS thread in the worker, 2 cores shared with other jobs): a whole check
-(Riccati re-solve, exact risks, best responses, gaps) of the highway game, 4 players and 16
-states, takes 0.15-0.25 s; 2 players and 8 states 0.02-0.05 s. Nothing is built or cached per
-game size. A check that comes while one runs and another waits is skipped (busy), by design.
+Cost (T = 30, one BLAS thread in the worker, 2 cores shared with other jobs; live runs): a whole
+check (Riccati re-solve, exact risks, best responses, gaps) of the highway game, 4 players and 16
+states, takes 0.16-0.4 s median (0.23-0.64 s max, by the machine's load); 2 players and 8 states
+0.04-0.11 s; 8 players and 32 states 2.0 s median, 2.7 s max. Nothing is built or cached per game
+size. A check that comes while one runs and another waits is skipped (busy), by design.
 """
 
 from __future__ import annotations
