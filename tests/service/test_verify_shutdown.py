@@ -29,8 +29,9 @@ def merge_state(step: int) -> WorldState:
 
 
 def stop_mid_check(sig: int, delay_s: float) -> tuple[int, str, list]:
-    """Start ``riskgame serve --verify-every 1``, get one plan (its check starts), wait ``delay_s``,
-    send ``sig``; returns (exit code, stderr, verify reports heard)."""
+    """Start ``riskgame serve --verify-every 1``, get one plan (its check starts), go on sending a
+    state every 0.1 s for ``delay_s`` (every plan asks for a check: one runs, one waits, the rest
+    are skipped busy), send ``sig``; returns (exit code, stderr, every verify report heard)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     serve = [sys.executable, "-m", "riskgame.service.cli", "serve", "--listen", endpoint, "--verify-every", "1",
              "--theta-human", "0.5", "--theta-ego", "0.5"]
@@ -56,16 +57,17 @@ def stop_mid_check(sig: int, delay_s: float) -> tuple[int, str, list]:
                 else:
                     raise AssertionError("no plan")
                 assert not plan.solver.fallback
-                time.sleep(delay_s)
+                t_end, k = time.monotonic() + delay_s, 2
+                while time.monotonic() < t_end:
+                    put_json(pub, None, encode_state(merge_state(k)))
+                    k += 1
+                    time.sleep(0.1)
                 proc.send_signal(sig)
                 rc = proc.wait(timeout=60)
-                deadline = time.monotonic() + 2.0
+                time.sleep(1.0)  # the reports published while stopping are on their way
                 heard = []
-                while time.monotonic() < deadline and not heard:
-                    try:
-                        heard.append(reports.get(timeout=0.1))
-                    except queue.Empty:
-                        pass
+                while not reports.empty():
+                    heard.append(reports.get())
                 vsub.undeclare()
                 psub.undeclare()
                 pub.undeclare()
@@ -78,18 +80,23 @@ def stop_mid_check(sig: int, delay_s: float) -> tuple[int, str, list]:
     return rc, err, heard
 
 
-def _run(times: int) -> None:
+def _run(times: int) -> list:
     outcomes = []
     for k in range(times):
         sig = (signal.SIGTERM, signal.SIGINT)[k % 2]
-        delay = (0.0, 0.5, 1.5, 3.0)[k % 4]  # the child still starting, building the NLP, in IPOPT
+        delay = (0.0, 0.5, 1.5, 3.0)[k % 4]  # the child still starting (imports, kernels), or checking
         rc, err, heard = stop_mid_check(sig, delay)
         crash = [m for m in CRASH_MARKS if m in err]
-        outcomes.append((sig.name, delay, rc, crash, [(r.status, r.reason) for r in heard]))
+        outcomes.append((sig.name, delay, rc, crash, [(r.step, r.status, r.reason) for r in heard]))
         assert rc == 0 and not crash, (outcomes[-1], err[-2000:])
-        assert heard and heard[0].status in ("failed", "ok"), outcomes[-1]
-        if heard[0].status == "failed":
-            assert heard[0].reason.startswith("cancelled"), outcomes[-1]
+        assert heard, outcomes[-1]  # at least the first plan's check: its result, or cancelled
+        for r in heard:  # nothing but results, busy skips and the stop's own reports
+            assert r.status in ("ok", "skipped", "failed"), outcomes[-1]
+            if r.status == "failed":
+                assert r.reason.startswith("cancelled"), outcomes[-1]
+            if r.status == "skipped":
+                assert r.reason.startswith("busy") or r.reason == "the service is stopping", outcomes[-1]
+    return outcomes
 
 
 def test_serve_stops_cleanly_mid_check_3_times():
@@ -98,4 +105,8 @@ def test_serve_stops_cleanly_mid_check_3_times():
 
 @pytest.mark.slow
 def test_serve_stops_cleanly_mid_check_20_times():
-    _run(20)
+    """20 stops; in most of them a check is in flight at the signal (its ``failed: cancelled``
+    report is heard), the others stop between checks or while the child starts."""
+    outcomes = _run(20)
+    mid = sum(any(status == "failed" for _, status, _ in o[4]) for o in outcomes)
+    assert mid >= 5, outcomes
