@@ -18,7 +18,7 @@ from riskgame.planner.core import PlannerConfig, plan_step
 from riskgame.planner.estimates import FixedTheta
 from riskgame.solvers import saddle
 from riskgame.solvers.ibr import best_response as ipopt_best_response
-from riskgame.solvers.ibr import exact_risk_sequential
+from riskgame.solvers.ibr import exact_risk_player, exact_risk_sequential
 from riskgame.solvers.lq_game import Strategy
 from riskgame.solvers.random_games import random_game
 from riskgame.solvers.riccati import solve_riccati
@@ -114,8 +114,10 @@ def test_the_planner_highway_game_of_16_states():
     for br in saddle.best_responses(game, ric.strategy):
         P_i, a_i = ric.strategy.player(game, br.player)
         assert np.abs(br.P - P_i).max() <= 1e-9 and np.abs(br.alpha - a_i).max() <= 1e-8
-        gap = J[br.player] - exact_risk_sequential(game, br.apply(game, ric.strategy))[br.player]
+        deviated = br.apply(game, ric.strategy)
+        gap = J[br.player] - exact_risk_sequential(game, deviated)[br.player]
         assert abs(gap) <= 1e-12 * (1 + abs(J[br.player]))
+        assert exact_risk_player(game, deviated, br.player) == exact_risk_sequential(game, deviated)[br.player]
 
 
 def test_a_singular_stress_is_reported():
