@@ -1,7 +1,7 @@
 """Best responses of the LEQ game by risk-sensitive certainty equivalence: a saddle point per step.
 
 An independent route to player i's best response against the others' *fixed* affine feedback
-strategies, for games of any size the planner builds (n = 16 states in about 0.1 s per player).
+strategies, for games of any size the planner builds (n = 16 states: 0.04-0.1 s per player).
 It never runs a Riccati recursion (no minimisation step by step, no coupled gain system): each
 gain comes from one linear solve of the stationarity conditions of a whole-horizon quadratic.
 
@@ -63,6 +63,7 @@ the blocks follow from ``S_t = stage_t + S_{t+1}(x_{t+1})`` (chain rule only):
 ``H_{t+1}`` is the trailing block of ``H_t``, so ``H_0`` is built once and every ``H_t`` is a
 trailing block of it; each step's gains are one dense symmetric-indefinite solve (LAPACK's
 Bunch-Kaufman ``dsytrf``, size ``(T - t) k``).
+
 Second-order check (inertia). The stationary point is a best response -- a minimum in the
 player's controls and, for theta > 0, the noise's maximum -- only if (1) is convex in u and
 concave in the noise where the dynamic programme says so: the backward block elimination of
@@ -75,7 +76,7 @@ risk.
 
 (2) is the policy evaluation of a loop with *no* decision in it (player i's inputs and the noise
 are the unknowns of (1)), not a Riccati step. Cost per player: ``sum_t ((T-t) k)^3 / 3`` flops,
-n = 16, T = 30, m_i = 2, r = 8: about 0.1 s.
+n = 16, T = 30, m_i = 2, r = 8: 0.04-0.1 s with one BLAS thread on a loaded core.
 """
 
 from __future__ import annotations
