@@ -503,12 +503,19 @@ def rollout_kernel(A, B, P, alpha, x0):
 #
 # The joint dynamics of the planner's games are block diagonal per agent: A, each player's B^j and
 # the factor G of a block-diagonal W have a few nonzero rows per column (the double integrator:
-# 1 or 2 in A and B, 4 in G). Their columns are passed in compressed-column form (ptr [p+1],
+# 1 or 2 in A and B, 4 or 2 in G). Their columns are passed in compressed-column form (ptr [p+1],
 # rows [nnz], values [T, nnz]) so that every product with them is a handful of row operations
 # ("axpy": y += a x over n contiguous entries), O(n^2) per player and step instead of O(n^3).
 # The products with the dense gains P, and the risk update Zt = Z + theta V'V, remain cubic and go
 # to BLAS in a few large calls. The kernels are exact for any matrices whose entries outside the
 # given patterns are zero; with full patterns they are a dense pass.
+#
+# The structured kernels are compiled with the fastmath flags ``_FM``: reassociation (so that
+# LLVM vectorises the short dot products of the Cholesky factorisation and the row sums) and FMA
+# contraction. Not "nnan"/"ninf": the breakdown and pivot tests rely on comparisons with NaN.
+# Measured effect on the results: ~1e-15 relative (tests/solvers/test_structured.py, 1e-10).
+
+_FM = {"reassoc", "contract"}
 
 
 @njit(cache=True, inline="always")
@@ -518,23 +525,36 @@ def _axpy(v, x, y):
         y[b] += v * x[b]
 
 
-@njit(cache=True)
-def _lower_inverse(L, Li):
-    """Li = L^-1 for lower-triangular L [r, r] (column-wise forward substitution: as accurate as
-    the triangular solves it replaces, and it turns them into one BLAS product)."""
-    r = L.shape[0]
+@njit(cache=True, fastmath=_FM)
+def _cholesky_rows(S, L):
+    """``_cholesky`` (same tiny-pivot rule, False when S is not positive definite, NaN included)
+    with the inner products over contiguous rows of L, so that they vectorise."""
+    r = S.shape[0]
+    scale = 0.0
+    for k in range(r):
+        scale = max(scale, abs(S[k, k]))
+    tiny = 1e-13 * max(scale, 1.0)
     for j in range(r):
-        for i in range(j):
-            Li[i, j] = 0.0
-        Li[j, j] = 1.0 / L[j, j]
+        Lj = L[j]
+        d = S[j, j]
+        for k in range(j):
+            d -= Lj[k] * Lj[k]
+        if not d > tiny:  # also catches NaN
+            return False
+        dj = np.sqrt(d)
+        Lj[j] = dj
+        for k in range(j + 1, r):
+            Lj[k] = 0.0
         for i in range(j + 1, r):
-            s = 0.0
-            for k in range(j, i):
-                s -= L[i, k] * Li[k, j]
-            Li[i, j] = s / L[i, i]
+            Li = L[i]
+            s = S[i, j]
+            for k in range(j):
+                s -= Li[k] * Lj[k]
+            Li[j] = s / dj
+    return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def _lu_solve_rows(S, X, rtol):
     """``_lu_solve`` in place (S is overwritten by its factors, X [M, k] by the solution), with
     every update a contiguous row operation. Returns False when a pivot is below ``rtol`` times
@@ -583,33 +603,34 @@ def _lu_solve_rows(S, X, rtol):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def _noise_quadratic(Z, Gd, gp, gi, gv, Ut, H):
     """Ut = G'Z [r, n] (Z symmetric; row c from the nonzero rows of column c of G) and
-    H = G'ZG = Ut G [r, r] (BLAS). Gd [n, r] dense G; gp, gi, gv its compressed columns."""
-    r, n = Ut.shape
+    H = G'ZG = Ut G [r, r] (BLAS), exactly symmetric. Gd [n, r] dense G; gp, gi, gv its
+    compressed columns."""
+    r = Ut.shape[0]
     for c in range(r):
         row = Ut[c]
         row[:] = 0.0
         for q in range(gp[c], gp[c + 1]):
             _axpy(gv[q], Z[gi[q]], row)
     np.dot(Ut, Gd, H)
-    for c in range(r):  # exact symmetry
+    for c in range(r):
         for d in range(c + 1, r):
             v = 0.5 * (H[c, d] + H[d, c])
             H[c, d] = v
             H[d, c] = v
 
 
-@njit(cache=True)
-def _risk_structured(Z, z, gp, gi, gv, theta, H, Ut, Zt, zt, L, Li, Vt, VV, h):
+@njit(cache=True, fastmath=_FM)
+def _risk_structured(Z, z, gp, gi, gv, theta, H, Ut, Zt, zt, L, Vt, VV, h):
     """``_risk_adjust`` from H = G'ZG and Ut = G'Z (``_noise_quadratic``), the same identity
     (contracts/lq_game.md; Wang et al. 2020, Lemma 4.1): S = I - theta H = L L',
-    Vt = L^-1 G'Z, Zt = Z + theta Vt'Vt, zt = z + theta Vt' L^-1 G'z,
-    c = (theta/2) |L^-1 G'z|^2 - sum_a log L_aa / theta  (1/2 tr H at theta = 0).
+    Vt = L^-1 G'Z (forward substitution by rows), Zt = Z + theta Vt'Vt, zt = z + theta Vt' h
+    with h = L^-1 G'z, c = (theta/2) |h|^2 - sum_a log L_aa / theta  (1/2 tr H at theta = 0).
 
-    Writes Zt [n,n], zt [n]; H is overwritten by S; L, Li [r,r], Vt [r,n], VV [n,n], h [r] are
-    work buffers. Returns (c, ok); ok is False when S is not positive definite (breakdown).
+    Writes Zt [n,n], zt [n]; H is overwritten by S; L [r,r], Vt [r,n], VV [n,n], h [r] are work
+    buffers. Returns (c, ok); ok is False when S is not positive definite (breakdown).
     """
     r, n = Ut.shape
     if theta == 0.0 or r == 0:
@@ -623,30 +644,31 @@ def _risk_structured(Z, z, gp, gi, gv, theta, H, Ut, Zt, zt, L, Li, Vt, VV, h):
         for b in range(r):
             H[a, b] = -theta * H[a, b]
         H[a, a] += 1.0
-    if not _cholesky(H, L):
+    if not _cholesky_rows(H, L):
         return 0.0, False
-    _lower_inverse(L, Li)
-    np.dot(Li, Ut, Vt)  # Vt = L^-1 G'Z
-    np.dot(Vt.T, Vt, VV)  # Z G S^-1 G'Z
-    for c in range(r):
+    for c in range(r):  # Vt = L^-1 Ut, h = L^-1 G'z
+        vc = Vt[c]
+        vc[:] = Ut[c]
         s = 0.0
         for q in range(gp[c], gp[c + 1]):
             s += gv[q] * z[gi[q]]
-        Ut[c, 0] = s  # G'z in column 0 (Ut is free now) ...
-    for c in range(r):  # ... and h = L^-1 G'z
-        s = 0.0
-        for k in range(c + 1):
-            s += Li[c, k] * Ut[k, 0]
-        h[c] = s
-    for a in range(n):
-        zt[a] = z[a]
+        for k in range(c):
+            _axpy(-L[c, k], Vt[k], vc)
+            s -= L[c, k] * h[k]
+        inv = 1.0 / L[c, c]
         for b in range(n):
-            Zt[a, b] = Z[a, b] + theta * VV[a, b]  # symmetric up to rounding; the uses need no more
-    for c in range(r):
-        _axpy(theta * h[c], Vt[c], zt)
+            vc[b] *= inv
+        h[c] = s * inv
+    np.dot(Vt.T, Vt, VV)  # Z G S^-1 G'Z
+    for a in range(n):
+        za, va, zta = Z[a], VV[a], Zt[a]
+        for b in range(n):
+            zta[b] = za[b] + theta * va[b]  # symmetric up to rounding; the uses need no more
+    zt[:] = z
     quad = 0.0
     logdet = 0.0
     for c in range(r):
+        _axpy(theta * h[c], Vt[c], zt)
         quad += h[c] * h[c]
         logdet += np.log(L[c, c])
     return 0.5 * theta * quad - logdet / theta, True
@@ -722,25 +744,29 @@ def _bounds_from(Hs, count, H0, r0, S, L, S0, L0w):
     return tmax, tmin
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM)
 def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offsets, x0, L0,
                               rtol, bound):
     """``riccati_kernel`` for structured dynamics, the same recursion (Wang et al. 2020,
     Lemma 4.1; contracts/lq_game.md) with Z = Q + P'R^i P + F'Zt F (F = A - BP) expanded so that
-    A, B and G enter only through their nonzeros.
+    A, B and G enter only through their nonzeros. The whole T-step pass is this one call.
 
     cp [n+M+1], ci, cv [T, nnz]: the compressed columns of Phi_t = [A_t | B_t]; Gd [T, n, r] the
     noise factor (W_t = G_t G_t') with compressed columns gp [r+1], gi, gv [T, gnnz]; Q, l, R,
     theta, offsets, x0, L0 as in ``riccati_kernel``. Per step and player:
 
-        Phi'Zt Phi = [[A'Zt A, A'Zt B], [B'Zt A, B'Zt B]] and Phi'zt   (row operations, O(n^2))
+        H = G'Z G, Zt = Z + theta Z G (I - theta H)^-1 G'Z, zt    (``_risk_structured``)
+        Phi'Zt Phi = [[A'Zt A, .], [B'Zt A, B'Zt B]] and Phi'zt   (row operations, O(n^2))
         [row block i of D^i + R^ii | C^i | bz^i] -> P, alpha            (coupled system, once)
         E^i = 1/2 (D^i + R^i) P - C^i,  Z^i = Q^i + A'Zt A + P'E^i + E^i'P
         zeta^i = l^i + A'zt - C^i'alpha + P'((D^i + R^i) alpha - B'zt)
         const^i += 1/2 alpha'(D^i + R^i) alpha - bz^i'alpha
 
-    with D = B'Zt B, C = B'Zt A, bz = B'zt; the products with P are two BLAS calls over all
-    players. ``bound``: also theta_max [N], theta_min [N] (``_bounds_from``) from the matrices
+    with D = B'Zt B, C = B'Zt A, bz = B'zt; the products with P are three BLAS calls over all
+    players (GP = [D^i + R^i]_i P, Y2 = P'[E^i]_i and its transpose blocks E^i'P, so that every
+    update of Z^i runs along contiguous rows). One call is the whole T-step pass, every buffer
+    allocated once before the loop.
+    ``bound``: also theta_max [N], theta_min [N] (``_bounds_from``) from the matrices
     G'Z^i_{t+1}G the pass forms anyway. Returns (P [T,M,n], alpha [T,M], J [N], status, player,
     step, theta_max, theta_min); on breakdown the bound covers the steps done.
     """
@@ -761,18 +787,18 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
         Z[i] = Q[i, T]
         zeta[i] = l[i, T]
     Hs = np.empty((N, T, r, r)) if bound else np.empty((N, 0, r, r))
-    Ut = np.empty((r, n))
-    Vt = np.empty((r, n))
+    Ut = np.empty((r, n))  # G'Z
+    Vt = np.empty((r, n))  # L^-1 G'Z
     H = np.empty((r, r))
+    Sr = np.empty((r, r))
     Lr = np.zeros((r, r))
-    Li = np.zeros((r, r))
     Sb = np.empty((r, r))
     h = np.empty(r)
     VV = np.empty((n, n))
     Zt = np.empty((n, n))
     zt = np.empty(n)
     PZ = np.empty((nf, n))  # Phi'Zt
-    ZP = np.empty((n, nf))  # Zt Phi
+    ZP = np.empty((n, nf))  # Zt Phi = PZ'
     HH = np.empty((N, nf, nf))  # Phi'Zt^i Phi
     pz = np.empty((N, nf))  # Phi'zt^i
     S = np.empty((M, M))
@@ -781,6 +807,7 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
     GP = np.empty((N * M, n))
     E2 = np.empty((M, N * n))  # E^i side by side
     Y2 = np.empty((n, N * n))  # P'E^i side by side
+    Y2T = np.empty((N * n, n))  # E^i'P stacked
     Pc = np.empty((M, n))
     ga = np.empty(M)
     done = 0  # steps whose G'ZG are stored
@@ -788,77 +815,167 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
     for t in range(T - 1, -1, -1):
         cvt = cv[t]
         gvt = gv[t]
+        Gt = Gd[t]
         for i in range(N):
-            _noise_quadratic(Z[i], Gd[t], gp, gi, gvt, Ut, H)
+            Zi = Z[i]
+            zi = zeta[i]
+            th = theta[i]
+            # Ut = G'Z by rows (Z symmetric), H = G'ZG = Ut G (BLAS), exactly symmetric
+            for c in range(r):
+                row = Ut[c]
+                q0, q1 = gp[c], gp[c + 1]
+                if q0 == q1:
+                    row[:] = 0.0
+                    continue
+                v, src = gvt[q0], Zi[gi[q0]]
+                for b in range(n):
+                    row[b] = v * src[b]
+                for q in range(q0 + 1, q1):
+                    v, src = gvt[q], Zi[gi[q]]
+                    for b in range(n):
+                        row[b] += v * src[b]
+            np.dot(Ut, Gt, H)
+            for c in range(r):
+                for d in range(c + 1, r):
+                    v = 0.5 * (H[c, d] + H[d, c])
+                    H[c, d] = v
+                    H[d, c] = v
             if bound:
                 Hs[i, T - 1 - t] = H
-            c, ok = _risk_structured(Z[i], zeta[i], gp, gi, gvt, theta[i], H, Ut, Zt, zt,
-                                     Lr, Li, Vt, VV, h)
-            if not ok:
-                status, bad_player, bad_step = BREAKDOWN, i, t
-                break
-            const[i] += c
-            # Phi'Zt and Phi'zt by rows, then Phi'Zt Phi by rows of Zt Phi = (Phi'Zt)'
+            # the risk step (``_risk_structured``, written out here): S = I - theta H = L L',
+            # Vt = L^-1 G'Z, h = L^-1 G'z, Zt = Z + theta Vt'Vt, zt = z + theta Vt'h
+            if th == 0.0 or r == 0:
+                c0 = 0.0
+                for a in range(r):
+                    c0 += 0.5 * H[a, a]
+                Zr = Zi
+                zr = zi
+            else:
+                for a in range(r):
+                    for b in range(r):
+                        Sr[a, b] = -th * H[a, b]
+                    Sr[a, a] += 1.0
+                if not _cholesky_rows(Sr, Lr):
+                    status, bad_player, bad_step = BREAKDOWN, i, t
+                    break
+                for c in range(r):
+                    vc = Vt[c]
+                    uc = Ut[c]
+                    for b in range(n):
+                        vc[b] = uc[b]
+                    s = 0.0
+                    for q in range(gp[c], gp[c + 1]):
+                        s += gvt[q] * zi[gi[q]]
+                    for k in range(c):
+                        _axpy(-Lr[c, k], Vt[k], vc)
+                        s -= Lr[c, k] * h[k]
+                    inv = 1.0 / Lr[c, c]
+                    for b in range(n):
+                        vc[b] *= inv
+                    h[c] = s * inv
+                np.dot(Vt.T, Vt, VV)
+                for a in range(n):
+                    za, va, zta = Zi[a], VV[a], Zt[a]
+                    for b in range(n):
+                        zta[b] = za[b] + th * va[b]  # symmetric up to rounding; the uses need no more
+                for a in range(n):
+                    zt[a] = zi[a]
+                quad = 0.0
+                logdet = 0.0
+                for c in range(r):
+                    _axpy(th * h[c], Vt[c], zt)
+                    quad += h[c] * h[c]
+                    logdet += np.log(Lr[c, c])
+                c0 = 0.5 * th * quad - logdet / th
+                Zr = Zt
+                zr = zt
+            const[i] += c0
+            # Phi'Zt Phi and Phi'zt by row operations: PZ = Phi'Zt, ZP = PZ' = Zt Phi, then row a
+            # of Phi'Zt Phi = sum over the nonzeros of column a of Phi of rows of ZP
             for a in range(nf):
-                s = 0.0
                 row = PZ[a]
-                row[:] = 0.0
+                for b in range(n):
+                    row[b] = 0.0
                 for q in range(cp[a], cp[a + 1]):
-                    s += cvt[q] * zt[ci[q]]
-                    _axpy(cvt[q], Zt[ci[q]], row)
-                pz[i, a] = s
-            ZP[:, :] = PZ.T
+                    v, src = cvt[q], Zr[ci[q]]
+                    for b in range(n):
+                        row[b] += v * src[b]
+            for a in range(n):
+                for b in range(nf):
+                    ZP[a, b] = PZ[b, a]
+            pzi = pz[i]
+            for b in range(nf):
+                s = 0.0
+                for q in range(cp[b], cp[b + 1]):
+                    s += cvt[q] * zr[ci[q]]
+                pzi[b] = s
             Hi = HH[i]
             for a in range(nf):
-                # rows of A: only A'Zt A (A'Zt B is the transpose of B'Zt A, never read)
-                b0, b1 = (a, n) if a < n else (0, nf)
-                row = Hi[a, b0:b1]
-                row[:] = 0.0
-                for q in range(cp[a], cp[a + 1]):
-                    _axpy(cvt[q], ZP[ci[q], b0:b1], row)
+                ha = Hi[a]
+                q0, q1 = cp[a], cp[a + 1]
+                if q0 == q1:
+                    ha[:] = 0.0
+                    continue
+                v, src = cvt[q0], ZP[ci[q0]]
+                for b in range(nf):
+                    ha[b] = v * src[b]
+                for q in range(q0 + 1, q1):
+                    v, src = cvt[q], ZP[ci[q]]
+                    for b in range(nf):
+                        ha[b] += v * src[b]
         if status != OK:
             break
         done += 1
         # coupled system (Wang et al. 2020, eq. for P and alpha): row block i is
         # [B^i' Zt^i B | B^i' Zt^i A | B^i' zt^i] plus R^ii on the diagonal block
         for i in range(N):
+            Hi = HH[i]
             for a in range(offsets[i], offsets[i + 1]):
+                ha, sa, ra = Hi[n + a], S[a], rhs[a]
                 for b in range(M):
-                    S[a, b] = HH[i, n + a, n + b]
+                    sa[b] = ha[n + b]
                 for b in range(offsets[i], offsets[i + 1]):
-                    S[a, b] += R[i, t, a, b]
+                    sa[b] += R[i, t, a, b]
                 for b in range(n):
-                    rhs[a, b] = HH[i, n + a, b]
-                rhs[a, n] = pz[i, n + a]
+                    ra[b] = ha[b]
+                ra[n] = pz[i, n + a]
         ok = _lu_solve_rows(S, rhs, rtol)
         if not ok:
             status, bad_step = SINGULAR, t
             break
-        X = rhs
         Pt = P[t]
         at = alpha[t]
         for a in range(M):
             for b in range(n):
-                Pt[a, b] = X[a, b]
-                Pc[a, b] = X[a, b]
-            at[a] = X[a, n]
-        # value update, all players in two BLAS products: GP = [D^i + R^i]_i P, Y2 = P'[E^i]_i
+                Pt[a, b] = rhs[a, b]
+                Pc[a, b] = rhs[a, b]
+            at[a] = rhs[a, n]
+        # value update, all players in three BLAS products: GP = [D^i + R^i]_i P,
+        # Y2 = P'[E^i]_i and Y2T = [E^i'P]_i
         for i in range(N):
+            Hi = HH[i]
+            Ri = R[i, t]
             for a in range(M):
+                ha, ra, gma = Hi[n + a], Ri[a], Gm[i * M + a]
                 for b in range(M):
-                    Gm[i * M + a, b] = HH[i, n + a, n + b] + R[i, t, a, b]
+                    gma[b] = ha[n + b] + ra[b]
         np.dot(Gm, Pc, GP)
         for i in range(N):
+            Hi = HH[i]
+            o = i * n
             for a in range(M):
+                ea, gpa, ha = E2[a], GP[i * M + a], Hi[n + a]
                 for b in range(n):
-                    E2[a, i * n + b] = 0.5 * GP[i * M + a, b] - HH[i, n + a, b]
+                    ea[o + b] = 0.5 * gpa[b] - ha[b]
         np.dot(Pc.T, E2, Y2)
+        np.dot(E2.T, Pc, Y2T)
         for i in range(N):
             cst = 0.0
             for a in range(M):
                 s = -pz[i, n + a]
+                gma = Gm[i * M + a]
                 for k in range(M):
-                    s += Gm[i * M + a, k] * at[k]
+                    s += gma[k] * at[k]
                 ga[a] = s
                 cst += at[a] * 0.5 * (s - pz[i, n + a])
             const[i] += cst
@@ -866,11 +983,11 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             Qi = Q[i, t]
             Hi = HH[i]
             o = i * n
+            # Z^i = Q^i + A'Zt A + P'E^i + E^i'P, row by row
             for a in range(n):
-                for b in range(a, n):
-                    v = Qi[a, b] + Hi[a, b] + Y2[a, o + b] + Y2[b, o + a]
-                    Zi[a, b] = v
-                    Zi[b, a] = v
+                za, qa, ha, ya, yta = Zi[a], Qi[a], Hi[a], Y2[a], Y2T[o + a]
+                for b in range(n):
+                    za[b] = qa[b] + ha[b] + ya[o + b] + yta[b]
             zi = zeta[i]
             for a in range(n):
                 zi[a] = l[i, t, a] + pz[i, a]
@@ -888,13 +1005,12 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
                 gi0[c * n + k] = k
                 gv0[c * n + k] = L0c[k, c]
         Ut0, Vt0 = np.empty((r0, n)), np.empty((r0, n))
-        L00, Li0 = np.zeros((r0, r0)), np.zeros((r0, r0))
-        h0 = np.empty(r0)
+        L00, h0 = np.zeros((r0, r0)), np.empty(r0)
         for i in range(N):
             _noise_quadratic(Z[i], L0c, gp0, gi0, gv0, Ut0, H0[i])
             H0i = H0[i].copy()
             c, ok = _risk_structured(Z[i], zeta[i], gp0, gi0, gv0, theta[i], H0i, Ut0, Zt, zt,
-                                     L00, Li0, Vt0, VV, h0)
+                                     L00, Vt0, VV, h0)
             if not ok:
                 status, bad_player, bad_step = BREAKDOWN, i, -1
                 break
