@@ -1,7 +1,9 @@
 """CMetric for 100 vehicles x 50 frames: both definitions; the paper one against networkx graphs built per frame.
 
-The headline figure is the default, driver definition (``models/cmetric_driver.py``); the paper
-definition is timed beside it and checked against the networkx implementation.
+The headline figure and the target (``meets_target``) are the default, driver definition
+(``models/cmetric_driver.py``, its pair signals compiled with numba: the first call in a fresh cache
+compiles them, the warm-up below absorbs it); the paper definition is timed beside it
+(``paper_meets_target``) and checked against the networkx implementation.
 
 ``python -m benchmarks.bench_cmetric`` prints the medians and writes ``benchmarks/results/cmetric.json``.
 
@@ -139,7 +141,8 @@ def main(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
         "paper_speedup_vs_networkx": round(nx_ms / ours_ms, 1),
         "max_abs_zeta_diff_vs_networkx": diff,
         "target_ms": TARGET_MS,
-        "meets_target": drv_ms < TARGET_MS and ours_ms < TARGET_MS,
+        "meets_target": drv_ms <= TARGET_MS,  # the default (driver) definition, the issue's target
+        "paper_meets_target": ours_ms <= TARGET_MS,
         "denser_scenes": denser,
         "repeats": repeats,
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
@@ -149,7 +152,8 @@ def main(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
     }
     print(f"CMetric {window.n_vehicles} vehicles x {window.n_frames} frames: driver definition median {drv_ms:.2f} ms "
           f"(p90 {drv_p90:.2f}); paper definition median {ours_ms:.2f} ms (p90 {ours_p90:.2f}; centralities "
-          f"{cent_ms:.2f}, styles {style_ms:.2f}); target {TARGET_MS} ms: {'met' if result['meets_target'] else 'NOT met'}")
+          f"{cent_ms:.2f}, styles {style_ms:.2f}); target {TARGET_MS} ms (driver): "
+          f"{'met' if result['meets_target'] else 'NOT met'}, paper: {'met' if result['paper_meets_target'] else 'NOT met'}")
     print(f"networkx per frame: median {nx_ms:.0f} ms -> {nx_ms / ours_ms:.0f}x; max |zeta difference| {diff:.1e}")
     for d in denser:
         print(f"  denser: {d['vehicles_per_km_lane']:.0f} vehicles/km/lane: driver median {d['median_ms']:.2f} ms, "

@@ -144,3 +144,34 @@ def test_score_log_weights_windows_by_confidence():
         assert s[vid].windows == 8 and s[vid].definition == "driver" and s[vid].window_s == 5.0
         assert s[vid].zeta == pytest.approx(float(c @ z / c.sum()), abs=1e-12)
         assert s[vid].confidence == pytest.approx(float(c.mean()), abs=1e-12)
+
+
+def _messy_window(rng, n=60, frames=50, length=600.0):
+    """Random multi-lane traffic with absent frames, lane changes, unknown lanes and two road codes."""
+    t = np.arange(frames) * DT
+    x0, v = rng.uniform(0, length, n), rng.uniform(15, 33, n)
+    lane = np.repeat(rng.integers(0, 3, n)[None], frames, axis=0)
+    change = rng.integers(5, frames - 5, n)
+    lane = np.where((rng.random(n) < 0.3)[None] & (np.arange(frames)[:, None] >= change[None]),
+                    np.clip(lane + 1, 0, 2), lane)
+    xy = np.stack([x0[None] + v[None] * t[:, None], LANE_W * lane + rng.normal(0, 0.2, lane.shape)], axis=-1)
+    xy[rng.random((frames, n)) < 0.08] = np.nan
+    lane = np.where(rng.random(lane.shape) < 0.05, -1, lane)
+    road = np.where(xy[..., 0] < length / 2, 0, 1)
+    speed = np.repeat(v[None], frames, axis=0) + rng.normal(0, 0.3, (frames, n))
+    return TrajectoryWindow(frames=np.arange(frames), ids=[f"v{k}" for k in range(n)], xy=xy, speed=speed,
+                            lane=lane, road=road, dt=DT)
+
+
+def test_compiled_pair_signals_equal_the_numpy_route(rng):
+    """The kernel (models/_cmetric_kernels.py) against the KD-tree / bincount numpy route, 1e-9."""
+    from cmetric_driver_reference import driver_signals_numpy
+
+    for k in range(4):
+        w = _messy_window(rng, length=(1500.0, 600.0, 300.0, 150.0)[k])
+        got, ref = driver_signals(w, DRIVER), driver_signals_numpy(w, DRIVER)
+        for name in ("weight", "neighbours", "dv", "headway", "closeness", "net_overtakes"):
+            a, b = np.asarray(getattr(got, name), float), np.asarray(getattr(ref, name), float)
+            assert np.array_equal(np.isnan(a), np.isnan(b)), name
+            assert np.allclose(a, b, atol=1e-9, rtol=0, equal_nan=True), name
+        assert np.abs(got.net_overtakes).sum() > 0  # the scenes do contain passes
