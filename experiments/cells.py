@@ -26,14 +26,15 @@ _LOCK = threading.Lock()
 
 def _runners() -> dict:
     from .closed_loop import run_closed_loop, run_sumo_only
+    from .cmetric_validation import run_cell as run_cmetric_validation
     from .exp_equilibrium import run_cell as run_equilibrium
     from .two_egos import run_two_egos
 
     return {"closed_loop": run_closed_loop, "sumo_only": run_sumo_only, "equilibrium": run_equilibrium,
-            "two_egos": run_two_egos}
+            "two_egos": run_two_egos, "cmetric_validation": run_cmetric_validation}
 
 
-KINDS = ("closed_loop", "sumo_only", "equilibrium", "two_egos")
+KINDS = ("closed_loop", "sumo_only", "equilibrium", "two_egos", "cmetric_validation")
 
 
 def canonical(obj) -> str:

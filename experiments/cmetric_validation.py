@@ -28,7 +28,10 @@ condition's upper tercile) from the least aggressive third. The definition's tun
 ``fastlane_run`` is the scene of the fast-lane check: three dense lanes, the left one with a higher
 speed limit, every driver of the same aggressiveness.
 
-Pure functions; ``service/cli/validate.py`` is the command.
+Runs are cells of the project's one sweep engine (``experiments/sweep.py``, Dask, the engine of
+``riskgame reproduce``): ``sweep_validation``; each cell's result is cached, keyed by the run, the
+settings and a fingerprint of the scoring code. Pure functions otherwise; ``service/cli/validate.py``
+is the command.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import datetime as _dt
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -168,7 +171,8 @@ def score_trajectories(log, truth: dict[str, float], settings: ValidationSetting
 
 
 def score_run(run: ValidationRun, settings: ValidationSettings = ValidationSettings()) -> dict:
-    """Simulate one run and score every human. SUMO runs need their own process (libsumo)."""
+    """Simulate one run and score every human. SUMO runs need their own process (libsumo): run it as a
+    sweep cell (``run_cell``)."""
     t0 = time.perf_counter()
     tmp = tempfile.mkdtemp(prefix=f"riskgame-validate-{run.key}-")
     collisions = None
@@ -199,32 +203,92 @@ def score_run(run: ValidationRun, settings: ValidationSettings = ValidationSetti
             "collisions": collisions, "wall_s": round(time.perf_counter() - t0, 3)}
 
 
-def run_all(runs: Sequence[ValidationRun], settings: ValidationSettings = ValidationSettings(), *, jobs: int = 1,
-            progress: bool | Callable = False) -> list[dict]:
-    """Every run in its own spawned process (one libsumo simulation per process), ``jobs`` at a time;
-    results in the order of ``runs``."""
-    import concurrent.futures as cf
-    import multiprocessing as mp
+CELL_KIND = "cmetric_validation"  # the sweep's cell kind (experiments/cells.py)
+SCORING_SOURCES = ("models/cmetric.py", "models/cmetric_driver.py", "models/_cmetric_kernels.py",
+                   "models/trajectory.py", "models/trajectory_io.py", "experiments/cmetric_validation.py",
+                   "experiments/highwayenv_population.py")
+"""Files (under the package) whose source a cell's result depends on, besides the simulators."""
+
+
+def scoring_fingerprint() -> str:
+    """16 hex digits of the SHA-256 of ``SCORING_SOURCES``: part of every cell, so a cached result is
+    reused only while the code that scores it is unchanged."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for rel in SCORING_SOURCES:
+        h.update(rel.encode())
+        h.update((root / rel).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def validation_cells(runs: Sequence[ValidationRun], settings: ValidationSettings = ValidationSettings(), *,
+                     fastlane: bool = False) -> list:
+    """The sweep cells: one per run (``score_run``), and the fast-lane scene last if ``fastlane``."""
+    from .cells import Cell
+
+    code = scoring_fingerprint()
+    cells = [Cell(CELL_KIND, {"task": "run", "run": asdict(r), "settings": asdict(settings), "code": code})
+             for r in runs]
+    if fastlane:
+        cells.append(Cell(CELL_KIND, {"task": "fastlane", "seed": 0, "code": code}))
+    return cells
+
+
+def run_cell(params: dict) -> dict:
+    """One cell (``validation_cells``): a run scored (``score_run``), or the fast-lane scene scored with
+    both definitions (``{"fastlane": {definition: fastlane_ranking}}``). Needs its own process (libsumo)."""
+    if params["task"] == "fastlane":
+        t0 = time.perf_counter()
+        from riskgame.models.cmetric import CMetricParams
+        from riskgame.models.trajectory_io import read_log
+
+        tmp = tempfile.mkdtemp(prefix="riskgame-fastlane-")
+        try:
+            fastlane_run(int(params["seed"]), tmp)
+            log = read_log(Path(tmp) / "trajectories.csv")
+            ranks = {d: fastlane_ranking(log, CMetricParams(definition=d)) for d in ("driver", "paper")}
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return {"fastlane": ranks, "wall_s": round(time.perf_counter() - t0, 3)}
+    return score_run(ValidationRun(**params["run"]), ValidationSettings(**params["settings"]))
+
+
+def sweep_validation(runs: Sequence[ValidationRun], settings: ValidationSettings = ValidationSettings(), *,
+                     fastlane: bool = False, jobs: int = 1, cache_dir=None, scheduler: str | None = None,
+                     progress: bool = False):
+    """Every run (and the fast-lane scene) as cells of the project's one sweep engine
+    (``experiments.sweep.run_sweep``, Dask): ``jobs`` local worker processes, or an existing
+    ``scheduler``. Results are cached per cell in ``cache_dir`` (None: a temporary folder, removed
+    after), keyed by the run, the settings and ``scoring_fingerprint``.
+
+    Returns ``(records, fastlane, stats)``: the run records in the order of ``runs``, the fast-lane
+    rankings (None unless ``fastlane``), the ``SweepStats``.
+    """
+    from .sweep import run_sweep
 
     if jobs < 1:
         raise ValueError("jobs must be at least 1")
-    out: dict[ValidationRun, dict] = {}
-    bar = None
-    if progress is True:
-        from tqdm import tqdm
-        bar = tqdm(total=len(runs), unit="run", desc="validation", dynamic_ncols=True)
-    with cf.ProcessPoolExecutor(max_workers=max(1, min(jobs, len(runs))), mp_context=mp.get_context("spawn"),
-                                max_tasks_per_child=1) as pool:
-        futures = {pool.submit(score_run, r, settings): r for r in runs}
-        for fut in cf.as_completed(futures):
-            out[futures[fut]] = fut.result()
-            if bar is not None:
-                bar.update(1)
-            elif callable(progress):
-                progress(len(out), len(runs))
-    if bar is not None:
-        bar.close()
-    return [out[r] for r in runs]
+    cells = validation_cells(runs, settings, fastlane=fastlane)
+    tmp = None
+    if cache_dir is None:
+        cache_dir = tmp = tempfile.mkdtemp(prefix="riskgame-validate-cache-")
+    try:
+        results, stats = run_sweep(cells, cache_dir, scheduler=scheduler, workers=max(1, min(jobs, len(cells))),
+                                   progress=progress, desc="validation")
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    fast = results.pop()["fastlane"] if fastlane else None
+    return results, fast, stats
+
+
+def run_all(runs: Sequence[ValidationRun], settings: ValidationSettings = ValidationSettings(), *, jobs: int = 1,
+            progress: bool = False, cache_dir=None, scheduler: str | None = None) -> list[dict]:
+    """The records of ``runs`` in their order (``sweep_validation`` without the fast-lane scene)."""
+    return sweep_validation(runs, settings, jobs=jobs, progress=progress, cache_dir=cache_dir,
+                            scheduler=scheduler)[0]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -2,8 +2,9 @@
 
 SUMO populations (``highway`` over lane counts and densities, ``merge``) and a second, independent
 simulator (highway-env, optional ``validation`` extra), scored per condition beside the trivial
-baselines and a learned combination (``experiments/cmetric_validation.py``). Writes a JSON of every
-human's point, a scatter PNG and a markdown report.
+baselines and a learned combination (``experiments/cmetric_validation.py``). The runs are cells of
+the project's sweep engine (Dask, as ``riskgame reproduce``), cached in ``OUT/cache``. Writes a JSON
+of every human's point, a scatter PNG and a markdown report.
 """
 
 from __future__ import annotations
@@ -35,7 +36,12 @@ def add_parser(sub) -> None:
                    help="CMetric definition under test (default driver; the paper one is scored beside it)")
     p.add_argument("--duration", type=float, default=60.0, help="[s] simulated per SUMO run (default 60)")
     p.add_argument("--no-fastlane", action="store_true", help="skip the fast-lane scene")
-    p.add_argument("--jobs", type=int, default=1, help="runs in parallel, one process each (default 1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="Dask worker processes of the local cluster, one run at a time each (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler, e.g. tcp://host:8786 (default: a local cluster of --jobs workers)")
+    p.add_argument("--cache", metavar="DIR", help="cell cache (default OUT/cache); a rerun reuses the runs whose "
+                                                   "settings and scoring code are unchanged")
     p.add_argument("--out", default="out/validation", help="folder for the JSON and PNG (default out/validation)")
     p.add_argument("--report", metavar="FILE", default=None,
                    help="markdown report to write (e.g. docs/cmetric_validation.md; default <out>/report.md)")
@@ -43,38 +49,12 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _fastlane() -> dict:
-    """The fast-lane scene, scored with both definitions (in a child process: libsumo; the run log is
-    not kept)."""
-    import concurrent.futures as cf
-    import multiprocessing as mp
-    import shutil
-    import tempfile
-
-    tmp = tempfile.mkdtemp(prefix="riskgame-fastlane-")
-    try:
-        with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-            return pool.submit(_fastlane_child, tmp).result()
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _fastlane_child(log_dir: str) -> dict:
-    from riskgame.experiments.cmetric_validation import fastlane_ranking, fastlane_run
-    from riskgame.models.cmetric import CMetricParams
-    from riskgame.models.trajectory_io import read_log
-
-    fastlane_run(0, log_dir)
-    log = read_log(Path(log_dir) / "trajectories.csv")
-    return {d: fastlane_ranking(log, CMetricParams(definition=d)) for d in ("driver", "paper")}
-
-
 def run(args) -> int:
     import os
     from dataclasses import asdict
 
     from riskgame.experiments.cmetric_validation import (SCHEMA, SOURCES, ValidationSettings, evaluate, plan_runs,
-                                                         plot_validation, report_markdown, run_all)
+                                                         plot_validation, report_markdown, sweep_validation)
     from riskgame.experiments.highwayenv_population import available
 
     if args.jobs < 1:
@@ -117,9 +97,12 @@ def run(args) -> int:
     print(f"riskgame validate-cmetric: {len(runs)} runs ({', '.join(sources)}), definition {args.definition}, "
           f"--jobs {args.jobs}", flush=True)
     t0 = time.perf_counter()
-    records = run_all(runs, settings, jobs=args.jobs, progress=not args.no_progress)
-    fastlane = None if args.no_fastlane else _fastlane()
+    records, fastlane, stats = sweep_validation(runs, settings, fastlane=not args.no_fastlane, jobs=args.jobs,
+                                                cache_dir=Path(args.cache) if args.cache else out / "cache",
+                                                scheduler=args.scheduler, progress=not args.no_progress)
     wall = time.perf_counter() - t0
+    if stats.cached:
+        print(f"  {stats.cached} of {stats.cells} cells from the cache", flush=True)
     result = evaluate(records)
     parts = ["riskgame", "validate-cmetric"] + (["--full"] if args.full else
                                                 ["--seeds-per-condition", str(args.seeds_per_condition)])

@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from riskgame.experiments.cmetric_validation import (BASELINES, ValidationRun, evaluate, fastlane_ranking,
-                                                     fastlane_run, plan_runs)
+from riskgame.experiments.cmetric_validation import (BASELINES, CELL_KIND, ValidationRun, ValidationSettings, evaluate,
+                                                     fastlane_ranking, fastlane_run, plan_runs, scoring_fingerprint,
+                                                     validation_cells)
 from riskgame.experiments.highwayenv_population import available
 from riskgame.models.cmetric import CMetricParams
 from riskgame.models.cmetric_driver import INDICATORS
@@ -80,6 +81,24 @@ def test_validate_cmetric_tiny(tmp_path, capsys):
     md = report.read_text()
     assert "riskgame validate-cmetric --seeds-per-condition 1" in md and "time headway" in md
     assert "../val/cmetric_validation.png" in md
+    # the runs were cells of the sweep engine: a rerun takes every one from the cache, same results
+    assert len(list((out / "cache").glob("*.json"))) == len(data["runs"])
+    assert main(["validate-cmetric", "--seeds-per-condition", "1", "--sources", sources, "--lanes", "2",
+                 "--densities", "30", "--duration", "15", "--no-fastlane", "--jobs", "2", "--out", str(out),
+                 "--no-progress"]) == 0
+    assert f"{len(data['runs'])} of {len(data['runs'])} cells from the cache" in capsys.readouterr().out
+    again = json.loads((out / "cmetric_validation.json").read_text())
+    assert again["runs"] == data["runs"]
+
+
+def test_cells_are_keyed_by_run_settings_and_scoring_code():
+    runs = plan_runs(1, sources=("sumo-merge",))
+    cells = validation_cells(runs, ValidationSettings(), fastlane=True)
+    assert [c.kind for c in cells] == [CELL_KIND] * 3 and cells[-1].params["task"] == "fastlane"
+    assert len({c.key for c in cells}) == 3
+    assert cells[0].params["code"] == scoring_fingerprint() and len(scoring_fingerprint()) == 16
+    other = validation_cells(runs, ValidationSettings(duration_s=30.0))
+    assert other[0].key != cells[0].key
 
 
 def test_a_fast_lane_sumo_scene_does_not_rank_its_drivers_aggressive(tmp_path):
