@@ -4,9 +4,10 @@ Chandra et al. (ICRA 2022): zeta = CMetric of the human's last ``window_s`` seco
 vehicles the planner sees, theta = M(zeta) (``models.risk_map``), clamped to the range the planner
 solves. The estimator is the offline one, ``models.cmetric.score_log`` over the kept history with
 the same definition, window and stride (``riskgame cmetric`` on the same frames gives the same
-zeta and class); ``estimator`` says which. Unless given, the definition is the one the risk map
-was fitted on (``RiskMap.cmetric_definition``): the shipped map predates the driver definition,
-so until it is refitted the planner scores with the paper definition. Scores are recomputed every
+zeta and class); ``estimator`` says which, and the source logs it (INFO) when it is made, so the
+service's log names the definition and window it scores with. Unless given, the definition is the
+one the risk map was fitted on (``RiskMap.cmetric_definition``; the shipped map names it in its
+provenance). Scores are recomputed every
 ``every_steps`` steps and reused in between. A human without enough history gets the neutral theta, flagged with class
 ``"neutral (not enough history)"``; one whose estimate has a confidence below
 ``params.min_confidence`` (too few frames, neighbours or observed surroundings) gets the neutral
@@ -63,6 +64,10 @@ class CMetricTheta:
     def __post_init__(self):
         if self.params is None:  # a map's zeta scale is its definition's: never feed it another's
             self.params = CMetricParams(definition=self.risk_map.cmetric_definition)
+        e = self.estimator
+        _LOG.info("CMetric estimator: definition %s, window %g s, stride %g s, min confidence %g; risk map fitted "
+                  "on the %s definition", e["definition"], e["window_s"], e["stride_s"], e["min_confidence"],
+                  self.risk_map.cmetric_definition)
 
     @classmethod
     def default(cls) -> "CMetricTheta":
