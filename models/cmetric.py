@@ -786,13 +786,9 @@ def score_log(log: TrajectoryLog, params: CMetricParams = CMetricParams(), *, wi
     on the kept history), ``riskgame cmetric`` and the experiments all call it. Windows end at the
     log's last step and every ``stride`` frames before it while a whole window fits (a log shorter
     than one window is scored as one window): over the planner's 5 s history that is the one
-    newest window. Over the windows in which a vehicle had enough history: driver definition, its
-    indicators are the confidence-weighted mean of the window indicators (the plain mean when every
-    confidence is 0) and its ``zeta`` is that of the mean indicators (``zeta_of_indicators``: the
-    weighted sum ``S``, the evidence, averaged over the windows and squashed once; averaging the
-    squashed window zetas instead lost rank, Spearman 0.73 against 0.77 on the SUMO tuning runs);
-    paper definition, the plain mean of the window zetas and parts. ``confidence`` is the mean window
-    confidence, ``windows`` their number.
+    newest window. A vehicle's ``zeta`` is the confidence-weighted mean over
+    the windows in which it had enough history (driver definition; the plain mean for the paper
+    definition), ``confidence`` the mean window confidence, ``windows`` their number.
 
     Parameters
     ----------
@@ -809,7 +805,7 @@ def score_log(log: TrajectoryLog, params: CMetricParams = CMetricParams(), *, wi
     stride = window_frames_of(stride_s, log.dt)
     n = log.last_step - log.first_step + 1
     driver = params.definition == "driver"
-    from .cmetric_driver import INDICATORS, zeta_of_indicators
+    from .cmetric_driver import INDICATORS
 
     names = INDICATORS if driver else tuple(f"{st}.{k}" for st in STYLES for k in ("likelihood", "intensity"))
     rows: dict[str, list] = {i: [] for i in log.ids}
@@ -833,9 +829,6 @@ def score_log(log: TrajectoryLog, params: CMetricParams = CMetricParams(), *, wi
         mean = weight @ r / weight.sum()
         if driver:
             parts, indicators = _NO_PARTS, MappingProxyType({k: float(mean[2 + m]) for m, k in enumerate(names)})
-            # the evidence is averaged over the windows, then mapped onto [zeta_min, zeta_max] once: the
-            # weighted sum S is linear in the indicators, so this is S of their weighted mean
-            mean[0] = zeta_of_indicators(mean[2:], params)
         else:
             parts = MappingProxyType({st: StylePart(float(mean[2 + 2 * k]), float(mean[3 + 2 * k]))
                                       for k, st in enumerate(STYLES)})

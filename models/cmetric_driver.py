@@ -105,8 +105,7 @@ import numpy as np
 from ._cmetric_kernels import pair_signals
 from .trajectory import TrajectoryWindow
 
-__all__ = ["INDICATORS", "DriverSignals", "driver_signals", "driver_scores", "zeta_of_indicators",
-           "context_confidence"]
+__all__ = ["INDICATORS", "DriverSignals", "driver_signals", "driver_scores", "context_confidence"]
 
 
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -217,12 +216,8 @@ def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, re
     w = sig.weight
     ind = np.stack([_wmean(sig.dv, w), _wmean(sig.closeness, w), sig.net_overtakes,
                     (lane_changes != 0).sum(axis=0).astype(float), np.asarray(reversals, float)])
-    return zeta_of_indicators(ind, params), ind, context_confidence(window, sig, params)
-
-
-def zeta_of_indicators(ind: np.ndarray, params) -> np.ndarray:
-    """zeta [...] of indicators [5, ...] (``INDICATORS`` order; module docstring, step 6)."""
     weights = np.array([params.w_speed, params.w_closeness, params.w_overtake, params.w_lane_change,
                         params.w_reversal])
-    S = np.tensordot(weights, np.asarray(ind, float), axes=1)
-    return params.zeta_min + (params.zeta_max - params.zeta_min) / (1.0 + np.exp(-(S - params.s_center) / params.s_scale))
+    S = weights @ ind
+    zeta = params.zeta_min + (params.zeta_max - params.zeta_min) / (1.0 + np.exp(-(S - params.s_center) / params.s_scale))
+    return zeta, ind, context_confidence(window, sig, params)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from riskgame.models.cmetric import CMetricParams, cmetric, score_log
-from riskgame.models.cmetric_driver import INDICATORS, driver_signals, zeta_of_indicators
+from riskgame.models.cmetric_driver import driver_signals
 from riskgame.models.trajectory import TrajectoryLog, TrajectoryWindow
 
 DRIVER = CMetricParams()
@@ -142,31 +142,8 @@ def test_score_log_weights_windows_by_confidence():
         c = np.array([p[vid].confidence for p in per])
         z = np.array([p[vid].zeta for p in per])
         assert s[vid].windows == 8 and s[vid].definition == "driver" and s[vid].window_s == 5.0
-        ind = np.array([[p[vid].indicators[k] for k in INDICATORS] for p in per])
-        mean = c @ ind / c.sum()
-        assert [s[vid].indicators[k] for k in INDICATORS] == pytest.approx(list(mean), abs=1e-12)
-        # the evidence is averaged, then squashed once: zeta of the mean indicators
-        assert s[vid].zeta == pytest.approx(float(zeta_of_indicators(mean, DRIVER)), abs=1e-12)
-        assert min(z) - 1e-12 <= s[vid].zeta <= max(z) + 1e-12
+        assert s[vid].zeta == pytest.approx(float(c @ z / c.sum()), abs=1e-12)
         assert s[vid].confidence == pytest.approx(float(c.mean()), abs=1e-12)
-
-
-def test_score_log_squashes_the_mean_evidence_not_the_window_zetas():
-    """A car that speeds in one of two windows: zeta of the mean indicators, not the mean of two zetas."""
-    v = np.r_[np.full(50, 25.0), np.full(50, 29.0)]
-    cars = platoons(speeds=(25.0, 25.0), n=6)
-    cars["s"] = (-40.0, v, 1)
-    w = road(cars, frames=100)
-    rows = np.nonzero(w.present)
-    log = TrajectoryLog.from_arrays(w.frames[rows[0]], np.array(w.ids)[rows[1]], w.xy[rows][:, 0], w.xy[rows][:, 1],
-                                    w.speed[rows], lane=w.lane[rows], dt=DT)
-    s = score_log(log, window_s=5.0, stride_s=5.0)["s"]
-    per = [cmetric(log.window(first, 50))["s"] for first in (0, 50)]
-    assert s.windows == 2 and per[1].zeta > per[0].zeta + 1.0
-    c = np.array([p.confidence for p in per])
-    ind = c @ np.array([[p.indicators[k] for k in INDICATORS] for p in per]) / c.sum()
-    assert s.zeta == pytest.approx(float(zeta_of_indicators(ind, DRIVER)), abs=1e-12)
-    assert abs(s.zeta - float(c @ [p.zeta for p in per] / c.sum())) > 0.01
 
 
 def _messy_window(rng, n=60, frames=50, length=600.0):
