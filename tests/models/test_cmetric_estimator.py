@@ -117,3 +117,13 @@ def test_a_map_names_the_definition_it_was_fitted_on(tmp_path):
     assert default_risk_map().cmetric_definition == "paper"  # shipped before the driver definition existed
     assert CMetricTheta(default_risk_map()).params.definition == "paper"
     assert CMetricTheta(fitted).params.definition == "driver"
+
+
+def test_the_online_source_logs_the_estimator_it_scores_with(caplog):
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="riskgame.planner.cmetric_source"):
+        src = CMetricTheta.default()
+    text = caplog.text
+    assert f"definition {src.params.definition}, window 5 s, stride 1 s" in text
+    assert f"risk map fitted on the {src.risk_map.cmetric_definition} definition" in text
