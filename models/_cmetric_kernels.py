@@ -198,3 +198,75 @@ def pair_signals(xy, present, speed, u, lane, road, mu, reach, k_nearest, flow_r
                 elif s < 0 and first_i_ahead[i, j] == F:
                     first_i_ahead[i, j] = f
     return neighbours, dv, headway, rel_close, net
+
+
+@njit(cache=True)
+def directions_and_weight(xy, present, h, mu):
+    """Direction of travel ``u`` [F, V, 2] and edge weight ``w`` [F, V] (``models/cmetric_driver.py``,
+    steps 1 and 3). ``xy`` [F, V, 2] m (NaN where absent), ``present`` [F, V], ``h`` frames, ``mu`` [m]."""
+    F, V = present.shape
+    u = np.empty((F, V, 2))
+    ex, ey = 0.0, 0.0
+    for f in range(F):
+        fb, ff = max(f - h, 0), min(f + h, F - 1)
+        for v in range(V):
+            bx, by = xy[fb, v, 0], xy[fb, v, 1]
+            if not (np.isfinite(bx) and np.isfinite(by)):
+                bx, by = xy[f, v, 0], xy[f, v, 1]
+            fx, fy = xy[ff, v, 0], xy[ff, v, 1]
+            if not (np.isfinite(fx) and np.isfinite(fy)):
+                fx, fy = xy[f, v, 0], xy[f, v, 1]
+            dx, dy = fx - bx, fy - by
+            n = np.sqrt(dx * dx + dy * dy)
+            if np.isfinite(n) and n > 1e-9:
+                u[f, v, 0], u[f, v, 1] = dx / n, dy / n
+            else:
+                u[f, v, 0], u[f, v, 1] = 1.0, 0.0
+            if present[f, v]:
+                ex += u[f, v, 0]
+                ey += u[f, v, 1]
+    n = np.sqrt(ex * ex + ey * ey)
+    if np.isfinite(n) and n > 1e-9:
+        ex, ey = ex / n, ey / n
+    else:
+        ex, ey = 1.0, 0.0
+    w = np.zeros((F, V))
+    x = np.empty(V)
+    for f in range(F):
+        lo, hi = np.inf, -np.inf
+        for v in range(V):
+            if present[f, v]:
+                x[v] = xy[f, v, 0] * ex + xy[f, v, 1] * ey
+                lo = min(lo, x[v])
+                hi = max(hi, x[v])
+        for v in range(V):
+            if present[f, v]:
+                w[f, v] = min(max((min(x[v] + mu, hi) - max(x[v] - mu, lo)) / (2.0 * mu), 0.0), 1.0)
+    return u, w
+
+
+@njit(cache=True)
+def window_means(dv, closeness, weight, neighbours, present, min_neighbours):
+    """``w``-weighted frame means of ``dv`` and ``closeness`` over their finite entries (0 if none)
+    and the context term of the confidence (``models/cmetric_driver.py``, steps 5 and 7), each [V]."""
+    F, V = present.shape
+    m_dv, m_cl, ctx = np.zeros(V), np.zeros(V), np.zeros(V)
+    for v in range(V):
+        s0 = w0 = s1 = w1 = c = 0.0
+        n = 0
+        for f in range(F):
+            wt = weight[f, v]
+            if wt > 0:
+                if np.isfinite(dv[f, v]):
+                    s0 += wt * dv[f, v]
+                    w0 += wt
+                if np.isfinite(closeness[f, v]):
+                    s1 += wt * closeness[f, v]
+                    w1 += wt
+            if present[f, v]:
+                n += 1
+            c += wt * min(1.0, neighbours[f, v] / min_neighbours)
+        m_dv[v] = s0 / w0 if w0 > 0 else 0.0
+        m_cl[v] = s1 / w1 if w1 > 0 else 0.0
+        ctx[v] = c / max(n, 1)
+    return m_dv, m_cl, ctx

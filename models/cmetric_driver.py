@@ -102,31 +102,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._cmetric_kernels import pair_signals
+from ._cmetric_kernels import directions_and_weight, pair_signals, window_means
 from .trajectory import TrajectoryWindow
 
 __all__ = ["INDICATORS", "DriverSignals", "driver_signals", "driver_scores", "context_confidence"]
-
-
-def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = np.hypot(v[..., 0], v[..., 1])
-    ok = np.isfinite(n) & (n > 1e-9)
-    out = np.where(ok[..., None], v / np.where(ok, n, 1.0)[..., None], np.array([1.0, 0.0]))
-    return out, ok
-
-
-def _directions(xy: np.ndarray, present: np.ndarray, h: int) -> np.ndarray:
-    """[F, V, 2] unit direction of travel (module docstring, step 1)."""
-    F = present.shape[0]
-    idx = np.arange(F)
-    # the frames t - h and t + h, clipped to the window
-    pos_b = np.take(xy, np.clip(idx - h, 0, F - 1), axis=0)
-    pos_f = np.take(xy, np.clip(idx + h, 0, F - 1), axis=0)
-    # where the clipped end is absent (other run), fall back to the frame itself
-    pos_b = np.where(np.isfinite(pos_b), pos_b, xy)
-    pos_f = np.where(np.isfinite(pos_f), pos_f, xy)
-    u, _ = _unit(pos_f - pos_b)
-    return u
 
 
 @dataclass(frozen=True)
@@ -160,27 +139,18 @@ class DriverSignals:
 def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     """The per-frame signals of ``window`` (module docstring, steps 1-4). ``params``: CMetricParams.
 
-    Steps 1 and 3 here; the pair signals of steps 2 and 4 in one compiled pass per frame
-    (``models/_cmetric_kernels.py``).
+    Compiled (``models/_cmetric_kernels.py``): steps 1 and 3 in one pass, the pair signals of steps
+    2 and 4 in one pass per frame.
     """
     xy, present = window.xy, window.present
-    F, V = present.shape
     speed = np.where(present, window.speed, np.nan)
-    u = _directions(xy, present, max(int(round(params.direction_s / window.dt)), 1))
-    # 3. edge weight along the window's mean direction
-    e, _ = _unit(np.nansum(np.where(present[..., None], u, 0.0), axis=(0, 1)))
-    x = np.where(present, xy[..., 0] * e[0] + xy[..., 1] * e[1], np.nan)
-    weight = np.zeros((F, V))
-    if present.any():
-        with np.errstate(invalid="ignore"):
-            lo = np.nanmin(np.where(present, x, np.inf), axis=1, keepdims=True)
-            hi = np.nanmax(np.where(present, x, -np.inf), axis=1, keepdims=True)
-            mu = params.radius
-            weight = np.where(present, np.clip((np.minimum(x + mu, hi) - np.maximum(x - mu, lo)) / (2 * mu), 0.0, 1.0),
-                              0.0)
+    xy = np.ascontiguousarray(xy, np.float64)
+    # 1. direction of travel; 3. edge weight along the window's mean direction
+    u, weight = directions_and_weight(xy, np.ascontiguousarray(present),
+                                      max(int(round(params.direction_s / window.dt)), 1), float(params.radius))
     neighbours, dv, headway, rel_close, net = pair_signals(
-        np.ascontiguousarray(xy, np.float64), np.ascontiguousarray(present), np.ascontiguousarray(speed, np.float64),
-        np.ascontiguousarray(u, np.float64), np.ascontiguousarray(window.lane, np.int64),
+        xy, np.ascontiguousarray(present), np.ascontiguousarray(speed, np.float64),
+        u, np.ascontiguousarray(window.lane, np.int64),
         np.ascontiguousarray(window.road, np.int64), float(params.radius), float(max(params.radius, params.flow_radius)),
         int(params.k_nearest), float(params.flow_radius), 0.5 * float(params.lane_width),
         float(params.min_direction_speed), float(params.standstill), float(params.min_gap), float(params.closeness_cap),
@@ -192,18 +162,15 @@ INDICATORS = ("speed_vs_lane", "closeness_to_leader", "net_overtakes", "lane_cha
 """Per-window indicators of the driver definition, in the order of ``driver_scores``' rows (units in the docstring)."""
 
 
-def _wmean(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """[V] ``w``-weighted mean over frames of the finite entries of ``x`` [F, V] (0 where none)."""
-    ok = np.isfinite(x) & (w > 0)
-    ws = np.where(ok, w, 0.0).sum(axis=0)
-    return np.where(ws > 0, np.where(ok, x * w, 0.0).sum(axis=0) / np.maximum(ws, 1e-300), 0.0)
-
-
 def context_confidence(window: TrajectoryWindow, sig: DriverSignals, params) -> np.ndarray:
     """[V] confidence in [0, 1] (module docstring, step 7)."""
-    n = window.present.sum(axis=0)
-    ctx = (sig.weight * np.minimum(1.0, sig.neighbours / params.min_neighbours)).sum(axis=0) / np.maximum(n, 1)
-    return np.minimum(1.0, n / max(window.n_frames, 1)) * ctx
+    ctx = window_means(sig.dv, sig.closeness, sig.weight, sig.neighbours, window.present, float(params.min_neighbours))[2]
+    return _confidence(window, ctx)
+
+
+def _confidence(window: TrajectoryWindow, ctx: np.ndarray) -> np.ndarray:
+    """[V] ``min(1, n / F)`` times the context term ``ctx`` [V] (step 7)."""
+    return np.minimum(1.0, window.present.sum(axis=0) / max(window.n_frames, 1)) * ctx
 
 
 def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, reversals: np.ndarray):
@@ -213,11 +180,13 @@ def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, re
     (``models.cmetric``); ``params``: CMetricParams. Module docstring, steps 5-7.
     """
     sig = driver_signals(window, params)
-    w = sig.weight
-    ind = np.stack([_wmean(sig.dv, w), _wmean(sig.closeness, w), sig.net_overtakes,
-                    (lane_changes != 0).sum(axis=0).astype(float), np.asarray(reversals, float)])
+    m_dv, m_close, ctx = window_means(sig.dv, sig.closeness, sig.weight, sig.neighbours, window.present,
+                                      float(params.min_neighbours))
+    ind = np.stack([m_dv, m_close, sig.net_overtakes, (lane_changes != 0).sum(axis=0).astype(float),
+                    np.asarray(reversals, float)])
+    confidence = _confidence(window, ctx)
     weights = np.array([params.w_speed, params.w_closeness, params.w_overtake, params.w_lane_change,
                         params.w_reversal])
     S = weights @ ind
     zeta = params.zeta_min + (params.zeta_max - params.zeta_min) / (1.0 + np.exp(-(S - params.s_center) / params.s_scale))
-    return zeta, ind, context_confidence(window, sig, params)
+    return zeta, ind, confidence

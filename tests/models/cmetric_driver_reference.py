@@ -1,8 +1,9 @@
 """The driver definition's pair signals vectorised in numpy (KD-tree pairs, bincount sums): the
 independent route the compiled kernel (``models/_cmetric_kernels.py``) is checked against.
 
-This was the implementation before the kernel; ``driver_signals_numpy(window, params)`` returns the
-same ``DriverSignals``.
+This was the implementation before the kernels; ``driver_signals_numpy(window, params)`` returns the
+same ``DriverSignals`` (directions and edge weight included), ``window_means_numpy`` the window
+means and the confidence's context term.
 """
 
 from __future__ import annotations
@@ -10,8 +11,29 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from riskgame.models.cmetric_driver import DriverSignals, _directions, _unit
+from riskgame.models.cmetric_driver import DriverSignals
 from riskgame.models.trajectory import TrajectoryWindow
+
+
+def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.hypot(v[..., 0], v[..., 1])
+    ok = np.isfinite(n) & (n > 1e-9)
+    out = np.where(ok[..., None], v / np.where(ok, n, 1.0)[..., None], np.array([1.0, 0.0]))
+    return out, ok
+
+
+def _directions(xy: np.ndarray, present: np.ndarray, h: int) -> np.ndarray:
+    """[F, V, 2] unit direction of travel (module docstring, step 1)."""
+    F = present.shape[0]
+    idx = np.arange(F)
+    # the frames t - h and t + h, clipped to the window
+    pos_b = np.take(xy, np.clip(idx - h, 0, F - 1), axis=0)
+    pos_f = np.take(xy, np.clip(idx + h, 0, F - 1), axis=0)
+    # where the clipped end is absent (other run), fall back to the frame itself
+    pos_b = np.where(np.isfinite(pos_b), pos_b, xy)
+    pos_f = np.where(np.isfinite(pos_f), pos_f, xy)
+    u, _ = _unit(pos_f - pos_b)
+    return u
 
 
 def driver_signals_numpy(window: TrajectoryWindow, params) -> DriverSignals:
@@ -126,3 +148,16 @@ def driver_signals_numpy(window: TrajectoryWindow, params) -> DriverSignals:
     net = (np.bincount(vi[i_passes], minlength=V) - np.bincount(vj[i_passes], minlength=V)
            + np.bincount(vj[j_passes], minlength=V) - np.bincount(vi[j_passes], minlength=V)).astype(float)
     return DriverSignals(weight, neighbours, dv, headway, rel_close, net)
+
+
+def window_means_numpy(sig: DriverSignals, present: np.ndarray, min_neighbours: float):
+    """[V] each: the ``w``-weighted means of ``dv`` and ``closeness`` (0 where none) and the context
+    term of the confidence."""
+    def wmean(x, w):
+        ok = np.isfinite(x) & (w > 0)
+        ws = np.where(ok, w, 0.0).sum(axis=0)
+        return np.where(ws > 0, np.where(ok, x * w, 0.0).sum(axis=0) / np.maximum(ws, 1e-300), 0.0)
+
+    n = present.sum(axis=0)
+    ctx = (sig.weight * np.minimum(1.0, sig.neighbours / min_neighbours)).sum(axis=0) / np.maximum(n, 1)
+    return wmean(sig.dv, sig.weight), wmean(sig.closeness, sig.weight), ctx

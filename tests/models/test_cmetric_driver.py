@@ -164,8 +164,10 @@ def _messy_window(rng, n=60, frames=50, length=600.0):
 
 
 def test_compiled_pair_signals_equal_the_numpy_route(rng):
-    """The kernel (models/_cmetric_kernels.py) against the KD-tree / bincount numpy route, 1e-9."""
-    from cmetric_driver_reference import driver_signals_numpy
+    """The kernels (models/_cmetric_kernels.py) against the KD-tree / bincount numpy route, 1e-9."""
+    from cmetric_driver_reference import driver_signals_numpy, window_means_numpy
+
+    from riskgame.models._cmetric_kernels import window_means
 
     for k in range(4):
         w = _messy_window(rng, length=(1500.0, 600.0, 300.0, 150.0)[k])
@@ -175,3 +177,6 @@ def test_compiled_pair_signals_equal_the_numpy_route(rng):
             assert np.array_equal(np.isnan(a), np.isnan(b)), name
             assert np.allclose(a, b, atol=1e-9, rtol=0, equal_nan=True), name
         assert np.abs(got.net_overtakes).sum() > 0  # the scenes do contain passes
+        means = window_means(ref.dv, ref.closeness, ref.weight, ref.neighbours, w.present, 2.0)
+        for a, b in zip(means, window_means_numpy(ref, w.present, 2.0)):
+            assert np.allclose(a, b, atol=1e-12, rtol=0)
