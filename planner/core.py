@@ -96,6 +96,17 @@ def _warm_controls(warm: WarmStart | None, spec: GameSpec, T: int) -> np.ndarray
 RELAX = 2.0  # a carried bound may rise by this factor per refresh (planner/risk_scale.py)
 
 
+def _bound(lq, scale: RiskScale, direction: np.ndarray) -> np.ndarray:
+    """theta* [N]: the all-averse bound and, where the thetas played have mixed signs, the
+    tighter of it and the bound along them (``direction`` [N] = theta_user / user_max): a
+    risk-seeking opponent can break an averse player down before an averse one does."""
+    b = scene_bound(lq, scale)
+    d = np.nan_to_num(np.asarray(direction, dtype=float))
+    if np.any(d < 0) and np.any(d > 0):
+        b = np.minimum(b, scene_bound(lq, scale, direction=d))
+    return b
+
+
 def _next_bounds(bounds: np.ndarray, age: int, mapped: np.ndarray, result: IleqResult,
                  scale: RiskScale) -> tuple[np.ndarray, int]:
     """The bounds carried to the next plan. A player whose theta broke down in this solve gets its
@@ -107,7 +118,9 @@ def _next_bounds(bounds: np.ndarray, age: int, mapped: np.ndarray, result: IleqR
         if mapped[k] != 0:
             b[k] *= max(abs(result.theta[k] / mapped[k]), 2.0 ** -8)
     if age == 0 and result.lq_game is not None:
-        b = np.minimum(b, scene_bound(result.lq_game, scale))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.where(np.isfinite(bounds) & (bounds > 0), mapped / (scale.rho * np.asarray(bounds, float)), 0.0)
+        b = np.minimum(b, _bound(result.lq_game, scale, d))
     return b, age
 
 
@@ -136,7 +149,7 @@ def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0)
     age = warm.bounds_age if warm is not None else scale.refresh_steps
     if np.isnan(b).any() or age >= scale.refresh_steps:
         X, _ = game.rollout(np.zeros((game.T, sum(game.m))) if U0 is None else U0)
-        fresh = scene_bound(game.lq_approximation(X, np.zeros(N)), scale)
+        fresh = _bound(game.lq_approximation(X, np.zeros(N)), scale, np.asarray(game.theta, float) / scale.user_max)
         # a bound learnt from a breakdown rises again at most by RELAX per refresh
         b = np.where(np.isnan(b), fresh, np.minimum(fresh, RELAX * b))
         age = 0

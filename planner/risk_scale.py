@@ -18,8 +18,11 @@ the risk-neutral pass gives each player's margin b0_i = min_t 1 / lambda_max(G'Z
 Z from theta = 0; but Z grows with a positive theta (the risk-averse cost-to-go is larger), so the
 recursion breaks down well before b0 (measured in the merge: b0 about 19, breakdown between 1.7
 and 3.3). The bound used is therefore s* b0, s* the largest fraction (bisection, ``iterations``
-passes) at which the recursion with every player at s b0_i at once still holds: the tightest case,
-all players averse together. The planner computes it about its initial guess and then on the game
+passes) at which the recursion with every player at s b0_i at once still holds: all players
+averse together. That is not always the tightest case: a risk-seeking opponent can break an averse
+player down earlier; where the thetas played have mixed signs the planner takes the smaller of it
+and the bound along the played thetas (``scene_bound(direction=...)``; ``planner.core._bound``;
+on 40 random 3-player games the all-averse bound broke down at +-5 in some, this one in none). The planner computes it about its initial guess and then on the game
 actually solved (its constraint penalties included), carries it over between plans
 (``WarmStart.bounds``) and refreshes it every ``refresh_steps`` plans or when a new player appears.
 The constraint penalties' curvature can lower the breakdown point during a solve below that bound:

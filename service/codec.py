@@ -115,7 +115,7 @@ class MessageError(ValueError):
 
 @dataclass(frozen=True)
 class VerifyReport:
-    """One attempt of the CasADi cross-check of a plan (``riskgame.verify/1``).
+    """One attempt of the live best-response cross-check of a plan (``riskgame.verify/1``).
 
     ``status`` says what happened: ``ok`` and ``disagree`` carry the figures (``disagree`` may
     lack them when one route broke down and the other did not; ``reason`` says which),
@@ -270,7 +270,7 @@ class PlanMsg(Struct, kw_only=True):
 
 
 class VerifyMsg(Struct, kw_only=True):
-    """``riskgame.verify/1``: one attempt of the CasADi cross-check (:class:`VerifyReport`)."""
+    """``riskgame.verify/1``: one attempt of the live best-response cross-check (:class:`VerifyReport`)."""
 
     schema: str = VERIFY_SCHEMA
     world: Id

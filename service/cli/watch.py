@@ -1,5 +1,5 @@
 """``riskgame watch``: print the plans of a running world, for a person watching a run, and each
-CasADi cross-check result (``riskgame.verify/1``) as it arrives: the latest one is the last
+cross-check result (``riskgame.verify/1``) as it arrives: the latest one is the last
 ``verify`` line."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from .common import add_zenoh_args, open_session, zenoh_config
 def add_parser(sub) -> None:
     p = sub.add_parser("watch", help="print live plans (theta per human, solve time, fallbacks) and cross-checks",
                        description="Subscribe to every ego's plans in a world and print one line per plan, "
-                                   "and one line per CasADi cross-check result (ok, disagree, failed, skipped).")
+                                   "and one line per cross-check result (ok, disagree, failed, skipped).")
     add_zenoh_args(p)
     p.add_argument("--every", type=int, default=1, help="print every k-th plan per ego (default 1)")
     p.add_argument("--record", metavar="FILE", help="also append each plan's summary to FILE (JSON lines)")

@@ -93,3 +93,25 @@ def test_plan_codec_carries_game_thetas_and_bounds(road):
 
     inf = replace(out.plan, solver=replace(out.plan.solver, theta_bound={"ego": math.inf}))
     assert decode_plan(encode_plan(inf)).solver.theta_bound == {"ego": math.inf}  # null on the wire
+
+
+def test_mixed_signs_play_inside_the_tighter_of_both_bounds():
+    """The planner's bound with thetas of mixed signs, on 40 random 3-player games: never above
+    the all-averse bound, and the game at every player's +-5 (rho * bound) along the played signs
+    never breaks down, where at the all-averse bound it does in some."""
+    from riskgame.planner.core import _bound
+
+    s = RiskScale(iterations=8)
+    d = np.array([1.0, -1.0, 0.6])
+    old_breaks = 0
+    for seed in range(40):
+        game = random_game(np.random.default_rng(100 + seed), N=3, n=4, T=12, w_scale=0.5, theta_range=(0.0, 0.0))
+        b, averse = _bound(game, s, d), scene_bound(game, s)
+        assert np.all(b <= averse + 1e-12)
+        riccati_pass(game.with_theta(game_theta(5.0 * d, b, s)), bound=False)  # holds
+        try:
+            riccati_pass(game.with_theta(game_theta(5.0 * d, averse, s)), bound=False)
+        except BreakdownError:
+            old_breaks += 1
+        assert np.array_equal(_bound(game, s, np.abs(d)), averse)  # one sign: the all-averse bound
+    assert old_breaks > 0
