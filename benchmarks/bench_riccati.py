@@ -4,9 +4,10 @@ numpy implementation of the same recursion and (when available) the CasADi best 
 
 Run: ``python -m benchmarks.bench_riccati [--quick]``; prints tables (with issue 14's targets
 beside the figures), writes ``benchmarks/results/riccati.json``. Each time is the median (and the
-best) of repeated solves in this process, all variants measured side by side, interleaved, with
-the machine's load average before and after (the machine is shared: the best of many repeats is
-the figure least disturbed by other processes).
+best) of repeated solves in this process, all variants measured side by side, interleaved, in
+several rounds with the machine's load average noted per round (the machine is shared: the best
+of many repeats is the figure least disturbed by other processes; the table reports the median
+over rounds, and the structured / dense ratio within each round).
 """
 
 from __future__ import annotations
@@ -94,39 +95,56 @@ def side_by_side(fns: dict, repeats: int, budget_s: float) -> dict:
     return {k: (float(np.median(v)), float(np.min(v)), len(v), float(np.min(cpu[k]))) for k, v in ts.items()}
 
 
-def structured_table(Ns, T: int, repeats: int, budget_s: float) -> list[dict]:
-    """Dense vs structured kernel (and the structured pass with theta*) on ``planner_game``."""
+def structured_table(Ns, T: int, repeats: int, budget_s: float, rounds: int = 3) -> list[dict]:
+    """Dense vs structured kernel (and the structured pass with theta*) on ``planner_game``.
+
+    ``rounds`` rounds, each measuring all variants of one N interleaved (``side_by_side``) with the
+    load average noted before it; a figure is the median over rounds of each round's best (and of
+    each round's median), and the structured / dense ratio is taken within a round, so that load
+    changes between rounds cancel in it."""
     rows = []
-    print(f"\nLEQ solve on the planner's structure (N double integrators, T={T}), [ms] median / best "
-          f"of interleaved repeats; load {_load()}")
-    print(f"{'N':>3} {'n':>4} {'dense':>15} {'structured':>15} {'+ theta*':>15} {'speedup':>8}   target")
+    print(f"\nLEQ solve on the planner's structure (N double integrators, T={T}), [ms]: median over "
+          f"{rounds} rounds of the best / of the median of interleaved repeats; load {_load()}")
+    print(f"{'N':>3} {'n':>4} {'dense':>15} {'structured':>15} {'+ theta*':>15} {'ratio s/d':>9}   "
+          f"target (verdict on the structured best)   load (1 min) per round")
     for N in Ns:
         g = planner_game(N, T)
         P_d = riccati_gains(g, structure="dense")[0]
         P_s = riccati_gains(g, structure="structured")[0]
         err = float(np.max(np.abs(P_s - P_d)) / np.max(np.abs(P_d)))
         assert err < 1e-10, f"structured and dense kernels disagree: {err:.1e}"
-        r = side_by_side({"dense": lambda: riccati_gains(g, structure="dense"),
-                          "structured": lambda: riccati_gains(g, structure="structured"),
-                          "bound": lambda: riccati_pass(g, bound=True, structure="structured"),
-                          "auto": lambda: solve_riccati(g)}, repeats, budget_s)
-        (dm, db, _, dc), (sm, sb, _, sc), (bm, bb, _, bc) = r["dense"], r["structured"], r["bound"]
+        fns = {"dense": lambda: riccati_gains(g, structure="dense"),
+               "structured": lambda: riccati_gains(g, structure="structured"),
+               "bound": lambda: riccati_pass(g, bound=True, structure="structured"),
+               "auto": lambda: solve_riccati(g)}
+        per_round, loads = [], []
+        for _ in range(rounds):
+            loads.append(os.getloadavg()[0])
+            per_round.append(side_by_side(fns, repeats, budget_s / rounds))
+        med = {k: {"best": float(np.median([r[k][1] for r in per_round])),
+                   "median": float(np.median([r[k][0] for r in per_round])),
+                   "cpu_best": float(np.median([r[k][3] for r in per_round]))} for k in fns}
+        ratio = float(np.median([r["structured"][1] / r["dense"][1] for r in per_round]))
+        sb, db = med["structured"]["best"], med["dense"]["best"]
         target = TARGET_MS.get(N)
         if N == 2:
-            tgt = f"<= dense ({db * 1e3:.3f}): {'met' if sb <= db else 'MISSED'} (best)"
+            tgt = f"<= dense ({db * 1e3:.3f}): {'met' if sb <= db else 'MISSED'}"
         elif target is not None:
-            tgt = (f"<= {target:g} ms: {'met' if sb * 1e3 <= target else 'MISSED'} (best {sb * 1e3:.3f}, "
-                   f"CPU {sc * 1e3:.3f})")
+            tgt = f"<= {target:g} ms: {'met' if sb * 1e3 <= target else 'MISSED'} (CPU {med['structured']['cpu_best'] * 1e3:.3f})"
         else:
             tgt = ""
-        print(f"{N:>3} {g.n:>4} {dm * 1e3:7.3f} / {db * 1e3:5.3f} {sm * 1e3:7.3f} / {sb * 1e3:5.3f} "
-              f"{bm * 1e3:7.3f} / {bb * 1e3:5.3f} {dm / sm:7.1f}x   {tgt}")
-        rows.append({"N": N, "n": g.n, "T": T, "dense_ms": dm * 1e3, "dense_best_ms": db * 1e3,
-                     "structured_ms": sm * 1e3, "structured_best_ms": sb * 1e3,
-                     "structured_bound_ms": bm * 1e3, "structured_bound_best_ms": bb * 1e3,
-                     "dense_cpu_best_ms": dc * 1e3, "structured_cpu_best_ms": sc * 1e3,
-                     "structured_bound_cpu_best_ms": bc * 1e3,
-                     "auto_solve_ms": r["auto"][0] * 1e3, "repeats": r["dense"][2],
+        cell = " ".join(f"{med[k]['best'] * 1e3:7.3f} / {med[k]['median'] * 1e3:6.3f}" for k in ("dense", "structured", "bound"))
+        print(f"{N:>3} {g.n:>4} {cell} {ratio:9.2f}   {tgt:<40} {' '.join(f'{x:.1f}' for x in loads)}")
+        rows.append({"N": N, "n": g.n, "T": T, "rounds": rounds, "load_1min_per_round": loads,
+                     "dense_ms": med["dense"]["median"] * 1e3, "dense_best_ms": db * 1e3,
+                     "structured_ms": med["structured"]["median"] * 1e3, "structured_best_ms": sb * 1e3,
+                     "structured_bound_ms": med["bound"]["median"] * 1e3,
+                     "structured_bound_best_ms": med["bound"]["best"] * 1e3,
+                     "dense_cpu_best_ms": med["dense"]["cpu_best"] * 1e3,
+                     "structured_cpu_best_ms": med["structured"]["cpu_best"] * 1e3,
+                     "structured_bound_cpu_best_ms": med["bound"]["cpu_best"] * 1e3,
+                     "ratio_structured_to_dense": ratio,
+                     "auto_solve_ms": med["auto"]["median"] * 1e3, "repeats": per_round[0]["dense"][2],
                      "max_rel_diff_P": err, "target_ms": target})
     return rows
 
@@ -202,7 +220,7 @@ def main(argv=None) -> dict:
                              "numpy_ms": ref * 1e3, "speedup": ref / ric})
         print(f"{label:<28} {ric * 1e3:9.3f} {ref * 1e3:9.3f} {ref / ric:7.1f}x")
     out["structured"] = structured_table(range(2, 9), 50, 100 if args.quick else 400,
-                                         3.0 if args.quick else 10.0)
+                                         3.0 if args.quick else 12.0, rounds=2 if args.quick else 3)
     try:
         from riskgame.solvers.ibr import iterated_best_response
     except ImportError:

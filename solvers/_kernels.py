@@ -16,6 +16,26 @@ from numba import njit
 OK, BREAKDOWN, SINGULAR = 0, 1, 2
 
 
+@njit(cache=True)
+def constant_in_time(X):
+    """True when every X[t] equals X[0] (X [T, ...]; stops at the first difference, allocates
+    nothing: the per-call structure lookup of ``riccati.cached_structure``)."""
+    T = X.shape[0]
+    if T <= 1:
+        return True
+    F = X.reshape((T, -1)) if X.flags.c_contiguous else np.ascontiguousarray(X).reshape((T, -1))
+    k = F.shape[1]
+    x0 = F[0]
+    for t in range(1, T):
+        ft = F[t]
+        diff = 0
+        for j in range(k):  # no early exit inside a step: the loop vectorises
+            diff += ft[j] != x0[j]
+        if diff:
+            return False
+    return True
+
+
 @njit(cache=True, inline="always")
 def _mm(a, b):
     """a b for small dense matrices (loops beat BLAS dispatch at these sizes)."""
@@ -682,7 +702,23 @@ def _spd_shifted(H, shift, sign, S, L):
         for b in range(r):
             S[a, b] = sign * H[a, b]
         S[a, a] += shift
-    return _cholesky(S, L)
+    return _cholesky_rows(S, L)
+
+
+@njit(cache=True)
+def _gershgorin(H):
+    """(upper bound of lambda_max(H), lower bound of lambda_min(H)) of symmetric H from its
+    Gershgorin discs (every eigenvalue lies in a disc H_aa +- sum_b!=a |H_ab|)."""
+    r = H.shape[0]
+    up, down = -np.inf, np.inf
+    for a in range(r):
+        rad = 0.0
+        for b in range(r):
+            if b != a:
+                rad += abs(H[a, b])
+        up = max(up, H[a, a] + rad)
+        down = min(down, H[a, a] - rad)
+    return up, down
 
 
 @njit(cache=True)
@@ -690,8 +726,8 @@ def _extreme_eigs(Hs, count, S, L):
     """(max_t lambda_max(H_t), min_t lambda_min(H_t)) over Hs[:count] ([*, r, r] symmetric).
 
     Exact without an eigen decomposition per step: steps are visited by decreasing largest
-    diagonal entry; a step is skipped when a Cholesky factorization proves its eigenvalues inside
-    the extremes found so far (lambda_max(H) < best + delta and lambda_min(H) > min(best, 0) -
+    diagonal entry; a step is skipped when its Gershgorin discs or else a Cholesky factorization
+    prove its eigenvalues inside the extremes found so far (lambda_max(H) < best + delta and lambda_min(H) > min(best, 0) -
     delta, delta = 1e-11 max|H_aa| at that step: eigenvalues this close to the extremes, or to 0 on
     the negative side, are rounding); otherwise LAPACK's eigvalsh settles it.
     """
@@ -715,8 +751,9 @@ def _extreme_eigs(Hs, count, S, L):
         delta = 1e-11 * max(scale, 1e-300)
         need = True
         if hi > -np.inf:
-            ok_hi = _spd_shifted(H, hi + delta, -1.0, S, L)
-            ok_lo = _spd_shifted(H, delta - min(lo, 0.0), 1.0, S, L)
+            up, down = _gershgorin(H)
+            ok_hi = up < hi + delta or _spd_shifted(H, hi + delta, -1.0, S, L)
+            ok_lo = ok_hi and (down > min(lo, 0.0) - delta or _spd_shifted(H, delta - min(lo, 0.0), 1.0, S, L))
             need = not (ok_hi and ok_lo)
         if need:
             w = np.linalg.eigvalsh(H)
@@ -799,7 +836,7 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
     zt = np.empty(n)
     PZ = np.empty((nf, n))  # Phi'Zt
     ZP = np.empty((n, nf))  # Zt Phi = PZ'
-    HH = np.empty((N, nf, nf))  # Phi'Zt^i Phi
+    HH = np.empty((N, nf, nf))  # Phi'Zt^i Phi (all but the A'Zt B block)
     pz = np.empty((N, nf))  # Phi'zt^i
     S = np.empty((M, M))
     rhs = np.empty((M, n + 1))
@@ -912,16 +949,17 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             Hi = HH[i]
             for a in range(nf):
                 ha = Hi[a]
+                b1 = n if a < n else nf  # A'Zt B (rows a < n, columns >= n) is never read
                 q0, q1 = cp[a], cp[a + 1]
                 if q0 == q1:
                     ha[:] = 0.0
                     continue
                 v, src = cvt[q0], ZP[ci[q0]]
-                for b in range(nf):
+                for b in range(b1):
                     ha[b] = v * src[b]
                 for q in range(q0 + 1, q1):
                     v, src = cvt[q], ZP[ci[q]]
-                    for b in range(nf):
+                    for b in range(b1):
                         ha[b] += v * src[b]
         if status != OK:
             break

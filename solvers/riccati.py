@@ -133,7 +133,9 @@ _CACHE_SIZE = 16
 
 
 def _constant(X: np.ndarray) -> bool:
-    return X.shape[0] == 1 or not np.any(X != X[0])
+    if X.shape[0] == 1 or X.strides[0] == 0:
+        return True
+    return bool(K.constant_in_time(X))
 
 
 def cached_structure(game: LQGame) -> GameStructure:

@@ -1,0 +1,148 @@
+"""The compiled pieces of the fused structured Riccati pass (solvers/_kernels.py) against
+independent routes, and the fused pass against the dense kernel on planner-sized games.
+
+Tolerances: eigenvalue extremes vs LAPACK eigvalsh 1e-12 relative (the skip rule proves a step
+inside to 1e-11 of its scale, and a step that is not skipped is settled by eigvalsh itself);
+Cholesky vs numpy 1e-13; structured vs dense 1e-10 relative (max|a - b| / max(1, max|b|)), as in
+test_structured.py (the fastmath reassociation of the structured kernel measured ~1e-15).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from riskgame.models.dynamics import joint_matrices, velocity_noise
+from riskgame.solvers import _kernels as K
+from riskgame.solvers.lq_game import LQGame
+from riskgame.solvers.riccati import cached_structure, game_structure, riccati_pass, solve_riccati
+
+TOL = 1e-10
+
+
+def rel(a, b):
+    return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(1.0, float(np.max(np.abs(b)))))
+
+
+def _sym_stack(rng, T, r, kind):
+    X = rng.standard_normal((T, r, r))
+    H = X @ np.swapaxes(X, 1, 2) / r  # PSD
+    if kind == "indefinite":
+        H = H - 0.6 * np.eye(r)
+    elif kind == "dominant":  # diagonally dominant: the Gershgorin discs decide most steps
+        H = 0.01 * (X + np.swapaxes(X, 1, 2)) + np.eye(r) * rng.uniform(0.5, 2.0, size=(T, 1, 1))
+    elif kind == "repeated":  # the same matrix at every step: every step after the first is skipped
+        H = np.broadcast_to(H[:1], H.shape).copy()
+    return H * rng.uniform(0.5, 1.5, size=(T, 1, 1))
+
+
+@pytest.mark.parametrize("kind", ["psd", "indefinite", "dominant", "repeated"])
+@pytest.mark.parametrize("seed", range(3))
+def test_extreme_eigenvalues_equal_eigvalsh(kind, seed):
+    rng = np.random.default_rng(900 + seed)
+    r, T = 3 + 4 * seed, 40
+    Hs = _sym_stack(rng, T, r, kind)
+    w = np.linalg.eigvalsh(Hs)
+    hi, lo = K._extreme_eigs(Hs, T, np.empty((r, r)), np.zeros((r, r)))
+    scale = np.max(np.abs(w))
+    # exact: the largest eigenvalue, and the smallest where it is negative (a positive smallest
+    # eigenvalue is only proven positive: the bound needs no more)
+    assert abs(hi - w[:, -1].max()) <= 1e-12 * scale
+    assert abs(min(lo, 0.0) - min(w[:, 0].min(), 0.0)) <= 1e-11 * scale and lo >= w[:, 0].min() - 1e-12 * scale
+    # a prefix of the steps (a pass that broke down after `count` steps)
+    hi5, lo5 = K._extreme_eigs(Hs, 5, np.empty((r, r)), np.zeros((r, r)))
+    assert abs(hi5 - w[:5, -1].max()) <= 1e-12 * scale
+    assert abs(min(lo5, 0.0) - min(w[:5, 0].min(), 0.0)) <= 1e-11 * scale
+
+
+def test_gershgorin_discs_bound_the_spectrum(rng):
+    for _ in range(20):
+        H = _sym_stack(rng, 1, 6, "indefinite")[0]
+        up, down = K._gershgorin(H)
+        w = np.linalg.eigvalsh(H)
+        assert up >= w[-1] - 1e-14 and down <= w[0] + 1e-14
+
+
+def test_row_cholesky_equals_numpy_and_rejects_indefinite_and_nan(rng):
+    for r in (1, 4, 16):
+        S = _sym_stack(rng, 1, r, "psd")[0] + 0.1 * np.eye(r)
+        L = np.full((r, r), np.nan)  # every entry written, the upper triangle zeroed
+        assert K._cholesky_rows(S, L)
+        np.testing.assert_allclose(L, np.linalg.cholesky(S), rtol=1e-13, atol=1e-13)
+        L2 = np.zeros((r, r))
+        assert K._cholesky(S, L2)
+        np.testing.assert_allclose(L, L2, rtol=1e-13, atol=1e-13)
+    S = np.eye(3)
+    S[2, 2] = -1e-3
+    assert not K._cholesky_rows(S, np.zeros((3, 3)))
+    S = np.eye(3)
+    S[1, 1] = np.nan
+    assert not K._cholesky_rows(S, np.zeros((3, 3)))
+
+
+def test_constant_in_time(rng):
+    X = np.tile(rng.standard_normal((5, 5)), (7, 1, 1))
+    assert K.constant_in_time(X) and K.constant_in_time(X[:1])
+    assert K.constant_in_time(np.asfortranarray(X))  # any memory layout
+    Y = X.copy()
+    Y[6, 4, 4] = np.nextafter(Y[6, 4, 4], np.inf)
+    assert not K.constant_in_time(Y)
+    Y = X.copy()
+    Y[1, 0, 0] = -Y[1, 0, 0] if Y[1, 0, 0] else 1.0
+    assert not K.constant_in_time(Y)
+
+
+def planner_sized_game(rng, N, T, theta, x0_cov=0.0, time_varying_step=None):
+    """N double integrators (4 states, 2 controls each) with velocity noise, dense coupled PSD
+    costs, own effort weights and small cross weights: the planner's structure."""
+    A, B = joint_matrices(N, 0.1)
+    W = velocity_noise(N, 0.1, 1.0, 0.5)
+    n, M = A.shape[0], B.shape[1]
+    A = np.tile(A, (T, 1, 1))
+    if time_varying_step is not None:  # one step differs: the structure cache must not reuse
+        A[time_varying_step, 0, 2] *= 1.5
+    Q, l, R = [], [], []
+    for i in range(N):
+        q = rng.standard_normal((n, n))
+        Q.append(np.tile(q @ q.T / n + 0.1 * np.eye(n), (T + 1, 1, 1)))
+        l.append(0.1 * rng.standard_normal((T + 1, n)))
+        r = np.eye(M) * 0.1
+        r[2 * i:2 * i + 2, 2 * i:2 * i + 2] = np.eye(2)
+        R.append(np.tile(r, (T, 1, 1)))
+    return LQGame(A=A, B=np.tile(B, (T, 1, 1)), W=np.tile(W, (T, 1, 1)), Q=np.array(Q), l=np.array(l),
+                  R=np.array(R), theta=np.asarray(theta, dtype=float), x0=rng.standard_normal(n),
+                  x0_cov=x0_cov * np.eye(n), m=(2,) * N)
+
+
+@pytest.mark.parametrize("N", [2, 5, 8])
+def test_fused_structured_pass_equals_dense_on_planner_sized_games(N):
+    """T = 50 as in benchmarks/bench_riccati.py; risk-averse, risk-seeking and neutral players
+    (theta = 0 takes the kernel's neutral branch), with and without an initial covariance."""
+    rng = np.random.default_rng(70 + N)
+    theta = np.linspace(-0.2, 0.2, N)
+    theta[N // 2] = 0.0
+    for x0_cov in (0.0, 0.01):
+        game = planner_sized_game(rng, N, 50, theta, x0_cov=x0_cov)
+        s = solve_riccati(game, structure="structured", with_bound=True)
+        d = solve_riccati(game, structure="dense")
+        assert s.info["kernel"] == "structured" and d.info["kernel"] == "dense"
+        for a, b in ((s.strategy.P, d.strategy.P), (s.strategy.alpha, d.strategy.alpha),
+                     (s.x_mean, d.x_mean), (s.risk_cost, d.risk_cost)):
+            assert rel(a, b) < TOL
+        # the bound of the same pass against the dense-pattern pass (no structure used)
+        p = riccati_pass(game, bound=True, structure="dense")
+        np.testing.assert_allclose(s.info["theta_max"], p.theta_max, rtol=1e-8)
+        np.testing.assert_allclose(s.info["theta_min"], p.theta_min, rtol=1e-8)
+        assert np.all(game.theta < p.theta_max) and np.all(game.theta > p.theta_min)
+
+
+def test_structure_cache_tells_time_varying_dynamics_apart(rng):
+    """Two games with the same first step of A but a different later step: the cache (keyed on
+    the first step of time-invariant dynamics) must give each its own structure."""
+    const = planner_sized_game(rng, 3, 12, [0.1, -0.1, 0.0])
+    varying = planner_sized_game(rng, 3, 12, [0.1, -0.1, 0.0], time_varying_step=7)
+    s_const, s_var = cached_structure(const), cached_structure(varying)
+    np.testing.assert_array_equal(s_var.values, game_structure(varying).values)
+    assert not np.array_equal(s_const.values, s_var.values)
+    assert rel(solve_riccati(varying, structure="structured").strategy.P,
+               solve_riccati(varying, structure="dense").strategy.P) < TOL
