@@ -149,6 +149,59 @@ def structured_table(Ns, T: int, repeats: int, budget_s: float, rounds: int = 3)
     return rows
 
 
+def against_revision(rev: str, Ns, T: int, repeats: int, rounds: int = 3) -> list[dict]:
+    """Before / after: the structured kernel of git revision ``rev`` (its solvers/_kernels.py,
+    compiled here from ``git show``) and today's, called side by side on the same arguments
+    (kernel calls only, no Python wrapper), in ``rounds`` rounds; [ms] median over rounds of
+    each round's best, the ratio within each round."""
+    import importlib.util
+    import subprocess
+    import sys
+    import tempfile
+
+    from riskgame.solvers import _kernels as K
+    from riskgame.solvers.riccati import SINGULAR_RTOL, cached_structure
+
+    root = Path(__file__).resolve().parent.parent
+    src = subprocess.run(["git", "show", f"{rev}:solvers/_kernels.py"], cwd=root, check=True,
+                         capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "kernels_before.py"
+        f.write_text(src.replace("cache=True", "cache=False"))
+        spec = importlib.util.spec_from_file_location("kernels_before", f)
+        old = importlib.util.module_from_spec(spec)
+        sys.modules["kernels_before"] = old
+        spec.loader.exec_module(old)
+    rows = []
+    print(f"\nbefore ({rev}) / after, structured kernel on planner_game, T={T}, [ms] median over {rounds} "
+          f"rounds of the best; load {_load()}")
+    print(f"{'N':>3} {'before':>8} {'after':>8} {'after/before':>12}   load (1 min) per round")
+    for N in Ns:
+        g = planner_game(N, T)
+        s = cached_structure(g)
+        args = (s.ptr, s.rows, s.values, s.G, s.g_ptr, s.g_rows, s.g_values, g.Q, g.l, g.R, g.theta,
+                np.asarray(g.offsets, dtype=np.int64), g.x0, g.x0_factor, SINGULAR_RTOL)
+        a, b = old.riccati_structured_kernel(*args, False), K.riccati_structured_kernel(*args, False)
+        assert np.max(np.abs(a[0] - b[0])) <= 1e-10 * np.max(np.abs(a[0]))
+        fns = {"before": lambda: old.riccati_structured_kernel(*args, False),
+               "after": lambda: K.riccati_structured_kernel(*args, False),
+               "before_bound": lambda: old.riccati_structured_kernel(*args, True),
+               "after_bound": lambda: K.riccati_structured_kernel(*args, True)}
+        res, loads = [], []
+        for _ in range(rounds):
+            loads.append(os.getloadavg()[0])
+            res.append(side_by_side(fns, repeats, 1e9))
+        best = {k: float(np.median([r[k][1] for r in res])) * 1e3 for k in fns}
+        ratio = float(np.median([r["after"][1] / r["before"][1] for r in res]))
+        ratio_b = float(np.median([r["after_bound"][1] / r["before_bound"][1] for r in res]))
+        print(f"{N:>3} {best['before']:8.3f} {best['after']:8.3f} {ratio:12.2f}   "
+              f"(with theta*: {best['before_bound']:.3f} -> {best['after_bound']:.3f}, {ratio_b:.2f})   "
+              f"{' '.join(f'{x:.1f}' for x in loads)}")
+        rows.append({"N": N, "rev": rev, "loads": loads, **{f"{k}_best_ms": v for k, v in best.items()},
+                     "ratio": ratio, "ratio_bound": ratio_b})
+    return rows
+
+
 def _load() -> str:
     a, b, c = os.getloadavg()
     return f"{a:.2f} / {b:.2f} / {c:.2f} (1/5/15 min, {os.cpu_count()} cores)"
@@ -203,7 +256,12 @@ def median_time(fn, repeats: int, budget_s: float = 5.0) -> float:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="bench_riccati")
     ap.add_argument("--quick", action="store_true", help="fewer repeats, no T scaling, no CasADi")
+    ap.add_argument("--against", metavar="REV", help="only the before/after table of the structured kernel "
+                    "against git revision REV (e.g. main)")
     args = ap.parse_args(argv)
+    if args.against:
+        warm_up()
+        return {"against": against_revision(args.against, (2, 4, 8), 50, 200)}
     warm_up()
     out = {"machine": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
            "load_before": os.getloadavg(), "cases": [], "structured": [], "scaling": []}
