@@ -4,9 +4,10 @@ numpy implementation of the same recursion and (when available) the CasADi best 
 
 Run: ``python -m benchmarks.bench_riccati [--quick]``; prints tables (with issue 14's targets
 beside the figures), writes ``benchmarks/results/riccati.json``. Each time is the median (and the
-best) of repeated solves in this process, all variants measured side by side, interleaved, with
-the machine's load average before and after (the machine is shared: the best of many repeats is
-the figure least disturbed by other processes).
+best) of repeated solves in this process, all variants measured side by side, interleaved, in
+several rounds with the machine's load average noted per round (the machine is shared: the best
+of many repeats is the figure least disturbed by other processes; the table reports the median
+over rounds, and the structured / dense ratio within each round).
 """
 
 from __future__ import annotations
@@ -94,40 +95,110 @@ def side_by_side(fns: dict, repeats: int, budget_s: float) -> dict:
     return {k: (float(np.median(v)), float(np.min(v)), len(v), float(np.min(cpu[k]))) for k, v in ts.items()}
 
 
-def structured_table(Ns, T: int, repeats: int, budget_s: float) -> list[dict]:
-    """Dense vs structured kernel (and the structured pass with theta*) on ``planner_game``."""
+def structured_table(Ns, T: int, repeats: int, budget_s: float, rounds: int = 3) -> list[dict]:
+    """Dense vs structured kernel (and the structured pass with theta*) on ``planner_game``.
+
+    ``rounds`` rounds, each measuring all variants of one N interleaved (``side_by_side``) with the
+    load average noted before it; a figure is the median over rounds of each round's best (and of
+    each round's median), and the structured / dense ratio is taken within a round, so that load
+    changes between rounds cancel in it."""
     rows = []
-    print(f"\nLEQ solve on the planner's structure (N double integrators, T={T}), [ms] median / best "
-          f"of interleaved repeats; load {_load()}")
-    print(f"{'N':>3} {'n':>4} {'dense':>15} {'structured':>15} {'+ theta*':>15} {'speedup':>8}   target")
+    print(f"\nLEQ solve on the planner's structure (N double integrators, T={T}), [ms]: median over "
+          f"{rounds} rounds of the best / of the median of interleaved repeats; load {_load()}")
+    print(f"{'N':>3} {'n':>4} {'dense':>15} {'structured':>15} {'+ theta*':>15} {'ratio s/d':>9}   "
+          f"target (verdict on the structured best)   load (1 min) per round")
     for N in Ns:
         g = planner_game(N, T)
         P_d = riccati_gains(g, structure="dense")[0]
         P_s = riccati_gains(g, structure="structured")[0]
         err = float(np.max(np.abs(P_s - P_d)) / np.max(np.abs(P_d)))
         assert err < 1e-10, f"structured and dense kernels disagree: {err:.1e}"
-        r = side_by_side({"dense": lambda: riccati_gains(g, structure="dense"),
-                          "structured": lambda: riccati_gains(g, structure="structured"),
-                          "bound": lambda: riccati_pass(g, bound=True, structure="structured"),
-                          "auto": lambda: solve_riccati(g)}, repeats, budget_s)
-        (dm, db, _, dc), (sm, sb, _, sc), (bm, bb, _, bc) = r["dense"], r["structured"], r["bound"]
+        fns = {"dense": lambda: riccati_gains(g, structure="dense"),
+               "structured": lambda: riccati_gains(g, structure="structured"),
+               "bound": lambda: riccati_pass(g, bound=True, structure="structured"),
+               "auto": lambda: solve_riccati(g)}
+        per_round, loads = [], []
+        for _ in range(rounds):
+            loads.append(os.getloadavg()[0])
+            per_round.append(side_by_side(fns, repeats, budget_s / rounds))
+        med = {k: {"best": float(np.median([r[k][1] for r in per_round])),
+                   "median": float(np.median([r[k][0] for r in per_round])),
+                   "cpu_best": float(np.median([r[k][3] for r in per_round]))} for k in fns}
+        ratio = float(np.median([r["structured"][1] / r["dense"][1] for r in per_round]))
+        sb, db = med["structured"]["best"], med["dense"]["best"]
         target = TARGET_MS.get(N)
         if N == 2:
-            tgt = f"<= dense ({db * 1e3:.3f}): {'met' if sb <= db else 'MISSED'} (best)"
+            tgt = f"<= dense ({db * 1e3:.3f}): {'met' if sb <= db else 'MISSED'}"
         elif target is not None:
-            tgt = (f"<= {target:g} ms: {'met' if sb * 1e3 <= target else 'MISSED'} (best {sb * 1e3:.3f}, "
-                   f"CPU {sc * 1e3:.3f})")
+            tgt = f"<= {target:g} ms: {'met' if sb * 1e3 <= target else 'MISSED'} (CPU {med['structured']['cpu_best'] * 1e3:.3f})"
         else:
             tgt = ""
-        print(f"{N:>3} {g.n:>4} {dm * 1e3:7.3f} / {db * 1e3:5.3f} {sm * 1e3:7.3f} / {sb * 1e3:5.3f} "
-              f"{bm * 1e3:7.3f} / {bb * 1e3:5.3f} {dm / sm:7.1f}x   {tgt}")
-        rows.append({"N": N, "n": g.n, "T": T, "dense_ms": dm * 1e3, "dense_best_ms": db * 1e3,
-                     "structured_ms": sm * 1e3, "structured_best_ms": sb * 1e3,
-                     "structured_bound_ms": bm * 1e3, "structured_bound_best_ms": bb * 1e3,
-                     "dense_cpu_best_ms": dc * 1e3, "structured_cpu_best_ms": sc * 1e3,
-                     "structured_bound_cpu_best_ms": bc * 1e3,
-                     "auto_solve_ms": r["auto"][0] * 1e3, "repeats": r["dense"][2],
+        cell = " ".join(f"{med[k]['best'] * 1e3:7.3f} / {med[k]['median'] * 1e3:6.3f}" for k in ("dense", "structured", "bound"))
+        print(f"{N:>3} {g.n:>4} {cell} {ratio:9.2f}   {tgt:<40} {' '.join(f'{x:.1f}' for x in loads)}")
+        rows.append({"N": N, "n": g.n, "T": T, "rounds": rounds, "load_1min_per_round": loads,
+                     "dense_ms": med["dense"]["median"] * 1e3, "dense_best_ms": db * 1e3,
+                     "structured_ms": med["structured"]["median"] * 1e3, "structured_best_ms": sb * 1e3,
+                     "structured_bound_ms": med["bound"]["median"] * 1e3,
+                     "structured_bound_best_ms": med["bound"]["best"] * 1e3,
+                     "dense_cpu_best_ms": med["dense"]["cpu_best"] * 1e3,
+                     "structured_cpu_best_ms": med["structured"]["cpu_best"] * 1e3,
+                     "structured_bound_cpu_best_ms": med["bound"]["cpu_best"] * 1e3,
+                     "ratio_structured_to_dense": ratio,
+                     "auto_solve_ms": med["auto"]["median"] * 1e3, "repeats": per_round[0]["dense"][2],
                      "max_rel_diff_P": err, "target_ms": target})
+    return rows
+
+
+def against_revision(rev: str, Ns, T: int, repeats: int, rounds: int = 3) -> list[dict]:
+    """Before / after: the structured kernel of git revision ``rev`` (its solvers/_kernels.py,
+    compiled here from ``git show``) and today's, called side by side on the same arguments
+    (kernel calls only, no Python wrapper), in ``rounds`` rounds; [ms] median over rounds of
+    each round's best, the ratio within each round."""
+    import importlib.util
+    import subprocess
+    import sys
+    import tempfile
+
+    from riskgame.solvers import _kernels as K
+    from riskgame.solvers.riccati import SINGULAR_RTOL, cached_structure
+
+    root = Path(__file__).resolve().parent.parent
+    src = subprocess.run(["git", "show", f"{rev}:solvers/_kernels.py"], cwd=root, check=True,
+                         capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "kernels_before.py"
+        f.write_text(src.replace("cache=True", "cache=False"))
+        spec = importlib.util.spec_from_file_location("kernels_before", f)
+        old = importlib.util.module_from_spec(spec)
+        sys.modules["kernels_before"] = old
+        spec.loader.exec_module(old)
+    rows = []
+    print(f"\nbefore ({rev}) / after, structured kernel on planner_game, T={T}, [ms] median over {rounds} "
+          f"rounds of the best; load {_load()}")
+    print(f"{'N':>3} {'before':>8} {'after':>8} {'after/before':>12}   load (1 min) per round")
+    for N in Ns:
+        g = planner_game(N, T)
+        s = cached_structure(g)
+        args = (s.ptr, s.rows, s.values, s.G, s.g_ptr, s.g_rows, s.g_values, g.Q, g.l, g.R, g.theta,
+                np.asarray(g.offsets, dtype=np.int64), g.x0, g.x0_factor, SINGULAR_RTOL)
+        a, b = old.riccati_structured_kernel(*args, False), K.riccati_structured_kernel(*args, False)
+        assert np.max(np.abs(a[0] - b[0])) <= 1e-10 * np.max(np.abs(a[0]))
+        fns = {"before": lambda: old.riccati_structured_kernel(*args, False),
+               "after": lambda: K.riccati_structured_kernel(*args, False),
+               "before_bound": lambda: old.riccati_structured_kernel(*args, True),
+               "after_bound": lambda: K.riccati_structured_kernel(*args, True)}
+        res, loads = [], []
+        for _ in range(rounds):
+            loads.append(os.getloadavg()[0])
+            res.append(side_by_side(fns, repeats, 1e9))
+        best = {k: float(np.median([r[k][1] for r in res])) * 1e3 for k in fns}
+        ratio = float(np.median([r["after"][1] / r["before"][1] for r in res]))
+        ratio_b = float(np.median([r["after_bound"][1] / r["before_bound"][1] for r in res]))
+        print(f"{N:>3} {best['before']:8.3f} {best['after']:8.3f} {ratio:12.2f}   "
+              f"(with theta*: {best['before_bound']:.3f} -> {best['after_bound']:.3f}, {ratio_b:.2f})   "
+              f"{' '.join(f'{x:.1f}' for x in loads)}")
+        rows.append({"N": N, "rev": rev, "loads": loads, **{f"{k}_best_ms": v for k, v in best.items()},
+                     "ratio": ratio, "ratio_bound": ratio_b})
     return rows
 
 
@@ -185,7 +256,12 @@ def median_time(fn, repeats: int, budget_s: float = 5.0) -> float:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="bench_riccati")
     ap.add_argument("--quick", action="store_true", help="fewer repeats, no T scaling, no CasADi")
+    ap.add_argument("--against", metavar="REV", help="only the before/after table of the structured kernel "
+                    "against git revision REV (e.g. main)")
     args = ap.parse_args(argv)
+    if args.against:
+        warm_up()
+        return {"against": against_revision(args.against, (2, 4, 8), 50, 200)}
     warm_up()
     out = {"machine": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
            "load_before": os.getloadavg(), "cases": [], "structured": [], "scaling": []}
@@ -202,7 +278,7 @@ def main(argv=None) -> dict:
                              "numpy_ms": ref * 1e3, "speedup": ref / ric})
         print(f"{label:<28} {ric * 1e3:9.3f} {ref * 1e3:9.3f} {ref / ric:7.1f}x")
     out["structured"] = structured_table(range(2, 9), 50, 100 if args.quick else 400,
-                                         3.0 if args.quick else 10.0)
+                                         3.0 if args.quick else 12.0, rounds=2 if args.quick else 3)
     try:
         from riskgame.solvers.ibr import iterated_best_response
     except ImportError:
