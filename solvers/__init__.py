@@ -4,7 +4,7 @@ CasADi best-response verifier.
 The compiled kernels (numba) are cached in the user's cache directory
 (``$XDG_CACHE_HOME/riskgame/numba``, default ``~/.cache/riskgame/numba``), not in the source tree;
 ``NUMBA_CACHE_DIR`` set in the environment wins. While a cold cache compiles them (the first run,
-about 20 s) one line on stderr says so (``solvers/_compile_notice.py``).
+about 40 s) one line on stderr says so (``solvers/_compile_notice.py``).
 """
 
 import os as _os

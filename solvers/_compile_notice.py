@@ -1,7 +1,7 @@
 """One line on stderr while numba compiles the solver kernels (a cold cache: the first run).
 
 numba compiles ``solvers/_kernels.py`` on the first call of each kernel unless its on-disk cache
-(``NUMBA_CACHE_DIR``, see ``solvers/__init__.py``) holds them: about 20 s on a first run, which
+(``NUMBA_CACHE_DIR``, see ``solvers/__init__.py``) holds them: about 40 s on a first run (measured on 2 idle cores), which
 otherwise passes in silence. numba announces a real compilation (not a load from the cache) as a
 ``numba:compile`` event (``numba.core.event``, its event API); a listener prints the notice on
 the first such event for a function of the watched module, once per process. With a warm cache
@@ -18,7 +18,7 @@ import os
 import sys
 
 KERNELS = "riskgame.solvers._kernels"
-NOTICE = "riskgame: compiling the solver kernels (first run only, about 20 s; cached in {cache})..."
+NOTICE = "riskgame: compiling the solver kernels (first run only, about 40 s; cached in {cache})..."
 
 
 def _notice() -> str:

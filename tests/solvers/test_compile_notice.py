@@ -65,7 +65,7 @@ def test_importing_the_solvers_does_not_import_numba(tmp_path):
 
 @pytest.mark.slow
 def test_the_solver_kernels_announce_their_compilation(tmp_path):
-    """The real kernels: a fresh cache compiles them (about 20 s) with the notice; the second run loads them."""
+    """The real kernels: a fresh cache compiles them (about 40 s) with the notice; the second run loads them."""
     code = "from riskgame.solvers.riccati import warm_up; warm_up()"
     cold = _run(code, tmp_path / "cache")
     assert cold.returncode == 0, cold.stderr
