@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from riskgame.models.dynamics import joint_matrices, velocity_noise
 from riskgame.solvers.lq_game import LQGame
+from riskgame.solvers.random_games import planner_structured_game
 from riskgame.solvers.riccati import riccati_gains, riccati_pass, solve_riccati, warm_up
 
 RESULTS = Path(__file__).resolve().parent / "results" / "riccati.json"
@@ -50,25 +50,9 @@ def bench_game(N: int, n_per: int, T: int, seed: int = 0) -> LQGame:
 
 
 def planner_game(N: int, T: int, seed: int = 0) -> LQGame:
-    """The planner's structure (planner/game_builder.py): N agents, each a double integrator
-    (4 states, 2 controls, models/dynamics.py) with velocity noise (rank 2 per agent, 1 m/s2 along,
-    0.5 m/s2 across), dense coupled costs (random PSD Q^i over the whole joint state), effort
-    weights as in ``bench_game``, thetas of mixed sign."""
-    rng = np.random.default_rng(seed)
-    A, B = joint_matrices(N, 0.1)
-    W = velocity_noise(N, 0.1, 1.0, 0.5)
-    n, M = A.shape[0], B.shape[1]
-    Q, l, R = [], [], []
-    for i in range(N):
-        q = rng.standard_normal((n, n))
-        Q.append(np.tile(q @ q.T / n + 0.1 * np.eye(n), (T + 1, 1, 1)))
-        l.append(0.1 * rng.standard_normal((T + 1, n)))
-        r = np.eye(M) * 0.1
-        r[2 * i:2 * i + 2, 2 * i:2 * i + 2] = np.eye(2)
-        R.append(np.tile(r, (T, 1, 1)))
-    return LQGame(A=np.tile(A, (T, 1, 1)), B=np.tile(B, (T, 1, 1)), W=np.tile(W, (T, 1, 1)),
-                  Q=np.array(Q), l=np.array(l), R=np.array(R), theta=np.linspace(-0.2, 0.2, N),
-                  x0=rng.standard_normal(n), x0_cov=np.zeros((n, n)), m=(2,) * N)
+    """The planner's structure (``solvers.random_games.planner_structured_game``), thetas of
+    mixed sign."""
+    return planner_structured_game(np.random.default_rng(seed), N, T, np.linspace(-0.2, 0.2, N))
 
 
 #: issue 14's targets for the LEQ solve at T = 50 [ms]; 2 players: no slower than the dense

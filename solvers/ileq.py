@@ -110,19 +110,17 @@ class ControlBounds:
     def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
         """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
         u = np.minimum(np.maximum(u, u_before - self.rate), u_before + self.rate)
+        u = np.minimum(np.maximum(u, self.lo), self.hi)
         cy = self._lat
-        if cy.size:
+        if cy.size:  # the acceleration along the path within [lo, hi] of a_x, changing a_x only
             cx, ry = self.lon_of[cy], self.lat_row[cy]
             vx, vy = Ax[self.vel_row[cx]], Ax[ry]
             speed = np.hypot(vx, vy)
-            moving = (vx > 0.0) & (speed > 1e-6)
-            cxm, cym, vxm, vym, sm = cx[moving], cy[moving], vx[moving], vy[moving], speed[moving]
-        u = np.minimum(np.maximum(u, self.lo), self.hi)
-        if cy.size:  # the acceleration along the path within [lo, hi] of a_x, changing a_x only
-            if moving.any():
-                along = (vxm * u[cxm] + vym * u[cym]) / sm
-                over = np.maximum(along - self.hi[cxm], 0.0) - np.maximum(self.lo[cxm] - along, 0.0)
-                u[cxm] = u[cxm] - over * sm / vxm
+            m = (vx > 0.0) & (speed > 1e-6)  # moving
+            cxm, cym, vxm, sm = cx[m], cy[m], vx[m], speed[m]
+            along = (vxm * u[cxm] + vy[m] * u[cym]) / sm
+            over = np.maximum(along - self.hi[cxm], 0.0) - np.maximum(self.lo[cxm] - along, 0.0)
+            u[cxm] = u[cxm] - over * sm / vxm
         cs = self._stop
         if cs.size:
             r = self.vel_row[cs]

@@ -10,9 +10,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from riskgame.models.dynamics import joint_matrices, velocity_noise
+
 from .lq_game import LQGame
 
-__all__ = ["random_game"]
+__all__ = ["random_game", "planner_structured_game"]
 
 
 def _psd(rng: np.random.Generator, n: int, rank: int, scale: float) -> np.ndarray:
@@ -164,3 +166,30 @@ def random_game(
         W, x0_cov = W * shrink, x0_cov * shrink
     return LQGame(A=A, B=B, W=W, Q=Q, l=l, R=R, theta=theta, x0=x0, x0_cov=x0_cov, m=ms,
                   dt=dt)
+
+
+def planner_structured_game(rng: np.random.Generator, N: int, T: int, theta: Sequence[float],
+                            x0_cov: float = 0.0, time_varying_step: int | None = None) -> LQGame:
+    """A game with the planner's structure (``planner/game_builder.py``): N agents, each a double
+    integrator (4 states, 2 controls, ``models/dynamics.py``) with velocity noise (rank 2 per
+    agent, 1 m/s2 along, 0.5 m/s2 across), dense coupled PSD costs over the whole joint state,
+    own effort weight 1 and cross weights 0.1; theta [N]; ``x0_cov`` times the identity.
+    ``time_varying_step``: that step's dynamics differ (A[t, 0, 2] x 1.5), so the game is not
+    time-invariant. Draws per player q, l, then x0, from ``rng``."""
+    A, B = joint_matrices(N, 0.1)
+    W = velocity_noise(N, 0.1, 1.0, 0.5)
+    n, M = A.shape[0], B.shape[1]
+    A = np.tile(A, (T, 1, 1))
+    if time_varying_step is not None:
+        A[time_varying_step, 0, 2] *= 1.5
+    Q, l, R = [], [], []
+    for i in range(N):
+        q = rng.standard_normal((n, n))
+        Q.append(np.tile(q @ q.T / n + 0.1 * np.eye(n), (T + 1, 1, 1)))
+        l.append(0.1 * rng.standard_normal((T + 1, n)))
+        r = np.eye(M) * 0.1
+        r[2 * i:2 * i + 2, 2 * i:2 * i + 2] = np.eye(2)
+        R.append(np.tile(r, (T, 1, 1)))
+    return LQGame(A=A, B=np.tile(B, (T, 1, 1)), W=np.tile(W, (T, 1, 1)), Q=np.array(Q), l=np.array(l),
+                  R=np.array(R), theta=np.asarray(theta, dtype=float), x0=rng.standard_normal(n),
+                  x0_cov=x0_cov * np.eye(n), m=(2,) * N)

@@ -12,9 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from riskgame.models.dynamics import joint_matrices, velocity_noise
 from riskgame.solvers import _kernels as K
-from riskgame.solvers.lq_game import LQGame
+from riskgame.solvers.random_games import planner_structured_game
 from riskgame.solvers.riccati import cached_structure, game_structure, riccati_pass, solve_riccati
 
 TOL = 1e-10
@@ -92,28 +91,6 @@ def test_constant_in_time(rng):
     assert not K.constant_in_time(Y)
 
 
-def planner_sized_game(rng, N, T, theta, x0_cov=0.0, time_varying_step=None):
-    """N double integrators (4 states, 2 controls each) with velocity noise, dense coupled PSD
-    costs, own effort weights and small cross weights: the planner's structure."""
-    A, B = joint_matrices(N, 0.1)
-    W = velocity_noise(N, 0.1, 1.0, 0.5)
-    n, M = A.shape[0], B.shape[1]
-    A = np.tile(A, (T, 1, 1))
-    if time_varying_step is not None:  # one step differs: the structure cache must not reuse
-        A[time_varying_step, 0, 2] *= 1.5
-    Q, l, R = [], [], []
-    for i in range(N):
-        q = rng.standard_normal((n, n))
-        Q.append(np.tile(q @ q.T / n + 0.1 * np.eye(n), (T + 1, 1, 1)))
-        l.append(0.1 * rng.standard_normal((T + 1, n)))
-        r = np.eye(M) * 0.1
-        r[2 * i:2 * i + 2, 2 * i:2 * i + 2] = np.eye(2)
-        R.append(np.tile(r, (T, 1, 1)))
-    return LQGame(A=A, B=np.tile(B, (T, 1, 1)), W=np.tile(W, (T, 1, 1)), Q=np.array(Q), l=np.array(l),
-                  R=np.array(R), theta=np.asarray(theta, dtype=float), x0=rng.standard_normal(n),
-                  x0_cov=x0_cov * np.eye(n), m=(2,) * N)
-
-
 @pytest.mark.parametrize("N", [2, 5, 8])
 def test_fused_structured_pass_equals_dense_on_planner_sized_games(N):
     """T = 50 as in benchmarks/bench_riccati.py; risk-averse, risk-seeking and neutral players
@@ -122,7 +99,7 @@ def test_fused_structured_pass_equals_dense_on_planner_sized_games(N):
     theta = np.linspace(-0.2, 0.2, N)
     theta[N // 2] = 0.0
     for x0_cov in (0.0, 0.01):
-        game = planner_sized_game(rng, N, 50, theta, x0_cov=x0_cov)
+        game = planner_structured_game(rng, N, 50, theta, x0_cov=x0_cov)
         s = solve_riccati(game, structure="structured", with_bound=True)
         d = solve_riccati(game, structure="dense")
         assert s.info["kernel"] == "structured" and d.info["kernel"] == "dense"
@@ -139,8 +116,8 @@ def test_fused_structured_pass_equals_dense_on_planner_sized_games(N):
 def test_structure_cache_tells_time_varying_dynamics_apart(rng):
     """Two games with the same first step of A but a different later step: the cache (keyed on
     the first step of time-invariant dynamics) must give each its own structure."""
-    const = planner_sized_game(rng, 3, 12, [0.1, -0.1, 0.0])
-    varying = planner_sized_game(rng, 3, 12, [0.1, -0.1, 0.0], time_varying_step=7)
+    const = planner_structured_game(rng, 3, 12, [0.1, -0.1, 0.0])
+    varying = planner_structured_game(rng, 3, 12, [0.1, -0.1, 0.0], time_varying_step=7)
     s_const, s_var = cached_structure(const), cached_structure(varying)
     np.testing.assert_array_equal(s_var.values, game_structure(varying).values)
     assert not np.array_equal(s_const.values, s_var.values)
