@@ -104,7 +104,8 @@ def _median_ms(fn, repeats: int) -> tuple[float, float]:
     return statistics.median(times), float(np.percentile(times, 90))
 
 
-def main(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
+def measure(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
+    """The figures (module docstring); written to ``RESULTS`` when ``write``."""
     driver = CMetricParams()
     params = CMetricParams(definition="paper")
     window = highway_window()
@@ -163,6 +164,17 @@ def main(repeats: int = 50, nx_repeats: int = 3, write: bool = True) -> dict:
         RESULTS.write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {RESULTS}")
     return result
+
+
+def main(argv=None) -> dict:
+    """Command line (``make bench`` calls it with ``[]``, as every benchmark)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_cmetric")
+    ap.add_argument("--repeats", type=int, default=50, help="timed repeats per figure")
+    ap.add_argument("--nx-repeats", type=int, default=3, help="repeats of the networkx reference")
+    args = ap.parse_args(argv)
+    return measure(args.repeats, args.nx_repeats)
 
 
 if __name__ == "__main__":

@@ -68,7 +68,7 @@ def target_rows(fresh: set[str]) -> list[tuple[str, str, str, str, str]]:
         tgt = f"p50 <= {p50:g} ms" + (f", p99 <= {p99:g} ms" if p99 else "")
         rows.append((f"planner latency over Zenoh, 1 ego + {humans} humans",
                      f"p50 {c['latency_ms_median']:.1f} ms, p99 {c['latency_ms_p99']:.1f} ms", tgt, _verdict(ok),
-                     src + " (without the safety issue's constraints unless that file says otherwise)"))
+                     src + " (the planner as configured: spacing and road-edge constraints, shield)"))
     multi, src = _read(MULTI_EGO, fresh, "bench_multi_ego")
     case = next((c for c in (multi or {}).get("cases", []) if c.get("case") == "multi"), None)
     if case is None:
