@@ -20,8 +20,9 @@ from riskgame.solvers.constrained import ALSettings, ConstrainedResult, solve_co
 from riskgame.solvers.ileq import IleqResult, IleqSettings
 
 from .game_builder import GameSpec, GameWeights, SpacingSettings, build_game
+from .merge_gap import GapChoice, MergeGapSettings, choose_gap, merging
 from .risk_scale import RiskScale, game_theta, scene_bound, user_theta
-from .shield import ShieldConfig, shield_plan
+from .shield import ShieldConfig, rss_params, shield_plan
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ class PlannerConfig:
     #   at the start (then within vehicle.jerk_max); False: always jerk_max
     risk_scale: RiskScale = RiskScale()  # user theta [-5, 5] -> game theta relative to the bound
     shield: ShieldConfig = ShieldConfig()  # the RSS safety shield (planner/shield.py)
+    merge_gap: MergeGapSettings = MergeGapSettings()  # which gap a merge goes for, and when (planner/merge_gap.py)
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,8 @@ class WarmStart:
     multipliers: dict = field(default_factory=dict)
     bounds: dict = field(default_factory=dict)  # agent id -> theta*
     bounds_age: int = 0  # plans since the bounds were computed
+    merge_gap: tuple | None = None  # (follower id, leader id) of the gap the merge goes for
+    merge_go: bool = False  # that plan started (or continued) the merge's lane change
 
 
 @dataclass(frozen=True)
@@ -125,7 +129,7 @@ def _next_bounds(bounds: np.ndarray, age: int, mapped: np.ndarray, result: IleqR
 
 
 def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | None = None,
-           bounds: np.ndarray | None = None, bounds_age: int = 0) -> WarmStart:
+           bounds: np.ndarray | None = None, bounds_age: int = 0, gate: GapChoice | None = None) -> WarmStart:
     controls, applied = {}, {}
     for k, vid in enumerate(spec.ids):
         u = result.U[:, NU * k:NU * k + NU]
@@ -134,7 +138,8 @@ def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | No
     lam = {key: np.concatenate([v[1:], v[-1:]]) for key, v in (multipliers or {}).items()}
     carried = {} if bounds is None or np.isnan(bounds).all() else dict(zip(spec.ids, bounds.tolist()))
     return WarmStart(step=step, controls=controls, applied=applied, multipliers=lam, bounds=carried,
-                     bounds_age=bounds_age + 1)
+                     bounds_age=bounds_age + 1, merge_gap=None if gate is None else gate.gap,
+                     merge_go=gate is not None and gate.go)
 
 
 def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0) -> tuple:
@@ -233,10 +238,51 @@ def fallback_outcome(state: WorldState, ego_id: str, config: PlannerConfig, reas
     return PlanOutcome(plan=plan, warm=None)
 
 
+UNDER_WAY_SHARE = 0.25  # a merge is under way once the ego is this share of a lane width off the ramp's centre
+
+
+def merge_decision(state: WorldState, ego_id: str, road: RoadModel, config: PlannerConfig,
+                   warm: WarmStart | None) -> GapChoice | None:
+    """The gap choice of a merging ego (``planner/merge_gap.py``), None when it does not apply."""
+    settings = getattr(config, "merge_gap", None)
+    ego = state.by_id()[ego_id]
+    if settings is None or not settings.enabled or not merging(road, ego, config.target_lane):
+        return None
+    shield, vehicle = shield_settings(config)
+    gate = choose_gap(state, ego_id, road, config.target_lane, rss_params(shield, vehicle), vehicle, settings,
+                      warm.merge_gap if warm is not None else None, config.spacing)
+    # a lane change under way is not called back by the gap choice: the shield aborts it if it
+    # becomes dangerous (planner/shield.py), and turning back on a changed estimate would weave
+    toward = (road.lane_y[config.target_lane] - ego.y) * (road.lane_y[config.target_lane] - road.ramp_y) > 0
+    under_way = toward and abs(ego.y - road.ramp_y) > UNDER_WAY_SHARE * road.lane_width
+    if not gate.go and warm is not None and warm.merge_go and under_way:
+        gate = replace(gate, go=True, v_ref=max(gate.v_ref, float(ego.speed)))
+    return gate
+
+
+def _game_targets(state, ego_id, road, config, gate: GapChoice | None) -> tuple:
+    """(target lane, v_ref) the game is played with: the config's, or the gap choice's (holding:
+    no target lane; the speed that reaches the gap, within the config's and the ramp's limits)."""
+    if gate is None:
+        return config.target_lane, config.v_ref
+    v_ref = gate.v_ref if config.v_ref is None else min(config.v_ref, gate.v_ref)
+    ego = state.by_id()[ego_id]
+    if road.ramp_speed_limit is not None and road.acc_start_x is not None and ego.x < road.acc_start_x:
+        v_ref = min(v_ref, road.ramp_speed_limit)
+    if not gate.go and road.ramp_end_x is not None:
+        # holding: a car that must wait stops where it can still steer into the lane from rest
+        _, vehicle = shield_settings(config)
+        x_stop = road.ramp_end_x - road.lane_width / math.tan(vehicle.heading_max) - ego.length - 2.0
+        v_ref = min(v_ref, math.sqrt(2.0 * vehicle.b_comfort * max(0.0, x_stop - ego.x)))
+    return (config.target_lane if gate.go else None), v_ref
+
+
 def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
+    gate = merge_decision(state, ego_id, road, config, warm)
+    target_lane, v_ref = _game_targets(state, ego_id, road, config, gate)
     spec = build_game(state, ego_id, road, thetas, config.theta_ego, horizon=config.horizon, dt=config.dt,
                       radius_m=config.radius_m, max_humans=config.max_humans,
-                      target_lane=config.target_lane, v_ref=config.v_ref, accel_std=config.accel_std,
+                      target_lane=target_lane, v_ref=v_ref, accel_std=config.accel_std,
                       lat_accel_std=config.lat_accel_std, human_accel_std=config.human_accel_std,
                       human_lat_accel_std=config.human_lat_accel_std, weights=config.weights, spacing=config.spacing,
                       vehicle=config.vehicle, comfort_jerk=config.comfort_jerk,
@@ -272,7 +318,7 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                               {vid: float(bounds[k]) for k, vid in enumerate(spec.ids)})
         if scale.mode != "raw":
             bounds, age = _next_bounds(bounds, age, game.theta, result, scale)
-        warm_next = _shift(result, spec, state.step, cres.multipliers, bounds, age)
+        warm_next = _shift(result, spec, state.step, cres.multipliers, bounds, age, gate)
         theta_ego = used[spec.ids[0]]
     else:
         return fallback_outcome(state, ego_id, config, "non-finite solution")

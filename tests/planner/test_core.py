@@ -11,11 +11,15 @@ from riskgame.models.road import RoadModel
 from riskgame.models.spacing import bumper_gap, lateral_clearance, required_gap
 from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
 from riskgame.planner.core import PlannerConfig, WarmStart, plan_step
+from riskgame.planner.merge_gap import MergeGapSettings
 from riskgame.planner.risk_scale import RiskScale
 from riskgame.solvers.ileq import IleqSettings
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=250.0, speed_limit=30.0)
-CFG = PlannerConfig(target_lane=0, v_ref=25.0, ileq=IleqSettings(time_budget_s=3600.0))  # the iteration cap binds
+# the iteration cap binds; the game's own merge is tested here, so the gap choice that holds the ego
+# until a gap fits (planner/merge_gap.py, tests/planner/test_merge_gap.py) is off
+CFG = PlannerConfig(target_lane=0, v_ref=25.0, ileq=IleqSettings(time_budget_s=3600.0),
+                    merge_gap=MergeGapSettings(enabled=False))
 
 
 def scene(ego, *humans, step=0):

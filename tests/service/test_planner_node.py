@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 
 import pytest
 import zenoh
@@ -75,6 +76,11 @@ def test_a_plan_answers_each_state(network):
 def test_bad_states_are_dropped_and_counted_by_reason(network):
     svc, client, pub, plans = network
     _publish_until_answered(pub, encode_state(state(10)), plans, 10)
+    # a slow first plan makes the helper publish step 10 again: those repeats count as out of
+    # order already, so the bad messages below are counted against what was there before them
+    time.sleep(0.5)
+    [before] = query_status(client, keys.planner_status_key("default", "ego"))
+    base = before["counters"]["rejected"]
     put_json(pub, None, b"{not json")
     put_json(pub, None, encode_state(state(5)))  # out of order
     put_json(pub, None, encode_state(state(11, world="other")))
@@ -82,7 +88,7 @@ def test_bad_states_are_dropped_and_counted_by_reason(network):
     put_json(pub, None, encode_state(state(13)))  # and the service keeps going
     assert plans.get(timeout=5).step == 13
     [status] = query_status(client, keys.planner_status_key("default", "ego"))
-    rejected = status["counters"]["rejected"]
+    rejected = {k: v - base.get(k, 0) for k, v in status["counters"]["rejected"].items() if v - base.get(k, 0)}
     assert rejected == {"not_json": 1, "out_of_order": 1, "wrong_world": 1, "unknown_ego": 1}, rejected
     assert status["role"] == "planner" and status["counters"]["plans"] >= 2
 
