@@ -12,6 +12,7 @@ import argparse
 
 from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
 from riskgame.planner.core import PlannerConfig, plan_step
+from riskgame.planner.merge_gap import MergeGapSettings
 from riskgame.sumo_scenarios.roads import road_for_scenario
 
 
@@ -28,7 +29,8 @@ def main(argv=None) -> None:
     road = road_for_scenario("merge")
     for dx, v_h in ((5.0, 22.0), (-8.0, 25.0), (15.0, 18.0)):
         for theta in (-5.0, 5.0):
-            cfg = PlannerConfig(theta_ego=theta, target_lane=0)
+            # the contested merge itself: the gap choice would hold the ego back (planner/merge_gap.py)
+            cfg = PlannerConfig(theta_ego=theta, target_lane=0, merge_gap=MergeGapSettings(enabled=False))
             warm, broke, bounds, played = None, 0, [], []
             for k in range(1, args.plans + 1):
                 out = plan_step(scene(k, dx, v_h), "ego", road, cfg, {"h0": HumanEstimate(None, theta, "given")}, warm)

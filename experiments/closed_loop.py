@@ -102,6 +102,7 @@ class PlannerController:
     leader_theta: list = field(default_factory=list)  # estimated theta of the human ahead in the lane
     last_estimates: dict = field(default_factory=dict)
     shield_plans: int = 0  # plans in which the safety shield intervened (if the planner reports one)
+    shield_steps: list = field(default_factory=list)  # the steps of those plans
 
     def __post_init__(self):
         if self.loop is None:
@@ -122,7 +123,9 @@ class PlannerController:
         self.plans += 1
         self.fallback_plans += int(s.fallback)
         self.ego_shrinks += int(EGO in s.breakdown_clamped)
-        self.shield_plans += int(shield_intervened(out))
+        if shield_intervened(out):
+            self.shield_plans += 1
+            self.shield_steps.append(ws.step)
         self.theta_ego_used.append(out.plan.theta_ego)
         self._record_leader(ws, ws.by_id(), est)
         self.last_estimates = est
@@ -186,7 +189,7 @@ def run_closed_loop(params: dict) -> dict:
             counters = run_loop(sim, ctrl if driver == "plan" else None, sc.steps)
         table = read_trajectory_log(log_dir)
         summary = summarize_run(log_dir, [], ego=EGO)
-        safety = safety_figures(log_dir, EGO, table)
+        safety = safety_figures(log_dir, EGO, table, shield_steps=ctrl.shield_steps if driver == "plan" else None)
         ego = table.vehicle(EGO)
         res = {
             "steps": counters.steps,

@@ -162,6 +162,13 @@ def eta_squared(values, groups) -> float:
 LOG_ROUNDING_M = 0.0005  # [m] and [m/s]: half a unit of the last logged digit
 
 
+def rounding_tolerance(dt: float) -> dict:
+    """The largest error [SI units] the log's rounding puts into each difference of
+    :func:`drivability` at step ``dt`` [s]: ``a_x``, ``jerk``, ``a_y``."""
+    r = LOG_ROUNDING_M
+    return {"ax": 2 * r / (2 * dt), "jerk": 4 * r / dt ** 2, "ay": 4 * r / (2 * dt) ** 2}
+
+
 def leader_headway(ego: TrajectoryTable, table: TrajectoryTable) -> tuple[np.ndarray, np.ndarray]:
     """Per ego row: (bumper gap to its leader [m], time headway [s]); ``inf`` without a leader.
 
@@ -187,8 +194,13 @@ def leader_headway(ego: TrajectoryTable, table: TrajectoryTable) -> tuple[np.nda
     return gaps, time_headway(gaps, ego.speed)
 
 
-def drivability(ego: TrajectoryTable, profile=None) -> dict:
+def drivability(ego: TrajectoryTable, profile=None, shield_steps=None) -> dict:
     """Comfort and feasibility of one vehicle's logged trajectory (rows in step order).
+
+    ``shield_steps``: the steps whose plan the safety shield changed; ``jerk_p95_unshielded`` and
+    ``ay_p95_unshielded`` are the p95 over the rows whose differences no such plan drove (the
+    row of the step and the next one excluded), the comfort target's figures "outside shield
+    interventions" (None: every row counts).
 
     Finite differences of the trajectory as SUMO executed it, on runs of consecutive steps:
 
@@ -215,7 +227,8 @@ def drivability(ego: TrajectoryTable, profile=None) -> dict:
     p = profile or VehicleProfile()
     n = len(ego)
     empty = {"drive_steps": 0, "ax_max": math.nan, "ax_p95": math.nan, "ay_max": math.nan, "ay_p95": math.nan,
-             "jerk_max": math.nan, "jerk_p95": math.nan, "accel_max": math.nan, "brake_max": math.nan,
+             "jerk_max": math.nan, "jerk_p95": math.nan, "jerk_p95_unshielded": math.nan, "ay_p95_unshielded": math.nan,
+             "accel_max": math.nan, "brake_max": math.nan,
              "comfort_outside_s": 0.0, "bounds_outside_steps": 0, "bounds_outside": {}}
     if n < 5:
         return empty
@@ -238,8 +251,15 @@ def drivability(ego: TrajectoryTable, profile=None) -> dict:
     ax, ay, jerk, vk = ax[ok], ay[ok], jerk[ok], v[k][ok]
     if ax.size == 0:
         return empty
+    shielded = np.zeros(ax.size, dtype=bool)
+    if shield_steps:
+        s = np.asarray(sorted(shield_steps), dtype=int)
+        rows = st[k][ok]
+        shielded = np.isin(rows, s) | np.isin(rows - 1, s)
+    free = ~shielded
     r = LOG_ROUNDING_M
-    tol_ax, tol_jerk, tol_ay = 2 * r / (2 * dt), 4 * r / dt ** 2, 4 * r / h2
+    tol = rounding_tolerance(dt)
+    tol_ax, tol_jerk, tol_ay = tol["ax"], tol["jerk"], tol["ay"]
     comfort = (ax > p.a_max + tol_ax) | (ax < -p.b_comfort - tol_ax) | (np.abs(ay) > p.a_lat_comfort + tol_ay) | \
         (np.abs(jerk) > p.jerk_comfort + tol_jerk)
     bounds = {"accel": ax > p.a_max + tol_ax, "brake": ax < -p.b_emergency - tol_ax,
@@ -252,6 +272,8 @@ def drivability(ego: TrajectoryTable, profile=None) -> dict:
             "ax_max": float(np.abs(ax).max()), "ax_p95": float(np.percentile(np.abs(ax), 95)),
             "ay_max": float(np.abs(ay).max()), "ay_p95": float(np.percentile(np.abs(ay), 95)),
             "jerk_max": float(np.abs(jerk).max()), "jerk_p95": float(np.percentile(np.abs(jerk), 95)),
+            "jerk_p95_unshielded": float(np.percentile(np.abs(jerk[free]), 95)) if free.any() else math.nan,
+            "ay_p95_unshielded": float(np.percentile(np.abs(ay[free]), 95)) if free.any() else math.nan,
             "accel_max": float(ax.max()), "brake_max": float(max(0.0, -ax.min())),
             "comfort_outside_s": float(np.count_nonzero(comfort) * dt),
             "bounds_outside_steps": int(np.count_nonzero(outside)),

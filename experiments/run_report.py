@@ -70,8 +70,9 @@ def collision_split(log_dir: str | Path, ego: str = "ego") -> dict:
                                for c, v, t, k, cs, vs in pairs]}
 
 
-def safety_figures(log_dir: str | Path, ego: str = "ego", table=None, profile=None) -> dict:
-    """The safety and drivability figures of ``ego`` in a run (module docstring)."""
+def safety_figures(log_dir: str | Path, ego: str = "ego", table=None, profile=None, shield_steps=None) -> dict:
+    """The safety and drivability figures of ``ego`` in a run (module docstring); ``shield_steps``:
+    the steps whose plan the shield changed (``metrics.drivability``)."""
     table = read_trajectory_log(log_dir) if table is None else table
     e = table.vehicle(ego)
     out = collision_split(log_dir, ego)
@@ -93,7 +94,7 @@ def safety_figures(log_dir: str | Path, ego: str = "ego", table=None, profile=No
         out["mean_speed_m_s"] = float(e.speed.mean())
     else:
         out.update(headway_under_1s_share=None, min_time_headway_s=None, min_leader_gap_m=None, mean_speed_m_s=None)
-    out.update(metrics.drivability(e, profile))
+    out.update(metrics.drivability(e, profile, shield_steps))
     return out
 
 

@@ -48,8 +48,8 @@ class PlannerConfig:
     spacing: SpacingSettings | None = SpacingSettings()  # spacing constraints (None: none)
     vehicle: VehicleProfile | None = VehicleProfile()  # every player's bounds (None: unbounded)
     al: ALSettings = ALSettings()  # augmented-Lagrangian outer loop of the constrained game
-    comfort_jerk: bool = True  # plan within vehicle.jerk_comfort unless a spacing deficit exists
-    #   at the start (then within vehicle.jerk_max); False: always jerk_max
+    comfort_jerk: bool = True  # every player plans within vehicle.jerk_comfort (a cut-in's deficit
+    #   is closed along the comfort response; harder braking is the shield's); False: jerk_max
     risk_scale: RiskScale = RiskScale()  # user theta [-5, 5] -> game theta relative to the bound
     shield: ShieldConfig = ShieldConfig()  # the RSS safety shield (planner/shield.py)
     merge_gap: MergeGapSettings = MergeGapSettings()  # which gap a merge goes for, and when (planner/merge_gap.py)

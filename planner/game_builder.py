@@ -18,8 +18,12 @@ spacing ``Spacing`` as the follower (at the steps it is behind; the ego with ``t
 human with ``human_time_headway``), and its speed in [0, v_max]. Control bounds
 (``solvers.ileq.ControlBounds``), every player, from the ``VehicleProfile``: a_x in
 [-b_emergency, a_max], |a_y| <= a_lat_max, v_x in [0, v_max], |a_y,t - a_y,t-1| <= jerk_max dt and
-|a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622) in normal driving and jerk_max for a
-player that starts with a spacing deficit (a cut-in: it may need the car's full braking build-up).
+|a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622; ``comfort_jerk=False``: jerk_max). A
+player that starts with a spacing deficit (a cut-in) closes it along its comfort response (the
+constraint's recovery slack); braking beyond that is the RSS shield's job, which may use the car's
+full jerk. (Letting the game plan at jerk_max whenever a deficit existed made its first controls
+alternate at the rate bound from one replan to the next: p95 |jerk| 9.7 m/s3 on a dense 2-lane
+highway, 2.5 with comfort jerk throughout.)
 
 Players (``select_humans``): first the leader and the follower of the ego in its lane (any car
 whose lateral extent overlaps the ego's or is about to counts as in its lane), in the merge target
@@ -161,8 +165,7 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     ``spacing`` None: no spacing constraints; ``vehicle`` None: no bounds (and no speed
     constraints). ``prev_lat_accel``: id -> a_y [m/s2] of the previous plan at the step just
     executed (the jerk bound's u_{-1}; missing: 0); a_x's u_{-1} is the vehicle's ``accel``.
-    ``comfort_jerk``: a player plans within ``jerk_comfort`` unless it starts with a spacing
-    deficit (then, and always when False, within ``jerk_max``). ``human_accel_std``,
+    ``comfort_jerk``: every player plans within ``jerk_comfort`` (False: within ``jerk_max``). ``human_accel_std``,
     ``human_lat_accel_std`` [m/s2]: the humans' noise (None: the ego's), the planner's uncertainty
     about what they will do.
     """
@@ -239,7 +242,7 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                         decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
                         lateral_push=spacing.lateral_push)
             mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time,
-                                       (vehicle or VehicleProfile()).jerk_max))
+                                       (vehicle or VehicleProfile()).jerk_comfort if comfort_jerk else (vehicle or VehicleProfile()).jerk_max))
         if vehicle is not None:
             mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
                               (("v_max", v.id), ("v_min", v.id))))
@@ -259,9 +262,7 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             mine.append(Bound(n, (NX * k + PY,) * 2, (1.0, -1.0), (max(road.y_max - hw, v.y), min(right, v.y)),
                               (("road_left", v.id), ("road_right", v.id))))
         cons.append(tuple(mine))
-    deficit = [any(getattr(c, "slack", None) is not None for c in mine) for mine in cons]
-    bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {},
-                                                  deficit if comfort_jerk else [True] * K)
+    bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {}, [not comfort_jerk] * K)
     game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
                          m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))

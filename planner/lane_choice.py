@@ -129,8 +129,9 @@ class LaneChooser:
 
     ``decision_horizon`` (steps; None: the planning horizon) is the horizon of the candidate games
     of a decision. A lane change takes about as long as the planner's 3 s horizon, so within it a
-    change never pays off (its lateral speed and effort are paid, the speed it gains is not yet
-    seen): with ``decision_horizon=None`` the ego practically never leaves its lane. With a longer
+    change rarely pays off (its lateral speed and effort are paid, the speed it gains is not yet
+    seen): with ``decision_horizon=None`` the ego seldom leaves its lane (it may when closing on a
+    leader it would have to brake for). With a longer
     decision horizon (e.g. 60 steps, 6 s) the candidates are compared over it and the executed plan
     is then solved for the chosen lane at the planning horizon (one more solve per decision).
     """

@@ -91,7 +91,6 @@ __all__ = [
     "lateral_offset_stated_braking",
     "min_gap_under_braking",
     "rear_travel",
-    "ramp_runout",
     "required_braking",
     "rss_params",
     "safe_lateral_distance",
@@ -183,7 +182,6 @@ class RssParams:
     lat_brake_ego: float  # [m/s2] the ego's: what its own lateral response (the abort) applies
     mu: float  # [m]
     s0: float  # [m]
-    tan_heading: float = math.tan(VehicleProfile().heading_max)  # the ego's steepest heading against the road
 
 
 @functools.lru_cache(maxsize=64)
@@ -212,7 +210,7 @@ def rss_params(config: ShieldConfig, ego: VehicleProfile) -> RssParams:
         v_cap_ego=ego.v_max, v_cap_other=o.v_max,
         lat_accel=config.lat_accel_max, lat_brake=config.lat_brake_min, lat_brake_ego=ego.a_lat_comfort,
         mu=config.lat_margin_m,
-        s0=config.lon_min_gap_m, tan_heading=math.tan(ego.heading_max))
+        s0=config.lon_min_gap_m)
 
 
 # ------------------------------------------------------------------------------- formulas
@@ -371,12 +369,6 @@ def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldC
     c, sn = np.cos(hd), np.sin(hd)
     x, y, vx, vy = x0 + s * c, y0 + s * sn, v * c, v * sn
     return _Others(ids, x, y, vx, vy, _lane_vy(road, x, y, vx, vy), ln, wd, np.maximum(p.b_max_other, b_obs), alat)
-
-
-def ramp_runout(road: RoadModel, p: RssParams) -> float:
-    """[m] The distance before the acceleration lane's end that a car standing in it needs to
-    steer into lane 0: one lane width at the steepest heading ``atan(p.tan_heading)``."""
-    return road.lane_width / p.tan_heading
 
 
 def _lane_vy(road: RoadModel | None, x, y, vx, vy):

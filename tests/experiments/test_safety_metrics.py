@@ -59,6 +59,24 @@ def test_a_step_in_acceleration_is_a_jerk_of_delta_a_over_dt_and_leaves_the_boun
     assert d["comfort_outside_s"] == pytest.approx(DT)
 
 
+def test_the_comfort_p95_outside_shield_interventions_leaves_out_the_rows_those_plans_drove():
+    """Jerky speed (alternating acceleration) on the first 30 steps, smooth after: the shield's
+    steps 0-29 excluded, the p95 is that of the smooth part; the rows of a step and of the next
+    are the ones that plan drove."""
+    n = 100
+    acc = np.where(np.arange(n) < 30, np.where(np.arange(n) % 2 == 0, 1.0, -1.0), 0.5)
+    v = 20 + np.concatenate([[0.0], np.cumsum(acc[:-1] * DT)])
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * DT)])
+    log = traj(np.arange(n) * DT, x, np.zeros(n), v)
+    whole = M.drivability(log)
+    assert whole["jerk_p95"] == pytest.approx(20.0, abs=0.3) == whole["jerk_p95_unshielded"]
+    free = M.drivability(log, shield_steps=range(30))
+    assert free["jerk_p95"] == whole["jerk_p95"] and free["jerk_p95_unshielded"] < 0.3
+    assert M.drivability(log, shield_steps=range(20))["jerk_p95_unshielded"] == pytest.approx(20.0, abs=0.3)
+    tol = M.rounding_tolerance(DT)
+    assert tol["jerk"] == pytest.approx(4 * M.LOG_ROUNDING_M / DT ** 2)
+
+
 def test_bands_come_from_the_vehicle_profile():
     t = np.arange(60) * DT
     hard = traj(t, 30 * t - 2.5 * t ** 2, np.zeros(60), 30 - 5.0 * t)  # braking 5 m/s2: outside comfort, inside bounds

@@ -60,14 +60,14 @@ def test_free_road_keeps_the_lane():
     assert len(out.plan.trajectory) == PlannerConfig().horizon  # the plan itself: the planning horizon
 
 
-def test_blocked_neutral_ego_changes_lane_with_a_long_decision_horizon_only():
-    short = LaneChooser("ego", ROAD, PlannerConfig())
-    short(scene(gap=45.0, v_lead=22.0), {})
-    assert short.last.target == 1  # within 3 s a lane change never pays (documented)
+def test_blocked_neutral_ego_changes_lane_with_a_long_decision_horizon():
+    """Closing on a slower leader: over 6 s passing it is clearly cheaper than braking behind it
+    (about half the criterion). (Over the 3 s planning horizon the two are within about 10 % of
+    each other, either way by the scene: not asserted.)"""
     long = LaneChooser("ego", ROAD, UNTIMED, decision_horizon=60)
     long(scene(gap=45.0, v_lead=22.0), {})
     assert long.last.target in (0, 2) and long.last.committed and long.lane_changes == 1
-    assert long.last.costs[long.last.target] < long.last.costs[1]
+    assert long.last.costs[long.last.target] < 0.8 * long.last.costs[1]
 
 
 def test_commitment_until_arrival():

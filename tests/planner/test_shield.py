@@ -453,11 +453,13 @@ def test_any_finite_scene_gives_a_finite_plan_or_the_original(ego, others, vy):
 
 def test_closed_loop_leader_brakes_at_8_from_30_m_s_no_contact():
     """The planning core in the loop (the game, then the shield), the ego moved to each plan's
-    first point; the leader, 20 m ahead at 30 m/s, brakes at 8 m/s2 to a stop."""
+    first point; the leader, 20 m ahead at 30 m/s, brakes at 8 m/s2 to a stop. The shield stops
+    the ego about 8 m behind; the game, within the comfort jerk, then closes up at walking pace to
+    its standstill gap and stands (14 s)."""
     cfg = PlannerConfig(target_lane=0, v_ref=30.0)
     ego = (100.0, 30.0, 0.0)  # x, v, a
     lead_x, lead_v, gaps, warm = 120.0, 30.0, [], None
-    for step in range(80):
+    for step in range(140):
         state = WorldState("w", step, step * DT, DT, (
             VehicleState("ego", "ego", ego[0], -1.6, ego[1], 0.0, accel=ego[2]),
             VehicleState("h1", "human", lead_x, -1.6, lead_v, 0.0, accel=-8.0 if lead_v > 0 else 0.0)))
@@ -469,5 +471,5 @@ def test_closed_loop_leader_brakes_at_8_from_30_m_s_no_contact():
         lead_x += 0.5 * (lead_v + v_next) * DT
         lead_v = v_next
         gaps.append(lead_x - ego[0] - 5.0)
-    assert min(gaps) > 0.5 and ego[1] < 0.5  # stopped behind it
+    assert min(gaps) > 2.0 and ego[1] < 0.1  # standing behind it, at least s0 away
     assert out.shield is not None
