@@ -58,6 +58,7 @@ JERK_P95_LIMIT = 2.5  # [m/s3] ISO 15622 (the feasibility issue's target)
 _TOL = rounding_tolerance(0.1)  # the log's rounding in the differences at the runs' 0.1 s step
 AY_P95_LIMIT = 2.0  # [m/s2]
 MERGE_TARGET = 0.95
+MERGE_FROM_REST_M_S = 3.0  # [m/s] a merge slower than this started from (nearly) standing at the ramp's end
 SPEED_TARGET = 0.90
 GRIDS = {
     "tiny": {"runs": 1, "lanes": [2], "densities": [30.0], "mixes": ["mixed"], "highway_s": 4.0,
@@ -116,7 +117,7 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
 
 
 RUN_COLUMNS = ("scene", "condition", "seed", "driver", "collisions", "collisions_ego_caused", "collisions_into_ego",
-               "collisions_other", "merged", "merge_before_ramp_end", "mean_speed_m_s", "min_ttc_s", "ssm_conflicts",
+               "collisions_other", "merged", "merge_before_ramp_end", "merge_speed_m_s", "mean_speed_m_s", "min_ttc_s", "ssm_conflicts",
                "headway_under_1s_share", "min_time_headway_s", "ax_max", "ax_p95", "ay_max", "ay_p95", "jerk_max",
                "jerk_p95", "jerk_p95_unshielded", "ay_p95_unshielded", "comfort_outside_s", "bounds_outside_steps",
                "bounds_outside_by", "shield_plans", "fallback_steps", "plans")
@@ -201,6 +202,10 @@ def _group_stats(sel: list[dict]) -> dict:
             "others": sum(r["collisions_other"] or 0 for r in sel),
             "runs_with_ego_caused": sum(1 for r in sel if r["collisions_ego_caused"]),
             "merges": len(merges), "merge_ok": ok,
+            "merge_speed_median": float(np.median(ms)) if (ms := [_num(r.get("merge_speed_m_s")) for r in merges
+                                                                   if r.get("merge_speed_m_s") is not None]) else math.nan,
+            "merges_from_rest": sum(1 for r in merges if r["merge_before_ramp_end"] and r.get("merge_speed_m_s") is not None
+                                    and _num(r["merge_speed_m_s"]) < MERGE_FROM_REST_M_S),
             "mean_speed_m_s": mean_ci([_num(r["mean_speed_m_s"]) for r in sel])[0],
             "min_ttc_s": min(ttc) if ttc else math.nan,
             "median_min_ttc_s": float(np.median(ttc)) if ttc else math.nan,
@@ -271,9 +276,12 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
         if mp is not None and mp["merges"]:
             p, lo, hi = proportion_ci(mp["merge_ok"], mp["merges"])
             ms = stats.get(("merge", "sumo"))
-            ref = "" if ms is None else f"; reference {ms['merge_ok']}/{ms['merges']}"
+            ref = "" if ms is None else (f"; reference {ms['merge_ok']}/{ms['merges']}, at a median "
+                                         f"{ms['merge_speed_median']:.1f} m/s")
             claims.append(R.Claim("merge completed before the ramp's end in >= 95 % of merges",
-                                  f"{mp['merge_ok']}/{mp['merges']} = {100 * p:.0f} % (95 % CI {100 * lo:.0f}-{100 * hi:.0f} %){ref}",
+                                  f"{mp['merge_ok']}/{mp['merges']} = {100 * p:.0f} % (95 % CI {100 * lo:.0f}-{100 * hi:.0f} %), "
+                                  f"at a median {mp['merge_speed_median']:.1f} m/s, {mp['merges_from_rest']} from rest "
+                                  f"(under {MERGE_FROM_REST_M_S:g} m/s){ref}",
                                   ">= 95 %", R.HOLDS if p >= MERGE_TARGET else R.DOES_NOT_HOLD))
         ratios = [q["speed_ratio"] for q in pairs if q["speed_ratio"] is not None and math.isfinite(q["speed_ratio"])]
         if ratios and S is not None:

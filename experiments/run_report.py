@@ -121,6 +121,8 @@ def summarize_run(log_dir: str | Path, plans: list[dict], ego: str = "ego") -> d
     out["merge_time_s"] = merged_at
     out["merge_before_ramp_end"] = bool(merged_at is not None and merge_x is not None
                                         and float(e.x[np.searchsorted(e.time, merged_at)]) <= merge_x)
+    # the speed it merged at: a merge from rest at the ramp's end counts as merged too
+    out["merge_speed_m_s"] = float(e.speed[np.searchsorted(e.time, merged_at)]) if merged_at is not None else None
     humans = {}
     truth = {}
     for vid in table.ids():

@@ -177,9 +177,10 @@ def test_full_grid_meets_the_issue_and_pairs_every_run():
     assert len({c.key for c in cells}) == len(cells)
 
 
-def _result(caused=0, into=0, merged=True, speed=25.0, jerk_p95=1.0, bounds=0):
+def _result(caused=0, into=0, merged=True, speed=25.0, jerk_p95=1.0, bounds=0, merge_speed=20.0):
     return {"collisions": caused + into, "collisions_ego_caused": caused, "collisions_into_ego": into,
             "collisions_other": 0, "merged": merged, "merge_before_ramp_end": merged, "mean_speed_m_s": speed,
+            "merge_speed_m_s": merge_speed if merged else None, "jerk_p95_unshielded": jerk_p95, "ay_p95_unshielded": 0.5,
             "min_ttc_s": 2.0, "ssm_conflicts": 1, "headway_under_1s_share": 0.1, "min_time_headway_s": 0.8,
             "ax_max": 2.0, "ax_p95": 1.0, "ay_max": 1.0, "ay_p95": 0.5, "jerk_max": 3.0, "jerk_p95": jerk_p95,
             "comfort_outside_s": 0.0, "bounds_outside_steps": bounds, "bounds_outside": {"jerk": bounds} if bounds else {},
@@ -196,7 +197,10 @@ def test_analysis_says_plainly_what_holds(tmp_path):
     good = [_result() if d == "plan" else _result(speed=24.0) for d in drivers]
     s = exp_safety.analyse(cells, good, tmp_path, {"command": "test"})
     assert s["verdict_ego_caused"] == R.HOLDS and s["verdict_into_ego"] == R.HOLDS and s["verdict_speed"] == R.HOLDS
-    assert s["verdict_merge"] == R.HOLDS and s["verdict_bounds"] == R.HOLDS
+    assert s["verdict_merge"] == R.HOLDS and s["verdict_bounds"] == R.HOLDS and s["verdict_comfort"] == R.HOLDS
+    slow = [_result(merge_speed=0.5) if d == "plan" else _result() for d in drivers]
+    exp_safety.analyse(cells, slow, tmp_path, {"command": "test"})
+    assert "at a median 0.5 m/s, 1 from rest" in (tmp_path / "report.md").read_text()
     bad = [_result(caused=1, into=2, speed=10.0, merged=False, jerk_p95=9.0, bounds=3) if d == "plan" else _result()
            for d in drivers]
     s = exp_safety.analyse(cells, bad, tmp_path, {"command": "test"})
