@@ -56,7 +56,7 @@ into - makes the shield intervene:
    (bumper gap below ``s0``; behind a vehicle clearly ahead braking answers it): the lateral plan
    is replaced by a critically damped return to the centre of the lane the ego is leaving (on the
    on-ramp: its centre line), lateral acceleration within ``a_lat_comfort``, lateral jerk within
-   ``jerk_max``. The lateral speeds are taken relative to the lane's direction.
+   ``RELEASE_MARGIN * jerk_max``. The lateral speeds are taken relative to the lane's direction.
 2. ``longitudinal``: the ego follows the plan's longitudinal acceleration (never more than
    ``a_max``) until a vehicle ahead is dangerous, then brakes at ``b`` (or harder if the plan
    does) until it is safe again, then holds its speed (no re-acceleration within this plan).
@@ -79,7 +79,7 @@ from dataclasses import dataclass
 import numpy as np
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import Plan, ShieldReport, TrajectoryPoint, WorldState
-from riskgame.models.vehicle import VehicleProfile, release_decel, release_extra_distance
+from riskgame.models.vehicle import RELEASE_MARGIN, VehicleProfile, release_decel, release_extra_distance
 
 __all__ = [
     "RssParams",
@@ -609,7 +609,10 @@ def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego,
     R = rel.size
     a_prev = min(max(a_now, -p.b_emergency_ego), profile.a_max) if math.isfinite(a_now) else 0.0
     b, braked, was_danger, against, ok = 0.0, False, False, None, True
-    jerk = profile.jerk_max
+    # the response's own jerk keeps the brake release's margin below the car's bound: the logged
+    # speed is along the path, so a lateral motion at the same time adds to its change (measured:
+    # 10.3 m/s3 in a lane change with the response at exactly jerk_max)
+    jerk = RELEASE_MARGIN * profile.jerk_max
     start = _plan_prefix(path, a_prev, lat_unsafe[:, rel], o, rel, ego, p, profile)
     x, vx = path.x[:start + 1].tolist(), path.vx[:start + 1].tolist()
     if start > 0:
@@ -717,7 +720,7 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
     lat_caused = np.zeros_like(chk.ahead)
     abort_path = None
     ya, vya = _lateral_return(path, *_abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
-                              ego_profile.jerk_max)
+                              RELEASE_MARGIN * ego_profile.jerk_max)
     if np.max(np.abs(ya - path.y)) > 0.1:  # the plan leaves its lane: would staying in it be safe?
         abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
         lat_abort = _lat_margin(ya[:K], abort_path.vy_lane[:K], ego.width, _cut(o, slice(None, K)), p)

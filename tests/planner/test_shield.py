@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import Plan, TrajectoryPoint, VehicleState, WorldState
-from riskgame.models.vehicle import VehicleProfile
+from riskgame.models.vehicle import RELEASE_MARGIN, VehicleProfile
 from riskgame.planner.core import PlannerConfig, fallback_outcome, plan_step
 from riskgame.planner.shield import (
     RAMP_END_ID,
@@ -303,7 +303,9 @@ def test_the_shield_never_brakes_beyond_the_profile():
     assert out.shield.intervened and out.shield.unresolved and out.shield.decel == 5.0
     vx, _, ax, _ = kinematics(state, out)
     assert ax.min() >= -weak.b_emergency - 1e-9 and ax.max() <= weak.a_max + 1e-9
-    assert np.all(np.abs(np.diff(np.r_[1.0, ax])) / DT <= weak.jerk_max + 1e-6)
+    # the response keeps the brake release's margin inside the jerk bound (room for the along-path
+    # part of a lateral motion)
+    assert np.all(np.abs(np.diff(np.r_[1.0, ax])) / DT <= RELEASE_MARGIN * weak.jerk_max + 1e-6)
 
 
 def test_random_scenes_give_finite_plans_within_the_profile(rng):
