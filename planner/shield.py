@@ -102,6 +102,7 @@ __all__ = [
 RULE_LONGITUDINAL = "longitudinal"
 RULE_LANE_CHANGE_ABORT = "lane_change_abort"
 RULES = (RULE_LONGITUDINAL, RULE_LANE_CHANGE_ABORT)
+ABORT_NEAR_SHARE = 0.25  # a lane centre this share of a lane width from the ego is the lane it is in
 RAMP_END_ID = ":ramp-end"  # ``against`` when the shield braked for the end of the acceleration lane
 
 
@@ -506,7 +507,7 @@ def _abort_target(path: _Path, road: RoadModel | None) -> tuple[np.ndarray, np.n
     """Where an aborted lane change steers to, along the path: y* [K], its rate vy* [K].
 
     The centre of the lane the ego is leaving: the nearest centre not farther in the direction
-    the plan moves; on the on-ramp (right of the carriageway, before the acceleration lane ends)
+    the plan moves (or within ``ABORT_NEAR_SHARE`` of a lane width of the ego: the lane it is in); on the on-ramp (right of the carriageway, before the acceleration lane ends)
     the ramp's centre line, curve included. Without a road: the ego's own y (its lateral motion
     is braked to a stop)."""
     K = path.t.size
@@ -525,7 +526,11 @@ def _abort_target(path: _Path, road: RoadModel | None) -> tuple[np.ndarray, np.n
         return np.full(K, y0), np.zeros(K)
     move = float(path.y[-1] - y0)
     direction = np.sign(move) if abs(move) > 0.05 else np.sign(path.vy[0])
-    back = [c for c in centres if (c - y0) * direction <= 0.05]
+    # a centre within a quarter lane of the ego counts as behind whatever the direction: a plan
+    # that steers back to the centre of the lane it is in is not leaving that lane (without this
+    # a 0.17 m drift being corrected "aborted" to the next lane over, into a car alongside)
+    near = ABORT_NEAR_SHARE * (road.lane_width if road is not None else 3.2)
+    back = [c for c in centres if (c - y0) * direction <= near]
     pool = back or centres
     return np.full(K, min(pool, key=lambda c: abs(c - y0))), np.zeros(K)
 

@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from riskgame.experiments.run_report import collision_split
 from riskgame.service import keys
 from riskgame.service.zenoh_session import query_status
 
@@ -48,9 +49,19 @@ def run_load(tmp_path, n_egos: int, humans: int, steps: int) -> dict:
                                                                   timeout=5.0)}
         bridge = json.loads((log_dir / "bridge_status.json").read_text())["counters"]
         return {"egos": egos, "bridge": bridge, "planners": statuses, "wall_s": wall_s, "startup_s": startup_s,
-                "router_output": dep.router.output}
+                "router_output": dep.router.output, "contacts": ego_contacts(log_dir, egos)}
     finally:
         dep.close()
+
+
+def ego_contacts(log_dir, egos: list[str]) -> dict:
+    """The run's collisions seen from the egos: ``caused`` (an ego is the collider, SUMO's
+    attribution), ``into`` (an ego was hit by a human), ``others`` (no ego involved)."""
+    split = collision_split(log_dir, egos[0])  # every contact, with its collider and victim
+    rows = split["collision_details"]
+    caused = [r for r in rows if r["collider"] in egos]
+    into = [r for r in rows if r["victim"] in egos and r["collider"] not in egos]
+    return {"caused": caused, "into": into, "others": len(rows) - len(caused) - len(into)}
 
 
 def check_load(result: dict, steps: int, humans: int) -> None:
@@ -68,11 +79,14 @@ def check_load(result: dict, steps: int, humans: int) -> None:
         assert c["rejected"] == {} and c["ego_absent"] == 1, (ego, c)  # step 0: not departed yet, not a fault
         assert c["superseded"] == 0 and c["plan_failed"] == 0 and c["plans"] == steps - 1, (ego, c)
     assert bridge["plans_received"] == sum(c["plans"] for c in planners.values())
+    contacts = result["contacts"]
+    assert contacts["caused"] == [], contacts["caused"]  # no planned ego is the collider (SUMO's attribution)
     solve = sorted(c["solve_ms_median"] for c in planners.values())
     print(f"\nLOAD {len(egos)} egos x {steps} steps, {humans} humans, lock-step through the TLS+ACL router: "
           f"plan latency median {bridge['plan_latency_ms_median']:.1f} ms, p99 {bridge['plan_latency_ms_p99']:.1f} ms; "
           f"planner solve median {solve[0]:.1f}..{solve[-1]:.1f} ms; dropped states 0, dropped plans 0; "
-          f"collisions {bridge['collisions']}; run {result['wall_s']:.1f} s "
+          f"collisions {bridge['collisions']} (ego-caused {len(contacts['caused'])}, into an ego "
+          f"{len(contacts['into'])}, others {contacts['others']}); run {result['wall_s']:.1f} s "
           f"({1e3 * result['wall_s'] / steps:.0f} ms/step); planners ready in {result['startup_s']:.1f} s",
           flush=True)
 
@@ -95,3 +109,11 @@ def test_ten_egos_with_their_own_planners_among_100_humans_each_get_a_plan_every
     """The full load: 10 egos (10 planner processes), 100 humans, 200 lock-step steps."""
     result = run_load(tmp_path, n_egos=10, humans=100, steps=200)
     check_load(result, steps=200, humans=100)
+
+
+@pytest.mark.slow
+def test_ten_egos_with_their_own_planners_among_100_humans_cause_no_collision(tmp_path):
+    """The 10-ego load test: 10 planner processes on the 2 cores, 100 humans on the 4-lane highway,
+    100 lock-step steps; every ego planned every step and none is the collider of any contact."""
+    result = run_load(tmp_path, n_egos=10, humans=100, steps=100)
+    check_load(result, steps=100, humans=100)

@@ -475,3 +475,19 @@ def test_closed_loop_leader_brakes_at_8_from_30_m_s_no_contact():
         gaps.append(lead_x - ego[0] - 5.0)
     assert min(gaps) > 2.0 and ego[1] < 0.1  # standing behind it, at least s0 away
     assert out.shield is not None
+
+
+def test_steering_back_to_its_lane_centre_is_never_aborted_into_the_next_lane():
+    """Regression (safety stress run, 3-lane highway): the ego had drifted 0.17 m left of its
+    lane's centre and its plan steered back; a car behind in its lane was dangerous, and the
+    "aborted lane change" went to the centre of the lane to the left, into a car alongside there,
+    which then hit it. Whatever the shield does here, it must not move the ego toward that lane."""
+    ego = car("ego", 100.0, -1.6 + 0.17, 27.0, role="ego")
+    behind = car("h1", 90.0, -1.6, 27.0)  # 5 m bumper gap, same speed: inside RSS's distance
+    alongside = car("h11", 97.7, 1.6, 26.6)
+    state = world(ego, behind, alongside)
+    plan = plan_of(lane_change(ego.x, ego.y, -1.6, 27.0, duration=2.0))
+    out = shield_plan(plan, state, ROAD)
+    ys = np.array([p.y for p in out.trajectory])
+    assert ys.max() <= ego.y + 0.05, ys  # never further toward the car alongside
+    assert abs(ys[-1] - (-1.6)) < 0.3  # back at its own lane's centre
