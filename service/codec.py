@@ -114,6 +114,27 @@ class MessageError(ValueError):
 
 
 @dataclass(frozen=True)
+class VerifyRoute:
+    """One independent route's part of a cross-check (``routes`` of ``riskgame.verify/1``).
+
+    ``name``: ``saddle`` (certainty-equivalence best responses, ``solvers/saddle.py``) or
+    ``ipopt`` (CasADi/IPOPT best responses, ``solvers/ibr.py``); ``status`` as the report's, for
+    this route alone; the figures are this route's best responses against the Riccati profile.
+    """
+
+    name: str
+    status: str  # ok | disagree | failed | skipped
+    reason: str | None = None  # one line: why not ok
+    max_abs_gain_diff: float | None = None  # max |P_riccati - P_route| (1/s2, 1/s)
+    max_abs_offset_diff: float | None = None  # [m/s2] max |alpha_riccati - alpha_route|
+    nash_gap: tuple[float, ...] = ()  # per player: J^i(Riccati) - J^i(i deviates to this route's best response)
+    nash_gap_rel: tuple[float, ...] = ()  # per player: nash_gap / (1 + |J^i|)
+    ms: float | None = None  # [ms] wall time of this route
+    ipopt_iterations: tuple[int, ...] = ()  # ipopt: per player, IPOPT iterations of its best response
+    x0_cov_scale: float | None = None  # ipopt: [m2, (m/s)2] s of the identification covariance s I
+
+
+@dataclass(frozen=True)
 class VerifyReport:
     """One attempt of the live best-response cross-check of a plan (``riskgame.verify/1``).
 
@@ -139,6 +160,11 @@ class VerifyReport:
     players: int = 0  # players N of the checked game (0: unknown)
     states: int = 0  # states n of the checked game (0: unknown)
     ipopt_iterations: tuple[int, ...] = ()  # per player: IPOPT iterations of its best response
+    routes: tuple[VerifyRoute, ...] = ()  # each independent route's own verdict and figures
+
+    def route(self, name: str) -> VerifyRoute | None:
+        """The route called ``name``, if the report has it."""
+        return next((r for r in self.routes if r.name == name), None)
 
 
 #: what an attempt of the cross-check can end with
@@ -269,6 +295,20 @@ class PlanMsg(Struct, kw_only=True):
     shield: ShieldMsg | None | UnsetType = UNSET
 
 
+class RouteMsg(Struct, kw_only=True):
+    """One route of a ``riskgame.verify/1`` (:class:`VerifyRoute`, without its name: the key)."""
+
+    status: Literal["ok", "disagree", "failed", "skipped"]
+    reason: Text | None | UnsetType = UNSET
+    max_abs_gain_diff: NonNegative | UnsetType = UNSET
+    max_abs_offset_diff: _doc(NonNegative | UnsetType, "[m/s2]") = UNSET
+    nash_gap: Annotated[list[Number], Meta(max_length=MAX_VEHICLES)] | UnsetType = UNSET
+    nash_gap_rel: Annotated[list[Number], Meta(max_length=MAX_VEHICLES)] | UnsetType = UNSET
+    ms: _doc(NonNegative | UnsetType, "[ms] wall time of the route") = UNSET
+    ipopt_iterations: Annotated[list[Count], Meta(max_length=MAX_VEHICLES)] | UnsetType = UNSET
+    x0_cov_scale: NonNegative | UnsetType = UNSET
+
+
 class VerifyMsg(Struct, kw_only=True):
     """``riskgame.verify/1``: one attempt of the live best-response cross-check (:class:`VerifyReport`)."""
 
@@ -290,6 +330,8 @@ class VerifyMsg(Struct, kw_only=True):
     players: Count | UnsetType = UNSET
     states: Count | UnsetType = UNSET
     ipopt_iterations: Annotated[list[Count], Meta(max_length=MAX_VEHICLES)] | UnsetType = UNSET
+    routes: _doc(Annotated[dict[Label, RouteMsg], Meta(max_length=16)] | UnsetType,
+                 "route name (saddle, ipopt) -> that route's verdict and figures") = UNSET
 
 
 class StatusMsg(Struct, kw_only=True):
@@ -309,7 +351,7 @@ MESSAGES = {STATE_SCHEMA: StateMsg, PLAN_SCHEMA: PlanMsg, VERIFY_SCHEMA: VerifyM
 #: the figures an ``ok`` report must carry (the fields of the original message)
 _VERIFY_REQUIRED = ("max_abs_gain_diff", "max_abs_traj_diff_m", "nash_gap", "ibr_iterations", "ms")
 #: the value type of each map field, by its name (to name the key of a bad value)
-_MAP_VALUES = {"predictions": Points, "humans": HumanMsg, "theta_game": Number | None, "theta_bound": Number | None}
+_MAP_VALUES = {"predictions": Points, "humans": HumanMsg, "routes": RouteMsg, "theta_game": Number | None, "theta_bound": Number | None}
 #: the allowed values of each enumerated field, by its name (for the message)
 _CHOICES = {"role": ROLES, "status": VERIFY_STATUSES}
 
@@ -375,12 +417,24 @@ def encode_verify(report: VerifyReport, *, check: bool = True) -> bytes:
         "players": report.players or None,
         "states": report.states or None,
         "ipopt_iterations": report.ipopt_iterations or None,
+        "routes": {r.name: _route_obj(r) for r in report.routes} or None,
     }
     obj.update({k: v for k, v in optional.items() if v is not None})
     msg = _to_msg(obj, VerifyMsg, VERIFY_SCHEMA)
     if check:
         _verify_rules(msg)
     return _write(msg, VERIFY_SCHEMA)
+
+
+def _route_obj(route: VerifyRoute) -> dict:
+    """The fields of one route (absent figures left out, as in the report)."""
+    obj = {"status": route.status}
+    for key in ("reason", "max_abs_gain_diff", "max_abs_offset_diff", "nash_gap", "nash_gap_rel", "ms",
+                "ipopt_iterations", "x0_cov_scale"):
+        value = getattr(route, key)
+        if value is not None and value != ():
+            obj[key] = value
+    return obj
 
 
 def encode_status(status: Mapping[str, object], *, check: bool = True) -> bytes:
@@ -524,6 +578,11 @@ def decode_verify(payload: bytes) -> VerifyReport:
         max_abs_offset_diff=opt(msg.max_abs_offset_diff), risk_diff_rel=opt(msg.risk_diff_rel),
         x0_cov_scale=opt(msg.x0_cov_scale), players=opt(msg.players, 0), states=opt(msg.states, 0),
         ipopt_iterations=tuple(opt(msg.ipopt_iterations, ())),
+        routes=tuple(VerifyRoute(
+            name=name, status=r.status, reason=opt(r.reason), max_abs_gain_diff=opt(r.max_abs_gain_diff),
+            max_abs_offset_diff=opt(r.max_abs_offset_diff), nash_gap=tuple(opt(r.nash_gap, ())),
+            nash_gap_rel=tuple(opt(r.nash_gap_rel, ())), ms=opt(r.ms), ipopt_iterations=tuple(opt(r.ipopt_iterations, ())),
+            x0_cov_scale=opt(r.x0_cov_scale)) for name, r in opt(msg.routes, {}).items()),
     )  # fmt: skip
 
 
@@ -619,6 +678,9 @@ def _verify_rules(msg: VerifyMsg) -> None:
                 raise MessageError("missing_field", f"{key}: required field missing")
     if msg.status in ("failed", "skipped") and not (isinstance(msg.reason, str) and msg.reason):
         raise MessageError("missing_field", f"reason: a {msg.status} report needs one")
+    for name, route in ({} if msg.routes is UNSET else msg.routes).items():
+        if route.status in ("failed", "skipped") and not (isinstance(route.reason, str) and route.reason):
+            raise MessageError("missing_field", f"routes[{_show(name)}].reason: a {route.status} route needs one")
 
 
 # ------------------------------------------------------------------ msgspec's errors, as ours

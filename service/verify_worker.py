@@ -78,7 +78,7 @@ import numpy as np
 
 from riskgame.solvers.lq_game import LQGame
 
-from .codec import VERIFY_STATUSES, VerifyReport
+from .codec import VERIFY_STATUSES, VerifyReport, VerifyRoute
 
 _LOG = logging.getLogger(__name__)
 
@@ -92,13 +92,21 @@ class VerifySettings:
     gain_tol: float = 1e-6  # ok needs max |P_riccati - P_br| <= this (P in 1/s2 and 1/s)
     gap_rtol: float = 1e-8  # ok needs every Nash gap <= this * (1 + |J^i|)
     risk_rtol: float = 1e-9  # ok needs |J^i Riccati - J^i exact| <= this * (1 + |J^i|)
+    ipopt_max_states: int = 8  # the IPOPT route runs on games up to this many states (larger: skipped, too large;
+    #                            measured: n = 8 about 4 s per check, n = 12 about 70 s with its first build)
+    ipopt_budget_s: float = 90.0  # [s] the IPOPT route starts no further best response after this long
+    ipopt_solve_s: float = 40.0  # [s] IPOPT's max_wall_time for one best response
+    ipopt_x0_cov: float = 1e-2  # [m2, (m/s)2] identification covariance s I of the IPOPT route, at most this
+    ipopt_x0_tilt: float = 0.1  # s is cut so that |theta_i| s lam_max(Z^i_0) <= this (breakdown at 1)
     stop_timeout_s: float = 3.0  # [s] at shutdown, wait this long for the worker process to end
     nice: int = 0  # added to the worker process's niceness (> 0 yields the CPU to planning on a
     #                one-core machine; on a loaded machine it starves the check)
 
     def __post_init__(self):
-        if self.max_states < 1 or not self.budget_s > 0:
-            raise ValueError("verify settings: max_states >= 1, budget_s > 0")
+        if self.max_states < 1 or not self.budget_s > 0 or self.ipopt_max_states < 0 or not self.ipopt_budget_s > 0 \
+                or not self.ipopt_solve_s > 0 or not self.ipopt_x0_cov > 0 or not 0 < self.ipopt_x0_tilt < 1:
+            raise ValueError("verify settings: max_states >= 1, budget_s > 0, ipopt_max_states >= 0, ipopt_budget_s > 0, "
+                             "ipopt_solve_s > 0, ipopt_x0_cov > 0, 0 < ipopt_x0_tilt < 1")
 
 
 @dataclass(frozen=True)
@@ -160,27 +168,28 @@ def check(job: VerifyJob, settings: VerifySettings = VerifySettings()) -> Verify
     return cross_check(game, ric.strategy, ric.risk_cost, job.positions, settings, t0=t0, **base)
 
 
-def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[int, ...],
-                settings: VerifySettings = VerifySettings(), *, t0: float | None = None, **base) -> VerifyReport:
-    """Steps 1-2 of the module docstring for any strategy profile claimed to be the feedback Nash
-    equilibrium of ``game`` with risks ``J_riccati`` [N] (:func:`check` passes the Riccati
-    solution). ``base``: world, ego, step, players, states of the report."""
+def _verdict(dP: float, gap_rel: tuple[float, ...], settings: VerifySettings) -> list[str]:
+    """What is beyond tolerance in one route's figures (empty: within)."""
+    beyond = []
+    if not dP <= settings.gain_tol:
+        beyond.append(f"gain difference {dP:.3g} > {settings.gain_tol:g}")
+    if not max((abs(g) for g in gap_rel), default=0.0) <= settings.gap_rtol:
+        beyond.append(f"Nash gap {max(gap_rel, key=abs):.3g} relative, beyond {settings.gap_rtol:g}")
+    return beyond
+
+
+def _saddle_route(game: LQGame, strategy, J: np.ndarray, settings: VerifySettings):
+    """Route ``saddle`` (module docstring, 2.): its :class:`VerifyRoute` and the profile of every
+    player's best response (``None`` without figures)."""
     from riskgame.solvers import ibr, saddle
     from riskgame.solvers.lq_game import BreakdownError
 
-    t0 = time.perf_counter() if t0 is None else t0
-    base = {"world": "default", "ego": "ego", "step": 0, "players": game.N, "states": game.n, **base}
+    t0 = time.perf_counter()
 
     def bare(status, reason):
-        return VerifyReport(max_abs_gain_diff=None, max_abs_traj_diff_m=None, nash_gap=(), ibr_iterations=None,
-                            ms=(time.perf_counter() - t0) * 1e3, status=status, reason=_one_line(reason), **base)
+        return VerifyRoute("saddle", status, _one_line(reason), ms=(time.perf_counter() - t0) * 1e3), None
 
-    try:  # route 1: exact risk of the Riccati strategies in the planner's own game
-        J = ibr.exact_risk_sequential(game, strategy)
-    except BreakdownError as exc:
-        return bare("disagree", f"breakdown only in the independent route (the Riccati route solved it): {exc}")
-    risk_rel = float(np.max(np.abs(J_riccati - J) / (1.0 + np.abs(J))))
-    try:  # route 2: every player's best response by certainty equivalence
+    try:
         brs = saddle.best_responses(game, strategy)
     except saddle.SingularStressError as exc:
         return bare("failed", f"best responses: {exc}")
@@ -191,8 +200,7 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
         return bare("disagree", f"players {not_saddle}: the stationary point of the stress is not a best response "
                                 "(wrong inertia): the best-response problem is ill-posed, the Riccati route solved it")
     dP = da = 0.0
-    profile = strategy
-    gap = []
+    profile, gap = strategy, []
     for b in brs:
         P_i, a_i = strategy.player(game, b.player)
         dP = max(dP, float(np.abs(b.P - P_i).max()))
@@ -205,21 +213,128 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
                                     f"response): {exc}")
         gap.append(float(J[b.player] - J_dev))
     gap_rel = tuple(g / (1.0 + abs(float(J[i]))) for i, g in enumerate(gap))
-    x_ric, _ = ibr.mean_path(game, strategy)
-    x_br, _ = ibr.mean_path(game, profile)
-    cols = list(positions)
-    traj = float(np.max(np.abs(x_ric[:, cols] - x_br[:, cols]), initial=0.0))
-    beyond = []
-    if not dP <= settings.gain_tol:
-        beyond.append(f"gain difference {dP:.3g} > {settings.gain_tol:g}")
-    if not max(abs(g) for g in gap_rel) <= settings.gap_rtol:
-        beyond.append(f"Nash gap {max(gap_rel, key=abs):.3g} relative, beyond {settings.gap_rtol:g}")
+    beyond = _verdict(dP, gap_rel, settings)
+    return VerifyRoute("saddle", "disagree" if beyond else "ok", "; ".join(beyond) or None, max_abs_gain_diff=dP,
+                       max_abs_offset_diff=da, nash_gap=tuple(gap), nash_gap_rel=gap_rel,
+                       ms=(time.perf_counter() - t0) * 1e3), profile
+
+
+def identification_scale(game: LQGame, strategy, settings: VerifySettings) -> float:
+    """``s`` of the IPOPT route's identification covariance ``x0_cov = s I`` [m2, (m/s)2]:
+    ``settings.ipopt_x0_cov``, reduced so that ``|theta_i| s lam_max(Z^i_0) <= ipopt_x0_tilt``
+    for every player (``Z^i_0``: the cost-to-go of the Riccati profile; the x0 term's breakdown
+    bound is 1), i.e. far inside the bound. The feedback gains do not depend on it."""
+    from riskgame.solvers import ibr
+
+    Z0 = ibr.initial_cost_to_go(game, strategy)
+    tilt = max(abs(float(game.theta[i])) * float(np.linalg.eigvalsh(Z0[i]).max()) for i in range(game.N))
+    s = settings.ipopt_x0_cov
+    return s if tilt * s <= settings.ipopt_x0_tilt else settings.ipopt_x0_tilt / tilt
+
+
+def _ipopt_route(game: LQGame, strategy, J: np.ndarray, settings: VerifySettings):
+    """Route ``ipopt`` (module docstring, 3.): its :class:`VerifyRoute` and the profile of every
+    player's best response (``None`` without figures)."""
+    from riskgame.solvers import ibr
+    from riskgame.solvers.lq_game import BreakdownError
+
+    t0 = time.perf_counter()
+    if game.n > settings.ipopt_max_states:
+        return VerifyRoute("ipopt", "skipped", f"too large: {game.n} states > {settings.ipopt_max_states}",
+                           ms=0.0), None
+    s = identification_scale(game, strategy, settings)
+    g_id = game.with_(x0_cov=s * np.eye(game.n))
+    options = {"max_wall_time": settings.ipopt_solve_s}
+    dP = da = 0.0
+    profile, gap, iters, problems = strategy, [], [], []
+
+    def route(status, reason, figures=True):
+        gap_rel = tuple(g / (1.0 + abs(float(J[i]))) for i, g in enumerate(gap))
+        more = dict(max_abs_gain_diff=dP, max_abs_offset_diff=da, nash_gap=tuple(gap), nash_gap_rel=gap_rel) \
+            if figures else {}
+        return VerifyRoute("ipopt", status, _one_line(reason) if reason else None, ms=(time.perf_counter() - t0) * 1e3,
+                           ipopt_iterations=tuple(iters), x0_cov_scale=s, **more)
+
+    for i in range(game.N):
+        if time.perf_counter() - t0 > settings.ipopt_budget_s:
+            return route("failed", f"time budget of {settings.ipopt_budget_s:g} s exceeded after {i} of {game.N} "
+                                   "players", figures=False), None
+        P_i, a_i = strategy.player(game, i)
+        start = strategy.replace_player(game, i, np.zeros_like(P_i), np.zeros_like(a_i))  # not the Riccati gains
+        try:
+            br = ibr.BestResponseSolver(g_id, i, options)(start)
+        except BreakdownError as exc:
+            return route("failed", f"player {i}: no start with finite risk from zero gains ({exc})",
+                         figures=False), None
+        iters.append(int(br.iterations))
+        if not br.success:
+            problems.append(f"player {i}: IPOPT {br.status}")
+        dP = max(dP, float(np.abs(br.P - P_i).max()))
+        da = max(da, float(np.abs(br.alpha - a_i).max()))
+        profile = br.apply(game, profile)
+        try:
+            J_dev = ibr.exact_risk_player(game, br.apply(game, strategy), i)
+        except BreakdownError as exc:
+            return route("disagree", f"breakdown only in the independent route (player {i}'s IPOPT best "
+                                     f"response): {exc}", figures=False), None
+        gap.append(float(J[i] - J_dev))
+    gap_rel = tuple(g / (1.0 + abs(float(J[i]))) for i, g in enumerate(gap))
+    beyond = _verdict(dP, gap_rel, settings)
+    if problems:  # not converged: only a better response than the Riccati strategy is a finding
+        better = [i for i, g in enumerate(gap_rel) if g > settings.gap_rtol]
+        if better:
+            return route("disagree", f"players {better} do better than their Riccati strategy by deviating "
+                                     f"(relative gap up to {max(gap_rel):.3g}); " + "; ".join(problems)), profile
+        return route("failed", "; ".join(problems)), profile
+    return route("disagree" if beyond else "ok", "; ".join(beyond)), profile
+
+
+def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[int, ...],
+                settings: VerifySettings = VerifySettings(), *, t0: float | None = None, **base) -> VerifyReport:
+    """Steps 1-3 of the module docstring for any strategy profile claimed to be the feedback Nash
+    equilibrium of ``game`` with risks ``J_riccati`` [N] (:func:`check` passes the Riccati
+    solution). ``base``: world, ego, step, players, states of the report."""
+    from riskgame.solvers import ibr
+    from riskgame.solvers.lq_game import BreakdownError
+
+    t0 = time.perf_counter() if t0 is None else t0
+    base = {"world": "default", "ego": "ego", "step": 0, "players": game.N, "states": game.n, **base}
+
+    def bare(status, reason, routes=()):
+        return VerifyReport(max_abs_gain_diff=None, max_abs_traj_diff_m=None, nash_gap=(), ibr_iterations=None,
+                            ms=(time.perf_counter() - t0) * 1e3, status=status, reason=_one_line(reason),
+                            routes=routes, **base)
+
+    try:  # 1: exact risk of the Riccati strategies in the planner's own game
+        J = ibr.exact_risk_sequential(game, strategy)
+    except BreakdownError as exc:
+        return bare("disagree", f"breakdown only in the independent route (the Riccati route solved it): {exc}")
+    risk_rel = float(np.max(np.abs(J_riccati - J) / (1.0 + np.abs(J))))
+    results = [_saddle_route(game, strategy, J, settings), _ipopt_route(game, strategy, J, settings)]
+    routes = tuple(r for r, _ in results)
+    beyond = [f"{r.name}: {r.reason}" for r in routes if r.status == "disagree"]
     if not risk_rel <= settings.risk_rtol:
         beyond.append(f"risk of the Riccati strategies differs by {risk_rel:.3g} relative > {settings.risk_rtol:g}")
-    return VerifyReport(max_abs_gain_diff=dP, max_abs_traj_diff_m=traj, nash_gap=tuple(gap), ibr_iterations=1,
-                        ms=(time.perf_counter() - t0) * 1e3, status="disagree" if beyond else "ok",
-                        reason="; ".join(beyond) or None,
-                        nash_gap_rel=gap_rel, max_abs_offset_diff=da, risk_diff_rel=risk_rel, **base)
+    failed = [f"{r.name}: {r.reason}" for r in routes if r.status == "failed"]
+    status = "disagree" if beyond else "failed" if failed else "ok"
+    reason = "; ".join(beyond + failed) or None
+    ran = [(r, prof) for r, prof in results if r.max_abs_gain_diff is not None]
+    if not ran:
+        return bare(status, reason, routes)
+    # the report's own figures: the worst of the routes with figures (within tolerance iff all are)
+    gap_rel = tuple(max((r.nash_gap_rel[i] for r, _ in ran), key=abs) for i in range(game.N))
+    gap = tuple(max((r.nash_gap[i] for r, _ in ran), key=abs) for i in range(game.N))
+    x_ric, _ = ibr.mean_path(game, strategy)
+    cols = list(positions)
+    traj = max(float(np.max(np.abs(x_ric[:, cols] - ibr.mean_path(game, prof)[0][:, cols]), initial=0.0))
+               for _, prof in ran)
+    ipopt = next(r for r in routes if r.name == "ipopt")
+    return VerifyReport(max_abs_gain_diff=max(r.max_abs_gain_diff for r, _ in ran), max_abs_traj_diff_m=traj,
+                        nash_gap=gap, ibr_iterations=1, ms=(time.perf_counter() - t0) * 1e3, status=status,
+                        reason=reason, nash_gap_rel=gap_rel,
+                        max_abs_offset_diff=max(r.max_abs_offset_diff for r, _ in ran), risk_diff_rel=risk_rel,
+                        x0_cov_scale=ipopt.x0_cov_scale, ipopt_iterations=ipopt.ipopt_iterations, routes=routes,
+                        **base)
 
 
 # --------------------------------------------------------------------------------- the process
@@ -237,7 +352,7 @@ def _worker_main(conn, nice: int) -> None:
     import scipy.linalg  # noqa: F401 -- loads scipy's own BLAS, which the limit must see
     from threadpoolctl import threadpool_limits
 
-    from riskgame.solvers import saddle  # noqa: F401 -- imported before the first job
+    from riskgame.solvers import ibr, saddle  # noqa: F401 -- imported (CasADi too) before the first job
     from riskgame.solvers.riccati import warm_up
 
     threadpool_limits(1)  # applies to the BLAS libraries loaded by now (numpy's and scipy's)
