@@ -82,6 +82,9 @@ from .codec import VERIFY_STATUSES, VerifyReport, VerifyRoute
 
 _LOG = logging.getLogger(__name__)
 
+#: the independent routes of the check, in the order they run
+ROUTES = ("saddle", "ipopt")
+
 
 @dataclass(frozen=True)
 class VerifySettings:
@@ -396,7 +399,7 @@ class VerifyWorker:
         self._waiting: VerifyJob | None = None  # the queue of one
         self._running: VerifyJob | None = None  # in flight in the child
         self._stopping = False
-        self._counts = {s: 0 for s in VERIFY_STATUSES}
+        self._counts = {s: 0 for s in VERIFY_STATUSES} | {f"{r}_{s}": 0 for r in ROUTES for s in VERIFY_STATUSES}
         self._latest: VerifyReport | None = None
         self._proc = None
         self._conn = None
@@ -427,7 +430,10 @@ class VerifyWorker:
                                    reason=_one_line(reason), players=players, states=states))
 
     def counts(self) -> dict:
-        """Attempts per status (ok, disagree, failed, skipped)."""
+        """Attempts per status (``ok``, ``disagree``, ``failed``, ``skipped``) and per route and
+        status (``saddle_ok``, ..., ``ipopt_skipped``): what each attempt ended with for that
+        route; an attempt that ended before the routes ran (skipped, failed, a breakdown of the
+        Riccati profile's exact risk) counts with its own status for every route."""
         with self._lock:
             return dict(self._counts)
 
@@ -438,6 +444,9 @@ class VerifyWorker:
     def _publish(self, report: VerifyReport) -> None:
         with self._lock:
             self._counts[report.status] += 1
+            by_route = {r.name: r.status for r in report.routes}
+            for name in ROUTES:
+                self._counts[f"{name}_{by_route.get(name, report.status)}"] += 1
             self._latest = report
         log = _LOG.info if report.status in ("ok", "skipped") else _LOG.warning
         log("step %d: cross-check %s%s", report.step, report.status, f" ({report.reason})" if report.reason else "")

@@ -51,6 +51,10 @@ def add_parser(sub) -> None:
                    help="skip the cross-check of games with more states (default 32: up to 7 humans)")
     p.add_argument("--verify-budget", type=float, default=None, metavar="SECONDS",
                    help="cancel a cross-check running longer than this (default 120)")
+    p.add_argument("--verify-ipopt-max-states", type=int, default=None, metavar="N",
+                   help="run the cross-check's CasADi/IPOPT route on games up to N states (default 8: the ego and "
+                        "one human, about 4 s a check; 12 takes about a minute; 0: never); larger games are "
+                        "checked by the saddle route alone")
     p.set_defaults(func=run)
 
 
@@ -113,8 +117,11 @@ def run(args) -> int:
             verify = replace(verify, max_states=args.verify_max_states)
         if args.verify_budget is not None:
             verify = replace(verify, budget_s=args.verify_budget)
+        if args.verify_ipopt_max_states is not None:
+            verify = replace(verify, ipopt_max_states=args.verify_ipopt_max_states)
     except ValueError:
-        raise UserError("--verify-max-states must be >= 1 and --verify-budget > 0") from None
+        raise UserError("--verify-max-states must be >= 1, --verify-budget > 0 and --verify-ipopt-max-states >= 0") \
+            from None
     egos = args.ego or ([] if args.all_egos else ["ego"])
     if args.workers < 0:
         raise UserError("--workers must be >= 0")

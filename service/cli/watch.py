@@ -48,18 +48,35 @@ def verify_wildcard(world: str) -> str:
 
 
 def format_verify(rep) -> str:
-    """One line for a cross-check result (a ``VerifyReport``)."""
+    """One line for a cross-check result (a ``VerifyReport``): the verdict, the worst figures, then
+    each route's own (``saddle``, ``ipopt``) when the report has them."""
     size = f" N={rep.players} n={rep.states}" if rep.players else ""
     head = f"{rep.ego} step {rep.step:5d} verify {rep.status.upper():8s}{size}"
     figures = ""
     if rep.max_abs_gain_diff is not None:
-        gap = max(rep.nash_gap_rel) if rep.nash_gap_rel else max(rep.nash_gap, default=0.0)
+        gap = max(rep.nash_gap_rel, key=abs) if rep.nash_gap_rel else max(rep.nash_gap, key=abs, default=0.0)
         kind = "rel" if rep.nash_gap_rel else "abs"
-        its = f", IPOPT it={','.join(map(str, rep.ipopt_iterations))}" if rep.ipopt_iterations else ""
+        its = f", IPOPT it={','.join(map(str, rep.ipopt_iterations))}" if rep.ipopt_iterations and not rep.routes else ""
         figures = f"  gain diff {rep.max_abs_gain_diff:.1e}, Nash gap {gap:.1e} {kind}{its}"
     took = f", {rep.ms / 1e3:.1f} s" if rep.ms else ""
-    why = f"  ({rep.reason})" if rep.reason else ""
-    return f"{head}{figures}{took}{why}"
+    routes = "".join(f"  | {format_route(r)}" for r in rep.routes)
+    routes_say_why = any(r.status in ("disagree", "failed") for r in rep.routes)  # their reasons are the report's
+    why = f"  ({rep.reason})" if rep.reason and not routes_say_why else ""
+    return f"{head}{figures}{took}{routes}{why}"
+
+
+def format_route(route) -> str:
+    """One route of a cross-check result (a ``VerifyRoute``), e.g. ``ipopt OK gain 1.3e-10 gap
+    1.9e-16 it=13,14 4.9 s`` or ``ipopt SKIPPED (too large: 12 states > 8)``."""
+    text = f"{route.name} {route.status.upper()}"
+    if route.max_abs_gain_diff is not None:
+        gap = max(route.nash_gap_rel, key=abs, default=0.0)
+        text += f" gain {route.max_abs_gain_diff:.1e} gap {gap:.1e}"
+    if route.ipopt_iterations:
+        text += f" it={','.join(map(str, route.ipopt_iterations))}"
+    if route.ms:
+        text += f" {route.ms:.0f} ms" if route.ms < 1e3 else f" {route.ms / 1e3:.1f} s"
+    return text + (f" ({route.reason})" if route.reason else "")
 
 
 class PlanRecorder:
@@ -122,7 +139,11 @@ def run(args) -> int:
                                                 "reason": rep.reason, "max_abs_gain_diff": rep.max_abs_gain_diff,
                                                 "nash_gap_rel": list(rep.nash_gap_rel), "ms": rep.ms,
                                                 "players": rep.players, "states": rep.states,
-                                                "ipopt_iterations": list(rep.ipopt_iterations)}}) + "\n")
+                                                "ipopt_iterations": list(rep.ipopt_iterations),
+                                                "routes": {r.name: {"status": r.status, "reason": r.reason,
+                                                                    "max_abs_gain_diff": r.max_abs_gain_diff,
+                                                                    "nash_gap_rel": list(r.nash_gap_rel), "ms": r.ms}
+                                                           for r in rep.routes}}}) + "\n")
             record.flush()
 
     with open_session(conf) as session:
