@@ -146,8 +146,10 @@ def _one_line(text: object, limit: int = 300) -> str:
     return s if len(s) <= limit else s[:limit - 3] + "..."
 
 
-def check(job: VerifyJob, settings: VerifySettings = VerifySettings()) -> VerifyReport:
-    """Cross-check one solved game (module docstring); never raises for numerical trouble."""
+def check(job: VerifyJob, settings: VerifySettings = VerifySettings(),
+          on_route: Callable[[str], None] | None = None) -> VerifyReport:
+    """Cross-check one solved game (module docstring); never raises for numerical trouble.
+    ``on_route(name)`` is called as each route starts (the worker tells the service)."""
     from riskgame.solvers.lq_game import BreakdownError, NonUniqueEquilibriumError
     from riskgame.solvers.riccati import solve_riccati
 
@@ -168,7 +170,7 @@ def check(job: VerifyJob, settings: VerifySettings = VerifySettings()) -> Verify
     scale = max(1.0, float(np.abs(job.P).max(initial=0.0)))
     if job.P.shape != ric.strategy.P.shape or np.abs(ric.strategy.P - job.P).max() > 1e-12 * scale:
         return bare("failed", "the game is not the one the planner solved (its Riccati gains differ from the plan's)")
-    return cross_check(game, ric.strategy, ric.risk_cost, job.positions, settings, t0=t0, **base)
+    return cross_check(game, ric.strategy, ric.risk_cost, job.positions, settings, t0=t0, on_route=on_route, **base)
 
 
 def _verdict(dP: float, gap_rel: tuple[float, ...], settings: VerifySettings) -> list[str]:
@@ -293,10 +295,12 @@ def _ipopt_route(game: LQGame, strategy, J: np.ndarray, settings: VerifySettings
 
 
 def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[int, ...],
-                settings: VerifySettings = VerifySettings(), *, t0: float | None = None, **base) -> VerifyReport:
+                settings: VerifySettings = VerifySettings(), *, t0: float | None = None,
+                on_route: Callable[[str], None] | None = None, **base) -> VerifyReport:
     """Steps 1-3 of the module docstring for any strategy profile claimed to be the feedback Nash
     equilibrium of ``game`` with risks ``J_riccati`` [N] (:func:`check` passes the Riccati
-    solution). ``base``: world, ego, step, players, states of the report."""
+    solution). ``base``: world, ego, step, players, states of the report; ``on_route(name)``:
+    called as each route starts."""
     from riskgame.solvers import ibr
     from riskgame.solvers.lq_game import BreakdownError
 
@@ -313,7 +317,11 @@ def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[
     except BreakdownError as exc:
         return bare("disagree", f"breakdown only in the independent route (the Riccati route solved it): {exc}")
     risk_rel = float(np.max(np.abs(J_riccati - J) / (1.0 + np.abs(J))))
-    results = [_saddle_route(game, strategy, J, settings), _ipopt_route(game, strategy, J, settings)]
+    results = []
+    for name, run in (("saddle", _saddle_route), ("ipopt", _ipopt_route)):
+        if on_route is not None:
+            on_route(name)
+        results.append(run(game, strategy, J, settings))
     routes = tuple(r for r, _ in results)
     beyond = [f"{r.name}: {r.reason}" for r in routes if r.status == "disagree"]
     if not risk_rel <= settings.risk_rtol:
@@ -373,7 +381,7 @@ def _worker_main(conn, nice: int) -> None:
             # ones: the Riccati kernels would be compiled anew in this process (55 s measured on a
             # loaded machine). LQGame makes its arrays read-only again.
             job = replace(job, game=job.game.with_())
-            report = check(job, settings)
+            report = check(job, settings, on_route=lambda name: conn.send(("route", name)))
         except Exception as exc:  # noqa: BLE001 -- any failure of one check is that attempt's report
             report = VerifyReport(job.world, job.ego, job.step, None, None, (), None, 0.0, status="failed",
                                   reason=_one_line(f"{type(exc).__name__}: {exc}"), players=job.game.N,
@@ -398,6 +406,7 @@ class VerifyWorker:
         self._lock = threading.Condition()
         self._waiting: VerifyJob | None = None  # the queue of one
         self._running: VerifyJob | None = None  # in flight in the child
+        self._route: str | None = None  # the route the child said it runs (for a cancelled check's report)
         self._stopping = False
         self._counts = {s: 0 for s in VERIFY_STATUSES} | {f"{r}_{s}": 0 for r in ROUTES for s in VERIFY_STATUSES}
         self._latest: VerifyReport | None = None
@@ -498,7 +507,7 @@ class VerifyWorker:
                     return  # stopping: close() reports the job as cancelled
             self._publish(report)
             with self._lock:
-                self._running = None
+                self._running = self._route = None
 
     def _run(self, job: VerifyJob) -> VerifyReport | None:
         """One job in the child; ``None`` if the service stopped meanwhile (close() reports it)."""
@@ -522,10 +531,16 @@ class VerifyWorker:
                     return None
             if time.perf_counter() - t0 > self.settings.budget_s:
                 self._end_process(cancel=True)
-                return failed(f"time budget of {self.settings.budget_s:g} s exceeded (check cancelled)")
+                during = f" during the {self._route} route" if self._route else ""
+                return failed(f"time budget of {self.settings.budget_s:g} s exceeded (check cancelled{during})")
             try:
                 if self._conn.poll(0.05):
-                    return self._conn.recv()
+                    msg = self._conn.recv()
+                    if isinstance(msg, tuple) and msg[:1] == ("route",):  # progress: a route starts
+                        with self._lock:
+                            self._route = msg[1]
+                        continue
+                    return msg
             except (EOFError, OSError):
                 if self._proc is not None:
                     self._proc.join(1.0)
@@ -545,6 +560,7 @@ class VerifyWorker:
         self._thread.join(self.settings.stop_timeout_s)
         with self._lock:
             in_flight, waiting = self._running, self._waiting  # running still set: the dispatcher gave up on it
+            route = self._route
             self._waiting = None
         self._end_process(cancel=in_flight is not None)
         if waiting is not None:
@@ -552,7 +568,8 @@ class VerifyWorker:
                       players=waiting.game.N, states=waiting.game.n)
         if in_flight is not None:
             self._publish(VerifyReport(in_flight.world, in_flight.ego, in_flight.step, None, None, (), None, 0.0,
-                                       status="failed", reason="cancelled: the service is stopping",
+                                       status="failed", reason="cancelled: the service is stopping"
+                                       + (f" (during the {route} route)" if route else ""),
                                        players=in_flight.game.N, states=in_flight.game.n))
 
     def __enter__(self) -> VerifyWorker:
