@@ -68,3 +68,59 @@ def test_an_ok_report_needs_its_figures():
     assert err.value.reason == "missing_field"
     with pytest.raises(MessageError):
         encode_verify(_bare("ok", None))
+
+
+def _with_routes(status="ok"):
+    from riskgame.service.codec import VerifyRoute
+
+    return VerifyReport("default", "ego", 60, 1.3e-10, 2e-11, (7e-12, 3.6e-12), 1, 6166.3, status=status,
+                        reason=None if status == "ok" else "ipopt: gain difference 0.001 > 1e-06",
+                        nash_gap_rel=(3.7e-16, 1.3e-16), max_abs_offset_diff=6.6e-9, risk_diff_rel=3.7e-16,
+                        x0_cov_scale=1.7e-3, players=2, states=8, ipopt_iterations=(13, 14), routes=(
+                            VerifyRoute("saddle", "ok", max_abs_gain_diff=1.1e-14, max_abs_offset_diff=2.8e-14,
+                                        nash_gap=(7e-12, 3.6e-12), nash_gap_rel=(3.7e-16, 1.3e-16), ms=1193.8),
+                            VerifyRoute("ipopt", status, reason=None if status == "ok" else "gain difference 0.001",
+                                        max_abs_gain_diff=1.3e-10, max_abs_offset_diff=6.6e-9,
+                                        nash_gap=(3.6e-12, 3.6e-12), nash_gap_rel=(1.9e-16, 1.3e-16), ms=4936.0,
+                                        ipopt_iterations=(13, 14), x0_cov_scale=1.7e-3)))
+
+
+@pytest.mark.parametrize("status", ["ok", "disagree"])
+def test_a_report_with_routes_round_trips_and_an_original_receiver_still_reads_its_figures(status):
+    rep = _with_routes(status)
+    data = encode_verify(rep)
+    assert decode_verify(data) == rep
+    obj = json.loads(data)
+    assert ORIGINAL_FIELDS <= set(obj) and set(obj["routes"]) == {"saddle", "ipopt"}
+    assert obj["routes"]["ipopt"]["ipopt_iterations"] == [13, 14] and "name" not in obj["routes"]["ipopt"]
+    assert rep.route("ipopt").x0_cov_scale == 1.7e-3 and rep.route("nope") is None
+
+
+def test_a_skipped_route_round_trips_without_figures():
+    from riskgame.service.codec import VerifyRoute
+
+    rep = VerifyReport("default", "ego", 60, 1e-14, 0.0, (0.0,) * 4, 1, 160.0, nash_gap_rel=(0.0,) * 4, players=4,
+                       states=16, routes=(VerifyRoute("saddle", "ok", max_abs_gain_diff=1e-14, nash_gap=(0.0,) * 4,
+                                                      nash_gap_rel=(0.0,) * 4, ms=150.0),
+                                          VerifyRoute("ipopt", "skipped", "too large: 16 states > 8", ms=0.0)))
+    data = encode_verify(rep)
+    assert decode_verify(data) == rep
+    assert json.loads(data)["routes"]["ipopt"] == {"status": "skipped", "reason": "too large: 16 states > 8", "ms": 0.0}
+
+
+def test_messages_without_routes_still_decode():
+    """The original message and the status-only extension: no routes, an empty tuple."""
+    assert decode_verify(ORIGINAL).routes == ()
+    assert decode_verify(encode_verify(_bare("skipped", "busy"))).routes == ()
+
+
+@pytest.mark.parametrize("route,reason", [({"status": "failed"}, "missing_field"),
+                                          ({"status": "meh", "reason": "x"}, "bad_value"),
+                                          ({"reason": "x"}, "missing_field"),
+                                          ({"status": "ok", "max_abs_gain_diff": -1.0}, "bad_value")])
+def test_bad_routes_are_rejected(route, reason):
+    obj = json.loads(ORIGINAL)
+    obj["routes"] = {"ipopt": route}
+    with pytest.raises(MessageError) as err:
+        decode_verify(json.dumps(obj).encode())
+    assert err.value.reason == reason, err.value

@@ -23,6 +23,7 @@ from riskgame.solvers.riccati import solve_riccati
 from riskgame.service.codec import decode_verify, encode_verify
 from riskgame.service.verify_worker import VerifyJob, VerifySettings, VerifyWorker, check, cross_check, job_from_outcome
 
+STATUSES = ("ok", "disagree", "failed", "skipped")
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=600.0, speed_limit=25.0)
 HIGHWAY = RoadModel(lane_y=(-4.8, -1.6, 1.6, 4.8), lane_width=3.2, ramp_y=None, ramp_end_x=None, speed_limit=25.0)
 
@@ -49,6 +50,12 @@ def job() -> VerifyJob:
 
 
 @pytest.fixture(scope="module")
+def report(job):
+    """The check of the merge job (both routes; the IPOPT route takes 5-20 s: done once)."""
+    return check(job)
+
+
+@pytest.fixture(scope="module")
 def slow_job() -> VerifyJob:
     """A game large enough that its check takes a minute (N = 4, n = 32, full-rank noise, T = 30)."""
     game = random_game(np.random.default_rng(3), N=4, n=32, m=2, T=30, theta_range=(0.0, 0.2))
@@ -56,21 +63,34 @@ def slow_job() -> VerifyJob:
     return VerifyJob("default", "ego", 1, game, np.asarray(ric.strategy.P), game.theta, ())
 
 
-def test_the_planner_game_is_checked_as_it_is(job):
-    """The planner's game with x0_cov = 0 and the thetas used: ok, with figures far inside the
-    tolerances. (The former check added x0_cov = 1e-2 I, which broke this game's initial-state
-    term down, step -1: the new route adds nothing to the game.)"""
+def test_the_planner_game_is_checked_as_it_is(job, report):
+    """The planner's game with x0_cov = 0 and the thetas used: ok by both routes, with figures
+    inside the tolerances. (The former check added x0_cov = 1e-2 I to the game, which broke this
+    game's initial-state term down, step -1: the saddle route adds nothing to the game, the IPOPT
+    route adds its identification covariance far inside that bound.)"""
     game = job.game
     assert not np.any(game.x0_cov) and np.array_equal(game.theta, job.theta)
     with pytest.raises(BreakdownError) as err:
         solve_riccati(game.with_(x0_cov=1e-2 * np.eye(game.n)))
     assert err.value.step == -1
-    rep = check(job)
+    rep = report
     assert rep.status == "ok", rep.reason
-    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1 and rep.ipopt_iterations == ()
-    assert rep.max_abs_gain_diff <= 1e-9 and rep.max_abs_offset_diff <= 1e-8 and rep.max_abs_traj_diff_m <= 1e-8
-    assert len(rep.nash_gap) == 2 and max(map(abs, rep.nash_gap_rel)) <= 1e-12 and rep.risk_diff_rel <= 1e-9
-    assert rep.x0_cov_scale is None
+    assert rep.players == 2 and rep.states == 8 and rep.ibr_iterations == 1
+    saddle, ipopt = rep.route("saddle"), rep.route("ipopt")
+    assert [r.name for r in rep.routes] == ["saddle", "ipopt"] and saddle.status == ipopt.status == "ok"
+    assert saddle.max_abs_gain_diff <= 1e-9 and saddle.max_abs_offset_diff <= 1e-8
+    assert max(map(abs, saddle.nash_gap_rel)) <= 1e-12
+    # IPOPT from zero gains: measured 2e-9 .. 5e-9 on this game (tol 1e-12, acceptable 1e-9)
+    assert ipopt.max_abs_gain_diff <= 1e-7 and max(map(abs, ipopt.nash_gap_rel)) <= 1e-12
+    # never started at the Riccati gains: every best response took IPOPT iterations of its own
+    assert len(ipopt.ipopt_iterations) == 2 and min(ipopt.ipopt_iterations) >= 5
+    s_star = 1.0 / max(float(t) * np.linalg.eigvalsh(z).max()
+                       for t, z in zip(game.theta, initial_cost_to_go(game, solve_riccati(game).strategy)))
+    assert 0 < ipopt.x0_cov_scale <= 0.1 * s_star * (1 + 1e-12)  # far inside the x0 term's bound
+    # the report's own figures are the worst of the two routes
+    assert rep.max_abs_gain_diff == max(saddle.max_abs_gain_diff, ipopt.max_abs_gain_diff)
+    assert rep.max_abs_traj_diff_m <= 1e-6 and rep.risk_diff_rel <= 1e-9
+    assert rep.ipopt_iterations == ipopt.ipopt_iterations and rep.x0_cov_scale == ipopt.x0_cov_scale
     assert decode_verify(encode_verify(rep)) == rep
 
 
@@ -84,11 +104,15 @@ def test_the_highway_game_of_16_states_is_checked():
     assert rep.status == "ok", rep.reason
     assert (rep.players, rep.states) == (4, 16) and rep.max_abs_gain_diff <= 1e-9
     assert max(map(abs, rep.nash_gap_rel)) <= 1e-12 and rep.risk_diff_rel <= 1e-9
+    # above the IPOPT route's size limit (8): that route says so, the saddle route checks
+    ipopt = rep.route("ipopt")
+    assert ipopt.status == "skipped" and ipopt.reason == "too large: 16 states > 8" and ipopt.max_abs_gain_diff is None
+    assert rep.route("saddle").status == "ok" and rep.x0_cov_scale is None and rep.ipopt_iterations == ()
 
 
 def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
     """The negative case: one player's gain at one step moved by 1e-3; its risks are the true
-    ones, so only the best responses can tell."""
+    ones, so only the best responses can tell. Both routes tell, each on its own."""
     ric = solve_riccati(job.game)
     P = ric.strategy.P.copy()
     P[10, 2, 0] += 1e-3  # player h1, longitudinal control, on the ego's x
@@ -100,6 +124,10 @@ def test_a_strategy_that_is_not_an_equilibrium_disagrees(job):
     # a best response never does worse than the strategy it replaces (the ego's changes too: one
     # of its opponents' gains moved)
     assert min(rep.nash_gap_rel) >= -1e-12
+    for route in rep.routes:
+        assert route.status == "disagree" and "gain difference" in route.reason, route
+        assert route.max_abs_gain_diff > 1e-6 and route.nash_gap_rel[1] > 1e-8
+    assert "saddle: gain difference" in rep.reason and "ipopt: gain difference" in rep.reason
 
 
 def test_a_breakdown_only_one_route_reports_is_published_as_a_disagreement(job):
@@ -154,7 +182,10 @@ def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(slow_job):
         rest[rep.step] = rep
     assert rest[1].status == "failed" and rest[1].reason.startswith("cancelled")
     assert rest[2].status == "skipped" and rest[2].reason == "the service is stopping"
-    assert worker.counts() == {"ok": 0, "disagree": 0, "failed": 1, "skipped": 2}
+    counts = worker.counts()
+    assert {k: counts[k] for k in STATUSES} == {"ok": 0, "disagree": 0, "failed": 1, "skipped": 2}
+    # no route ran: each counts the attempts with their own status
+    assert all(counts[f"{r}_{k}"] == counts[k] for r in ("saddle", "ipopt") for k in STATUSES)
     with VerifyWorker(VerifySettings(max_states=16), publish) as small:
         small.submit(attempt(4))
         rep = got.get(timeout=5)
@@ -163,15 +194,21 @@ def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(slow_job):
 
 
 def test_the_worker_process_checks_a_game_and_takes_the_next_one(job):
-    """The check really runs in the child, and the slot frees for the next job."""
+    """The check really runs in the child (both routes, IPOPT too), and the slot frees for the
+    next job: the merge game, then the ego alone (4 states); per-route counts."""
     got, publish = _collect()
+    alone = planner_job(ROAD, (VehicleState("ego", "ego", 400.0, -4.8, 25.0, 0.0),), 0.5, 2)
     with VerifyWorker(VerifySettings(), publish) as worker:
-        for step in (1, 2):
-            worker.submit(VerifyJob("default", "ego", step, job.game, job.P, job.theta, job.positions))
+        for step, j in ((1, job), (2, alone)):
+            worker.submit(VerifyJob("default", "ego", step, j.game, j.P, j.theta, j.positions))
             rep = got.get(timeout=120)
             assert (rep.step, rep.status) == (step, "ok"), rep.reason
             assert rep.max_abs_gain_diff <= 1e-6 and max(rep.nash_gap_rel) <= 1e-8
-        assert worker.counts() == {"ok": 2, "disagree": 0, "failed": 0, "skipped": 0}
+            assert [(r.name, r.status) for r in rep.routes] == [("saddle", "ok"), ("ipopt", "ok")]
+            assert len(rep.route("ipopt").ipopt_iterations) == j.game.N
+        counts = worker.counts()
+        assert {k: counts[k] for k in STATUSES} == {"ok": 2, "disagree": 0, "failed": 0, "skipped": 0}
+        assert counts["saddle_ok"] == counts["ipopt_ok"] == 2
 
 
 def test_a_check_beyond_its_time_budget_is_cancelled_and_reported(slow_job):
