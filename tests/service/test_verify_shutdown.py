@@ -84,7 +84,9 @@ def _run(times: int) -> list:
     outcomes = []
     for k in range(times):
         sig = (signal.SIGTERM, signal.SIGINT)[k % 2]
-        delay = (0.0, 0.5, 1.5, 3.0)[k % 4]  # the child still starting (imports, kernels), or checking
+        # the child still starting (imports, kernels), in the saddle route, or in the IPOPT route
+        # (building its NLP, about 2-4 s, then one best response per player, 2-5 s each)
+        delay = (0.0, 0.5, 1.5, 3.0, 6.0)[k % 5]
         rc, err, heard = stop_mid_check(sig, delay)
         crash = [m for m in CRASH_MARKS if m in err]
         outcomes.append((sig.name, delay, rc, crash, [(r.step, r.status, r.reason) for r in heard]))
@@ -99,14 +101,30 @@ def _run(times: int) -> list:
     return outcomes
 
 
+def _during_ipopt(outcome) -> bool:
+    return any(status == "failed" and reason.endswith("(during the ipopt route)") for _, status, reason in outcome[4])
+
+
 def test_serve_stops_cleanly_mid_check_3_times():
     _run(3)
+
+
+def test_serve_stops_cleanly_mid_ipopt():
+    """A stop 6 s into the run: the IPOPT route of the 2-player merge game runs (the child tells
+    the service which route it is in; the cancelled check's report names it)."""
+    sig = signal.SIGTERM
+    rc, err, heard = stop_mid_check(sig, 6.0)
+    outcome = (sig.name, 6.0, rc, [m for m in CRASH_MARKS if m in err], [(r.step, r.status, r.reason) for r in heard])
+    assert rc == 0 and not outcome[3], (outcome, err[-2000:])
+    assert _during_ipopt(outcome), outcome
 
 
 @pytest.mark.slow
 def test_serve_stops_cleanly_mid_check_20_times():
     """20 stops; in most of them a check is in flight at the signal (its ``failed: cancelled``
-    report is heard), the others stop between checks or while the child starts."""
+    report is heard), in some of them inside IPOPT; the others stop between checks or while the
+    child starts."""
     outcomes = _run(20)
     mid = sum(any(status == "failed" for _, status, _ in o[4]) for o in outcomes)
     assert mid >= 5, outcomes
+    assert sum(map(_during_ipopt, outcomes)) >= 3, outcomes
