@@ -5,11 +5,15 @@ Per scenario: the attempts heard by the subscriber by status (ok, disagree, fail
 the reasons of the ones not ok), the share of ``ok`` among attempts on games of 2 or more players
 with gain difference <= 1e-6 and relative Nash gap <= 1e-8, the game sizes checked, the time of a
 check (median, max) per size, the status queryable's counts (they must equal what was heard) and
-the planner's exit code after SIGTERM (must be 0, no crash marks on stderr).
-Target (issue 16): >= 90 % ok on games of >= 2 players, 0 crashes at shutdown.
+the planner's exit code after SIGTERM (must be 0, no crash marks on stderr). Per route (``saddle``,
+``ipopt``): the attempts by the route's own status, its share of ``ok`` within the targets on
+games of 2 or more players (among all attempts, and among the attempts the route ran on), its
+largest gain difference and relative gap, its time per size, and the status queryable's route
+counts. Target (issue 16): >= 90 % ok on games of >= 2 players, 0 crashes at shutdown.
 
 Run: ``python -m benchmarks.verify_live [--scenarios merge,highway] [--steps 400] [--every 20]
-[--max-rate R] [--serve-args '--max-humans 5'] [--out FILE]`` (the highway with ``--param
+[--max-rate R] [--serve-args '--max-humans 5'] [--out FILE]`` (``--max-rate 1``: real time, one
+attempt every 2 s with ``--every 20``) (the highway with ``--param
 ego_in_highway=true``); writes ``benchmarks/results/verify_live.json`` (or ``FILE`` there).
 """
 
@@ -33,6 +37,8 @@ from riskgame.service.codec import decode_verify
 from riskgame.service.zenoh_session import LivelinessWatch, free_port, make_config, query_status
 
 RESULTS = Path(__file__).resolve().parent / "results"
+STATUSES = ("ok", "disagree", "failed", "skipped")
+ROUTES = ("saddle", "ipopt")
 CRASH_MARKS = ("Traceback", "pure virtual", "Segmentation", "core dumped", "Fatal Python error", "Aborted")
 
 
@@ -72,7 +78,7 @@ def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None, 
                     [status] = query_status(session, keys.planner_status_key("default", "ego"))
                     counts = {k[len("verify_"):]: v for k, v in status["counters"].items()
                               if k.startswith("verify_") and k != "verify_latest"}
-                    if sum(counts.values()) == reports.qsize():
+                    if sum(counts.get(k, 0) for k in STATUSES) == reports.qsize():
                         break
                     time.sleep(0.5)
                 sub.undeclare()
@@ -84,7 +90,7 @@ def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None, 
     heard = []
     while not reports.empty():
         heard.append(reports.get())
-    by = {s: sum(r.status == s for r in heard) for s in ("ok", "disagree", "failed", "skipped")}
+    by = {s: sum(r.status == s for r in heard) for s in STATUSES}
     multi = [r for r in heard if r.players >= 2]
     good = [r for r in multi if r.status == "ok" and r.max_abs_gain_diff <= 1e-6
             and max(map(abs, r.nash_gap_rel)) <= 1e-8]
@@ -95,7 +101,7 @@ def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None, 
     return {
         "scenario": scenario, "steps": steps, "every": every, "max_rate": max_rate, "wall_s": round(wall, 1),
         "commands": [" ".join(serve[2:]), " ".join(sim[2:])],
-        "attempts": len(heard), "by_status": by, "status_queryable": counts,
+        "attempts": len(heard), "by_status": by, "status_queryable": {k: counts.get(k) for k in STATUSES},
         "reasons_not_ok": sorted({f"{r.status}: {r.reason}" for r in heard if r.status != "ok"}),
         "attempts_2plus_players": len(multi), "ok_within_targets_2plus": len(good),
         "ok_share_2plus": round(len(good) / len(multi), 3) if multi else None,
@@ -103,7 +109,35 @@ def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None, 
         "max_nash_gap_rel": max((max(map(abs, r.nash_gap_rel)) for r in good), default=None),
         "check_ms_by_size": {k: {"count": len(v), "median": round(float(np.median(v)), 1), "max": round(max(v), 1)}
                              for k, v in sorted(sizes.items())},
+        "routes": {name: route_figures(name, heard, counts) for name in ROUTES},
         "planner_exit_code": rc, "crash_marks": [m for m in CRASH_MARKS if m in stderr],
+    }
+
+
+def route_figures(name: str, heard: list, counts: dict) -> dict:
+    """One route's figures over the attempts heard (an attempt without routes, e.g. skipped busy,
+    counts with its own status for every route, as the status queryable counts it)."""
+    status = [(r, r.route(name)) for r in heard]
+    by = {s: sum((ro.status if ro else r.status) == s for r, ro in status) for s in STATUSES}
+    multi = [(r, ro) for r, ro in status if r.players >= 2]
+    ran = [(r, ro) for r, ro in multi if ro is not None and ro.status != "skipped"]
+    good = [ro for _, ro in ran if ro.status == "ok" and ro.max_abs_gain_diff <= 1e-6
+            and max(map(abs, ro.nash_gap_rel)) <= 1e-8]
+    sizes = {}
+    for r, ro in status:
+        if ro is not None and ro.max_abs_gain_diff is not None:
+            sizes.setdefault(f"N={r.players} n={r.states}", []).append(ro.ms)
+    return {
+        "by_status": by, "status_queryable": {s: counts.get(f"{name}_{s}") for s in STATUSES},
+        "reasons_not_ok": sorted({f"{ro.status}: {ro.reason}" for _, ro in status if ro and ro.status != "ok"}),
+        "attempts_2plus_players": len(multi), "ran_2plus": len(ran), "ok_within_targets_2plus": len(good),
+        "ok_share_2plus": round(len(good) / len(multi), 3) if multi else None,
+        "ok_share_of_ran_2plus": round(len(good) / len(ran), 3) if ran else None,
+        "max_gain_diff": max((ro.max_abs_gain_diff for ro in good), default=None),
+        "max_offset_diff": max((ro.max_abs_offset_diff for ro in good), default=None),
+        "max_nash_gap_rel": max((max(map(abs, ro.nash_gap_rel)) for ro in good), default=None),
+        "route_ms_by_size": {k: {"count": len(v), "median": round(float(np.median(v)), 1), "max": round(max(v), 1)}
+                             for k, v in sorted(sizes.items())},
     }
 
 

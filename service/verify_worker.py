@@ -4,9 +4,11 @@ Every k-th plan the planner hands the LQ game it solved to :class:`VerifyWorker`
 in a spawned process and publishes one ``riskgame.verify/1`` report per attempt:
 
 * ``ok`` / ``disagree``: the figures (gain difference, Nash gap absolute and relative, risk
-  agreement, time); ``disagree`` names what is beyond tolerance, or which route alone broke down;
-* ``failed``: the check could not be carried out (a best response is not unique, the time budget
-  ran out, the worker died, the service stopped mid-check), with the reason;
+  agreement, time), overall and per route (``routes``: ``saddle``, ``ipopt``); ``disagree``
+  names the route and what is beyond tolerance, or which route alone broke down;
+* ``failed``: the check could not be carried out (a best response is not unique, IPOPT did not
+  converge, the time budget ran out, the worker died, the service stopped mid-check), with the
+  reason;
 * ``skipped``: not attempted, with the reason (``busy``: a check runs and the queue of one holds
   the next; ``too large``: more states than the configured limit; no game: a fallback plan).
 
@@ -16,33 +18,50 @@ Exactly the game the planner solved: ``IleqResult.lq_game`` is the last LQ appro
 Riccati core solved, with the thetas it was solved with (after any breakdown shrinking). The
 check re-solves it by Riccati and first asserts the gains equal the planner's ``IleqResult.P``
 (else the game is not the one solved: ``failed``). Then, by routes that share no code with the
-Riccati recursion, in the planner's game as it is (``x0_cov = 0``, no term added):
+Riccati recursion:
 
-1. the exact risk ``J^i`` of the Riccati strategies, by the sequential Gaussian integration of
-   the fixed closed loop (:func:`riskgame.solvers.ibr.exact_risk_sequential`); a breakdown here,
-   which the Riccati route did not report, is a real finding: ``disagree``;
-2. each player's best response to the others' Riccati strategies by risk-sensitive certainty
-   equivalence (:mod:`riskgame.solvers.saddle`): for every step t, the stationary point of the
-   player's whole-horizon stress (its cost minus the noise penalty ``|v|^2 / (2 theta)``) over
-   its own remaining controls and the noise sequence, one linear solve per step; the affine map
-   ``x_t -> u_t`` of that point is the best-response feedback ``-P_t x_t - alpha_t``. Then the
-   gain difference, and the Nash gap ``J^i(Riccati) - J^i(player i deviates to its best
-   response)``, both risks by route 1's exact integration; a best response whose risk breaks
-   down, or whose stress has the wrong inertia (not a minimum in the player's controls and a
-   maximum in the noise), while the Riccati route solved the game, is a ``disagree``.
+1. the exact risk ``J^i`` of the Riccati strategies in the planner's game as it is
+   (``x0_cov = 0``), by the sequential Gaussian integration of the fixed closed loop
+   (:func:`riskgame.solvers.ibr.exact_risk_sequential`); a breakdown here, which the Riccati
+   route did not report, is a real finding: ``disagree``;
+2. route ``saddle``: each player's best response to the others' Riccati strategies by
+   risk-sensitive certainty equivalence (:mod:`riskgame.solvers.saddle`): for every step t, the
+   stationary point of the player's whole-horizon stress (its cost minus the noise penalty
+   ``|v|^2 / (2 theta)``) over its own remaining controls and the noise sequence, one linear
+   solve per step; the affine map ``x_t -> u_t`` of that point is the best-response feedback
+   ``-P_t x_t - alpha_t``. Then the gain difference, and the Nash gap ``J^i(Riccati) -
+   J^i(player i deviates to its best response)``, both risks by 1.'s exact integration; a best
+   response whose risk breaks down, or whose stress has the wrong inertia (not a minimum in the
+   player's controls and a maximum in the noise), while the Riccati route solved the game, is a
+   ``disagree``. No start point, no identification term: each step's gains solve a linear
+   system built from the game data and the *others'* gains only, for every state.
+3. route ``ipopt`` (the Riccati-vs-CasADi comparison): each player's best response to the
+   others' Riccati strategies by CasADi/IPOPT (:class:`riskgame.solvers.ibr.BestResponseSolver`:
+   the exact risk as an NLP in the player's gains, exact Hessian, tol 1e-12), **started at zero
+   gains**, never at the player's own Riccati gains (ibr's start logic sees a profile whose
+   player-i gains are zero: zero gains if their risk is finite, else its continuation in theta
+   from 0), so IPOPT really solves (13-22 iterations per player on the planner's games), not
+   just confirms KKT at the handed point. IPOPT compares gains only where the state has mass,
+   so this route (alone) solves the game with an identification covariance ``x0_cov = s I``,
+   ``s = min(ipopt_x0_cov, ipopt_x0_tilt / max_i |theta_i| lam_max(Z^i_0))`` (``Z^i_0``: the
+   cost-to-go of the Riccati profile, :func:`identification_scale`), i.e. a tenth of the x0
+   term's breakdown bound: the feedback best response does not depend on ``x0_cov`` (dynamic
+   programming: it is optimal for every initial state), the risk criterion of the planner's
+   game is not changed (the gaps are evaluated in the game as it is, ``x0_cov = 0``). Gain
+   difference and Nash gap as in 2. IPOPT not converging is ``failed`` (no verdict), unless it
+   found a response better than the Riccati strategy (``disagree``). Games above
+   ``ipopt_max_states`` are checked by 2. alone; the ``ipopt`` route reports ``skipped (too
+   large: n states > limit)``.
 
-No start point, no identification term. Route 2 is not an iteration started anywhere: each
-step's gains are the solution of a linear system built from the game data and the *others'*
-gains only -- player i's Riccati gains are never an input of its own best response, so a check
-cannot pass by confirming optimality at the point it was handed (the former IPOPT check started
-at the Riccati strategy and mostly confirmed KKT there, 0 iterations). Every gain is determined
-for every state (the feedback law is read off as a function of ``x_t``), so the game needs no
-initial covariance to make gains identifiable, and nothing of the risk criterion is changed.
-
-Verdict: ``ok`` when ``max |P_riccati - P_br| <= gain_tol`` (1e-6), every
-``gap_i / (1 + |J^i|) <= gap_rtol`` (1e-8) and the two risk evaluations agree to ``risk_rtol``;
-``disagree`` otherwise. Measured live on merge and highway runs (n = 8 .. 32): gain differences
-1e-15 .. 4e-13, relative gaps below 2e-15 (``benchmarks/verify_live.py``).
+Verdict: a route is ``ok`` when ``max |P_riccati - P_br| <= gain_tol`` (1e-6) and every
+``|gap_i| / (1 + |J^i|) <= gap_rtol`` (1e-8); the report is ``ok`` only when every route that
+ran is ``ok`` and the two risk evaluations agree to ``risk_rtol``; ``disagree`` when a route
+disagrees (the reason names it: ``ipopt: gain difference ...``), else ``failed`` when a route
+failed. The report's top-level figures are the worst of the routes that produced figures (within
+tolerance iff every route is). Both routes reach the same tolerances; no per-route tolerance.
+Measured (planner games, T = 30): saddle gain differences 1e-15 .. 4e-13, relative gaps below
+2e-15; IPOPT from zero gains 3e-11 .. 5e-9 in the gains, 1e-9 .. 1e-8 in the offsets, relative
+gaps below 1e-15 (``benchmarks/verify_live.py``, ``benchmarks/results/verify_live*.json``).
 
 The process
 -----------
@@ -54,13 +73,19 @@ the planning thread: :meth:`VerifyWorker.submit` only puts the job in a queue of
 ``skipped (busy)``); a dispatcher thread hands it to the child while none runs, waits for the
 answer within ``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM/SIGINT of
 ``riskgame serve``) a check in flight is cancelled by terminating the child (its report says
-``failed: cancelled``), an idle child is asked to exit, and the wait for either is bounded.
+``failed: cancelled``, and names the route it was in: the child tells the parent as each route
+starts; IPOPT is stopped mid-solve the same way), an idle child is asked to exit, and the wait
+for either is bounded.
 
-Cost (T = 30, one BLAS thread in the worker, 2 cores shared with other jobs; live runs): a whole
-check (Riccati re-solve, exact risks, best responses, gaps) of the highway game, 4 players and 16
-states, takes 0.16-0.4 s median (0.23-0.64 s max, by the machine's load); 2 players and 8 states
-0.04-0.11 s; 8 players and 32 states 2.0 s median, 2.7 s max. Nothing is built or cached per game
-size. A check that comes while one runs and another waits is skipped (busy), by design.
+Cost (T = 30, one BLAS thread in the worker, 2 cores shared with other jobs; live runs): the
+saddle route of the highway game, 4 players and 16 states, takes 0.16-0.4 s median (0.23-0.64 s
+max, by the machine's load); 2 players and 8 states 0.04-0.11 s; 8 players and 32 states 2.0 s
+median, 2.7 s max. The IPOPT route builds its NLP once per shape ``(n, m_i, T)`` and process (the
+worker keeps it): n = 8 about 2-4 s, n = 12 about 14 s (and 1.5 GB); then n = 8 (ego and one
+human) 2-5 s per player, a whole 2-player check 4-7 s (up to 18 s on a loaded machine); n = 12 (3
+players) 15-21 s per player, about 55 s a check. Hence ``ipopt_max_states`` = 8 by default (12
+fits the default budget, with most attempts meanwhile skipped busy). A check that comes while one
+runs and another waits is skipped (busy), by design.
 """
 
 from __future__ import annotations
