@@ -172,9 +172,10 @@ def _one_line(text: object, limit: int = 300) -> str:
 
 
 def check(job: VerifyJob, settings: VerifySettings = VerifySettings(),
-          on_route: Callable[[str], None] | None = None) -> VerifyReport:
+          on_route: Callable[[str], None] | None = None, ipopt=None) -> VerifyReport:
     """Cross-check one solved game (module docstring); never raises for numerical trouble.
-    ``on_route(name)`` is called as each route starts (the worker tells the service)."""
+    ``on_route(name)`` is called as each route starts (the worker tells the service); ``ipopt``:
+    see :func:`cross_check`."""
     from riskgame.solvers.lq_game import BreakdownError, NonUniqueEquilibriumError
     from riskgame.solvers.riccati import solve_riccati
 
@@ -195,7 +196,8 @@ def check(job: VerifyJob, settings: VerifySettings = VerifySettings(),
     scale = max(1.0, float(np.abs(job.P).max(initial=0.0)))
     if job.P.shape != ric.strategy.P.shape or np.abs(ric.strategy.P - job.P).max() > 1e-12 * scale:
         return bare("failed", "the game is not the one the planner solved (its Riccati gains differ from the plan's)")
-    return cross_check(game, ric.strategy, ric.risk_cost, job.positions, settings, t0=t0, on_route=on_route, **base)
+    return cross_check(game, ric.strategy, ric.risk_cost, job.positions, settings, t0=t0, on_route=on_route,
+                       ipopt=ipopt, **base)
 
 
 def _verdict(dP: float, gap_rel: tuple[float, ...], settings: VerifySettings) -> list[str]:
@@ -319,58 +321,99 @@ def _ipopt_route(game: LQGame, strategy, J: np.ndarray, settings: VerifySettings
     return route("disagree" if beyond else "ok", "; ".join(beyond)), profile
 
 
-def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[int, ...],
-                settings: VerifySettings = VerifySettings(), *, t0: float | None = None,
-                on_route: Callable[[str], None] | None = None, **base) -> VerifyReport:
-    """Steps 1-3 of the module docstring for any strategy profile claimed to be the feedback Nash
-    equilibrium of ``game`` with risks ``J_riccati`` [N] (:func:`check` passes the Riccati
-    solution). ``base``: world, ego, step, players, states of the report; ``on_route(name)``:
-    called as each route starts."""
+def _traj_diff(game: LQGame, strategy, profile, positions: tuple[int, ...]) -> float:
+    """[m] max |mean position under ``strategy`` - under ``profile``| over the ``positions`` columns."""
     from riskgame.solvers import ibr
-    from riskgame.solvers.lq_game import BreakdownError
 
-    t0 = time.perf_counter() if t0 is None else t0
-    base = {"world": "default", "ego": "ego", "step": 0, "players": game.N, "states": game.n, **base}
+    cols = list(positions)
+    x_ric, _ = ibr.mean_path(game, strategy)
+    return float(np.max(np.abs(x_ric[:, cols] - ibr.mean_path(game, profile)[0][:, cols]), initial=0.0))
 
-    def bare(status, reason, routes=()):
-        return VerifyReport(max_abs_gain_diff=None, max_abs_traj_diff_m=None, nash_gap=(), ibr_iterations=None,
-                            ms=(time.perf_counter() - t0) * 1e3, status=status, reason=_one_line(reason),
-                            routes=routes, **base)
 
-    try:  # 1: exact risk of the Riccati strategies in the planner's own game
-        J = ibr.exact_risk_sequential(game, strategy)
-    except BreakdownError as exc:
-        return bare("disagree", f"breakdown only in the independent route (the Riccati route solved it): {exc}")
-    risk_rel = float(np.max(np.abs(J_riccati - J) / (1.0 + np.abs(J))))
-    results = []
-    for name, run in (("saddle", _saddle_route), ("ipopt", _ipopt_route)):
-        if on_route is not None:
-            on_route(name)
-        results.append(run(game, strategy, J, settings))
+#: what a route gives the verdict: its report, and the trajectory difference of its profile [m]
+RouteResult = tuple[VerifyRoute, "float | None"]
+
+
+def assemble(base: dict, results: list[RouteResult], risk_rel: float, settings: VerifySettings,
+             ms: float) -> VerifyReport:
+    """The report of the routes' results (module docstring, Verdict): ``disagree`` if a route
+    disagrees or the risks differ, else ``failed`` if a route failed, else ``ok``; its figures
+    are the worst of the routes with figures. ``base``: world, ego, step, players, states."""
     routes = tuple(r for r, _ in results)
     beyond = [f"{r.name}: {r.reason}" for r in routes if r.status == "disagree"]
     if not risk_rel <= settings.risk_rtol:
         beyond.append(f"risk of the Riccati strategies differs by {risk_rel:.3g} relative > {settings.risk_rtol:g}")
     failed = [f"{r.name}: {r.reason}" for r in routes if r.status == "failed"]
     status = "disagree" if beyond else "failed" if failed else "ok"
-    reason = "; ".join(beyond + failed) or None
-    ran = [(r, prof) for r, prof in results if r.max_abs_gain_diff is not None]
+    reason = _one_line("; ".join(beyond + failed)) or None
+    ran = [(r, traj) for r, traj in results if r.max_abs_gain_diff is not None]
+    ipopt = next((r for r in routes if r.name == "ipopt"), None)
+    more = {} if ipopt is None else {"x0_cov_scale": ipopt.x0_cov_scale, "ipopt_iterations": ipopt.ipopt_iterations}
     if not ran:
-        return bare(status, reason, routes)
-    # the report's own figures: the worst of the routes with figures (within tolerance iff all are)
-    gap_rel = tuple(max((r.nash_gap_rel[i] for r, _ in ran), key=abs) for i in range(game.N))
-    gap = tuple(max((r.nash_gap[i] for r, _ in ran), key=abs) for i in range(game.N))
-    x_ric, _ = ibr.mean_path(game, strategy)
-    cols = list(positions)
-    traj = max(float(np.max(np.abs(x_ric[:, cols] - ibr.mean_path(game, prof)[0][:, cols]), initial=0.0))
-               for _, prof in ran)
-    ipopt = next(r for r in routes if r.name == "ipopt")
-    return VerifyReport(max_abs_gain_diff=max(r.max_abs_gain_diff for r, _ in ran), max_abs_traj_diff_m=traj,
-                        nash_gap=gap, ibr_iterations=1, ms=(time.perf_counter() - t0) * 1e3, status=status,
-                        reason=reason, nash_gap_rel=gap_rel,
-                        max_abs_offset_diff=max(r.max_abs_offset_diff for r, _ in ran), risk_diff_rel=risk_rel,
-                        x0_cov_scale=ipopt.x0_cov_scale, ipopt_iterations=ipopt.ipopt_iterations, routes=routes,
-                        **base)
+        return VerifyReport(max_abs_gain_diff=None, max_abs_traj_diff_m=None, nash_gap=(), ibr_iterations=None, ms=ms,
+                            status=status, reason=reason, risk_diff_rel=risk_rel, routes=routes, **more, **base)
+    n_players = len(ran[0][0].nash_gap)
+    return VerifyReport(
+        max_abs_gain_diff=max(r.max_abs_gain_diff for r, _ in ran), max_abs_traj_diff_m=max(t for _, t in ran),
+        nash_gap=tuple(max((r.nash_gap[i] for r, _ in ran), key=abs) for i in range(n_players)),
+        ibr_iterations=1, ms=ms, status=status, reason=reason,
+        nash_gap_rel=tuple(max((r.nash_gap_rel[i] for r, _ in ran), key=abs) for i in range(n_players)),
+        max_abs_offset_diff=max(r.max_abs_offset_diff for r, _ in ran), risk_diff_rel=risk_rel, routes=routes,
+        **more, **base)
+
+
+def with_route(report: VerifyReport, result: RouteResult, settings: VerifySettings) -> VerifyReport:
+    """``report`` (of the routes run so far) with one more route's result, the verdict taken again."""
+    done = [(r, report.max_abs_traj_diff_m if r.max_abs_gain_diff is not None else None) for r in report.routes]
+    base = dict(world=report.world, ego=report.ego, step=report.step, players=report.players, states=report.states)
+    ms = report.ms + (result[0].ms or 0.0)
+    return assemble(base, done + [result], report.risk_diff_rel, settings, ms)
+
+
+def cross_check(game: LQGame, strategy, J_riccati: np.ndarray, positions: tuple[int, ...],
+                settings: VerifySettings = VerifySettings(), *, t0: float | None = None,
+                on_route: Callable[[str], None] | None = None,
+                ipopt: str | Callable[[Callable[[], RouteResult]], None] | None = None, **base) -> VerifyReport:
+    """Steps 1-3 of the module docstring for any strategy profile claimed to be the feedback Nash
+    equilibrium of ``game`` with risks ``J_riccati`` [N] (:func:`check` passes the Riccati
+    solution). ``base``: world, ego, step, players, states of the report; ``on_route(name)``:
+    called as each route starts.
+
+    ``ipopt``: ``None`` runs the IPOPT route here; a text skips it with that reason (``busy:
+    ...``); a callable is handed the route as a function (returning its :data:`RouteResult`) to
+    run later -- the report then holds the saddle route alone, and :func:`with_route` completes it.
+    """
+    from riskgame.solvers import ibr
+    from riskgame.solvers.lq_game import BreakdownError
+
+    t0 = time.perf_counter() if t0 is None else t0
+    base = {"world": "default", "ego": "ego", "step": 0, "players": game.N, "states": game.n, **base}
+    try:  # 1: exact risk of the Riccati strategies in the planner's own game
+        J = ibr.exact_risk_sequential(game, strategy)
+    except BreakdownError as exc:
+        return VerifyReport(max_abs_gain_diff=None, max_abs_traj_diff_m=None, nash_gap=(), ibr_iterations=None,
+                            ms=(time.perf_counter() - t0) * 1e3, status="disagree",
+                            reason=_one_line(f"breakdown only in the independent route (the Riccati route solved "
+                                             f"it): {exc}"), **base)
+    risk_rel = float(np.max(np.abs(J_riccati - J) / (1.0 + np.abs(J))))
+
+    def run(name, route_fn, announce=True):
+        def go() -> RouteResult:
+            if on_route is not None and announce:
+                on_route(name)
+            route, profile = route_fn(game, strategy, J, settings)
+            return route, None if profile is None else _traj_diff(game, strategy, profile, positions)
+        return go
+
+    results = [run("saddle", _saddle_route)()]
+    ipopt_run = run("ipopt", _ipopt_route)
+    if ipopt is None or game.n > settings.ipopt_max_states:  # too large: the route says so itself, now
+        results.append(ipopt_run())
+    elif isinstance(ipopt, str):
+        results.append((VerifyRoute("ipopt", "skipped", _one_line(ipopt), ms=0.0), None))
+    else:
+        ipopt(run("ipopt", _ipopt_route, announce=False))  # runs elsewhere: its caller knows when
+    return assemble(base, results, risk_rel, settings, (time.perf_counter() - t0) * 1e3)
 
 
 # --------------------------------------------------------------------------------- the process
@@ -393,28 +436,57 @@ def _worker_main(conn, nice: int) -> None:
 
     threadpool_limits(1)  # applies to the BLAS libraries loaded by now (numpy's and scipy's)
     warm_up()  # load the kernels before the first job
+    send_lock = threading.Lock()
+
+    def send(msg) -> bool:
+        try:
+            with send_lock:  # two threads answer: the checks' and the IPOPT route's
+                conn.send(msg)
+            return True
+        except (BrokenPipeError, OSError):
+            return False
+
+    lanes: list[threading.Thread] = []
+
+    def ipopt_lane(job: VerifyJob, run) -> None:
+        """The IPOPT route of ``job``, in a thread of its own: the next checks need not wait."""
+        def body():
+            try:
+                result = run()
+            except Exception as exc:  # noqa: BLE001 -- any failure of the route is its report
+                result = (VerifyRoute("ipopt", "failed", _one_line(f"{type(exc).__name__}: {exc}")), None)
+            send(("ipopt", (job.world, job.ego, job.step), result))
+        lanes[:] = [t for t in lanes if t.is_alive()]
+        lanes.append(threading.Thread(target=body, name="riskgame-verify-ipopt", daemon=True))
+        lanes[-1].start()
+
     while True:
         try:
             msg = conn.recv()
         except (EOFError, OSError):
             return
-        if msg is None:
+        if msg is None:  # asked to exit (the parent has no IPOPT route in flight): let a thread end
+            for t in lanes:
+                t.join(1.0)
             return
-        job, settings = msg
+        job, settings, ipopt = msg  # ipopt: "lane" (run it in its thread) or the reason it is skipped
+        deferred = []
         try:
             # unpickled arrays are writable, which numba types apart from the planner's read-only
             # ones: the Riccati kernels would be compiled anew in this process (55 s measured on a
             # loaded machine). LQGame makes its arrays read-only again.
             job = replace(job, game=job.game.with_())
-            report = check(job, settings, on_route=lambda name: conn.send(("route", name)))
+            report = check(job, settings, on_route=lambda name: send(("route", name)),
+                           ipopt=deferred.append if ipopt == "lane" else ipopt)
         except Exception as exc:  # noqa: BLE001 -- any failure of one check is that attempt's report
+            deferred.clear()
             report = VerifyReport(job.world, job.ego, job.step, None, None, (), None, 0.0, status="failed",
                                   reason=_one_line(f"{type(exc).__name__}: {exc}"), players=job.game.N,
                                   states=job.game.n)
-        try:
-            conn.send(report)
-        except (BrokenPipeError, OSError):
+        if not send(("report", report, bool(deferred))):
             return
+        for run in deferred:
+            ipopt_lane(job, run)
 
 
 class VerifyWorker:
@@ -432,6 +504,9 @@ class VerifyWorker:
         self._waiting: VerifyJob | None = None  # the queue of one
         self._running: VerifyJob | None = None  # in flight in the child
         self._route: str | None = None  # the route the child said it runs (for a cancelled check's report)
+        self._t_run = 0.0  # [s] perf_counter when the running job was handed over
+        # the IPOPT route in flight in the child's IPOPT thread: (job, its report so far, start)
+        self._pending: tuple[VerifyJob, VerifyReport, float] | None = None
         self._stopping = False
         self._counts = {s: 0 for s in VERIFY_STATUSES} | {f"{r}_{s}": 0 for r in ROUTES for s in VERIFY_STATUSES}
         self._latest: VerifyReport | None = None
@@ -519,64 +594,111 @@ class VerifyWorker:
         conn.close()
 
     def _dispatch(self) -> None:
+        """Hand the waiting job to the child while none runs there, and take the child's answers:
+        a check's report (published, or held while its IPOPT route runs in the child's IPOPT
+        thread), that route's result (completing the held report), progress."""
         while True:
+            job = None
             with self._lock:
-                while self._waiting is None and not self._stopping:
+                while not self._stopping and self._waiting is None and self._running is None \
+                        and self._pending is None:
                     self._lock.wait()
                 if self._stopping:
-                    return
-                job, self._running, self._waiting = self._waiting, self._waiting, None
-            report = self._run(job)
+                    return  # close() reports what is in flight
+                if self._running is None and self._waiting is not None:
+                    job, self._running, self._waiting = self._waiting, self._waiting, None
+                    self._t_run, self._route = time.perf_counter(), None
+                    ipopt = "lane" if self._pending is None else \
+                        f"busy: the IPOPT route checks step {self._pending[0].step}"
+            if job is not None:
+                self._send(job, ipopt)
+            self._pump()
+
+    def _send(self, job: VerifyJob, ipopt: str) -> None:
+        if self._proc is None or not self._proc.is_alive():  # not started yet, or gone while idle
             with self._lock:
-                if report is None or self._stopping:
-                    return  # stopping: close() reports the job as cancelled
-            self._publish(report)
-            with self._lock:
-                self._running = self._route = None
-
-    def _run(self, job: VerifyJob) -> VerifyReport | None:
-        """One job in the child; ``None`` if the service stopped meanwhile (close() reports it)."""
-        t0 = time.perf_counter()
-
-        def failed(reason):
-            return VerifyReport(job.world, job.ego, job.step, None, None, (), None, (time.perf_counter() - t0) * 1e3,
-                                status="failed", reason=reason, players=job.game.N, states=job.game.n)
-
-        if self._proc is None or not self._proc.is_alive():
+                pending, self._pending = self._pending, None
+            code = None if self._proc is None else self._proc.exitcode
             self._end_process(cancel=True)
+            if pending is not None:
+                self._publish(with_route(pending[1], (VerifyRoute(
+                    "ipopt", "failed", f"worker process died (exit code {code})"), None), self.settings))
             self._start_process()
         try:
-            self._conn.send((job, self.settings))
+            self._conn.send((job, self.settings, ipopt))
         except (BrokenPipeError, OSError) as exc:
-            self._end_process(cancel=True)
-            return failed(f"worker process unreachable: {exc}")
-        while True:
+            self._lose(f"worker process unreachable: {exc}", f"worker process unreachable: {exc}")
+
+    def _pump(self) -> None:
+        """Wait up to 50 ms for a message of the child and handle it; enforce the time budget."""
+        if self._conn is None:
+            time.sleep(0.05)
+            return
+        try:
+            msg = self._conn.recv() if self._conn.poll(0.05) else None
+        except (EOFError, OSError):
+            if self._proc is not None:
+                self._proc.join(1.0)
+            code = self._proc.exitcode if self._proc is not None else None
+            self._lose(f"worker process died (exit code {code})", f"worker process died (exit code {code})")
+            return
+        if msg is not None:
+            self._handle(msg)
+        now, budget = time.perf_counter(), self.settings.budget_s
+        with self._lock:
+            running, route, pending = self._running, self._route, self._pending
+            over_run = running is not None and now - self._t_run > budget
+            over_pending = pending is not None and now - pending[2] > budget
+        if over_run:
+            during = f" during the {route} route" if route else ""
+            self._lose(f"time budget of {budget:g} s exceeded (check cancelled{during})",
+                       f"cancelled: the worker restarted (the check of step {running.step} exceeded its time budget)")
+        elif over_pending:
+            self._lose(f"cancelled: the worker restarted (the IPOPT route of step {pending[0].step} exceeded the "
+                       "time budget)", f"time budget of {budget:g} s exceeded (cancelled)")
+
+    def _handle(self, msg) -> None:
+        kind = msg[0]
+        if kind == "route":  # progress of the check in the child's main thread
             with self._lock:
-                if self._stopping:
-                    return None
-            if time.perf_counter() - t0 > self.settings.budget_s:
-                self._end_process(cancel=True)
-                during = f" during the {self._route} route" if self._route else ""
-                return failed(f"time budget of {self.settings.budget_s:g} s exceeded (check cancelled{during})")
-            try:
-                if self._conn.poll(0.05):
-                    msg = self._conn.recv()
-                    if isinstance(msg, tuple) and msg[:1] == ("route",):  # progress: a route starts
-                        with self._lock:
-                            self._route = msg[1]
-                        continue
-                    return msg
-            except (EOFError, OSError):
-                if self._proc is not None:
-                    self._proc.join(1.0)
-                code = self._proc.exitcode if self._proc is not None else None
-                self._end_process(cancel=True)
-                return failed(f"worker process died (exit code {code})")
+                self._route = msg[1]
+        elif kind == "report":
+            _, report, deferred = msg
+            with self._lock:
+                job, self._running, self._route = self._running, None, None
+                if deferred:  # its IPOPT route runs in the child's IPOPT thread: hold the report
+                    self._pending = (job, report, time.perf_counter())
+            if not deferred:
+                self._publish(report)
+        elif kind == "ipopt":
+            _, key, result = msg
+            with self._lock:
+                pending, self._pending = self._pending, None
+            if pending is not None and (pending[0].world, pending[0].ego, pending[0].step) == key:
+                self._publish(with_route(pending[1], result, self.settings))
+
+    def _lose(self, why_running: str, why_pending: str) -> None:
+        """The child is gone or must go: end it, and report the check in flight and the IPOPT
+        route in flight as failed with these reasons."""
+        self._end_process(cancel=True)
+        with self._lock:
+            running, pending, t_run = self._running, self._pending, self._t_run
+            self._running = self._pending = self._route = None
+        if running is not None:
+            self._publish(self._failed(running, why_running, t_run))
+        if pending is not None:
+            self._publish(with_route(pending[1], (VerifyRoute("ipopt", "failed", _one_line(why_pending)), None),
+                                     self.settings))
+
+    def _failed(self, job: VerifyJob, reason: str, t0: float | None = None) -> VerifyReport:
+        ms = 0.0 if t0 is None else (time.perf_counter() - t0) * 1e3
+        return VerifyReport(job.world, job.ego, job.step, None, None, (), None, ms, status="failed",
+                            reason=_one_line(reason), players=job.game.N, states=job.game.n)
 
     # -------------------------------------------------------------------------------- close
     def close(self) -> None:
-        """Stop: cancel a check in flight (reported ``failed: cancelled``), end the process, all
-        within a bound of a few ``stop_timeout_s``."""
+        """Stop: cancel a check in flight and an IPOPT route in flight (reported ``failed:
+        cancelled``), end the process, all within a bound of a few ``stop_timeout_s``."""
         with self._lock:
             if self._stopping:
                 return
@@ -584,18 +706,19 @@ class VerifyWorker:
             self._lock.notify_all()
         self._thread.join(self.settings.stop_timeout_s)
         with self._lock:
-            in_flight, waiting = self._running, self._waiting  # running still set: the dispatcher gave up on it
+            in_flight, waiting, pending = self._running, self._waiting, self._pending
             route = self._route
-            self._waiting = None
-        self._end_process(cancel=in_flight is not None)
+            self._waiting = self._running = self._pending = None
+        self._end_process(cancel=in_flight is not None or pending is not None)
         if waiting is not None:
             self.skip(waiting.world, waiting.ego, waiting.step, "the service is stopping",
                       players=waiting.game.N, states=waiting.game.n)
         if in_flight is not None:
-            self._publish(VerifyReport(in_flight.world, in_flight.ego, in_flight.step, None, None, (), None, 0.0,
-                                       status="failed", reason="cancelled: the service is stopping"
-                                       + (f" (during the {route} route)" if route else ""),
-                                       players=in_flight.game.N, states=in_flight.game.n))
+            self._publish(self._failed(in_flight, "cancelled: the service is stopping"
+                                       + (f" (during the {route} route)" if route else "")))
+        if pending is not None:  # the check's other routes are done: publish them with this one cancelled
+            cancelled = VerifyRoute("ipopt", "failed", "cancelled: the service is stopping (during the ipopt route)")
+            self._publish(with_route(pending[1], (cancelled, None), self.settings))
 
     def __enter__(self) -> VerifyWorker:
         return self

@@ -94,8 +94,8 @@ def _run(times: int) -> list:
         assert heard, outcomes[-1]  # at least the first plan's check: its result, or cancelled
         for r in heard:  # nothing but results, busy skips and the stop's own reports
             assert r.status in ("ok", "skipped", "failed"), outcomes[-1]
-            if r.status == "failed":
-                assert r.reason.startswith("cancelled"), outcomes[-1]
+            if r.status == "failed":  # the check in flight, or the IPOPT route in flight (its other routes done)
+                assert r.reason.startswith(("cancelled", "ipopt: cancelled")), outcomes[-1]
             if r.status == "skipped":
                 assert r.reason.startswith("busy") or r.reason == "the service is stopping", outcomes[-1]
     return outcomes

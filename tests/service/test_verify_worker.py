@@ -194,21 +194,54 @@ def test_the_worker_publishes_every_attempt_and_keeps_a_queue_of_one(slow_job):
 
 
 def test_the_worker_process_checks_a_game_and_takes_the_next_one(job):
-    """The check really runs in the child (both routes, IPOPT too), and the slot frees for the
-    next job: the merge game, then the ego alone (4 states); per-route counts."""
+    """The check really runs in the child, both routes; the IPOPT route runs in the child's own
+    thread, so the next attempt is checked at once (saddle; its IPOPT route skipped, busy) and
+    published before the first, whose report waits for IPOPT; then the IPOPT lane takes the next
+    one (the ego alone, 4 states). Per-route counts."""
     got, publish = _collect()
-    alone = planner_job(ROAD, (VehicleState("ego", "ego", 400.0, -4.8, 25.0, 0.0),), 0.5, 2)
+    alone = planner_job(ROAD, (VehicleState("ego", "ego", 400.0, -4.8, 25.0, 0.0),), 0.5, 3)
     with VerifyWorker(VerifySettings(), publish) as worker:
-        for step, j in ((1, job), (2, alone)):
-            worker.submit(VerifyJob("default", "ego", step, j.game, j.P, j.theta, j.positions))
-            rep = got.get(timeout=120)
-            assert (rep.step, rep.status) == (step, "ok"), rep.reason
-            assert rep.max_abs_gain_diff <= 1e-6 and max(rep.nash_gap_rel) <= 1e-8
-            assert [(r.name, r.status) for r in rep.routes] == [("saddle", "ok"), ("ipopt", "ok")]
-            assert len(rep.route("ipopt").ipopt_iterations) == j.game.N
+        worker.submit(VerifyJob("default", "ego", 1, job.game, job.P, job.theta, job.positions))
+        t_end = time.perf_counter() + 120
+        while worker._pending is None:  # step 1's saddle route is done, its IPOPT route runs
+            assert time.perf_counter() < t_end and got.empty()
+            time.sleep(0.01)
+        worker.submit(VerifyJob("default", "ego", 2, job.game, job.P, job.theta, job.positions))
+        first, second = got.get(timeout=120), got.get(timeout=120)
+        assert (first.step, first.status) == (2, "ok"), first.reason
+        ipopt = first.route("ipopt")
+        assert ipopt.status == "skipped" and ipopt.reason == "busy: the IPOPT route checks step 1"
+        assert first.route("saddle").status == "ok" and first.max_abs_gain_diff <= 1e-9
+        assert (second.step, second.status) == (1, "ok"), second.reason
+        assert [(r.name, r.status) for r in second.routes] == [("saddle", "ok"), ("ipopt", "ok")]
+        assert second.max_abs_gain_diff <= 1e-6 and max(second.nash_gap_rel) <= 1e-8
+        assert len(second.ipopt_iterations) == 2 and second.ms >= second.route("ipopt").ms
+        worker.submit(VerifyJob("default", "ego", 3, alone.game, alone.P, alone.theta, alone.positions))
+        third = got.get(timeout=120)
+        assert (third.step, third.status) == (3, "ok") and third.route("ipopt").status == "ok", third.reason
         counts = worker.counts()
-        assert {k: counts[k] for k in STATUSES} == {"ok": 2, "disagree": 0, "failed": 0, "skipped": 0}
-        assert counts["saddle_ok"] == counts["ipopt_ok"] == 2
+        assert {k: counts[k] for k in STATUSES} == {"ok": 3, "disagree": 0, "failed": 0, "skipped": 0}
+        assert (counts["saddle_ok"], counts["ipopt_ok"], counts["ipopt_skipped"]) == (3, 2, 1)
+
+
+def test_close_mid_ipopt_publishes_the_other_routes_and_the_cancelled_one(job):
+    """Closing while the IPOPT route runs: the child is terminated (within the bound) and the
+    attempt is published with its saddle figures and the IPOPT route ``failed: cancelled``."""
+    got, publish = _collect()
+    worker = VerifyWorker(VerifySettings(stop_timeout_s=2.0), publish)
+    worker.submit(VerifyJob("default", "ego", 1, job.game, job.P, job.theta, job.positions))
+    t_end = time.perf_counter() + 120
+    while worker._pending is None:
+        assert time.perf_counter() < t_end
+        time.sleep(0.01)
+    proc = worker._proc
+    t0 = time.perf_counter()
+    worker.close()
+    assert time.perf_counter() - t0 < 3 * 2.0 and not proc.is_alive()
+    rep = got.get(timeout=1)
+    assert rep.status == "failed" and rep.reason == "ipopt: cancelled: the service is stopping (during the ipopt route)"
+    assert rep.route("saddle").status == "ok" and rep.route("ipopt").status == "failed"
+    assert rep.max_abs_gain_diff <= 1e-9  # the saddle route's figures
 
 
 def test_a_check_beyond_its_time_budget_is_cancelled_and_reported(slow_job):
