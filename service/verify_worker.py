@@ -77,6 +77,18 @@ answer within ``budget_s`` and publishes. On :meth:`VerifyWorker.close` (SIGTERM
 starts; IPOPT is stopped mid-solve the same way), an idle child is asked to exit, and the wait
 for either is bounded.
 
+The IPOPT lane. The IPOPT route takes seconds where the saddle route takes milliseconds, so it
+runs in a thread of its own in the child (CasADi releases the GIL while IPOPT runs: the
+child's main thread measured at most 55 ms late): the child answers the check with the saddle
+route's report and a mark that the IPOPT route follows; the parent holds that report, takes the
+next attempts meanwhile (checked by the saddle route; their IPOPT route ``skipped (busy: the
+IPOPT route checks step k)``) and publishes the held report, verdict taken again with the IPOPT
+route, when it ends. So every attempt is checked by the saddle route and the IPOPT route checks
+as many as its speed allows; a report with an IPOPT route can come after later attempts' reports
+(each names its step). Stopping, the held report is published with its saddle figures and the
+IPOPT route ``failed: cancelled``; an IPOPT route beyond ``budget_s`` restarts the child. While
+both lanes run, the child can use two cores (the saddle checks are short).
+
 Cost (T = 30, one BLAS thread in the worker, 2 cores shared with other jobs; live runs): the
 saddle route of the highway game, 4 players and 16 states, takes 0.16-0.4 s median (0.23-0.64 s
 max, by the machine's load); 2 players and 8 states 0.04-0.11 s; 8 players and 32 states 2.0 s
@@ -84,8 +96,8 @@ median, 2.7 s max. The IPOPT route builds its NLP once per shape ``(n, m_i, T)``
 worker keeps it): n = 8 about 2-4 s, n = 12 about 14 s (and 1.5 GB); then n = 8 (ego and one
 human) 2-5 s per player, a whole 2-player check 4-7 s (up to 18 s on a loaded machine); n = 12 (3
 players) 15-21 s per player, about 55 s a check. Hence ``ipopt_max_states`` = 8 by default (12
-fits the default budget, with most attempts meanwhile skipped busy). A check that comes while one
-runs and another waits is skipped (busy), by design.
+fits the default budget, the IPOPT lane then checks one attempt a minute). A check that comes
+while one runs and another waits is skipped (busy), by design.
 """
 
 from __future__ import annotations
