@@ -43,7 +43,7 @@ Riccati recursion:
    from 0), so IPOPT really solves (13-22 iterations per player on the planner's games), not
    just confirms KKT at the handed point. IPOPT compares gains only where the state has mass,
    so this route (alone) solves the game with an identification covariance ``x0_cov = s I``,
-   ``s = min(ipopt_x0_cov, ipopt_x0_tilt / max_i |theta_i| lam_max(Z^i_0))`` (``Z^i_0``: the
+   ``s = min(ipopt_x0_cov, ipopt_x0_tilt / max_{theta_i > 0} theta_i lam_max(Z^i_0))`` (``Z^i_0``: the
    cost-to-go of the Riccati profile, :func:`identification_scale`), i.e. a tenth of the x0
    term's breakdown bound: the feedback best response does not depend on ``x0_cov`` (dynamic
    programming: it is optimal for every initial state), the risk criterion of the planner's
@@ -136,7 +136,9 @@ class VerifySettings:
     #                            measured: n = 8 about 4 s per check, n = 12 about 70 s with its first build)
     ipopt_budget_s: float = 90.0  # [s] the IPOPT route starts no further best response after this long
     ipopt_solve_s: float = 40.0  # [s] IPOPT's max_wall_time for one best response
-    ipopt_x0_cov: float = 1e-2  # [m2, (m/s)2] identification covariance s I of the IPOPT route, at most this
+    ipopt_x0_cov: float = 10.0  # [m2, (m/s)2] identification covariance s I of the IPOPT route, at most this
+    #                            (large against the mean state's spread over the horizon: 1e-2 left 9e-7
+    #                            in the gains of a highway game with 19 1/s gains, 10 left 1.2e-9)
     ipopt_x0_tilt: float = 0.1  # s is cut so that |theta_i| s lam_max(Z^i_0) <= this (breakdown at 1)
     stop_timeout_s: float = 3.0  # [s] at shutdown, wait this long for the worker process to end
     nice: int = 0  # added to the worker process's niceness (> 0 yields the CPU to planning on a
@@ -265,13 +267,14 @@ def _saddle_route(game: LQGame, strategy, J: np.ndarray, settings: VerifySetting
 
 def identification_scale(game: LQGame, strategy, settings: VerifySettings) -> float:
     """``s`` of the IPOPT route's identification covariance ``x0_cov = s I`` [m2, (m/s)2]:
-    ``settings.ipopt_x0_cov``, reduced so that ``|theta_i| s lam_max(Z^i_0) <= ipopt_x0_tilt``
-    for every player (``Z^i_0``: the cost-to-go of the Riccati profile; the x0 term's breakdown
-    bound is 1), i.e. far inside the bound. The feedback gains do not depend on it."""
+    ``settings.ipopt_x0_cov``, reduced so that ``theta_i s lam_max(Z^i_0) <= ipopt_x0_tilt``
+    for every player with ``theta_i > 0`` (``Z^i_0``: the cost-to-go of the Riccati profile; the
+    x0 term breaks down at 1, and never for ``theta_i <= 0``), i.e. far inside the bound. The
+    feedback gains do not depend on it."""
     from riskgame.solvers import ibr
 
     Z0 = ibr.initial_cost_to_go(game, strategy)
-    tilt = max(abs(float(game.theta[i])) * float(np.linalg.eigvalsh(Z0[i]).max()) for i in range(game.N))
+    tilt = max(max(float(game.theta[i]), 0.0) * float(np.linalg.eigvalsh(Z0[i]).max()) for i in range(game.N))
     s = settings.ipopt_x0_cov
     return s if tilt * s <= settings.ipopt_x0_tilt else settings.ipopt_x0_tilt / tilt
 
