@@ -72,13 +72,16 @@ def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None, 
                 wall = time.monotonic() - t0
                 assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
                 time.sleep(1.0)  # the last check may still be running: its report follows
-                deadline = time.monotonic() + 30
+                # every attempt (every k-th plan) ends in a report; one whose IPOPT route still runs
+                # is published when that ends: wait for all of them (bounded)
+                deadline = time.monotonic() + 150
                 counts = {}
                 while time.monotonic() < deadline:
                     [status] = query_status(session, keys.planner_status_key("default", "ego"))
                     counts = {k[len("verify_"):]: v for k, v in status["counters"].items()
                               if k.startswith("verify_") and k != "verify_latest"}
-                    if sum(counts.get(k, 0) for k in STATUSES) == reports.qsize():
+                    expected = status["counters"].get("plans", 0) // every
+                    if sum(counts.get(k, 0) for k in STATUSES) == reports.qsize() >= expected:
                         break
                     time.sleep(0.5)
                 sub.undeclare()
