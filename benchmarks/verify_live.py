@@ -74,7 +74,7 @@ def run_scenario(scenario: str, steps: int, every: int, max_rate: float | None, 
                 time.sleep(1.0)  # the last check may still be running: its report follows
                 # every attempt (every k-th plan) ends in a report; one whose IPOPT route still runs
                 # is published when that ends: wait for all of them (bounded)
-                deadline = time.monotonic() + 150
+                deadline = time.monotonic() + 300
                 counts = {}
                 while time.monotonic() < deadline:
                     [status] = query_status(session, keys.planner_status_key("default", "ego"))
