@@ -134,7 +134,8 @@ class VerifySettings:
     risk_rtol: float = 1e-9  # ok needs |J^i Riccati - J^i exact| <= this * (1 + |J^i|)
     ipopt_max_states: int = 8  # the IPOPT route runs on games up to this many states (larger: skipped, too large;
     #                            measured: n = 8 about 4 s per check, n = 12 about 70 s with its first build)
-    ipopt_budget_s: float = 90.0  # [s] the IPOPT route starts no further best response after this long
+    ipopt_budget_s: float | None = None  # [s] the IPOPT route starts no further best response after this long
+    #                                      (None: 3/4 of budget_s, so that it ends before the check is cancelled)
     ipopt_solve_s: float = 40.0  # [s] IPOPT's max_wall_time for one best response
     ipopt_x0_cov: float = 10.0  # [m2, (m/s)2] identification covariance s I of the IPOPT route, at most this
     #                            (large against the mean state's spread over the horizon: 1e-2 left 9e-7
@@ -145,7 +146,8 @@ class VerifySettings:
     #                one-core machine; on a loaded machine it starves the check)
 
     def __post_init__(self):
-        if self.max_states < 1 or not self.budget_s > 0 or self.ipopt_max_states < 0 or not self.ipopt_budget_s > 0 \
+        if self.max_states < 1 or not self.budget_s > 0 or self.ipopt_max_states < 0 \
+                or (self.ipopt_budget_s is not None and not self.ipopt_budget_s > 0) \
                 or not self.ipopt_solve_s > 0 or not self.ipopt_x0_cov > 0 or not 0 < self.ipopt_x0_tilt < 1:
             raise ValueError("verify settings: max_states >= 1, budget_s > 0, ipopt_max_states >= 0, ipopt_budget_s > 0, "
                              "ipopt_solve_s > 0, ipopt_x0_cov > 0, 0 < ipopt_x0_tilt < 1")
@@ -302,10 +304,11 @@ def _ipopt_route(game: LQGame, strategy, J: np.ndarray, settings: VerifySettings
         return VerifyRoute("ipopt", status, _one_line(reason) if reason else None, ms=(time.perf_counter() - t0) * 1e3,
                            ipopt_iterations=tuple(iters), x0_cov_scale=s, **more)
 
+    budget = 0.75 * settings.budget_s if settings.ipopt_budget_s is None else settings.ipopt_budget_s
     for i in range(game.N):
-        if time.perf_counter() - t0 > settings.ipopt_budget_s:
-            return route("failed", f"time budget of {settings.ipopt_budget_s:g} s exceeded after {i} of {game.N} "
-                                   "players", figures=False), None
+        if time.perf_counter() - t0 > budget:
+            return route("failed", f"time budget of {budget:g} s exceeded after {i} of {game.N} players",
+                         figures=False), None
         P_i, a_i = strategy.player(game, i)
         start = strategy.replace_player(game, i, np.zeros_like(P_i), np.zeros_like(a_i))  # not the Riccati gains
         try:
