@@ -40,7 +40,7 @@ Riccati recursion:
    the exact risk as an NLP in the player's gains, exact Hessian, tol 1e-12), **started at zero
    gains**, never at the player's own Riccati gains (ibr's start logic sees a profile whose
    player-i gains are zero: zero gains if their risk is finite, else its continuation in theta
-   from 0), so IPOPT really solves (13-22 iterations per player on the planner's games), not
+   from 0), so IPOPT really solves (7-49 iterations per player on the planner's games), not
    just confirms KKT at the handed point. IPOPT compares gains only where the state has mass,
    so this route (alone) solves the game with an identification covariance ``x0_cov = s I``,
    ``s = min(ipopt_x0_cov, ipopt_x0_tilt / max_{theta_i > 0} theta_i lam_max(Z^i_0))`` (``Z^i_0``: the
@@ -95,9 +95,12 @@ max, by the machine's load); 2 players and 8 states 0.04-0.11 s; 8 players and 3
 median, 2.7 s max. The IPOPT route builds its NLP once per shape ``(n, m_i, T)`` and process (the
 worker keeps it): n = 8 about 2-4 s, n = 12 about 14 s (and 1.5 GB); then n = 8 (ego and one
 human) 2-5 s per player, a whole 2-player check 4-7 s (up to 18 s on a loaded machine); n = 12 (3
-players) 15-21 s per player, about 55 s a check. Hence ``ipopt_max_states`` = 8 by default (12
-fits the default budget, the IPOPT lane then checks one attempt a minute). A check that comes
-while one runs and another waits is skipped (busy), by design.
+players) 15-21 s per player, about 55 s a check. Hence ``ipopt_max_states`` = 8 by default. Live
+(``benchmarks/results/verify_live*.json``, a loaded machine, ``--verify-every 20`` in real
+time): the IPOPT route checked 2-player games in 6.6-10 s median (17-19 s max), 16-19 % of the
+2-player attempts (the saddle route all of them), every one ``ok``; 12 states did not fit (the
+default budget cancelled it; with 400 s the ego's best response hit IPOPT's 40 s limit). A
+check that comes while one runs and another waits is skipped (busy), by design.
 """
 
 from __future__ import annotations
