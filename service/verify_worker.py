@@ -44,8 +44,8 @@ Riccati recursion:
    just confirms KKT at the handed point. IPOPT compares gains only where the state has mass,
    so this route (alone) solves the game with an identification covariance ``x0_cov = s I``,
    ``s = min(ipopt_x0_cov, ipopt_x0_tilt / max_{theta_i > 0} theta_i lam_max(Z^i_0))`` (``Z^i_0``: the
-   cost-to-go of the Riccati profile, :func:`identification_scale`), i.e. a tenth of the x0
-   term's breakdown bound: the feedback best response does not depend on ``x0_cov`` (dynamic
+   cost-to-go of the Riccati profile, :func:`identification_scale`), i.e. at most a tenth of
+   the x0 term's breakdown bound (there is none for theta_i <= 0): the feedback best response does not depend on ``x0_cov`` (dynamic
    programming: it is optimal for every initial state), the risk criterion of the planner's
    game is not changed (the gaps are evaluated in the game as it is, ``x0_cov = 0``). Gain
    difference and Nash gap as in 2. IPOPT not converging is ``failed`` (no verdict), unless it
