@@ -1,0 +1,26 @@
+"""Performance work on the solver path must not change the plans: the planner loop the service
+runs, on world states recorded in the bench_loop highway scene (1 ego + 3 and + 6 humans, a cold
+start and a later stretch, warm starts chained), gives the plans recorded before the work
+(``tests/solvers/data/plan_regression.json``, written by ``plan_regression.write_fixture``
+from the code of main at 91a14c7) to within 1e-6 (m, m/s, rad, m/s2), with the same iteration
+counts, breakdown shrinks and shield decisions."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from plan_regression import FIXTURE, largest_difference, replan
+
+TOL = 1e-6
+CASES = json.loads(FIXTURE.read_text())["cases"]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"{c['humans']}humans-step{c['states'][0]['step']}" for c in CASES])
+def test_plans_are_those_recorded_before_the_speed_work(case):
+    new = replan(case)
+    assert len(new) == len(case["plans"])
+    worst = [(k, largest_difference(ref, got)) for k, (ref, got) in enumerate(zip(case["plans"], new))]
+    bad = [(k, d) for k, d in worst if not d <= TOL]
+    assert not bad, f"plans changed (state index, largest difference): {bad}"
