@@ -1060,3 +1060,98 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             x0_term = r0 if (status == OK or (status == BREAKDOWN and bad_step == -1 and i <= bad_player)) else 0
             tmax[i], tmin[i] = _bounds_from(Hs[i], count, H0[i], x0_term, Sb, Lr, S0, L0w)
     return P, alpha, J, status, bad_player, bad_step, tmax, tmin
+
+
+# -- the clamped rollout of the iterative LEQ loop -----------------------------------------------
+#
+# ``solvers.ileq``'s forward pass, step by step as ``ControlBounds.clamp`` (its reference, kept in
+# Python) does it, in the same order: the rate band, the box, the acceleration along the path, the
+# brake release near standstill, the velocity bound, the heading bound.
+
+
+@njit(cache=True, inline="always")
+def _fmax(a, b):
+    """max(a, b) propagating NaN as np.maximum does."""
+    return a if (a >= b or a != a) else b
+
+
+@njit(cache=True, inline="always")
+def _fmin(a, b):
+    """min(a, b) propagating NaN as np.minimum does."""
+    return a if (a <= b or a != a) else b
+
+
+@njit(cache=True)
+def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, lo, hi, rate, u_prev,
+                           vel_row, v_lo, v_hi, lon_of, lat_row, lat_ratio, release_dt, rel_jerk_margin,
+                           rows, lat, stop):
+    """x_{t+1} = A x_t + B u_t from x0 [n] with u_t = Uref_t - P_t (x_t - Xref_t) - eps d_t
+    (``feedback``; else u_t = Uref_t), clamped to the bounds when ``bounded`` (the arrays of
+    ``ControlBounds``; rows, lat, stop its index sets ``_rows``, ``_lat``, ``_stop``;
+    rel_jerk_margin = ``models.vehicle.RELEASE_MARGIN``). Returns X [T+1, n], U [T, M]."""
+    T, M = Uref.shape
+    n = x0.shape[0]
+    X = np.empty((T + 1, n))
+    U = np.empty((T, M))
+    X[0] = x0
+    dx = np.empty(n)
+    Ax = np.empty(n)
+    for t in range(T):
+        u = U[t]
+        if feedback:
+            for j in range(n):
+                dx[j] = X[t, j] - Xref[t, j]
+            for c in range(M):
+                s = 0.0
+                for j in range(n):
+                    s += P[t, c, j] * dx[j]
+                u[c] = Uref[t, c] - s - eps * d[t, c]
+        else:
+            for c in range(M):
+                u[c] = Uref[t, c]
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += A[i, j] * X[t, j]
+            Ax[i] = s
+        if bounded:
+            for c in range(M):
+                ub = u_prev[c] if t == 0 else U[t - 1, c]
+                v = _fmin(_fmax(u[c], ub - rate[c]), ub + rate[c])
+                u[c] = _fmin(_fmax(v, lo[c]), hi[c])
+            for k in range(lat.shape[0]):  # along the path within [lo, hi] of a_x (changes a_x)
+                cy = lat[k]
+                cx = lon_of[cy]
+                vx = Ax[vel_row[cx]]
+                vy = Ax[lat_row[cy]]
+                speed = np.hypot(vx, vy)
+                if vx > 0.0 and speed > 1e-6:
+                    along = (vx * u[cx] + vy * u[cy]) / speed
+                    over = _fmax(along - hi[cx], 0.0) - _fmax(lo[cx] - along, 0.0)
+                    u[cx] = u[cx] - over * speed / vx
+            for k in range(stop.shape[0]):  # models.vehicle.release_decel
+                c = stop[k]
+                v = _fmax(Ax[vel_row[c]], 0.0)
+                J = rel_jerk_margin * (rate[c] / release_dt)
+                dmax = _fmin(v / release_dt, J * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * v / J)
+                                                - 0.5 * release_dt))
+                u[c] = _fmax(u[c], -dmax)
+            for k in range(rows.shape[0]):
+                c = rows[k]
+                r = vel_row[c]
+                b = B[r, c]
+                u[c] = _fmin(_fmax(u[c], (v_lo[c] - Ax[r]) / b), (v_hi[c] - Ax[r]) / b)
+            for k in range(lat.shape[0]):  # |v_y| <= lat_ratio max(v_x, 0) at t + 1
+                cy = lat[k]
+                cx = lon_of[cy]
+                ry = lat_row[cy]
+                rx = vel_row[cx]
+                vmax = lat_ratio * _fmax(Ax[rx] + B[rx, cx] * u[cx], 0.0)
+                b = B[ry, cy]
+                u[cy] = _fmin(_fmax(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
+        for i in range(n):
+            s = Ax[i]
+            for c in range(M):
+                s += B[i, c] * u[c]
+            X[t + 1, i] = s
+    return X, U

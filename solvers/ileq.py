@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from riskgame.models.costs import PlayerCost, quadratize
-from riskgame.models.vehicle import release_decel
+from riskgame.models.vehicle import RELEASE_MARGIN, release_decel
 
 from .lq_game import BreakdownError, LQGame, NonUniqueEquilibriumError
 from .riccati import riccati_gains
@@ -106,6 +106,12 @@ class ControlBounds:
         object.__setattr__(self, "_lat", lat)
         stop = self._rows[self.v_lo[self._rows] == 0.0] if math.isfinite(self.release_dt) else np.array([], int)
         object.__setattr__(self, "_stop", stop)
+        object.__setattr__(self, "_kernel_args", (
+            True, *(np.array(getattr(self, k)) for k in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi",
+                                                         "lon_of", "lat_row")),
+            float(self.lat_ratio), float(self.release_dt), float(RELEASE_MARGIN),
+            *(np.array(a, dtype=np.int64) for a in (self._rows, lat, stop))))  # writable copies: one
+        #   compiled specialization of the kernel for every caller
 
     def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
         """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
@@ -202,7 +208,12 @@ class NonlinearGame:
         return R
 
     def rollout(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(X [T+1, n], U [T, M]) from x0 under U [T, M], clamped to the bounds."""
+        """(X [T+1, n], U [T, M]) from x0 under U [T, M], clamped to the bounds (compiled:
+        ``_kernels.clamped_rollout_kernel``; ``rollout_reference`` is the same in Python)."""
+        return _clamped_rollout(self, None, np.array(U, dtype=float), None, None, 0.0)
+
+    def rollout_reference(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``rollout`` step by step in Python with ``ControlBounds.clamp`` (the reference)."""
         X = np.empty((self.T + 1, self.x0.size))
         U = np.array(U, dtype=float)
         X[0] = self.x0
@@ -300,9 +311,59 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
                       reason=None if converged else reason, lq_game=solved, history=tuple(moves))
 
 
+_NO_BOUNDS = (False,) + tuple(np.zeros(1) for _ in range(4)) + (np.zeros(1, np.int64),) + tuple(
+    np.zeros(1) for _ in range(2)) + (np.zeros(1, np.int64),) * 2 + (1.0, 1.0, 1.0) + (np.zeros(0, np.int64),) * 3
+
+
+def _clamped_rollout(game: NonlinearGame, X, U, P, d, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The compiled rollout (``_kernels.clamped_rollout_kernel``): with X None open loop under U,
+    else the feedback pass of ``_rollout_feedback``."""
+    from . import _kernels
+
+    A, B = _dense_dynamics(game)
+    feedback = X is not None
+    if not feedback:
+        X, P, d = np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1))
+    x0 = np.array(X[0] if feedback else game.x0, dtype=np.float64)
+    args = game.bounds._kernel_args if game.bounds is not None else _NO_BOUNDS
+    return _kernels.clamped_rollout_kernel(A, B, x0, X, U, P, d, float(eps), feedback, *args)
+
+
+def _dense_dynamics(game: NonlinearGame) -> tuple[np.ndarray, np.ndarray]:
+    """A, B as C-contiguous, writable float64 (the kernel's one compiled signature)."""
+    out = []
+    for M in (game.A, game.B):
+        if not (M.flags.c_contiguous and M.flags.writeable and M.dtype == np.float64):
+            M = np.array(M, dtype=np.float64, order="C")
+        out.append(M)
+    return out[0], out[1]
+
+
+def warm_up_rollout() -> None:
+    """Load (or compile) the rollout kernel in both of its uses (``riccati.warm_up`` calls it)."""
+    from riskgame.models.dynamics import agent_matrices
+
+    A, B = agent_matrices(0.1)
+    b = ControlBounds(lo=-np.ones(2), hi=np.ones(2), rate=np.ones(2), u_prev=np.zeros(2), vel_row=[2, 3],
+                      v_lo=np.zeros(2), v_hi=np.ones(2), lon_of=[-1, 0], lat_row=[-1, 3], lat_ratio=0.2,
+                      release_dt=0.1)
+    game = NonlinearGame(A=A, B=B, W=np.eye(4), costs=(PlayerCost(4),), R=np.eye(2)[None], theta=np.zeros(1),
+                         x0=np.zeros(4), m=(2,), T=2, dt=0.1, bounds=b)
+    X, U = game.rollout(np.zeros((2, 2)))
+    _rollout_feedback(game, X, U, np.zeros((2, 2, 4)), np.zeros((2, 2)), 1.0)
+
+
 def _rollout_feedback(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,
                       d: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
-    """x_{t+1} = A x + B u with u_t = U_t - P_t (x_t - X_t) - eps d_t (clamped to the bounds)."""
+    """x_{t+1} = A x + B u with u_t = U_t - P_t (x_t - X_t) - eps d_t (clamped to the bounds),
+    compiled (``_rollout_feedback_reference`` is the same in Python)."""
+    return _clamped_rollout(game, np.ascontiguousarray(X), np.ascontiguousarray(U), np.ascontiguousarray(P),
+                            np.ascontiguousarray(d), eps)
+
+
+def _rollout_feedback_reference(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,
+                                d: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """``_rollout_feedback`` step by step in Python with ``ControlBounds.clamp``."""
     Xn = np.empty_like(X)
     Un = np.empty_like(U)
     Xn[0] = X[0]
