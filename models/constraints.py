@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 INACTIVE = -1e3  # value of g [m or m/s] at steps where a constraint does not apply
+_NO_SLACK = np.zeros((1, 1))
+_NO_SLACK.setflags(write=False)  # typed as a slack is (read-only): one compiled specialization
 
 
 def _tuple(x, K: int, name: str) -> tuple:
@@ -126,6 +128,22 @@ class Spacing:
         return s * s * (3.0 - 2.0 * s), np.where(inner, -dgam_ds * np.sign(dy) / span, 0.0)
 
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(g [T+1, K], dg/dx[cols] [T+1, K, 6]) along X [T+1, n], compiled
+        (``models._cost_kernels.spacing_evaluate``; ``evaluate_reference`` is the same in numpy)."""
+        from . import _cost_kernels
+
+        has_slack = self.slack is not None
+        slack = self.slack if has_slack and self.slack.shape[0] == X.shape[0] else None
+        if has_slack and slack is None:  # a slack of another horizon: numpy's broadcasting error
+            return self.evaluate_reference(X)
+        return _cost_kernels.spacing_evaluate(
+            np.ascontiguousarray(X, dtype=np.float64), int(self.f), self._l, float(self.len_f), self.len_l,
+            float(self.wid_f), self.wid_l, float(self.s0), float(self.time_headway), float(self.decel),
+            float(self.lateral_gate), float(self.eps), slack if has_slack else _NO_SLACK, has_slack,
+            bool(self.lateral_push), INACTIVE)
+
+    def evaluate_reference(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``evaluate`` in numpy (the reference of the compiled kernel)."""
         L = self._l
         xf, yf, vf = X[:, self.f, None], X[:, self.f + 1, None], X[:, self.f + 2, None]
         xl, yl, vl = X[:, L], X[:, L + 1], X[:, L + 2]

@@ -307,15 +307,20 @@ class PlayerCost:
                     and getattr(t, "n", None) == self.n):
                 raise ValueError(f"player cost: {type(t).__name__} is not a cost term over n={self.n}")
         object.__setattr__(self, "terms", terms)
-        # where each squared residual's Jacobian entries go in the stacked [K_total, n] Jacobian
-        flat, rows = [], 0
+        # the stacked squared residuals' Jacobian entries, residual by residual: residual k's
+        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e] (``_cost_kernels``)
+        cols_all, sizes = [], []
         for t in terms:
             if isinstance(t, SquaredResidual):
                 cols = np.atleast_2d(np.asarray(t.cols))
-                flat.append(((rows + np.arange(cols.shape[0]))[:, None] * self.n + cols).ravel())
-                rows += cols.shape[0]
-        object.__setattr__(self, "_flat", np.concatenate(flat) if flat else np.zeros(0, dtype=int))
-        object.__setattr__(self, "_rows", rows)
+                cols_all.append(cols.ravel())
+                sizes += [cols.shape[1]] * cols.shape[0]
+        col = np.concatenate(cols_all).astype(np.int64) if cols_all else np.zeros(0, dtype=np.int64)
+        ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        object.__setattr__(self, "_col", col)
+        object.__setattr__(self, "_ptr", ptr)
+        object.__setattr__(self, "_rows", len(sizes))
+        object.__setattr__(self, "_all_residuals", all(isinstance(t, SquaredResidual) for t in terms))
 
     def without(self, *kinds: type) -> "PlayerCost":
         """The same cost without the terms of the given classes."""
@@ -342,10 +347,12 @@ def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         else:
             term.add_gauss_newton(X, Q, l)
     if rs:
-        Jd = np.zeros((T1, cost._rows * n))
-        Jd[:, cost._flat] = np.concatenate(Js, axis=1)
-        _accumulate(1.0, np.concatenate(rs, axis=1), Jd.reshape(T1, cost._rows, n), X, Q, l)
-    Q = 0.5 * (Q + Q.transpose(0, 2, 1))
+        from . import _cost_kernels
+
+        _cost_kernels.gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
+                                              cost._col, np.ascontiguousarray(X, dtype=np.float64), Q, l)
+    if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
+        Q = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l
 
 

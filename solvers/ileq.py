@@ -147,6 +147,33 @@ class ControlBounds:
         return u
 
 
+def _frozen(a) -> np.ndarray:
+    """A read-only C-contiguous float64 copy of a."""
+    b = np.array(a, dtype=np.float64, order="C")
+    b.setflags(write=False)
+    return b
+
+
+#: effort weights found valid, keyed by their bytes and player sizes (the constrained loop
+#: rebuilds the same game once per outer iteration: check R once)
+_EFFORT_OK: dict[tuple, bool] = {}
+
+
+def _check_effort(R: np.ndarray, m: tuple[int, ...]) -> None:
+    """Every R^ii [m_i, m_i] of R [N, M, M] symmetric positive definite (ValueError naming the player)."""
+    key = (R.shape, m, R.tobytes())
+    if key in _EFFORT_OK:
+        return
+    off = np.concatenate([[0], np.cumsum(m)])
+    for i in range(R.shape[0]):
+        Rii = R[i][off[i]:off[i + 1], off[i]:off[i + 1]]
+        if not np.allclose(Rii, Rii.T) or np.min(np.linalg.eigvalsh(Rii)) <= 0:
+            raise ValueError(f"R: R^ii is not symmetric positive definite (player {i})")
+    if len(_EFFORT_OK) >= 64:
+        _EFFORT_OK.pop(next(iter(_EFFORT_OK)))
+    _EFFORT_OK[key] = True
+
+
 @dataclass(frozen=True)
 class NonlinearGame:
     """A K-player game with linear dynamics and non-quadratic costs.
@@ -176,11 +203,7 @@ class NonlinearGame:
             raise ValueError("bounds: one entry per control")
         if self.R_push is not None and (np.shape(self.R_push) != (self.T, sum(self.m)) or np.any(self.R_push < 0)):
             raise ValueError("R_push: [T, M], non-negative")
-        off = np.concatenate([[0], np.cumsum(self.m)])
-        for i in range(len(self.costs)):
-            Rii = self.R[i][off[i]:off[i + 1], off[i]:off[i + 1]]
-            if not np.allclose(Rii, Rii.T) or np.min(np.linalg.eigvalsh(Rii)) <= 0:
-                raise ValueError(f"R: R^ii is not symmetric positive definite (player {i})")
+        _check_effort(np.asarray(self.R, dtype=float), tuple(self.m))
 
     def lq_approximation(self, X: np.ndarray, theta: np.ndarray) -> LQGame:
         """The LQ game of the costs quadratized about X [T+1, n]."""
@@ -189,10 +212,29 @@ class NonlinearGame:
         l = np.empty((N, T + 1, n))
         for i, c in enumerate(self.costs):
             Q[i], l[i] = quadratize(c, X)
-        return LQGame(A=np.broadcast_to(self.A, (T, n, n)), B=np.broadcast_to(self.B, (T,) + self.B.shape),
-                      W=np.broadcast_to(self.W, (T, n, n)), Q=Q, l=l, R=self.effort_weights(), theta=theta,
-                      x0=self.x0, x0_cov=np.zeros((n, n)), m=self.m, names=self.names, dt=self.dt,
-                      check=False)  # Gauss-Newton Q are PSD by construction; R checked once below
+        Q.setflags(write=False)  # handed over: the LQ game keeps them without a copy
+        l.setflags(write=False)
+        A, B, W, R, x0, x0_cov, factors = self._lq_static()
+        lq = LQGame(A=A, B=B, W=W, Q=Q, l=l, R=R, theta=theta, x0=x0, x0_cov=x0_cov, m=self.m, names=self.names,
+                    dt=self.dt, check=False,  # Gauss-Newton Q are PSD by construction; R checked in __post_init__
+                    factors=factors)
+        if factors is None:  # the first approximation of this game factors W; the others reuse it
+            self.__dict__["_lq_static_parts"] = (A, B, W, R, x0, x0_cov, (lq.noise_factor, lq.x0_factor))
+        return lq
+
+    def _lq_static(self) -> tuple:
+        """The parts of every LQ approximation that do not depend on the path, built once per game:
+        A, B, W per step, R (``effort_weights``), x0, x0_cov = 0, as read-only C-contiguous float64
+        (the LQ game keeps them as they are), and the factors of W and x0_cov once the first
+        approximation has computed them (None before)."""
+        cached = self.__dict__.get("_lq_static_parts")
+        if cached is None:
+            T, n = self.T, self.x0.size
+            parts = (np.broadcast_to(self.A, (T, n, n)), np.broadcast_to(self.B, (T,) + self.B.shape),
+                     np.broadcast_to(self.W, (T, n, n)), self.effort_weights(), self.x0, np.zeros((n, n)))
+            cached = tuple(_frozen(a) for a in parts) + (None,)
+            object.__setattr__(self, "_lq_static_parts", cached)
+        return cached
 
     def effort_weights(self) -> np.ndarray:
         """R [N, T, M, M]: the effort weights per step, with R_push on each owner's diagonal."""

@@ -112,6 +112,9 @@ class LQGame:
     #: validate symmetry, definiteness and block structure (shapes and finiteness are always
     #: checked); the iterative LEQ loop, whose approximations are PSD by construction, skips it
     check: bool = field(default=True, repr=False, compare=False)
+    #: (noise_factor, x0_factor) already known for these W and x0_cov (``with_`` and the iterative
+    #: LEQ loop, whose approximations share one W), trusted as given; None: factored here
+    factors: tuple | None = field(default=None, repr=False, compare=False)
     #: derived: W_t = G_t G_t' with G: [T, n, r]; x0_cov = L0 L0' with L0: [n, r0]
     noise_factor: np.ndarray = field(init=False, repr=False, compare=False)
     x0_factor: np.ndarray = field(init=False, repr=False, compare=False)
@@ -150,8 +153,10 @@ class LQGame:
         object.__setattr__(self, "_offsets", tuple(int(k) for k in np.concatenate([[0], np.cumsum(m)])))
         if self.check:
             self._validate(names)
-        object.__setattr__(self, "noise_factor", _ro(psd_factor(self.W)))
-        object.__setattr__(self, "x0_factor", _ro(psd_factor(self.x0_cov)))
+        G, L0 = self.factors if self.factors is not None else (psd_factor(self.W), psd_factor(self.x0_cov))
+        object.__setattr__(self, "noise_factor", _ro(G))
+        object.__setattr__(self, "x0_factor", _ro(L0))
+        object.__setattr__(self, "factors", None)  # not kept twice
 
     def _validate(self, names: tuple[str, ...]) -> None:
         N = len(self.m)
@@ -214,6 +219,8 @@ class LQGame:
         fields = dict(A=self.A, B=self.B, W=self.W, Q=self.Q, l=self.l, R=self.R,
                       theta=self.theta, x0=self.x0, x0_cov=self.x0_cov, m=self.m,
                       names=self.names, dt=self.dt, check=self.check)
+        if "W" not in changes and "x0_cov" not in changes:
+            fields["factors"] = (self.noise_factor, self.x0_factor)
         fields.update(changes)
         return LQGame(**fields)
 

@@ -1,0 +1,107 @@
+"""Compiled (numba) kernels of the Gauss-Newton cost models (``models/costs.py``) and the spacing
+constraint (``models/constraints.py``); those modules define what is computed, this one only
+computes it. Kernels are cached on disk like the solvers' (``NUMBA_CACHE_DIR``, default
+``~/.cache/riskgame/numba``).
+
+``gauss_newton_accumulate``: a player's stacked squared residuals touch a few state coordinates
+each (1 to 6 of n); their model ``Q += 2 J'J``, ``l += 2 J'(r - J xbar)`` is summed entry by entry
+over each residual's own coordinates, O(T c^2) per residual instead of the dense O(T K n^2).
+"""
+
+from __future__ import annotations
+
+import os as _os
+from pathlib import Path as _Path
+
+_os.environ.setdefault(
+    "NUMBA_CACHE_DIR",
+    str(_Path(_os.environ.get("XDG_CACHE_HOME") or _Path.home() / ".cache") / "riskgame" / "numba"),
+)
+
+import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
+
+
+@njit(cache=True)
+def gauss_newton_accumulate(r, Jv, ptr, col, X, Q, l):
+    """Q [T1, n, n] += 2 J'J and l [T1, n] += 2 J'(r - J X_t) of K residuals r [T1, K] whose
+    Jacobian entries are Jv [T1, nnz], residual k's entries e in ptr[k]..ptr[k+1] at the state
+    coordinates col[e] (no coordinate twice within a residual). Q stays exactly symmetric."""
+    T1, K = r.shape
+    for t in range(T1):
+        for k in range(K):
+            a, b = ptr[k], ptr[k + 1]
+            jx = 0.0
+            for e in range(a, b):
+                jx += Jv[t, e] * X[t, col[e]]
+            res = 2.0 * (r[t, k] - jx)
+            for e in range(a, b):
+                je = Jv[t, e]
+                if je == 0.0:
+                    continue
+                ce = col[e]
+                l[t, ce] += je * res
+                two_je = 2.0 * je
+                for f in range(a, b):
+                    Q[t, ce, col[f]] += two_je * Jv[t, f]
+
+
+@njit(cache=True, inline="always")
+def _fmax(a, b):
+    """max(a, b) propagating NaN as np.maximum does."""
+    return a if (a >= b or a != a) else b
+
+
+@njit(cache=True, inline="always")
+def _fmin(a, b):
+    """min(a, b) propagating NaN as np.minimum does."""
+    return a if (a <= b or a != a) else b
+
+
+@njit(cache=True)
+def spacing_evaluate(X, f, L, len_f, len_l, wid_f, wid_l, s0, time_headway, decel, gate, eps, slack,
+                     has_slack, lateral_push, inactive):
+    """``models.constraints.Spacing.evaluate`` along X [T1, n] for the follower at x[f] and the
+    leaders at x[L[k]]: (g [T1, K], dg/dx[cols] [T1, K, 6]); the formulas are that method's."""
+    T1 = X.shape[0]
+    K = L.shape[0]
+    g = np.empty((T1, K))
+    J = np.zeros((T1, K, 6))
+    for t in range(T1):
+        xf, yf, vf = X[t, f], X[t, f + 1], X[t, f + 2]
+        for k in range(K):
+            j = L[k]
+            xl, yl, vl = X[t, j], X[t, j + 1], X[t, j + 2]
+            if t == 0 or not xf <= xl:
+                g[t, k] = inactive
+                continue
+            gap = (xl - xf) - 0.5 * (len_f + len_l[k])
+            z = (vf * vf - vl * vl) / (2.0 * decel)
+            root = np.sqrt(z * z + eps * eps)
+            smax = 0.5 * (z + root)
+            dz = 0.5 * (1.0 + z / root)
+            req = s0 + time_headway * vf + smax
+            dreq_vf = time_headway + dz * vf / decel
+            dreq_vl = -dz * vl / decel
+            h = req - gap
+            if has_slack:
+                h = h - slack[t, k]
+            dy = yf - yl
+            half = 0.5 * (wid_f + wid_l[k])
+            c = np.abs(dy) - half
+            span = gate + half
+            s = _fmin(_fmax((gate - c) / span, 0.0), 1.0)
+            gam = s * s * (3.0 - 2.0 * s)
+            if s > 0.0 and s < 1.0:
+                dgam = -(6.0 * s * (1.0 - s)) * np.sign(dy) / span
+            else:
+                dgam = 0.0
+            g[t, k] = gam * h
+            lat = dgam * h if lateral_push else 0.0
+            J[t, k, 0] = gam
+            J[t, k, 1] = lat
+            J[t, k, 2] = gam * dreq_vf
+            J[t, k, 3] = -gam
+            J[t, k, 4] = -lat
+            J[t, k, 5] = gam * dreq_vl
+    return g, J
