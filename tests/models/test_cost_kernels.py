@@ -1,0 +1,82 @@
+"""The compiled cost kernels (``models/_cost_kernels.py``) against their numpy references: the
+spacing constraint's value and Jacobian (``Spacing.evaluate_reference``) and a player's
+Gauss-Newton model summed residual by residual (``quadratize``) against the dense sum of every
+term's own model (``add_gauss_newton``), to 1e-12 relative. The derivatives themselves are checked
+against central differences in test_costs.py and test_costs_constraints.py."""
+
+import numpy as np
+import pytest
+
+from riskgame.models.constraints import Bound, Spacing
+from riskgame.models.costs import Hinge, Path, Penalty, PlayerCost, Proximity, Tracking, quadratize
+
+N_AGENTS, T1 = 4, 31
+n = 4 * N_AGENTS
+
+
+def path(rng, spread=1.0):
+    X = np.zeros((T1, n))
+    for k in range(N_AGENTS):
+        X[:, 4 * k] = 20.0 * k * spread + np.cumsum(rng.uniform(1.0, 3.0, T1)) * rng.choice([0.3, 1.0])
+        X[:, 4 * k + 1] = rng.uniform(-3.0, 3.0) + rng.normal(0.0, 0.6, T1)
+        X[:, 4 * k + 2] = rng.uniform(0.0, 32.0, T1)
+        X[:, 4 * k + 3] = rng.normal(0.0, 0.5, T1)
+    return X
+
+
+def spacings(rng):
+    out = []
+    for f in range(N_AGENTS):
+        leaders = tuple(4 * j for j in range(N_AGENTS) if j != f)
+        for push in (True, False):
+            for slack in (None, rng.uniform(0.0, 3.0, (T1, len(leaders)))):
+                out.append(Spacing(n, 4 * f, leaders, tuple(("gap", f, j, push) for j in leaders),
+                                   len_l=tuple(rng.uniform(4.0, 12.0, len(leaders))), wid_l=1.9,
+                                   lateral_push=push, slack=slack))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_spacing_equals_its_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    X = path(rng, spread=rng.choice([0.2, 1.0]))
+    for c in spacings(rng):
+        g, J = c.evaluate(X)
+        gr, Jr = c.evaluate_reference(X)
+        np.testing.assert_allclose(g, gr, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(J, Jr, rtol=1e-12, atol=1e-12)
+
+
+def player_cost(rng, f: int) -> PlayerCost:
+    others = tuple(4 * j for j in range(N_AGENTS) if j != f)
+    sp = [c for c in spacings(rng) if c.f == 4 * f][0]
+    bound = Bound(n, (4 * f + 2, 4 * f + 2), (1.0, -1.0), (30.0, 0.0), (("v_max", f), ("v_min", f)))
+    return PlayerCost(n, (
+        Tracking(n, 4 * f + 2, 25.0, 1.0), Tracking(n, 4 * f + 3, 0.0, 2.0),
+        Path(n, 4 * f, np.array([0.0, 100.0, 200.0]), np.array([0.0, 0.0, 3.2]), 5.0),
+        Hinge(n, 4 * f + 1, 1.0, 2.0, 2.0, 4 * f, 1e9, 50.0), Hinge(n, 4 * f + 1, -1.0, -2.0, -2.0, 4 * f, 1e9, 50.0),
+        Proximity(n, 4 * f, others, 40.0, Lx=9.0, Ly=2.6),
+        Penalty(sp, rng.uniform(0.0, 5.0, (T1, len(others))), 20.0),
+        Penalty(bound, rng.uniform(0.0, 1.0, (T1, 2)), 80.0)))
+
+
+def dense_model(cost: PlayerCost, X):
+    Q, l = np.zeros((T1, n, n)), np.zeros((T1, n))
+    for t in cost.terms:
+        t.add_gauss_newton(X, Q, l)
+    return 0.5 * (Q + Q.transpose(0, 2, 1)), l
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sparse_gauss_newton_sum_equals_the_dense_one(seed):
+    rng = np.random.default_rng(100 + seed)
+    X = path(rng, spread=0.3)
+    for f in range(N_AGENTS):
+        cost = player_cost(rng, f)
+        Q, l = quadratize(cost, X)
+        Qr, lr = dense_model(cost, X)
+        assert np.array_equal(Q, Q.transpose(0, 2, 1))  # exactly symmetric
+        scale = max(1.0, np.abs(Qr).max())
+        np.testing.assert_allclose(Q, Qr, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(l, lr, rtol=0, atol=1e-12 * max(1.0, np.abs(lr).max()))
+        assert np.abs(Qr).max() > 0
