@@ -105,3 +105,48 @@ def spacing_evaluate(X, f, L, len_f, len_l, wid_f, wid_l, s0, time_headway, dece
             J[t, k, 4] = -lat
             J[t, k, 5] = gam * dreq_vl
     return g, J
+
+
+@njit(cache=True)
+def proximity_residual(X, pi, J_idx, Lx, Ly):
+    """``models.costs.Proximity.residual`` along X [T1, n] for the agent at x[pi] and the others
+    at x[J_idx[k]]: (r [T1, K], dr/d(pix, piy, pjx, pjy) [T1, K, 4]); the formulas are that method's."""
+    T1 = X.shape[0]
+    K = J_idx.shape[0]
+    r = np.zeros((T1, K))
+    J = np.zeros((T1, K, 4))
+    Lx2, Ly2 = Lx ** 2, Ly ** 2
+    for t in range(T1):
+        for k in range(K):
+            j = J_idx[k]
+            dx = X[t, pi] - X[t, j]
+            dy = X[t, pi + 1] - X[t, j + 1]
+            d = np.sqrt((dx / Lx) ** 2 + (dy / Ly) ** 2)
+            if d < 1.0:
+                ds = _fmax(d, 1e-9)
+                gx = dx / (Lx2 * ds)
+                gy = dy / (Ly2 * ds)
+                r[t, k] = 1.0 - d
+                J[t, k, 0] = -gx
+                J[t, k, 1] = -gy
+                J[t, k, 2] = gx
+                J[t, k, 3] = gy
+    return r, J
+
+
+@njit(cache=True)
+def penalty_residual(g, J, lam, mu):
+    """``models.costs.Penalty.residual`` from the constraint's g [T1, K], J [T1, K, c]:
+    z = g + lam / mu where z > 0 (else 0), and J there (else 0)."""
+    T1, K = g.shape
+    c = J.shape[2]
+    r = np.zeros((T1, K))
+    Jm = np.zeros((T1, K, c))
+    for t in range(T1):
+        for k in range(K):
+            z = g[t, k] + lam[t, k] / mu
+            if z > 0:
+                r[t, k] = z
+                for e in range(c):
+                    Jm[t, k, e] = J[t, k, e]
+    return r, Jm

@@ -193,6 +193,15 @@ class Bound:
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         g = self._s * (X[:, self._i] - self._b)
         g[0] = INACTIVE
-        J = np.broadcast_to(self._s[None, :, None], (X.shape[0], self._i.size, 1)).copy()
-        J[0] = 0.0
-        return g, J
+        return g, self._jacobian(X.shape[0]).copy()
+
+    def _jacobian(self, T1: int) -> np.ndarray:
+        """dg/dx[cols] [T1, K, 1]: sign_k at steps 1..T, 0 at step 0 (built once per T1)."""
+        cache = self.__dict__.setdefault("_J", {})
+        J = cache.get(T1)
+        if J is None:
+            J = np.broadcast_to(self._s[None, :, None], (T1, self._i.size, 1)).copy()
+            J[0] = 0.0
+            J.setflags(write=False)
+            cache[T1] = J
+        return J

@@ -31,6 +31,7 @@ Terms:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -236,13 +237,21 @@ class Proximity(SquaredResidual):
         if not (self.Lx > 0 and self.Ly > 0):
             raise ValueError("proximity: half-axes must be positive")
         object.__setattr__(self, "weight", _nonneg("proximity", self.weight))
-        object.__setattr__(self, "_j", np.array(pj))
+        object.__setattr__(self, "_j", np.array(pj, dtype=np.int64))
 
     @property
     def cols(self) -> np.ndarray:
         return np.array([(self.pi, self.pi + 1, j, j + 1) for j in self.pj])
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.proximity_residual``); ``residual_reference`` is the
+        same in numpy."""
+        from . import _cost_kernels
+
+        return _cost_kernels.proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
+                                                self._j, float(self.Lx), float(self.Ly))
+
+    def residual_reference(self, X):
         dx = X[:, self.pi, None] - X[:, self._j]
         dy = X[:, self.pi + 1, None] - X[:, self._j + 1]
         d = np.sqrt((dx / self.Lx) ** 2 + (dy / self.Ly) ** 2)
@@ -273,6 +282,7 @@ class Penalty(SquaredResidual):
             raise ValueError("penalty: multipliers must be >= 0 and finite, mu > 0")
         lam.setflags(write=False)
         object.__setattr__(self, "lam", lam)
+        object.__setattr__(self, "_lam_c", np.array(lam))  # writable C copy: one compiled signature
 
     @property
     def n(self) -> int:
@@ -287,6 +297,17 @@ class Penalty(SquaredResidual):
         return 0.5 * self.mu
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.penalty_residual``); ``residual_reference`` is the same
+        in numpy."""
+        from . import _cost_kernels
+
+        g, J = self.constraint.evaluate(X)
+        if self.lam.shape != g.shape:  # numpy's broadcasting (or its error)
+            return self.residual_reference(X)
+        return _cost_kernels.penalty_residual(np.ascontiguousarray(g, dtype=np.float64),
+                                              np.ascontiguousarray(J, dtype=np.float64), self._lam_c, float(self.mu))
+
+    def residual_reference(self, X):
         g, J = self.constraint.evaluate(X)
         z = g + self.lam / self.mu
         active = z > 0
@@ -341,7 +362,7 @@ def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     for term in cost.terms:
         if isinstance(term, SquaredResidual):
             r, J = term.residual(X)
-            sw = np.sqrt(term.weight)
+            sw = math.sqrt(term.weight)
             rs.append(sw * r.reshape(T1, -1))
             Js.append(sw * J.reshape(T1, -1))
         else:

@@ -80,3 +80,21 @@ def test_sparse_gauss_newton_sum_equals_the_dense_one(seed):
         np.testing.assert_allclose(Q, Qr, rtol=0, atol=1e-12 * scale)
         np.testing.assert_allclose(l, lr, rtol=0, atol=1e-12 * max(1.0, np.abs(lr).max()))
         assert np.abs(Qr).max() > 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_proximity_and_penalty_residuals_equal_their_numpy_references(seed):
+    rng = np.random.default_rng(200 + seed)
+    X = path(rng, spread=0.1)
+    active = set()
+    for f in range(N_AGENTS):
+        cost = player_cost(rng, f)
+        for term in cost.terms:
+            if isinstance(term, (Proximity, Penalty)):
+                r, J = term.residual(X)
+                rr, Jr = term.residual_reference(X)
+                np.testing.assert_allclose(r, rr, rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(J, Jr, rtol=1e-12, atol=1e-12)
+                if np.any(r > 0):
+                    active.add(type(getattr(term, "constraint", term)).__name__)
+    assert active == {"Proximity", "Spacing", "Bound"}  # every kind was active somewhere
