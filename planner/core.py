@@ -159,15 +159,19 @@ def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0)
 
 def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: float) -> tuple:
     o, c = NX * k, NU * k
+    # the columns as Python floats first (the same arithmetic, without a numpy scalar per access)
+    px, py, vxs, vys = (X[:, o + j].tolist() for j in (PX, PY, VX, VY))
+    ax, ay = U[:, c].tolist(), U[:, c + 1].tolist()
+    last = len(ax) - 1
     pts = []
     for s in range(1, X.shape[0]):
-        vx, vy = X[s, o + VX], X[s, o + VY]
+        vx, vy = vxs[s], vys[s]
         speed = math.hypot(vx, vy)
         heading = math.atan2(vy, vx) if speed > 1e-3 else 0.0
-        a = U[min(s, U.shape[0] - 1)]
-        along = (a[c] * vx + a[c + 1] * vy) / speed if speed > 1e-3 else float(a[c])
-        pts.append(TrajectoryPoint(t=t0 + s * dt, x=float(X[s, o + PX] + x_off), y=float(X[s, o + PY]),
-                                   speed=float(speed), heading=float(heading), accel=float(along)))
+        a = min(s, last)
+        along = (ax[a] * vx + ay[a] * vy) / speed if speed > 1e-3 else ax[a]
+        pts.append(TrajectoryPoint(t=t0 + s * dt, x=float(px[s] + x_off), y=py[s], speed=speed, heading=heading,
+                                   accel=along))
     return tuple(pts)
 
 
@@ -257,7 +261,8 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
         preds = {vid: _points(result.X, result.U, k, state.time, config.dt, spec.x_offset)
                  for k, vid in enumerate(spec.ids) if k > 0}
         scale = config.risk_scale
-        used = {vid: user_theta(result.theta[k], bounds[k], scale) for k, vid in enumerate(spec.ids)}
+        # Python floats: the codec converts the plan directly (a numpy scalar sends it the slow way)
+        used = {vid: float(user_theta(result.theta[k], bounds[k], scale)) for k, vid in enumerate(spec.ids)}
         humans = {h: HumanEstimate(e.cmetric, used[h], e.cls, e.window_s) for h, e in humans.items()}
         feasible = cres.violation <= config.al.tol
         reason = result.reason
