@@ -314,6 +314,18 @@ class Penalty(SquaredResidual):
         return np.where(active, z, 0.0), np.where(active[..., None], J, 0.0)
 
 
+def _layout(term: SquaredResidual) -> tuple[np.ndarray, int, int]:
+    """(cols raveled [K c] int64, K, c) of a squared residual's ``cols``, kept on the term (its
+    cols never change: the terms are frozen)."""
+    store = getattr(term, "__dict__", {})
+    lay = store.get("_layout")
+    if lay is None:
+        cols = np.atleast_2d(np.asarray(term.cols))
+        lay = (cols.ravel().astype(np.int64), cols.shape[0], cols.shape[1])
+        store["_layout"] = lay
+    return lay
+
+
 @dataclass(frozen=True)
 class PlayerCost:
     """A player's state cost over the joint state x [n]: a tuple of terms, summed."""
@@ -333,10 +345,10 @@ class PlayerCost:
         cols_all, sizes = [], []
         for t in terms:
             if isinstance(t, SquaredResidual):
-                cols = np.atleast_2d(np.asarray(t.cols))
-                cols_all.append(cols.ravel())
-                sizes += [cols.shape[1]] * cols.shape[0]
-        col = np.concatenate(cols_all).astype(np.int64) if cols_all else np.zeros(0, dtype=np.int64)
+                flat, K, c = _layout(t)
+                cols_all.append(flat)
+                sizes += [c] * K
+        col = np.concatenate(cols_all) if cols_all else np.zeros(0, dtype=np.int64)
         ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         object.__setattr__(self, "_col", col)
         object.__setattr__(self, "_ptr", ptr)
