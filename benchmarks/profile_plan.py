@@ -245,10 +245,24 @@ def main(argv=None) -> dict:
     ap.add_argument("--states", help=argparse.SUPPRESS)  # internal: record one scene into this pickle
     ap.add_argument("--humans", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--keep-states", metavar="DIR", help="keep the recorded states (pickles) in DIR")
+    ap.add_argument("--replay", metavar="DIR", help="only replay the states recorded in DIR (states-<k>.pkl) "
+                                                    "and write the summaries to --out (benchmarks.before_after)")
+    ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.states:
         Path(args.states).write_bytes(pickle.dumps(record(args.humans, args.steps)))
         return {}
+    if args.replay:
+        from riskgame.solvers.riccati import warm_up
+
+        warm_up()
+        res = {}
+        for k in HUMANS:
+            states = pickle.loads((Path(args.replay) / f"states-{k}.pkl").read_bytes())
+            replay(k, states[:5])  # warm: every path taken once
+            res[k] = summarize(replay(k, states)["rows"])
+        Path(args.out).write_text(json.dumps(res))
+        return res
     from riskgame.solvers.riccati import warm_up
 
     warm_up()

@@ -1,0 +1,88 @@
+"""Before / after in one run: the planner service's state -> plan latency over Zenoh
+(``benchmarks.bench_loop``'s cases) and the in-process time per plan phase
+(``benchmarks.profile_plan``'s replay of recorded states), for this source tree and another one
+(the "before", e.g. main's commit exported with ``git archive``), run alternately so that the
+machine's load (noted per run) hits both alike.
+
+The other tree is given as a folder holding a ``riskgame`` package (its subpackages as the
+installed layout has them: ``riskgame/models``, ``riskgame/solvers``, ...), put on PYTHONPATH for
+its runs; every run starts in a folder outside both trees.
+
+Run: ``python -m benchmarks.before_after --before DIR [--steps 300] [--states DIR]``; writes
+``benchmarks/results/before_after.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from benchmarks.bench_loop import latency_case
+
+RESULTS = Path(__file__).resolve().parent / "results" / "before_after.json"
+HERE = Path(__file__).resolve().parent
+
+
+def _env(pythonpath: list[str]) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(pythonpath)
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(prog="before_after")
+    ap.add_argument("--before", required=True, help="folder with the 'before' riskgame package")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--humans", type=int, nargs="+", default=[1, 3, 6])
+    ap.add_argument("--states", help="folder of states-<k>.pkl (benchmarks.profile_plan --keep-states): "
+                                     "also the in-process replay, before and after")
+    args = ap.parse_args(argv)
+    out = {"before": str(Path(args.before).resolve()), "cpu_count": os.cpu_count(), "steps": args.steps,
+           "latency": [], "replay": {}}
+    with tempfile.TemporaryDirectory(prefix="riskgame-ba-") as tmp:
+        bench = Path(tmp) / "bench"
+        shutil.copytree(HERE, bench / "benchmarks", ignore=shutil.ignore_patterns("results", "__pycache__"))
+        trees = {"before": _env([str(Path(args.before).resolve()), str(bench)]), "after": _env([str(bench)])}
+        run_dir = Path(tmp) / "run"
+        run_dir.mkdir()
+        print(f"state -> plan latency over Zenoh, before vs after, {args.steps} lock-step steps per run")
+        print(f"{'humans':>6} {'':>6} {'p50 ms':>8} {'p99 ms':>8} {'fallback':>8} {'load':>5}")
+        for i, k in enumerate(args.humans):
+            order = ("before", "after") if i % 2 == 0 else ("after", "before")
+            row = {"humans": k}
+            for which in order:
+                r = latency_case(k, args.steps, env=trees[which], cwd=str(run_dir))
+                row[which] = r
+                print(f"{k:>6} {which:>6} {r['latency_ms_median']:8.2f} {r['latency_ms_p99']:8.2f} "
+                      f"{r['fallback_steps']:8d} {r['load_1min_before']:5.2f}", flush=True)
+            out["latency"].append(row)
+        if args.states:
+            for which in ("before", "after"):
+                f = Path(tmp) / f"replay-{which}.json"
+                load = os.getloadavg()[0]
+                subprocess.run([sys.executable, "-m", "benchmarks.profile_plan", "--replay",
+                                str(Path(args.states).resolve()), "--out", str(f)], check=True, env=trees[which],
+                               cwd=str(run_dir))
+                out["replay"][which] = {"load_1min_before": load, **json.loads(f.read_text())}
+            print("in-process state -> plan bytes (profile_plan replay of the same recorded states), ms per plan")
+            print(f"{'humans':>6} {'before p50':>10} {'after p50':>10} {'before mean':>11} {'after mean':>10} "
+                  f"{'before p99':>10} {'after p99':>10}")
+            for k in args.humans:
+                b, a = out["replay"]["before"][str(k)], out["replay"]["after"][str(k)]
+                print(f"{k:>6} {b['total_ms_median']:10.2f} {a['total_ms_median']:10.2f} {b['total_ms_mean']:11.2f} "
+                      f"{a['total_ms_mean']:10.2f} {b['total_ms_p99']:10.2f} {a['total_ms_p99']:10.2f}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
