@@ -23,27 +23,29 @@ from numba import njit  # noqa: E402
 
 
 @njit(cache=True)
-def gauss_newton_accumulate(r, Jv, ptr, col, X, Q, l):
-    """Q [T1, n, n] += 2 J'J and l [T1, n] += 2 J'(r - J X_t) of K residuals r [T1, K] whose
-    Jacobian entries are Jv [T1, nnz], residual k's entries e in ptr[k]..ptr[k+1] at the state
-    coordinates col[e] (no coordinate twice within a residual). Q stays exactly symmetric."""
+def gauss_newton_accumulate(r, Jv, ptr, col, sw, X, Q, l):
+    """Q [T1, n, n] += 2 J'J and l [T1, n] += 2 J'(r - J X_t) of K residuals sw_k r_k, sw [K]
+    their square-root weights, r [T1, K], whose unweighted Jacobian entries are Jv [T1, nnz],
+    residual k's entries e in ptr[k]..ptr[k+1] at the state coordinates col[e] (no coordinate
+    twice within a residual). Q stays exactly symmetric."""
     T1, K = r.shape
     for t in range(T1):
         for k in range(K):
             a, b = ptr[k], ptr[k + 1]
+            w = sw[k]
             jx = 0.0
             for e in range(a, b):
-                jx += Jv[t, e] * X[t, col[e]]
-            res = 2.0 * (r[t, k] - jx)
+                jx += (w * Jv[t, e]) * X[t, col[e]]
+            res = 2.0 * (w * r[t, k] - jx)
             for e in range(a, b):
-                je = Jv[t, e]
+                je = w * Jv[t, e]
                 if je == 0.0:
                     continue
                 ce = col[e]
                 l[t, ce] += je * res
                 two_je = 2.0 * je
                 for f in range(a, b):
-                    Q[t, ce, col[f]] += two_je * Jv[t, f]
+                    Q[t, ce, col[f]] += two_je * (w * Jv[t, f])
 
 
 @njit(cache=True, inline="always")

@@ -370,20 +370,21 @@ def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     T1, n = X.shape
     Q = np.zeros((T1, n, n))
     l = np.zeros((T1, n))
-    rs, Js = [], []  # every squared residual at once: one product for all of them
+    rs, Js, sw = [], [], []  # every squared residual at once: one pass for all of them
     for term in cost.terms:
         if isinstance(term, SquaredResidual):
             r, J = term.residual(X)
-            sw = math.sqrt(term.weight)
-            rs.append(sw * r.reshape(T1, -1))
-            Js.append(sw * J.reshape(T1, -1))
+            rs.append(r.reshape(T1, -1))
+            Js.append(J.reshape(T1, -1))
+            sw += [math.sqrt(term.weight)] * rs[-1].shape[1]
         else:
             term.add_gauss_newton(X, Q, l)
     if rs:
         from . import _cost_kernels
 
         _cost_kernels.gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
-                                              cost._col, np.ascontiguousarray(X, dtype=np.float64), Q, l)
+                                              cost._col, np.array(sw), np.ascontiguousarray(X, dtype=np.float64),
+                                              Q, l)
     if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
         Q = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l
