@@ -193,7 +193,7 @@ class Bound:
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         g = self._s * (X[:, self._i] - self._b)
         g[0] = INACTIVE
-        return g, self._jacobian(X.shape[0]).copy()
+        return g, self._jacobian(X.shape[0])  # read-only, shared
 
     def _jacobian(self, T1: int) -> np.ndarray:
         """dg/dx[cols] [T1, K, 1]: sign_k at steps 1..T, 0 at step 0 (built once per T1)."""

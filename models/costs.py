@@ -364,12 +364,18 @@ class PlayerCost:
         return PlayerCost(self.n, self.terms + tuple(terms))
 
 
-def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def quadratize(cost: PlayerCost, X: np.ndarray, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Gauss–Newton model ``1/2 x'Q_t x + l_t'x`` of the state cost about X [T+1, n]: the sum of
-    its terms' models. Returns Q [T+1, n, n] (PSD, symmetric), l [T+1, n]."""
+    its terms' models. Returns Q [T+1, n, n] (PSD, symmetric), l [T+1, n]; ``out``: (Q, l)
+    C-contiguous float64 arrays of those shapes to write them into (overwritten)."""
     T1, n = X.shape
-    Q = np.zeros((T1, n, n))
-    l = np.zeros((T1, n))
+    if out is None:
+        Q = np.zeros((T1, n, n))
+        l = np.zeros((T1, n))
+    else:
+        Q, l = out
+        Q[...] = 0.0
+        l[...] = 0.0
     rs, Js, sw = [], [], []  # every squared residual at once: one pass for all of them
     for term in cost.terms:
         if isinstance(term, SquaredResidual):
@@ -386,7 +392,7 @@ def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]
                                               cost._col, np.array(sw), np.ascontiguousarray(X, dtype=np.float64),
                                               Q, l)
     if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
-        Q = 0.5 * (Q + Q.transpose(0, 2, 1))
+        Q[...] = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l
 
 

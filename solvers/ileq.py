@@ -211,7 +211,7 @@ class NonlinearGame:
         Q = np.empty((N, T + 1, n, n))
         l = np.empty((N, T + 1, n))
         for i, c in enumerate(self.costs):
-            Q[i], l[i] = quadratize(c, X)
+            quadratize(c, X, out=(Q[i], l[i]))
         Q.setflags(write=False)  # handed over: the LQ game keeps them without a copy
         l.setflags(write=False)
         A, B, W, R, x0, x0_cov, factors = self._lq_static()
