@@ -18,3 +18,4 @@ _os.environ.setdefault(
 from . import _compile_notice
 
 _compile_notice.arm()  # one line on stderr while a cold cache compiles the kernels (not numba's import)
+_compile_notice.arm("riskgame.models._cost_kernels")  # the cost models' kernels (the same one line)

@@ -1,6 +1,7 @@
 """One line on stderr while numba compiles the solver kernels (a cold cache: the first run).
 
-numba compiles ``solvers/_kernels.py`` on the first call of each kernel unless its on-disk cache
+numba compiles ``solvers/_kernels.py`` (and ``models/_cost_kernels.py``, under the same one
+notice) on the first call of each kernel unless its on-disk cache
 (``NUMBA_CACHE_DIR``, see ``solvers/__init__.py``) holds them: about 40 s on a first run (measured on 2 idle cores), which
 otherwise passes in silence. numba announces a real compilation (not a load from the cache) as a
 ``numba:compile`` event (``numba.core.event``, its event API); a listener prints the notice on
@@ -25,14 +26,18 @@ def _notice() -> str:
     return NOTICE.format(cache=os.environ.get("NUMBA_CACHE_DIR", "numba's default cache"))
 
 
-_listening: set[str] = set()  # modules with a listener (one each)
+_listening: set[str] = set()  # the watched modules (one listener for all of them)
 
 
 def install_listener(module: str = KERNELS) -> None:
-    """Print :data:`NOTICE` to stderr on the first compilation of a function of ``module``."""
+    """Print :data:`NOTICE` to stderr on the first compilation of a function of ``module`` (or of
+    another watched module: one notice per process)."""
     if module in _listening:
         return
+    first = not _listening
     _listening.add(module)
+    if not first:
+        return
     from numba.core import event
 
     class _Notice(event.Listener):
@@ -41,7 +46,7 @@ def install_listener(module: str = KERNELS) -> None:
         def on_start(self, ev: event.Event) -> None:
             dispatcher = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
             func = getattr(dispatcher, "py_func", None)
-            if not self.said and getattr(func, "__module__", None) == module:
+            if not self.said and getattr(func, "__module__", None) in _listening:
                 self.said = True
                 print(_notice(), file=sys.stderr, flush=True)
 

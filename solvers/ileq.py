@@ -381,18 +381,28 @@ def _dense_dynamics(game: NonlinearGame) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def warm_up_rollout() -> None:
-    """Load (or compile) the rollout kernel in both of its uses (``riccati.warm_up`` calls it)."""
-    from riskgame.models.dynamics import agent_matrices
+def warm_up_loop() -> None:
+    """Load (or compile) the kernels of the iterative loop: the rollout in both of its uses and the
+    cost kernels (``models._cost_kernels``) of every term kind (``riccati.warm_up`` calls it)."""
+    from riskgame.models.constraints import Bound, Spacing
+    from riskgame.models.costs import Hinge, Path, Penalty, Proximity, Tracking
+    from riskgame.models.dynamics import joint_matrices
 
-    A, B = agent_matrices(0.1)
-    b = ControlBounds(lo=-np.ones(2), hi=np.ones(2), rate=np.ones(2), u_prev=np.zeros(2), vel_row=[2, 3],
-                      v_lo=np.zeros(2), v_hi=np.ones(2), lon_of=[-1, 0], lat_row=[-1, 3], lat_ratio=0.2,
-                      release_dt=0.1)
-    game = NonlinearGame(A=A, B=B, W=np.eye(4), costs=(PlayerCost(4),), R=np.eye(2)[None], theta=np.zeros(1),
-                         x0=np.zeros(4), m=(2,), T=2, dt=0.1, bounds=b)
-    X, U = game.rollout(np.zeros((2, 2)))
-    _rollout_feedback(game, X, U, np.zeros((2, 2, 4)), np.zeros((2, 2)), 1.0)
+    n, T = 8, 2
+    A, B = joint_matrices(2, 0.1)
+    b = ControlBounds(lo=-np.ones(4), hi=np.ones(4), rate=np.ones(4), u_prev=np.zeros(4), vel_row=[2, -1, 6, -1],
+                      v_lo=np.zeros(4), v_hi=np.ones(4), lon_of=[-1, 0, -1, 2], lat_row=[-1, 3, -1, 7],
+                      lat_ratio=0.2, release_dt=0.1)
+    cost = PlayerCost(n, (Tracking(n, 2, 1.0, 1.0), Path(n, 0, np.array([0.0, 1.0]), np.zeros(2), 1.0),
+                          Hinge(n, 1, 1.0, 1.0, 1.0, 0, 1e9, 1.0), Proximity(n, 0, (4,), 1.0),
+                          Penalty(Spacing(n, 0, (4,), (("k",),)), np.zeros((T + 1, 1)), 1.0),
+                          Penalty(Spacing(n, 0, (4,), (("s",),), slack=np.zeros((T + 1, 1))), np.zeros((T + 1, 1)), 1.0),
+                          Penalty(Bound(n, (2,), (1.0,), (1.0,), (("b",),)), np.zeros((T + 1, 1)), 1.0)))
+    game = NonlinearGame(A=A, B=B, W=np.eye(n), costs=(cost, cost), R=np.tile(np.eye(4), (2, 1, 1)),
+                         theta=np.zeros(2), x0=np.zeros(n), m=(2, 2), T=T, dt=0.1, bounds=b)
+    X, U = game.rollout(np.zeros((T, 4)))
+    _rollout_feedback(game, X, U, np.zeros((T, 4, n)), np.zeros((T, 4)), 1.0)
+    game.lq_approximation(X, game.theta)
 
 
 def _rollout_feedback(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,

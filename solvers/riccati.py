@@ -321,7 +321,7 @@ def warm_up() -> float:
     sol = solve_riccati(game)
     exact_risk(game, sol.strategy)
     riccati_pass(game, bound=True, structure="structured")
-    from .ileq import warm_up_rollout  # ileq imports this module
+    from .ileq import warm_up_loop  # ileq imports this module
 
-    warm_up_rollout()
+    warm_up_loop()
     return time.perf_counter() - t0
