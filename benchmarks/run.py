@@ -14,7 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-BENCHMARKS = ("bench_riccati", "bench_loop", "bench_bridge", "bench_cmetric", "bench_shield", "bench_multi_ego")
+BENCHMARKS = ("bench_riccati", "bench_loop", "profile_plan", "bench_bridge", "bench_cmetric", "bench_shield",
+              "bench_multi_ego")
 RESULTS = Path(__file__).resolve().parent / "results"
 #: a results file for the many-egos target, written by the benchmark that measures it
 MULTI_EGO = "multi_ego_realtime.json"  # benchmarks/bench_multi_ego.py, real-time pacing

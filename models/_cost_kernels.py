@@ -152,3 +152,18 @@ def penalty_residual(g, J, lam, mu):
                 for e in range(c):
                     Jm[t, k, e] = J[t, k, e]
     return r, Jm
+
+
+@njit(cache=True)
+def hinge_residual(X, index, sign, b0, b1, at_index, at_value):
+    """``models.costs.Hinge.residual`` along X [T1, n]: (r [T1], dr/dx[index] [T1, 1])."""
+    T1 = X.shape[0]
+    r = np.zeros(T1)
+    J = np.zeros((T1, 1))
+    for t in range(T1):
+        b = b0 if X[t, at_index] < at_value else b1
+        z = sign * (X[t, index] - b)
+        if z > 0:
+            r[t] = z
+            J[t, 0] = sign
+    return r, J

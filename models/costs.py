@@ -211,6 +211,15 @@ class Hinge(SquaredResidual):
         return np.where(X[:, self.at_index] < self.at_value, self.b0, self.b1)
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.hinge_residual``); ``residual_reference`` is the same
+        in numpy."""
+        from . import _cost_kernels
+
+        return _cost_kernels.hinge_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.index),
+                                            float(self.sign), float(self.b0), float(self.b1), int(self.at_index),
+                                            float(self.at_value))
+
+    def residual_reference(self, X):
         z = self.sign * (X[:, self.index] - self.bound(X))
         active = z > 0
         return np.where(active, z, 0.0), np.where(active, self.sign, 0.0)[:, None]

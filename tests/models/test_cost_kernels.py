@@ -54,7 +54,7 @@ def player_cost(rng, f: int) -> PlayerCost:
     return PlayerCost(n, (
         Tracking(n, 4 * f + 2, 25.0, 1.0), Tracking(n, 4 * f + 3, 0.0, 2.0),
         Path(n, 4 * f, np.array([0.0, 100.0, 200.0]), np.array([0.0, 0.0, 3.2]), 5.0),
-        Hinge(n, 4 * f + 1, 1.0, 2.0, 2.0, 4 * f, 1e9, 50.0), Hinge(n, 4 * f + 1, -1.0, -2.0, -2.0, 4 * f, 1e9, 50.0),
+        Hinge(n, 4 * f + 1, 1.0, 2.0, 0.5, 4 * f, 30.0, 50.0), Hinge(n, 4 * f + 1, -1.0, -2.0, -2.0, 4 * f, 1e9, 50.0),
         Proximity(n, 4 * f, others, 40.0, Lx=9.0, Ly=2.6),
         Penalty(sp, rng.uniform(0.0, 5.0, (T1, len(others))), 20.0),
         Penalty(bound, rng.uniform(0.0, 1.0, (T1, 2)), 80.0)))
@@ -83,18 +83,18 @@ def test_sparse_gauss_newton_sum_equals_the_dense_one(seed):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_compiled_proximity_and_penalty_residuals_equal_their_numpy_references(seed):
+def test_compiled_proximity_hinge_and_penalty_residuals_equal_their_numpy_references(seed):
     rng = np.random.default_rng(200 + seed)
     X = path(rng, spread=0.1)
     active = set()
     for f in range(N_AGENTS):
         cost = player_cost(rng, f)
         for term in cost.terms:
-            if isinstance(term, (Proximity, Penalty)):
+            if isinstance(term, (Proximity, Penalty, Hinge)):
                 r, J = term.residual(X)
                 rr, Jr = term.residual_reference(X)
                 np.testing.assert_allclose(r, rr, rtol=1e-12, atol=1e-12)
                 np.testing.assert_allclose(J, Jr, rtol=1e-12, atol=1e-12)
                 if np.any(r > 0):
                     active.add(type(getattr(term, "constraint", term)).__name__)
-    assert active == {"Proximity", "Spacing", "Bound"}  # every kind was active somewhere
+    assert active == {"Proximity", "Spacing", "Bound", "Hinge"}  # every kind was active somewhere
