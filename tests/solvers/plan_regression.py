@@ -18,21 +18,54 @@ from pathlib import Path
 import numpy as np
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "plan_regression.json"
-#: (humans in the game, first step, states) of each case: a cold start and a later stretch
-SEGMENTS = ((3, 0, 15), (6, 0, 15), (6, 100, 15))
+#: (scenario, humans in the game, first step, states) of each case: cold starts and later stretches
+SEGMENTS = (("highway", 3, 0, 15), ("highway", 6, 0, 15), ("highway", 6, 100, 15), ("merge", 3, 0, 10),
+            ("merge", 3, 60, 15))
 
 
-def make_loop(humans: int):
+def make_loop(humans: int, scenario: str = "highway"):
     """The loop ``riskgame serve --scenario highway --lanes 3 --max-humans k --radius 150
-    --theta-human 0.5`` runs, with the iteration caps binding instead of the clock."""
+    --theta-human 0.5`` runs (``scenario="merge"``: ``riskgame serve --scenario merge --max-humans k
+    --theta-human 0.5``, the ego merging into lane 0), with the iteration caps binding instead of
+    the clock."""
     from riskgame.planner.core import PlannerConfig
     from riskgame.planner.estimates import FixedTheta
     from riskgame.planner.loop import PlannerLoop
     from riskgame.sumo_scenarios.roads import road_for_scenario
 
-    cfg = PlannerConfig(max_humans=humans, radius_m=150.0)
+    if scenario == "merge":
+        cfg, road = PlannerConfig(max_humans=humans, target_lane=0), road_for_scenario("merge")
+    else:
+        cfg, road = PlannerConfig(max_humans=humans, radius_m=150.0), road_for_scenario("highway", 3)
     cfg = replace(cfg, ileq=replace(cfg.ileq, time_budget_s=3600.0))
-    return PlannerLoop("ego", road_for_scenario("highway", 3), cfg, FixedTheta(0.5), history_s=5.0)
+    return PlannerLoop("ego", road, cfg, FixedTheta(0.5), history_s=5.0)
+
+
+def record_merge(steps: int = 80, seed: int = 0) -> list:
+    """World states the merge planner answered in a lock-step SUMO run (3 humans, the plans drive
+    the ego; run in a process without another libsumo simulation)."""
+    import tempfile
+
+    from riskgame.planner.loop import StateRefused
+    from riskgame.sumo_scenarios import CoSimulation, make_scenario, run_loop
+
+    loop, states = make_loop(3, "merge"), []
+
+    def controller(ws):
+        if not loop.has_ego(ws):
+            return {}
+        try:
+            out = loop.step(ws)
+        except StateRefused:
+            return {}
+        states.append(ws)
+        return {"ego": out.plan}
+
+    with tempfile.TemporaryDirectory(prefix="riskgame-fixture-") as tmp:
+        sc = make_scenario("merge", seed, out_dir=Path(tmp), humans=3)
+        with CoSimulation(sc, Path(tmp), seed=seed) as sim:
+            run_loop(sim, controller, min(steps, sc.steps))
+    return states
 
 
 def _rounded(v):
@@ -63,15 +96,17 @@ def plan_summary(plan) -> dict:
 
 
 def replan(case: dict) -> list[dict]:
-    loop = make_loop(case["humans"])
+    loop = make_loop(case["humans"], case.get("scenario", "highway"))
     return [plan_summary(loop.step(state_from(d)).plan) for d in case["states"]]
 
 
-def write_fixture(states_by_humans: dict, path: Path = FIXTURE) -> None:
+def write_fixture(states_by_case: dict, path: Path = FIXTURE) -> None:
+    """``states_by_case``: (scenario, humans) -> recorded world states (``profile_plan.record``,
+    :func:`record_merge`)."""
     cases = []
-    for humans, first, count in SEGMENTS:
-        states = [s for s in states_by_humans[humans] if first <= s.step < first + count]
-        case = {"humans": humans, "states": [_state_dict(s) for s in states]}
+    for scenario, humans, first, count in SEGMENTS:
+        states = [s for s in states_by_case[(scenario, humans)] if first <= s.step < first + count]
+        case = {"scenario": scenario, "humans": humans, "states": [_state_dict(s) for s in states]}
         case["plans"] = json.loads(json.dumps(replan(case)), parse_float=lambda x: round(float(x), 9))
         cases.append(case)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,7 @@
 """Performance work on the solver path must not change the plans: the planner loop the service
-runs, on world states recorded in the bench_loop highway scene (1 ego + 3 and + 6 humans, a cold
-start and a later stretch, warm starts chained), gives the plans recorded before the work
+runs, on world states recorded in the bench_loop highway scene (1 ego + 3 and + 6 humans) and in
+the merge (1 ego + 3 humans, the ego merging), cold starts and later stretches, warm starts
+chained, gives the plans recorded before the work
 (``tests/solvers/data/plan_regression.json``, written by ``plan_regression.write_fixture``
 from the code of main at 91a14c7) to within 1e-6 (m, m/s, rad, m/s2), with the same iteration
 counts, breakdown shrinks and shield decisions."""
@@ -17,7 +18,8 @@ TOL = 1e-6
 CASES = json.loads(FIXTURE.read_text())["cases"]
 
 
-@pytest.mark.parametrize("case", CASES, ids=[f"{c['humans']}humans-step{c['states'][0]['step']}" for c in CASES])
+@pytest.mark.parametrize("case", CASES, ids=[f"{c.get('scenario', 'highway')}-{c['humans']}humans-step"
+                                             f"{c['states'][0]['step']}" for c in CASES])
 def test_plans_are_those_recorded_before_the_speed_work(case):
     new = replan(case)
     assert len(new) == len(case["plans"])
