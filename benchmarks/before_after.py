@@ -72,12 +72,15 @@ def main(argv=None) -> dict:
                                cwd=str(run_dir))
                 out["replay"][which] = {"load_1min_before": load, **json.loads(f.read_text())}
             print("in-process state -> plan bytes (profile_plan replay of the same recorded states), ms per plan")
-            print(f"{'humans':>6} {'before p50':>10} {'after p50':>10} {'before mean':>11} {'after mean':>10} "
-                  f"{'before p99':>10} {'after p99':>10}")
+            print(f"{'humans':>6} {'before p50':>10} {'after p50':>10} {'before p99':>10} {'after p99':>10} "
+                  f"{'before cpu p50':>14} {'after cpu p50':>13} {'before cpu p99':>14} {'after cpu p99':>13}")
             for k in args.humans:
                 b, a = out["replay"]["before"][str(k)], out["replay"]["after"][str(k)]
-                print(f"{k:>6} {b['total_ms_median']:10.2f} {a['total_ms_median']:10.2f} {b['total_ms_mean']:11.2f} "
-                      f"{a['total_ms_mean']:10.2f} {b['total_ms_p99']:10.2f} {a['total_ms_p99']:10.2f}")
+                print(f"{k:>6} {b['total_ms_median']:10.2f} {a['total_ms_median']:10.2f} {b['total_ms_p99']:10.2f} "
+                      f"{a['total_ms_p99']:10.2f} {b['cpu_ms_median']:14.2f} {a['cpu_ms_median']:13.2f} "
+                      f"{b['cpu_ms_p99']:14.2f} {a['cpu_ms_p99']:13.2f}")
+            print(f"(load 1 min before the replays: {out['replay']['before']['load_1min_before']:.2f} / "
+                  f"{out['replay']['after']['load_1min_before']:.2f})")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {RESULTS}")

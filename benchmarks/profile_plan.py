@@ -171,29 +171,31 @@ def replay(humans: int, states: list, timers: bool = True) -> dict:
                 codec.decode_state = tm._wrap("codec", saved[0])
                 codec.encode_plan = tm._wrap("codec", saved[1])
                 try:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     out, _ = tm.time_other(plan_path, loop, payload)
-                    total = time.perf_counter() - t0
+                    total, cpu = time.perf_counter() - t0, time.process_time() - c0
                 finally:
                     codec.decode_state, codec.encode_plan = saved
             c = out.constrained
-            rows.append({"total_ms": 1e3 * total, **{f"{p}_ms": 1e3 * tm.t[p] for p in PHASES},
+            rows.append({"total_ms": 1e3 * total, "cpu_ms": 1e3 * cpu, **{f"{p}_ms": 1e3 * tm.t[p] for p in PHASES},
                          "outer": c.outer if c else 0, "inner_iterations": c.iterations if c else 0,
                          "riccati_passes": tm.calls["riccati"], "line_search_trials": tm.calls["rollout"],
                          "players": len(out.spec.ids) if out.spec else 0,
                          "shield_intervened": bool(out.plan.shield and out.plan.shield.intervened)})
         else:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out, _ = plan_path(loop, payload)
-            rows.append({"total_ms": 1e3 * (time.perf_counter() - t0)})
+            rows.append({"total_ms": 1e3 * (time.perf_counter() - t0), "cpu_ms": 1e3 * (time.process_time() - c0)})
         plans.append(out.plan)
     return {"rows": rows, "plans": plans}
 
 
 def summarize(rows: list) -> dict:
     tot = np.array([r["total_ms"] for r in rows])
+    cpu = np.array([r["cpu_ms"] for r in rows])
     out = {"plans": len(rows), "total_ms_median": float(np.median(tot)), "total_ms_p90": float(np.percentile(tot, 90)),
-           "total_ms_p99": float(np.percentile(tot, 99)), "total_ms_mean": float(tot.mean())}
+           "total_ms_p99": float(np.percentile(tot, 99)), "total_ms_mean": float(tot.mean()),
+           "cpu_ms_median": float(np.median(cpu)), "cpu_ms_p99": float(np.percentile(cpu, 99))}
     if "codec_ms" in rows[0]:
         for p in PHASES:
             v = np.array([r[f"{p}_ms"] for r in rows])
@@ -228,14 +230,16 @@ def cprofile_top(humans: int, states: list, top: int = 25) -> list:
 
 
 def print_table(res: dict) -> None:
-    print(f"{'humans':>6} {'plans':>5} {'median':>7} {'mean':>7} {'p99':>7}  "
+    print(f"{'humans':>6} {'plans':>5} {'median':>7} {'mean':>7} {'p99':>7} {'cpu p50':>7} {'cpu p99':>7}  "
           + " ".join(f"{p[:9]:>9}" for p in PHASES) + "   outer  inner")
     for r in res["cases"]:
         s = r["summary"]
         print(f"{r['humans']:>6} {s['plans']:>5} {s['total_ms_median']:7.2f} {s['total_ms_mean']:7.2f} "
-              f"{s['total_ms_p99']:7.2f}  " + " ".join(f"{s[p + '_ms_mean']:9.3f}" for p in PHASES)
+              f"{s['total_ms_p99']:7.2f} {s['cpu_ms_median']:7.2f} {s['cpu_ms_p99']:7.2f}  "
+              + " ".join(f"{s[p + '_ms_mean']:9.3f}" for p in PHASES)
               + f"   {s['outer_mean']:5.2f} {s['inner_iterations_mean']:6.2f}")
-    print("(ms per plan: the phases are means; total median / mean / p99 of the in-process state -> plan bytes)")
+    print("(ms per plan: the phases are means of the wall time; total median / mean / p99 of the in-process "
+          "state -> plan bytes, wall and this process's CPU time: less disturbed by the machine's load)")
 
 
 def main(argv=None) -> dict:
