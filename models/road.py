@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 
 @dataclass(frozen=True)
 class RoadModel:
@@ -65,5 +63,6 @@ class RoadModel:
     def nearest_lane(self, y: float) -> int:
         """Index of the through lane whose centre is nearest to y (-1 for the ramp)."""
         cands = list(self.lane_y) + ([self.ramp_y] if self.ramp_y is not None else [])
-        k = int(np.argmin([abs(y - c) for c in cands]))
+        d = [abs(y - c) for c in cands]
+        k = min(range(len(d)), key=d.__getitem__)  # the first of equals, as argmin (0 for a NaN y)
         return -1 if k == len(self.lane_y) else k
