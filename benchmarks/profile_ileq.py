@@ -42,10 +42,11 @@ PARTS = ("quadratize", "lq_game", "riccati", "rollout")
 
 def record(scene: str, steps: int, seed: int = 0) -> list:
     """Run the closed loop of ``scene`` for ``steps`` steps; return the games the planner solved
-    as (NonlinearGame, U0, IleqSettings) in order."""
+    as (NonlinearGame, U0, IleqSettings) in order (every inner solve of the augmented-Lagrangian
+    loop, its penalties included)."""
     from riskgame.experiments.closed_loop import ILEQ, PlannerController
-    from riskgame.planner import core
     from riskgame.planner.core import PlannerConfig
+    from riskgame.solvers import constrained as core  # the planner's iterative solves run from here
     from riskgame.planner.estimates import FixedTheta
     from riskgame.solvers.riccati import warm_up
     from riskgame.sumo_scenarios import CoSimulation, make_scenario, run_loop

@@ -239,7 +239,7 @@ def print_table(res: dict) -> None:
               + " ".join(f"{s[p + '_ms_mean']:9.3f}" for p in PHASES)
               + f"   {s['outer_mean']:5.2f} {s['inner_iterations_mean']:6.2f}")
     print("(ms per plan: the phases are means of the wall time; total median / mean / p99 of the in-process "
-          "state -> plan bytes, wall and this process's CPU time: less disturbed by the machine's load)")
+          "state -> plan bytes, wall and this process's CPU time)")
 
 
 def main(argv=None) -> dict:
