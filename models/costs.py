@@ -369,8 +369,17 @@ class PlayerCost:
         return PlayerCost(self.n, tuple(t for t in self.terms if not isinstance(t, kinds)))
 
     def plus(self, *terms) -> "PlayerCost":
-        """The same cost with more terms."""
-        return PlayerCost(self.n, self.terms + tuple(terms))
+        """The same cost with more terms (only the new ones are checked and laid out again: the
+        constrained loop adds its penalties to every player's cost once per outer iteration)."""
+        more = PlayerCost(self.n, terms)
+        out = object.__new__(PlayerCost)
+        for name, value in (("n", self.n), ("terms", self.terms + more.terms),
+                            ("_col", np.concatenate([self._col, more._col])),
+                            ("_ptr", np.concatenate([self._ptr, self._ptr[-1] + more._ptr[1:]])),
+                            ("_rows", self._rows + more._rows),
+                            ("_all_residuals", self._all_residuals and more._all_residuals)):
+            object.__setattr__(out, name, value)
+        return out
 
 
 def quadratize(cost: PlayerCost, X: np.ndarray, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -98,3 +98,20 @@ def test_compiled_proximity_hinge_and_penalty_residuals_equal_their_numpy_refere
                 if np.any(r > 0):
                     active.add(type(getattr(term, "constraint", term)).__name__)
     assert active == {"Proximity", "Spacing", "Bound", "Hinge"}  # every kind was active somewhere
+
+
+def test_plus_lays_out_like_a_cost_built_in_one_go():
+    """``PlayerCost.plus`` (the constrained loop's penalties) extends the residual layout instead of
+    rebuilding it: the same terms, layout and model as the cost built from all terms at once."""
+    rng = np.random.default_rng(7)
+    base = player_cost(rng, 1)
+    head, tail = PlayerCost(n, base.terms[:5]), base.terms[5:]
+    joined = head.plus(*tail)
+    assert joined == base
+    for key in ("_col", "_ptr"):
+        assert np.array_equal(getattr(joined, key), getattr(base, key))
+    assert joined._rows == base._rows and joined._all_residuals == base._all_residuals
+    X = path(rng, spread=0.3)
+    for a, b in zip(quadratize(joined, X), quadratize(base, X)):
+        assert np.array_equal(a, b)
+    assert head.plus() == head
