@@ -31,6 +31,7 @@ Terms:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -210,6 +211,15 @@ class Hinge(SquaredResidual):
         return np.where(X[:, self.at_index] < self.at_value, self.b0, self.b1)
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.hinge_residual``); ``residual_reference`` is the same
+        in numpy."""
+        from . import _cost_kernels
+
+        return _cost_kernels.hinge_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.index),
+                                            float(self.sign), float(self.b0), float(self.b1), int(self.at_index),
+                                            float(self.at_value))
+
+    def residual_reference(self, X):
         z = self.sign * (X[:, self.index] - self.bound(X))
         active = z > 0
         return np.where(active, z, 0.0), np.where(active, self.sign, 0.0)[:, None]
@@ -236,13 +246,21 @@ class Proximity(SquaredResidual):
         if not (self.Lx > 0 and self.Ly > 0):
             raise ValueError("proximity: half-axes must be positive")
         object.__setattr__(self, "weight", _nonneg("proximity", self.weight))
-        object.__setattr__(self, "_j", np.array(pj))
+        object.__setattr__(self, "_j", np.array(pj, dtype=np.int64))
 
     @property
     def cols(self) -> np.ndarray:
         return np.array([(self.pi, self.pi + 1, j, j + 1) for j in self.pj])
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.proximity_residual``); ``residual_reference`` is the
+        same in numpy."""
+        from . import _cost_kernels
+
+        return _cost_kernels.proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
+                                                self._j, float(self.Lx), float(self.Ly))
+
+    def residual_reference(self, X):
         dx = X[:, self.pi, None] - X[:, self._j]
         dy = X[:, self.pi + 1, None] - X[:, self._j + 1]
         d = np.sqrt((dx / self.Lx) ** 2 + (dy / self.Ly) ** 2)
@@ -273,6 +291,7 @@ class Penalty(SquaredResidual):
             raise ValueError("penalty: multipliers must be >= 0 and finite, mu > 0")
         lam.setflags(write=False)
         object.__setattr__(self, "lam", lam)
+        object.__setattr__(self, "_lam_c", np.array(lam))  # writable C copy: one compiled signature
 
     @property
     def n(self) -> int:
@@ -287,10 +306,33 @@ class Penalty(SquaredResidual):
         return 0.5 * self.mu
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.penalty_residual``); ``residual_reference`` is the same
+        in numpy."""
+        from . import _cost_kernels
+
+        g, J = self.constraint.evaluate(X)
+        if self.lam.shape != g.shape:  # numpy's broadcasting (or its error)
+            return self.residual_reference(X)
+        return _cost_kernels.penalty_residual(np.ascontiguousarray(g, dtype=np.float64),
+                                              np.ascontiguousarray(J, dtype=np.float64), self._lam_c, float(self.mu))
+
+    def residual_reference(self, X):
         g, J = self.constraint.evaluate(X)
         z = g + self.lam / self.mu
         active = z > 0
         return np.where(active, z, 0.0), np.where(active[..., None], J, 0.0)
+
+
+def _layout(term: SquaredResidual) -> tuple[np.ndarray, int, int]:
+    """(cols raveled [K c] int64, K, c) of a squared residual's ``cols``, kept on the term (its
+    cols never change: the terms are frozen)."""
+    store = getattr(term, "__dict__", {})
+    lay = store.get("_layout")
+    if lay is None:
+        cols = np.atleast_2d(np.asarray(term.cols))
+        lay = (cols.ravel().astype(np.int64), cols.shape[0], cols.shape[1])
+        store["_layout"] = lay
+    return lay
 
 
 @dataclass(frozen=True)
@@ -307,45 +349,68 @@ class PlayerCost:
                     and getattr(t, "n", None) == self.n):
                 raise ValueError(f"player cost: {type(t).__name__} is not a cost term over n={self.n}")
         object.__setattr__(self, "terms", terms)
-        # where each squared residual's Jacobian entries go in the stacked [K_total, n] Jacobian
-        flat, rows = [], 0
+        # the stacked squared residuals' Jacobian entries, residual by residual: residual k's
+        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e] (``_cost_kernels``)
+        cols_all, sizes = [], []
         for t in terms:
             if isinstance(t, SquaredResidual):
-                cols = np.atleast_2d(np.asarray(t.cols))
-                flat.append(((rows + np.arange(cols.shape[0]))[:, None] * self.n + cols).ravel())
-                rows += cols.shape[0]
-        object.__setattr__(self, "_flat", np.concatenate(flat) if flat else np.zeros(0, dtype=int))
-        object.__setattr__(self, "_rows", rows)
+                flat, K, c = _layout(t)
+                cols_all.append(flat)
+                sizes += [c] * K
+        col = np.concatenate(cols_all) if cols_all else np.zeros(0, dtype=np.int64)
+        ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        object.__setattr__(self, "_col", col)
+        object.__setattr__(self, "_ptr", ptr)
+        object.__setattr__(self, "_rows", len(sizes))
+        object.__setattr__(self, "_all_residuals", all(isinstance(t, SquaredResidual) for t in terms))
 
     def without(self, *kinds: type) -> "PlayerCost":
         """The same cost without the terms of the given classes."""
         return PlayerCost(self.n, tuple(t for t in self.terms if not isinstance(t, kinds)))
 
     def plus(self, *terms) -> "PlayerCost":
-        """The same cost with more terms."""
-        return PlayerCost(self.n, self.terms + tuple(terms))
+        """The same cost with more terms (only the new ones are checked and laid out again: the
+        constrained loop adds its penalties to every player's cost once per outer iteration)."""
+        more = PlayerCost(self.n, terms)
+        out = object.__new__(PlayerCost)
+        for name, value in (("n", self.n), ("terms", self.terms + more.terms),
+                            ("_col", np.concatenate([self._col, more._col])),
+                            ("_ptr", np.concatenate([self._ptr, self._ptr[-1] + more._ptr[1:]])),
+                            ("_rows", self._rows + more._rows),
+                            ("_all_residuals", self._all_residuals and more._all_residuals)):
+            object.__setattr__(out, name, value)
+        return out
 
 
-def quadratize(cost: PlayerCost, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def quadratize(cost: PlayerCost, X: np.ndarray, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Gauss–Newton model ``1/2 x'Q_t x + l_t'x`` of the state cost about X [T+1, n]: the sum of
-    its terms' models. Returns Q [T+1, n, n] (PSD, symmetric), l [T+1, n]."""
+    its terms' models. Returns Q [T+1, n, n] (PSD, symmetric), l [T+1, n]; ``out``: (Q, l)
+    C-contiguous float64 arrays of those shapes to write them into (overwritten)."""
     T1, n = X.shape
-    Q = np.zeros((T1, n, n))
-    l = np.zeros((T1, n))
-    rs, Js = [], []  # every squared residual at once: one product for all of them
+    if out is None:
+        Q = np.zeros((T1, n, n))
+        l = np.zeros((T1, n))
+    else:
+        Q, l = out
+        Q[...] = 0.0
+        l[...] = 0.0
+    rs, Js, sw = [], [], []  # every squared residual at once: one pass for all of them
     for term in cost.terms:
         if isinstance(term, SquaredResidual):
             r, J = term.residual(X)
-            sw = np.sqrt(term.weight)
-            rs.append(sw * r.reshape(T1, -1))
-            Js.append(sw * J.reshape(T1, -1))
+            rs.append(r.reshape(T1, -1))
+            Js.append(J.reshape(T1, -1))
+            sw += [math.sqrt(term.weight)] * rs[-1].shape[1]
         else:
             term.add_gauss_newton(X, Q, l)
     if rs:
-        Jd = np.zeros((T1, cost._rows * n))
-        Jd[:, cost._flat] = np.concatenate(Js, axis=1)
-        _accumulate(1.0, np.concatenate(rs, axis=1), Jd.reshape(T1, cost._rows, n), X, Q, l)
-    Q = 0.5 * (Q + Q.transpose(0, 2, 1))
+        from . import _cost_kernels
+
+        _cost_kernels.gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
+                                              cost._col, np.array(sw), np.ascontiguousarray(X, dtype=np.float64),
+                                              Q, l)
+    if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
+        Q[...] = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l
 
 

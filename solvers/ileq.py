@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from riskgame.models.costs import PlayerCost, quadratize
-from riskgame.models.vehicle import release_decel
+from riskgame.models.vehicle import RELEASE_MARGIN, release_decel
 
 from .lq_game import BreakdownError, LQGame, NonUniqueEquilibriumError
 from .riccati import riccati_gains
@@ -106,6 +106,12 @@ class ControlBounds:
         object.__setattr__(self, "_lat", lat)
         stop = self._rows[self.v_lo[self._rows] == 0.0] if math.isfinite(self.release_dt) else np.array([], int)
         object.__setattr__(self, "_stop", stop)
+        object.__setattr__(self, "_kernel_args", (
+            True, *(np.array(getattr(self, k)) for k in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi",
+                                                         "lon_of", "lat_row")),
+            float(self.lat_ratio), float(self.release_dt), float(RELEASE_MARGIN),
+            *(np.array(a, dtype=np.int64) for a in (self._rows, lat, stop))))  # writable copies: one
+        #   compiled specialization of the kernel for every caller
 
     def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
         """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
@@ -141,6 +147,33 @@ class ControlBounds:
         return u
 
 
+def _frozen(a) -> np.ndarray:
+    """A read-only C-contiguous float64 copy of a."""
+    b = np.array(a, dtype=np.float64, order="C")
+    b.setflags(write=False)
+    return b
+
+
+#: effort weights found valid, keyed by their bytes and player sizes (the constrained loop
+#: rebuilds the same game once per outer iteration: check R once)
+_EFFORT_OK: dict[tuple, bool] = {}
+
+
+def _check_effort(R: np.ndarray, m: tuple[int, ...]) -> None:
+    """Every R^ii [m_i, m_i] of R [N, M, M] symmetric positive definite (ValueError naming the player)."""
+    key = (R.shape, m, R.tobytes())
+    if key in _EFFORT_OK:
+        return
+    off = np.concatenate([[0], np.cumsum(m)])
+    for i in range(R.shape[0]):
+        Rii = R[i][off[i]:off[i + 1], off[i]:off[i + 1]]
+        if not np.allclose(Rii, Rii.T) or np.min(np.linalg.eigvalsh(Rii)) <= 0:
+            raise ValueError(f"R: R^ii is not symmetric positive definite (player {i})")
+    if len(_EFFORT_OK) >= 64:
+        _EFFORT_OK.pop(next(iter(_EFFORT_OK)))
+    _EFFORT_OK[key] = True
+
+
 @dataclass(frozen=True)
 class NonlinearGame:
     """A K-player game with linear dynamics and non-quadratic costs.
@@ -170,11 +203,7 @@ class NonlinearGame:
             raise ValueError("bounds: one entry per control")
         if self.R_push is not None and (np.shape(self.R_push) != (self.T, sum(self.m)) or np.any(self.R_push < 0)):
             raise ValueError("R_push: [T, M], non-negative")
-        off = np.concatenate([[0], np.cumsum(self.m)])
-        for i in range(len(self.costs)):
-            Rii = self.R[i][off[i]:off[i + 1], off[i]:off[i + 1]]
-            if not np.allclose(Rii, Rii.T) or np.min(np.linalg.eigvalsh(Rii)) <= 0:
-                raise ValueError(f"R: R^ii is not symmetric positive definite (player {i})")
+        _check_effort(np.asarray(self.R, dtype=float), tuple(self.m))
 
     def lq_approximation(self, X: np.ndarray, theta: np.ndarray) -> LQGame:
         """The LQ game of the costs quadratized about X [T+1, n]."""
@@ -182,11 +211,30 @@ class NonlinearGame:
         Q = np.empty((N, T + 1, n, n))
         l = np.empty((N, T + 1, n))
         for i, c in enumerate(self.costs):
-            Q[i], l[i] = quadratize(c, X)
-        return LQGame(A=np.broadcast_to(self.A, (T, n, n)), B=np.broadcast_to(self.B, (T,) + self.B.shape),
-                      W=np.broadcast_to(self.W, (T, n, n)), Q=Q, l=l, R=self.effort_weights(), theta=theta,
-                      x0=self.x0, x0_cov=np.zeros((n, n)), m=self.m, names=self.names, dt=self.dt,
-                      check=False)  # Gauss-Newton Q are PSD by construction; R checked once below
+            quadratize(c, X, out=(Q[i], l[i]))
+        Q.setflags(write=False)  # handed over: the LQ game keeps them without a copy
+        l.setflags(write=False)
+        A, B, W, R, x0, x0_cov, factors = self._lq_static()
+        lq = LQGame(A=A, B=B, W=W, Q=Q, l=l, R=R, theta=theta, x0=x0, x0_cov=x0_cov, m=self.m, names=self.names,
+                    dt=self.dt, check=False,  # Gauss-Newton Q are PSD by construction; R checked in __post_init__
+                    factors=factors)
+        if factors is None:  # the first approximation of this game factors W; the others reuse it
+            self.__dict__["_lq_static_parts"] = (A, B, W, R, x0, x0_cov, (lq.noise_factor, lq.x0_factor))
+        return lq
+
+    def _lq_static(self) -> tuple:
+        """The parts of every LQ approximation that do not depend on the path, built once per game:
+        A, B, W per step, R (``effort_weights``), x0, x0_cov = 0, as read-only C-contiguous float64
+        (the LQ game keeps them as they are), and the factors of W and x0_cov once the first
+        approximation has computed them (None before)."""
+        cached = self.__dict__.get("_lq_static_parts")
+        if cached is None:
+            T, n = self.T, self.x0.size
+            parts = (np.broadcast_to(self.A, (T, n, n)), np.broadcast_to(self.B, (T,) + self.B.shape),
+                     np.broadcast_to(self.W, (T, n, n)), self.effort_weights(), self.x0, np.zeros((n, n)))
+            cached = tuple(_frozen(a) for a in parts) + (None,)
+            object.__setattr__(self, "_lq_static_parts", cached)
+        return cached
 
     def effort_weights(self) -> np.ndarray:
         """R [N, T, M, M]: the effort weights per step, with R_push on each owner's diagonal."""
@@ -202,7 +250,12 @@ class NonlinearGame:
         return R
 
     def rollout(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(X [T+1, n], U [T, M]) from x0 under U [T, M], clamped to the bounds."""
+        """(X [T+1, n], U [T, M]) from x0 under U [T, M], clamped to the bounds (compiled:
+        ``_kernels.clamped_rollout_kernel``; ``rollout_reference`` is the same in Python)."""
+        return _clamped_rollout(self, None, np.array(U, dtype=float), None, None, 0.0)
+
+    def rollout_reference(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``rollout`` step by step in Python with ``ControlBounds.clamp`` (the reference)."""
         X = np.empty((self.T + 1, self.x0.size))
         U = np.array(U, dtype=float)
         X[0] = self.x0
@@ -300,9 +353,69 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
                       reason=None if converged else reason, lq_game=solved, history=tuple(moves))
 
 
+_NO_BOUNDS = (False,) + tuple(np.zeros(1) for _ in range(4)) + (np.zeros(1, np.int64),) + tuple(
+    np.zeros(1) for _ in range(2)) + (np.zeros(1, np.int64),) * 2 + (1.0, 1.0, 1.0) + (np.zeros(0, np.int64),) * 3
+
+
+def _clamped_rollout(game: NonlinearGame, X, U, P, d, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The compiled rollout (``_kernels.clamped_rollout_kernel``): with X None open loop under U,
+    else the feedback pass of ``_rollout_feedback``."""
+    from . import _kernels
+
+    A, B = _dense_dynamics(game)
+    feedback = X is not None
+    if not feedback:
+        X, P, d = np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1))
+    x0 = np.array(X[0] if feedback else game.x0, dtype=np.float64)
+    args = game.bounds._kernel_args if game.bounds is not None else _NO_BOUNDS
+    return _kernels.clamped_rollout_kernel(A, B, x0, X, U, P, d, float(eps), feedback, *args)
+
+
+def _dense_dynamics(game: NonlinearGame) -> tuple[np.ndarray, np.ndarray]:
+    """A, B as C-contiguous, writable float64 (the kernel's one compiled signature)."""
+    out = []
+    for M in (game.A, game.B):
+        if not (M.flags.c_contiguous and M.flags.writeable and M.dtype == np.float64):
+            M = np.array(M, dtype=np.float64, order="C")
+        out.append(M)
+    return out[0], out[1]
+
+
+def warm_up_loop() -> None:
+    """Load (or compile) the kernels of the iterative loop: the rollout in both of its uses and the
+    cost kernels (``models._cost_kernels``) of every term kind (``riccati.warm_up`` calls it)."""
+    from riskgame.models.constraints import Bound, Spacing
+    from riskgame.models.costs import Hinge, Path, Penalty, Proximity, Tracking
+    from riskgame.models.dynamics import joint_matrices
+
+    n, T = 8, 2
+    A, B = joint_matrices(2, 0.1)
+    b = ControlBounds(lo=-np.ones(4), hi=np.ones(4), rate=np.ones(4), u_prev=np.zeros(4), vel_row=[2, -1, 6, -1],
+                      v_lo=np.zeros(4), v_hi=np.ones(4), lon_of=[-1, 0, -1, 2], lat_row=[-1, 3, -1, 7],
+                      lat_ratio=0.2, release_dt=0.1)
+    cost = PlayerCost(n, (Tracking(n, 2, 1.0, 1.0), Path(n, 0, np.array([0.0, 1.0]), np.zeros(2), 1.0),
+                          Hinge(n, 1, 1.0, 1.0, 1.0, 0, 1e9, 1.0), Proximity(n, 0, (4,), 1.0),
+                          Penalty(Spacing(n, 0, (4,), (("k",),)), np.zeros((T + 1, 1)), 1.0),
+                          Penalty(Spacing(n, 0, (4,), (("s",),), slack=np.zeros((T + 1, 1))), np.zeros((T + 1, 1)), 1.0),
+                          Penalty(Bound(n, (2,), (1.0,), (1.0,), (("b",),)), np.zeros((T + 1, 1)), 1.0)))
+    game = NonlinearGame(A=A, B=B, W=np.eye(n), costs=(cost, cost), R=np.tile(np.eye(4), (2, 1, 1)),
+                         theta=np.zeros(2), x0=np.zeros(n), m=(2, 2), T=T, dt=0.1, bounds=b)
+    X, U = game.rollout(np.zeros((T, 4)))
+    _rollout_feedback(game, X, U, np.zeros((T, 4, n)), np.zeros((T, 4)), 1.0)
+    game.lq_approximation(X, game.theta)
+
+
 def _rollout_feedback(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,
                       d: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
-    """x_{t+1} = A x + B u with u_t = U_t - P_t (x_t - X_t) - eps d_t (clamped to the bounds)."""
+    """x_{t+1} = A x + B u with u_t = U_t - P_t (x_t - X_t) - eps d_t (clamped to the bounds),
+    compiled (``_rollout_feedback_reference`` is the same in Python)."""
+    return _clamped_rollout(game, np.ascontiguousarray(X), np.ascontiguousarray(U), np.ascontiguousarray(P),
+                            np.ascontiguousarray(d), eps)
+
+
+def _rollout_feedback_reference(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,
+                                d: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """``_rollout_feedback`` step by step in Python with ``ControlBounds.clamp``."""
     Xn = np.empty_like(X)
     Un = np.empty_like(U)
     Xn[0] = X[0]
