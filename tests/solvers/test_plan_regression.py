@@ -2,8 +2,9 @@
 runs, on world states recorded in the bench_loop highway scene (1 ego + 3 and + 6 humans) and in
 the merge (1 ego + 3 humans, the ego merging), cold starts and later stretches, warm starts
 chained, gives the plans recorded before the work
-(``tests/solvers/data/plan_regression.json``, written by ``plan_regression.write_fixture``
-from the code of main at 91a14c7) to within 1e-6 (m, m/s, rad, m/s2), with the same iteration
+(``tests/solvers/data/plan_regression.json``, states recorded by ``plan_regression.write_fixture``
+at main's 91a14c7; the plans re-recorded for those states by main at 3349238, the planner with
+the merge gap choice, the comfort jerk and the shield changes but before the speed work) to within 1e-6 (m, m/s, rad, m/s2), with the same iteration
 counts, breakdown shrinks and shield decisions."""
 
 from __future__ import annotations
