@@ -1149,6 +1149,24 @@ def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, l
                 vmax = lat_ratio * _fmax(Ax[rx] + B[rx, cx] * u[cx], 0.0)
                 b = B[ry, cy]
                 u[cy] = _fmin(_fmax(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
+                # the speed itself within [lo, hi] dt of a_x with the final a_y (ControlBounds.clamp)
+                vx = Ax[rx]
+                vy = Ax[ry]
+                speed = np.hypot(vx, vy)
+                if vx > 0.0 and speed > 1e-6:
+                    bx = B[rx, cx]
+                    vy1 = vy + b * u[cy]
+                    s_hi = speed + hi[cx] * bx
+                    s_lo = speed + lo[cx] * bx
+                    vx1 = vx + bx * u[cx]
+                    if s_hi > abs(vy1):
+                        vx_hi = np.sqrt(_fmax(s_hi * s_hi - vy1 * vy1, 0.0))
+                        if vx1 > vx_hi:
+                            u[cx] = _fmax((vx_hi - vx) / bx, lo[cx])
+                    if s_lo > abs(vy1):
+                        vx_lo = np.sqrt(_fmax(s_lo * s_lo - vy1 * vy1, 0.0))
+                        if vx1 < vx_lo:
+                            u[cx] = _fmin((vx_lo - vx) / bx, hi[cx])
         for i in range(n):
             s = Ax[i]
             for c in range(M):

@@ -144,6 +144,23 @@ class ControlBounds:
             vmax = self.lat_ratio * np.maximum(vx, 0.0)
             b = B[ry, cy]
             u[cy] = np.minimum(np.maximum(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
+            # the speed itself, |v_{t+1}| - |v_t| in [lo, hi] dt of a_x, with the final a_y: the
+            # first-order rule above misses the lateral change's part (2.61 m/s2 logged in a lane
+            # change planned at a_max = 2.6); only a_x moves, and only toward the band
+            vx, vy = Ax[rx], Ax[ry]
+            speed = np.hypot(vx, vy)
+            bx = B[rx, cx]
+            vy1 = vy + b * u[cy]
+            m = (vx > 0.0) & (speed > 1e-6)
+            s_hi = speed + self.hi[cx] * bx
+            s_lo = speed + self.lo[cx] * bx
+            with np.errstate(invalid="ignore"):
+                vx_hi = np.sqrt(np.maximum(s_hi * s_hi - vy1 * vy1, 0.0))
+                vx_lo = np.sqrt(np.maximum(s_lo * s_lo - vy1 * vy1, 0.0))
+            up = m & (s_hi > np.abs(vy1)) & (vx + bx * u[cx] > vx_hi)
+            dn = m & (s_lo > np.abs(vy1)) & (vx + bx * u[cx] < vx_lo)
+            fix = np.where(up, (vx_hi - vx) / bx, np.where(dn, (vx_lo - vx) / bx, u[cx]))
+            u[cx] = np.minimum(np.maximum(fix, self.lo[cx]), self.hi[cx])
         return u
 
 

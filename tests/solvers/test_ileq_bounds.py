@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from riskgame.models.costs import Path, PlayerCost, Tracking
-from riskgame.models.dynamics import NU, NX, VX, joint_matrices, velocity_noise
+from riskgame.models.dynamics import NU, NX, VX, VY, joint_matrices, velocity_noise
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import VehicleState, WorldState
 from riskgame.models.vehicle import VehicleProfile
@@ -27,7 +27,7 @@ def one_car(v0=10.0, v_ref=45.0, y_ref=3.5, bounds=True, a_prev=(0.0, 0.0)):
                          x0=np.array([0.0, 0.0, v0, 0.0]), m=(NU,), T=T, dt=DT, bounds=b)
 
 
-def check_inside(X, U, a_prev):
+def check_inside(X, U, a_prev, along_path=False):
     assert np.all(U[:, 0] >= -P.b_emergency - 1e-9) and np.all(U[:, 0] <= P.a_max + 1e-9)
     assert np.all(np.abs(U[:, 1]) <= P.a_lat_max + 1e-9)
     dU = np.diff(np.vstack([a_prev, U]), axis=0)
@@ -37,6 +37,12 @@ def check_inside(X, U, a_prev):
     ok = np.abs(dU) <= P.jerk_max * DT + 1e-9
     assert np.all(ok | stopped[:, None])
     assert np.all(X[:, VX] >= -1e-9) and np.all(X[:, VX] <= P.v_max + 1e-9)
+    if along_path:  # bounds with the along-path rule (the planner's): the speed along the path,
+        # what a car's log shows, changes within [-b_emergency, a_max] (while moving)
+        sp = np.hypot(X[:, VX], X[:, VY])
+        along = np.diff(sp) / DT
+        moving = sp[:-1] > 1e-6
+        assert np.all(along[moving] <= P.a_max + 1e-9) and np.all(along[moving] >= -P.b_emergency - 1e-9)
 
 
 def test_the_unbounded_game_exceeds_the_bounds_the_bounded_one_stays_inside():
@@ -64,7 +70,7 @@ def test_plan_step_starts_from_the_egos_measured_acceleration():
     assert -6.0 - P.jerk_comfort * DT - 1e-9 <= U[0, 0] <= -6.0 + P.jerk_comfort * DT + 1e-9
     dU = np.diff(np.vstack([[-6.0, 0.0], U[:, :2]]), axis=0)
     assert np.all(np.abs(dU[:, 0]) <= P.jerk_comfort * DT + 1e-9)
-    check_inside(out.result.X, U[:, :2], np.array([-6.0, 0.0]))
+    check_inside(out.result.X, U[:, :2], np.array([-6.0, 0.0]), along_path=True)
     pts = out.plan.trajectory
     assert all(0 <= q.speed <= P.v_max for q in pts)
 
@@ -101,16 +107,19 @@ def bounds_pair(release_dt=float("nan"), u_prev=(0.0, 0.0)):
 
 
 def test_the_acceleration_along_a_slanted_path_stays_within_a_max():
-    """On a path at 15 deg to the road's x, a_x = a_max plus a lateral a_y would accelerate the
-    car along its path beyond a_max: a_x gives way, a_y is kept."""
+    """On a path at 15 deg to the road's x, a_x = a_max plus a lateral a_y would speed the car up
+    along its path beyond a_max: a_x gives way, a_y is kept; the speed over the step changes by
+    exactly a_max dt (the first-order rate along the start's direction would miss the lateral
+    change's part), and braking by at most b_emergency dt."""
     A, B = joint_matrices(1, DT)
     h = np.radians(15.0)
     x = np.array([0.0, 0.0, 10 * np.cos(h), 10 * np.sin(h)])
-    t = np.array([np.cos(h), np.sin(h)])
+    speed = lambda v: float(np.hypot(v[2], v[3]))  # noqa: E731
     u = bounds_pair().clamp(np.array([2.6, 1.0]), np.array([2.6, 1.0]), A @ x, B)
-    assert u @ t == pytest.approx(P.a_max) and u[1] == 1.0 and u[0] < 2.6
+    assert u[1] == 1.0 and u[0] < 2.6
+    assert (speed(A @ x + B @ u) - speed(x)) / DT == pytest.approx(P.a_max, abs=1e-9)
     u = bounds_pair().clamp(np.array([-9.0, -1.0]), np.array([-9.0, -1.0]), A @ x, B)
-    assert u @ t >= -P.b_emergency - 1e-12
+    assert (speed(A @ x + B @ u) - speed(x)) / DT >= -P.b_emergency - 1e-9
 
 
 def test_a_stop_releases_the_brake_within_the_jerk_bound():

@@ -4,7 +4,9 @@ the merge (1 ego + 3 humans, the ego merging), cold starts and later stretches, 
 chained, gives the plans recorded before the work
 (``tests/solvers/data/plan_regression.json``, states recorded by ``plan_regression.write_fixture``
 at main's 91a14c7; the plans re-recorded for those states by main at 3349238, the planner with
-the merge gap choice, the comfort jerk and the shield changes but before the speed work) to within 1e-6 (m, m/s, rad, m/s2), with the same iteration
+the merge gap choice, the comfort jerk and the shield changes but before the speed work, which
+reproduced them to 1e-6; then once more by the exact along-path speed clamp of
+``ControlBounds.clamp``, a behaviour change) to within 1e-6 (m, m/s, rad, m/s2), with the same iteration
 counts, breakdown shrinks and shield decisions."""
 
 from __future__ import annotations
