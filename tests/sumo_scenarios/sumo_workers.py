@@ -327,3 +327,78 @@ def safety_job(name: str, steps: int, seed: int, log_dir: str, controller=None, 
             "events": [(e.step, e.kind, e.vehicle, e.detail) for e in read_events(r.log_dir)],
             "trajectories": (Path(r.log_dir) / "trajectories.csv").read_bytes(),
             "log": _table_dict(r.log_dir), "safety": safety_figures(r.log_dir, "ego")}
+
+
+def scripted_scene_job(kind: str, seed: int, log_dir: str, steps: int = 200) -> dict:
+    """The planner (``experiments.closed_loop.PlannerController``, humans at theta 0) drives the
+    ego while one human is scripted through libsumo, SUMO's own checks off for it:
+
+    * ``"hard-brake"``: highway, the first human found within 60 m ahead of the ego in its lane
+      (from step 40 on) brakes at 8 m/s2 to a stop;
+    * ``"cut-in"``: highway, the first human found 6-14 m (bumper to bumper) ahead of the ego in
+      an adjacent lane changes into the ego's lane within 1 s, without looking;
+    * ``"stopped-at-ramp-end"``: the merge, the first human in lane 0 that reaches 40 m before the
+      acceleration lane's end stops there at 8 m/s2 and stays (the lane the ego merges into is
+      blocked at the end).
+
+    Returns the counters, the collisions, the scripted human's id and the step it was triggered,
+    and the ego's and that human's logged tracks."""
+    from riskgame.experiments import closed_loop as CL
+    from riskgame.planner.core import PlannerConfig
+    from riskgame.planner.estimates import FixedTheta
+    from riskgame.sumo_scenarios import read_collisions
+    from riskgame.sumo_scenarios.roads import road_from_geometry
+
+    merge = kind == "stopped-at-ramp-end"
+    params = {} if merge else {"ego_in_highway": True, "lanes": 3, "humans": 20, "density": 30.0}
+    sc = make_scenario("merge" if merge else "highway", seed, out_dir=Path(log_dir), **params)
+    road = road_from_geometry(sc.geometry)
+    cfg = PlannerConfig(target_lane=0 if merge else None, ileq=CL.ILEQ)
+    ctrl = CL.PlannerController(road, cfg, FixedTheta(0.0), None)
+    target, t0, v0 = None, None, None
+    with CoSimulation(sc, Path(log_dir)) as sim:
+        ls = sim._ls  # the bridge's libsumo module: the test scripts one human through it
+        ws = sim.observe()
+        for _ in range(steps):
+            sim.apply(ctrl(ws))
+            ws = sim.step()
+            by = ws.by_id()
+            ego = by.get("ego")
+            if ego is None:
+                continue
+            if target is None:
+                if kind == "hard-brake" and ws.step >= 40:
+                    lane = road.nearest_lane(ego.y)
+                    ahead = [v for v in ws.vehicles if v.id != "ego" and road.nearest_lane(v.y) == lane
+                             and 0.0 < v.x - ego.x <= 60.0]
+                    if ahead:
+                        target = min(ahead, key=lambda v: v.x).id
+                elif kind == "cut-in" and ws.step >= 20:
+                    lane = road.nearest_lane(ego.y)
+                    for v in ws.vehicles:
+                        gap = v.x - ego.x - 0.5 * (v.length + ego.length)
+                        if v.id != "ego" and abs(road.nearest_lane(v.y) - lane) == 1 and 6.0 <= gap <= 14.0:
+                            target = v.id
+                            ls.vehicle.setLaneChangeMode(target, 0)
+                            ls.vehicle.changeLane(target, lane, 1.0)
+                            break
+                elif merge:
+                    for v in ws.vehicles:
+                        if v.id != "ego" and road.nearest_lane(v.y) == 0 and v.x >= road.ramp_end_x - 40.0:
+                            target = v.id
+                            break
+                if target is not None:
+                    t0, v0 = ws.time, by[target].speed
+                    ls.vehicle.setSpeedMode(target, 0)
+            if target is not None and target in by and kind != "cut-in":
+                ls.vehicle.setSpeed(target, max(0.0, v0 - 8.0 * (ws.time - t0 + 0.1)))
+    table = read_trajectory_log(Path(log_dir))
+    out = {"kind": kind, "target": target, "t0": t0, "v0": v0,
+           "counters": sim.counters.to_dict(),
+           "collisions": [c.__dict__ for c in read_collisions(Path(log_dir))]}
+    for vid in ("ego", target):
+        if vid is not None:
+            v = table.vehicle(vid)
+            out[vid] = {"x": v.x.tolist(), "y": v.y.tolist(), "speed": v.speed.tolist(), "step": v.step.tolist(),
+                        "length": float(v.length[0]) if len(v) else 5.0}
+    return out
