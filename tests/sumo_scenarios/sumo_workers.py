@@ -355,7 +355,7 @@ def scripted_scene_job(kind: str, seed: int, log_dir: str, steps: int = 200) -> 
     road = road_from_geometry(sc.geometry)
     cfg = PlannerConfig(target_lane=0 if merge else None, ileq=CL.ILEQ)
     ctrl = CL.PlannerController(road, cfg, FixedTheta(0.0), None)
-    target, t0, v0 = None, None, None
+    target, t0, v0, ego_lane_y = None, None, None, None
     with CoSimulation(sc, Path(log_dir)) as sim:
         ls = sim._ls  # the bridge's libsumo module: the test scripts one human through it
         ws = sim.observe()
@@ -378,7 +378,7 @@ def scripted_scene_job(kind: str, seed: int, log_dir: str, steps: int = 200) -> 
                     for v in ws.vehicles:
                         gap = v.x - ego.x - 0.5 * (v.length + ego.length)
                         if v.id != "ego" and abs(road.nearest_lane(v.y) - lane) == 1 and 6.0 <= gap <= 14.0:
-                            target = v.id
+                            target, ego_lane_y = v.id, road.lane_y[lane]
                             ls.vehicle.setLaneChangeMode(target, 0)
                             ls.vehicle.changeLane(target, lane, 1.0)
                             break
@@ -393,7 +393,7 @@ def scripted_scene_job(kind: str, seed: int, log_dir: str, steps: int = 200) -> 
             if target is not None and target in by and kind != "cut-in":
                 ls.vehicle.setSpeed(target, max(0.0, v0 - 8.0 * (ws.time - t0 + 0.1)))
     table = read_trajectory_log(Path(log_dir))
-    out = {"kind": kind, "target": target, "t0": t0, "v0": v0,
+    out = {"kind": kind, "target": target, "t0": t0, "v0": v0, "ego_lane_y": ego_lane_y,
            "counters": sim.counters.to_dict(),
            "collisions": [c.__dict__ for c in read_collisions(Path(log_dir))]}
     for vid in ("ego", target):

@@ -34,7 +34,8 @@ def test_a_human_cutting_in_10_m_ahead_is_answered_without_contact(sumo, tmp_pat
     assert r["target"] is not None, "no human found 6-14 m ahead in an adjacent lane"
     assert _contacts_with_ego(r) == [], r["collisions"]
     cut = r[r["target"]]
-    assert abs(cut["y"][-1] - cut["y"][0]) > 2.5  # the human did change lanes (into the ego's)
+    # the human did change into the lane the ego was in when it cut in
+    assert min(abs(y - r["ego_lane_y"]) for y in cut["y"]) < 0.3
 
 
 def test_a_car_standing_in_the_target_lane_at_the_ramp_end_is_not_merged_into(sumo, tmp_path):
