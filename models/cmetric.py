@@ -836,3 +836,22 @@ def score_log(log: TrajectoryLog, params: CMetricParams = CMetricParams(), *, wi
         out[vid] = WindowedScore(float(mean[0]), parts, len(r), float(conf.mean()), params.definition, window_s,
                                  stride_s, indicators)
     return out
+
+
+def warm_up() -> float:
+    """Load (or compile) the driver definition's compiled kernels (``models/_cmetric_kernels.py``)
+    by scoring a tiny synthetic scene; returns the seconds it took. A service calls it at start-up,
+    so that the first estimate of a human does not stall planning while numba compiles (cold, on a
+    fresh install, about 10-30 s)."""
+    import time
+
+    t0 = time.perf_counter()
+    frames, dt = 12, 0.1
+    t = np.arange(frames) * dt
+    xy = np.zeros((frames, 3, 2))
+    for k, (x0, v, y) in enumerate(((0.0, 25.0, 0.0), (15.0, 24.0, 0.0), (5.0, 27.0, 3.2))):
+        xy[:, k, 0], xy[:, k, 1] = x0 + v * t, y
+    speed = np.tile([25.0, 24.0, 27.0], (frames, 1))
+    lane = np.tile(np.array([0, 0, 1], dtype=np.int64), (frames, 1))
+    cmetric(TrajectoryWindow(frames=np.arange(frames), ids=["a", "b", "c"], xy=xy, speed=speed, lane=lane, dt=dt))
+    return time.perf_counter() - t0

@@ -53,6 +53,16 @@ from .zenoh_session import (LivelinessWatch, declare_decoding_subscriber, declar
 _LOG = logging.getLogger(__name__)
 
 
+def _warm_up() -> float:
+    """Load (or compile) every compiled kernel a plan uses, the solver's and CMetric's, before the
+    service goes live: the first estimate of a human must not stall planning while numba compiles
+    (measured: a live fuzz test waited more than 30 s for one plan in a fresh clone). Seconds taken."""
+    from riskgame.models.cmetric import warm_up as warm_cmetric
+    from riskgame.solvers.riccati import warm_up as warm_solvers
+
+    return warm_solvers() + warm_cmetric()
+
+
 @dataclass(frozen=True)
 class ServiceConfig:
     """What one planner process serves."""
@@ -361,8 +371,7 @@ class PlannerService(EgoEndpoint):
         self._sub = declare_decoding_subscriber(session, keys.state_key(config.world),
                                                 partial(decode_state, limits=self.loop.limits), self._on_state,
                                                 self.rejects)
-        from riskgame.solvers.riccati import warm_up
-        _LOG.info("compiled kernels loaded in %.2f s", warm_up())
+        _LOG.info("compiled kernels loaded in %.2f s", _warm_up())
         self.go_live()
 
     def _on_state(self, state: WorldState, sample) -> None:
@@ -440,9 +449,7 @@ def _pool_main(conn, road, planner, make_theta, history_s, limits, world) -> Non
     """A pool process: loads the kernels, then for each ``(state, [(ego, reset, check), ...])``
     steps those egos' loops in order, sending one :class:`EgoPlan` each and then ``None``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when the pool stops
-    from riskgame.solvers.riccati import warm_up
-
-    conn.send(warm_up())
+    conn.send(_warm_up())
     loops: dict[str, PlannerLoop] = {}
     theta = make_theta()
     while True:
@@ -570,8 +577,7 @@ class MultiPlannerService:
         args = (road, planner, make_theta, config.history_s, self.limits, config.world)
         self.mode = "threads" if config.threads else "processes"
         if config.threads:
-            from riskgame.solvers.riccati import warm_up
-            _LOG.info("compiled kernels loaded in %.2f s", warm_up())
+            _LOG.info("compiled kernels loaded in %.2f s", _warm_up())
             self._theta = make_theta()
             self._planners: list = []
         else:
