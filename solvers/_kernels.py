@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from riskgame.models._cost_kernels import _fmax, _fmin  # NaN-propagating scalar max/min, one definition
+
 OK, BREAKDOWN, SINGULAR = 0, 1, 2
 
 
@@ -1067,18 +1069,6 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
 # ``solvers.ileq``'s forward pass, step by step as ``ControlBounds.clamp`` (its reference, kept in
 # Python) does it, in the same order: the rate band, the box, the acceleration along the path, the
 # brake release near standstill, the velocity bound, the heading bound.
-
-
-@njit(cache=True, inline="always")
-def _fmax(a, b):
-    """max(a, b) propagating NaN as np.maximum does."""
-    return a if (a >= b or a != a) else b
-
-
-@njit(cache=True, inline="always")
-def _fmin(a, b):
-    """min(a, b) propagating NaN as np.minimum does."""
-    return a if (a <= b or a != a) else b
 
 
 @njit(cache=True)
