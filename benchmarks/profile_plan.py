@@ -176,8 +176,12 @@ def replay(humans: int, states: list, timers: bool = True) -> dict:
                     total, cpu = time.perf_counter() - t0, time.process_time() - c0
                 finally:
                     codec.decode_state, codec.encode_plan = saved
+            t1 = time.perf_counter()
+            loop.finish()  # after the plan is out, as the service does
+            after = time.perf_counter() - t1
             c = out.constrained
-            rows.append({"total_ms": 1e3 * total, "cpu_ms": 1e3 * cpu, **{f"{p}_ms": 1e3 * tm.t[p] for p in PHASES},
+            rows.append({"total_ms": 1e3 * total, "cpu_ms": 1e3 * cpu, "after_plan_ms": 1e3 * after,
+                         **{f"{p}_ms": 1e3 * tm.t[p] for p in PHASES},
                          "outer": c.outer if c else 0, "inner_iterations": c.iterations if c else 0,
                          "riccati_passes": tm.calls["riccati"], "line_search_trials": tm.calls["rollout"],
                          "players": len(out.spec.ids) if out.spec else 0,
@@ -186,6 +190,7 @@ def replay(humans: int, states: list, timers: bool = True) -> dict:
             t0, c0 = time.perf_counter(), time.process_time()
             out, _ = plan_path(loop, payload)
             rows.append({"total_ms": 1e3 * (time.perf_counter() - t0), "cpu_ms": 1e3 * (time.process_time() - c0)})
+            loop.finish()
         plans.append(out.plan)
     return {"rows": rows, "plans": plans}
 

@@ -2,7 +2,10 @@
 own time budget; the caller keeps the returned warm start for the next step.
 
 ``plan_step(state, ego_id, road, config, estimates, warm) -> PlanOutcome``; every plan it returns
-(solved or fallback) has passed the RSS safety shield (``planner/shield.py``).
+(solved or fallback) has passed the RSS safety shield (``planner/shield.py``). A warm start may
+carry a refresh of the risk bound that is due (``WarmStart.refresh``); an adapter computes it
+after the plan is out (``refresh_bounds``), off the state -> plan path, and ``plan_step`` computes
+it first if nobody did: the plans are the same either way.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from riskgame.models.scene import HumanEstimate, Plan, ShieldReport, SolverRepor
 from riskgame.models.vehicle import VehicleProfile, release_decel
 from riskgame.solvers.constrained import ALSettings, ConstrainedResult, solve_constrained
 from riskgame.solvers.ileq import IleqResult, IleqSettings
+from riskgame.solvers.lq_game import LQGame
 
 from .game_builder import GameSpec, GameWeights, SpacingSettings, build_game
 from .merge_gap import GapChoice, MergeGapSettings, choose_gap, merging
@@ -56,6 +60,20 @@ class PlannerConfig:
 
 
 @dataclass(frozen=True)
+class BoundRefresh:
+    """A refresh of the carried risk bounds that is due (``planner/risk_scale.py``): the bound of
+    the LQ game the plan solved (its constraint penalties included), never above ``cap``.
+
+    lq: that LQ game; direction [N]: the thetas played on the user's scale, theta_user / user_max
+    (``scene_bound(direction=...)``); cap [N]: the most each bound may be (the bound the plan used,
+    after any breakdown shrink; a periodic refresh: RELAX times it)."""
+
+    lq: LQGame
+    direction: np.ndarray
+    cap: np.ndarray
+
+
+@dataclass(frozen=True)
 class WarmStart:
     """What the next solve starts from, per agent id, already shifted by one step: controls
     [T, 2]; applied: [2], the controls of the step just executed (the jerk bound's u_{-1});
@@ -68,6 +86,7 @@ class WarmStart:
     multipliers: dict = field(default_factory=dict)
     bounds: dict = field(default_factory=dict)  # agent id -> theta*
     bounds_age: int = 0  # plans since the bounds were computed
+    refresh: BoundRefresh | None = None  # a refresh of ``bounds`` that is due (``refresh_bounds``)
     merge_gap: tuple | None = None  # (follower id, leader id) of the gap the merge goes for
     merge_go: bool = False  # that plan started (or continued) the merge's lane change
 
@@ -112,24 +131,39 @@ def _bound(lq, scale: RiskScale, direction: np.ndarray) -> np.ndarray:
 
 
 def _next_bounds(bounds: np.ndarray, age: int, mapped: np.ndarray, result: IleqResult,
-                 scale: RiskScale) -> tuple[np.ndarray, int]:
-    """The bounds carried to the next plan. A player whose theta broke down in this solve gets its
-    bound scaled by the shrink the solver applied (the next plan plays at most the theta that held);
-    a bound just computed about the initial guess is replaced by the bound of the game actually
-    solved (its constraint penalties included), never raised above what broke down."""
+                 scale: RiskScale) -> tuple[np.ndarray, BoundRefresh | None]:
+    """The bounds carried to the next plan and the refresh of them that is due, if any. A player
+    whose theta broke down in this solve gets its bound scaled by the shrink the solver applied
+    (the next plan plays at most the theta that held). A bound just computed about the initial
+    guess (``age`` 0) is refined on the game actually solved (its constraint penalties included),
+    never raised above what broke down; every ``refresh_steps`` plans the bound is computed on the
+    game solved again, and may rise by at most ``RELAX`` (a bound learnt from a breakdown recovers
+    slowly)."""
     b = np.array(bounds, dtype=float)
     for k in result.shrunk:
         if mapped[k] != 0:
             b[k] *= max(abs(result.theta[k] / mapped[k]), 2.0 ** -8)
-    if age == 0 and result.lq_game is not None:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d = np.where(np.isfinite(bounds) & (bounds > 0), mapped / (scale.rho * np.asarray(bounds, float)), 0.0)
-        b = np.minimum(b, _bound(result.lq_game, scale, d))
-    return b, age
+    if result.lq_game is None or not (age == 0 or age + 1 >= scale.refresh_steps):
+        return b, None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(np.isfinite(bounds) & (bounds > 0), mapped / (scale.rho * np.asarray(bounds, float)), 0.0)
+    return b, BoundRefresh(lq=result.lq_game, direction=d, cap=b if age == 0 else RELAX * b)
+
+
+def refresh_bounds(warm: WarmStart | None, scale: RiskScale) -> WarmStart | None:
+    """``warm`` with its due bound refresh computed (``WarmStart.refresh``; a few Riccati passes,
+    ``scene_bound``): adapters call it after the plan is out; unchanged if none is due."""
+    if warm is None or warm.refresh is None:
+        return warm
+    r = warm.refresh
+    b = np.minimum(r.cap, _bound(r.lq, scale, r.direction))
+    ids = tuple(warm.bounds)
+    return replace(warm, bounds=dict(zip(ids, b.tolist())), bounds_age=1, refresh=None)
 
 
 def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | None = None,
-           bounds: np.ndarray | None = None, bounds_age: int = 0, gate: GapChoice | None = None) -> WarmStart:
+           bounds: np.ndarray | None = None, bounds_age: int = 0, gate: GapChoice | None = None,
+           refresh: BoundRefresh | None = None) -> WarmStart:
     controls, applied = {}, {}
     for k, vid in enumerate(spec.ids):
         u = result.U[:, NU * k:NU * k + NU]
@@ -139,27 +173,36 @@ def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | No
     carried = {} if bounds is None or np.isnan(bounds).all() else dict(zip(spec.ids, bounds.tolist()))
     return WarmStart(step=step, controls=controls, applied=applied, multipliers=lam, bounds=carried,
                      bounds_age=bounds_age + 1, merge_gap=None if gate is None else gate.gap,
-                     merge_go=gate is not None and gate.go)
+                     merge_go=gate is not None and gate.go, refresh=refresh if carried else None)
 
 
 def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0) -> tuple:
     """The game with the user's thetas mapped onto the scene's bound (``planner/risk_scale.py``),
-    the bounds [N] used (the previous plan's while fresh, else computed about the initial guess,
-    ``scene_bound``) and their age."""
+    the bounds [N] used and their age: the previous plan's (refreshed on its solved game every
+    ``refresh_steps`` plans, ``_next_bounds``). A human new to the game plays on the tightest
+    carried human bound for one plan (age 0: the refresh on this plan's solved game is due);
+    without a carried one (the first plan) all are computed about the initial guess
+    (``scene_bound``; age 0)."""
     N = len(ids)
     if scale.mode == "raw":
         return game, np.full(N, np.nan), 0
     carried = warm.bounds if warm is not None else {}
     b = np.array([carried.get(vid, np.nan) for vid in ids], dtype=float)
-    age = warm.bounds_age if warm is not None else scale.refresh_steps
-    if np.isnan(b).any() or age >= scale.refresh_steps:
+    age = warm.bounds_age if warm is not None else 0
+    new = np.isnan(b)
+    if new.any() and not new[0] and not new[1:].all():
+        # a human new to the game plays on the tightest bound of the humans carried (they share
+        # the humans' noise model), for this plan only: its own comes with the refresh on the
+        # game solved, due now (age 0), after the plan is out
+        b[new] = np.nanmin(b[1:])
+        age = 0
+    elif new.any():
         X, _ = game.rollout(np.zeros((game.T, sum(game.m))) if U0 is None else U0)
         fresh = _bound(game.lq_approximation(X, np.zeros(N)), scale, np.asarray(game.theta, float) / scale.user_max)
         # a bound learnt from a breakdown rises again at most by RELAX per refresh
         b = np.where(np.isnan(b), fresh, np.minimum(fresh, RELAX * b))
         age = 0
     return replace(game, theta=game_theta(game.theta, b, scale)), b, age
-
 
 
 def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: float) -> tuple:
@@ -293,6 +336,7 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                       prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
     al = config.al if warm is None else replace(config.al, max_outer=config.al.warm_max_outer,
                                                 inner_max_iter=config.al.warm_inner_max_iter)
+    warm = refresh_bounds(warm, config.risk_scale)  # if the adapter did not, after the last plan
     U0 = _warm_controls(warm, spec, config.horizon)
     game, bounds, age = _scaled_game(spec.game, spec.ids, warm, config.risk_scale, U0)
     cres = solve_constrained(game, spec.constraints, U0, warm.multipliers if warm else None, al, config.ileq,
@@ -321,9 +365,10 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                               theta_game={vid: float(result.theta[k]) for k, vid in enumerate(spec.ids)},
                               theta_bound={} if scale.mode == "raw" else
                               {vid: float(bounds[k]) for k, vid in enumerate(spec.ids)})
+        refresh = None
         if scale.mode != "raw":
-            bounds, age = _next_bounds(bounds, age, game.theta, result, scale)
-        warm_next = _shift(result, spec, state.step, cres.multipliers, bounds, age, gate)
+            bounds, refresh = _next_bounds(bounds, age, game.theta, result, scale)
+        warm_next = _shift(result, spec, state.step, cres.multipliers, bounds, age, gate, refresh)
         theta_ego = used[spec.ids[0]]
     else:
         return fallback_outcome(state, ego_id, config, "non-finite solution")

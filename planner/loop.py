@@ -17,6 +17,12 @@ calibration (``experiments.calibration``).
 6. ``plan_step`` (or a lane chooser, ``planner.lane_choice.LaneChooser``, which keeps its own
    warm starts), warm-started from the previous step's plan if that answered ``step - 1``.
 
+``loop.finish()`` after the plan is out (published) does the warm start's bookkeeping that the
+next plan needs but this one did not: a refresh of the risk bound that is due
+(``planner.core.refresh_bounds``). Adapters that answer states as they come call it once the plan
+is sent, so that work is off the state -> plan path; without it the next ``step`` does it first
+(the same plans either way).
+
 Not thread-safe: one loop per ego, stepped from one thread. Transport concerns (states out of
 order on a network, a state superseded before it is planned) stay with the adapter.
 """
@@ -24,12 +30,14 @@ order on a network, a state superseded before it is planned) stay with the adapt
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+import numpy as np
 
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, WorldState
 
-from .core import PlannerConfig, PlanOutcome, WarmStart, plan_step
+from .core import PlannerConfig, PlanOutcome, WarmStart, plan_step, refresh_bounds
 from .estimates import FixedTheta, ThetaSource, estimate_each
 from .history import History
 from .plausibility import StateLimits, state_problem
@@ -104,6 +112,14 @@ class PlannerLoop:
         self.warm = None
         self.estimates = {}
         self.counters.new_runs += 1
+
+    def finish(self) -> None:
+        """After the plan is out: compute the warm start's due bound refresh (module docstring)."""
+        if self.warm is not None and self.warm.refresh is not None:
+            try:
+                self.warm = refresh_bounds(self.warm, self.config.risk_scale)
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError):  # keep the bounds carried
+                self.warm = replace(self.warm, refresh=None)
 
     def step(self, state: WorldState) -> PlanOutcome:
         """Plan for ``state``; raises :class:`StateRefused` for an implausible state or one without

@@ -24,7 +24,8 @@ player down earlier; where the thetas played have mixed signs the planner takes 
 and the bound along the played thetas (``scene_bound(direction=...)``; ``planner.core._bound``;
 on 40 random 3-player games the all-averse bound broke down at +-5 in some, this one in none). The planner computes it about its initial guess and then on the game
 actually solved (its constraint penalties included), carries it over between plans
-(``WarmStart.bounds``) and refreshes it every ``refresh_steps`` plans or when a new player appears.
+(``WarmStart.bounds``) and refreshes it on the game solved every ``refresh_steps`` plans and
+after a new player appears, once the plan is out (``planner.core.refresh_bounds``).
 The constraint penalties' curvature can lower the breakdown point during a solve below that bound:
 a solve that still breaks down halves the theta (and says so), and that player's carried bound is
 lowered by the same factor, rising again by at most 2x per refresh (``planner.core``).

@@ -397,6 +397,7 @@ class PlannerService(EgoEndpoint):
             if check is None:
                 check = self._verifier is not None and (self.counters["plans"] + 1) % self.config.verify_every == 0
         self.publish(plan_for(self.loop, self.config.world, state, reset, check, self.config.dump_games))
+        self.loop.finish()  # the next plan's bookkeeping, once this one is out
 
     def close(self) -> None:
         if self._verifier is not None:  # first: a cancelled check is still published
@@ -466,6 +467,8 @@ def _pool_main(conn, road, planner, make_theta, history_s, limits, world) -> Non
                 loop = loops[ego] = PlannerLoop(ego, road, planner, theta, history_s=history_s, limits=limits)
             conn.send(plan_for(loop, world, state, reset, check))
         conn.send(None)
+        for ego, _, _ in items:  # the next plans' bookkeeping, once these are out
+            loops[ego].finish()
 
 
 class _ProcessPlanner:
@@ -528,6 +531,7 @@ class _ThreadPlanner:
             if loop is None:
                 loop = self._loops[ego] = PlannerLoop(ego, road, planner, theta, history_s=history_s, limits=limits)
             yield plan_for(loop, self._world, state, reset, check)
+            loop.finish()  # once the caller has published this plan
 
     def describe_exit(self) -> str:
         return "planning thread failed"

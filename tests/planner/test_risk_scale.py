@@ -115,3 +115,48 @@ def test_mixed_signs_play_inside_the_tighter_of_both_bounds():
             old_breaks += 1
         assert np.array_equal(_bound(game, s, np.abs(d)), averse)  # one sign: the all-averse bound
     assert old_breaks > 0
+
+
+def _three_humans(step, joined=None):
+    """The merge with the ego and up to three humans in lane 0; ``joined``: the step from which
+    h2 is in the scene (None: from the start)."""
+    cars = [VehicleState("ego", "ego", 450.0 + 2.0 * step, -4.8, 20.0, 0.0),
+            VehicleState("h0", "human", 455.0 + 2.2 * step, -1.6, 22.0, 0.0),
+            VehicleState("h1", "human", 425.0 + 2.1 * step, -1.6, 21.0, 0.0)]
+    if joined is None or step >= joined:
+        cars.append(VehicleState("h2", "human", 480.0 + 2.2 * step, -1.6, 22.0, 0.0))
+    return WorldState("w", step, step * 0.1, 0.1, tuple(cars))
+
+
+def test_the_bound_refresh_after_the_plan_changes_no_plan(road, monkeypatch):
+    """The bound refresh that is due runs after the plan is out (``PlannerLoop.finish``): with it
+    the state -> plan path computes a bound only for the first plan; the plans are the same
+    whether the refresh runs after a plan or at the start of the next (a new human joining
+    midway: it plays on the carried humans' tightest bound for one plan, then on its own)."""
+    from riskgame.planner import core
+    from riskgame.planner.estimates import FixedTheta
+    from riskgame.planner.loop import PlannerLoop
+
+    cfg = PlannerConfig(theta_ego=5.0, target_lane=0, risk_scale=RiskScale(refresh_steps=4))
+    states = [_three_humans(k, joined=6) for k in range(1, 15)]
+    lazy, eager = (PlannerLoop("ego", road, cfg, FixedTheta(3.0)) for _ in range(2))
+    calls = []
+    real = core._bound
+    monkeypatch.setattr(core, "_bound", lambda *a, **k: calls.append(1) or real(*a, **k))
+    refreshed = 0
+    for k, state in enumerate(states):
+        a = lazy.step(state).plan
+        carried = dict(eager.warm.bounds) if eager.warm is not None else {}
+        before = len(calls)
+        b = eager.step(state).plan
+        assert len(calls) == before + (k == 0), k  # the eager loop's path: a bound for the first plan only
+        refreshed += eager.warm.refresh is not None
+        eager.finish()
+        assert eager.warm.refresh is None
+        assert a.solver.theta_game == pytest.approx(b.solver.theta_game, abs=0.0), k
+        assert a.solver.theta_bound == pytest.approx(b.solver.theta_bound, abs=0.0), k
+        np.testing.assert_array_equal([(p.x, p.y, p.speed) for p in a.trajectory],
+                                      [(p.x, p.y, p.speed) for p in b.trajectory])
+        if k == 5:  # h2 joined: the humans' tightest carried bound
+            assert "h2" not in carried and b.solver.theta_bound["h2"] == min(carried["h0"], carried["h1"])
+    assert refreshed >= 4  # the first plan, h2's joining and every refresh_steps plans
