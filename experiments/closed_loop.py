@@ -98,6 +98,7 @@ class PlannerController:
     fallback_plans: int = 0
     refused: int = 0  # implausible states (no plan: the ego drives as SUMO does)
     ego_shrinks: int = 0  # plans in which the ego's theta was shrunk (breakdown)
+    rebound_plans: int = 0  # plans whose breakdown was mapped onto the bound of the game instead
     theta_ego_used: list = field(default_factory=list)  # the ego's theta after any shrinking, per plan
     leader_theta: list = field(default_factory=list)  # estimated theta of the human ahead in the lane
     last_estimates: dict = field(default_factory=dict)
@@ -123,6 +124,7 @@ class PlannerController:
         self.plans += 1
         self.fallback_plans += int(s.fallback)
         self.ego_shrinks += int(EGO in s.breakdown_clamped)
+        self.rebound_plans += int(getattr(s, "bound_rebounds", 0) > 0)
         if shield_intervened(out):
             self.shield_plans += 1
             self.shield_steps.append(ws.step)
@@ -202,6 +204,7 @@ def run_closed_loop(params: dict) -> dict:
             "plans": ctrl.plans,
             "fallback_plans": ctrl.fallback_plans,
             "ego_shrink_plans": ctrl.ego_shrinks,
+            "bound_rebound_plans": ctrl.rebound_plans,
             "theta_ego_used_mean": float(np.mean(ctrl.theta_ego_used)) if ctrl.theta_ego_used else math.nan,
             "merged": summary["merged"],
             "merge_time_s": summary["merge_time_s"],

@@ -157,6 +157,7 @@ def summarize_run(log_dir: str | Path, plans: list[dict], ego: str = "ego") -> d
     out["fallback_plans"] = sum(1 for p in mine if p["fallback"])
     out["not_converged_plans"] = sum(1 for p in mine if not p["converged"] and not p["fallback"])
     out["breakdown_shrinks"] = sum(len(p["breakdown_clamped"]) for p in mine)
+    out["bound_rebounds"] = sum(int(p.get("bound_rebounds") or 0) for p in mine)
     out["solve_ms_median"] = float(np.nanmedian(ms)) if np.isfinite(ms).any() else None
     out["solve_ms_p99"] = float(np.nanpercentile(ms, 99)) if np.isfinite(ms).any() else None
     out["shield_plans"] = sum(1 for p in mine if _shield_intervened(p.get("shield")))
@@ -250,7 +251,8 @@ def format_summary(s: dict) -> str:
                      f"true aggressiveness {h['true_aggressiveness']:.2f}")
     lines.append(f"  plans: {s['plans']} received by the watcher, {s['plans_applied']} applied by the bridge, "
                  f"{s['fallback_plans']} fallback plans, {s['fallback_steps']} SUMO-driven ego steps, "
-                 f"{s['not_converged_plans']} not converged, {s['breakdown_shrinks']} theta shrinks, "
+                 f"{s['not_converged_plans']} not converged, {s['breakdown_shrinks']} theta shrinks "
+                 f"({s.get('bound_rebounds', 0)} breakdowns mapped onto the bound instead), "
                  f"{s['shield_plans']} with a shield intervention")
     if s["solve_ms_median"] is not None:
         lines.append(f"  solve time: median {s['solve_ms_median']:.1f} ms, p99 {s['solve_ms_p99']:.1f} ms")

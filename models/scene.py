@@ -78,6 +78,8 @@ class SolverReport:
     reason: str | None = None
     theta_game: dict = field(default_factory=dict)  # agent id -> theta the game played (after any shrinking)
     theta_bound: dict = field(default_factory=dict)  # agent id -> the scene's breakdown bound theta* (inf: none)
+    bound_rebounds: int = 0  # breakdowns answered by mapping the thetas onto the bound of the game
+    #   that broke down (planner/risk_scale.py; no shrink then: theta_bound is that bound)
 
 
 @dataclass(frozen=True)

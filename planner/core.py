@@ -176,6 +176,26 @@ def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | No
                      merge_go=gate is not None and gate.go, refresh=refresh if carried else None)
 
 
+class _Rebound:
+    """The solver's ``rebound`` (``solvers.ileq.solve_ileq``): when the game breaks down at the
+    thetas mapped on the carried bound, the bound of the LQ game that broke down (``_bound``,
+    along the played thetas, never above the one used) and the user's thetas mapped onto it.
+    ``bounds`` [N]: the bounds the thetas played were last mapped on."""
+
+    def __init__(self, theta_user: np.ndarray, bounds: np.ndarray, scale: RiskScale):
+        self.theta_user, self.bounds, self.scale = theta_user, np.asarray(bounds, float), scale
+
+    def __call__(self, lq) -> np.ndarray | None:
+        s = self.scale
+        b = np.minimum(self.bounds, _bound(lq, s, self.theta_user / s.user_max))
+        theta = np.asarray(lq.theta, float)
+        new = np.sign(theta) * np.minimum(np.abs(game_theta(self.theta_user, b, s)), np.abs(theta))
+        if not np.any(np.abs(new) < np.abs(theta)):  # nothing lower: halving it is
+            return None
+        self.bounds = b
+        return new
+
+
 def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0) -> tuple:
     """The game with the user's thetas mapped onto the scene's bound (``planner/risk_scale.py``),
     the bounds [N] used and their age: the previous plan's (refreshed on its solved game every
@@ -339,9 +359,13 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
     warm = refresh_bounds(warm, config.risk_scale)  # if the adapter did not, after the last plan
     U0 = _warm_controls(warm, spec, config.horizon)
     game, bounds, age = _scaled_game(spec.game, spec.ids, warm, config.risk_scale, U0)
+    rebound = _Rebound(np.asarray(spec.game.theta, float), bounds, config.risk_scale)
     cres = solve_constrained(game, spec.constraints, U0, warm.multipliers if warm else None, al, config.ileq,
-                             checked=(0,))  # the ego's constraints decide; the humans' model them
+                             checked=(0,),  # the ego's constraints decide; the humans' model them
+                             rebound=None if config.risk_scale.mode == "raw" else rebound)
     result = cres.inner
+    if result.rebounds:
+        bounds, age = rebound.bounds, 0  # the bound of the game solved is due (_next_bounds)
     humans = {h: estimates.get(h, HumanEstimate(cmetric=None, theta=0.0, cls="neutral"))
               for h in spec.ids[1:]}
     finite = np.all(np.isfinite(result.X)) and np.all(np.isfinite(result.U))
@@ -361,7 +385,7 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
             reason = "; ".join(filter(None, [reason, f"constraint {what} violated by {cres.violation:.2f}"]))
         report = SolverReport(method="ileq", iterations=cres.iterations, converged=result.converged and feasible,
                               solve_ms=cres.solve_time_s * 1e3, breakdown_clamped=shrunk,
-                              fallback=False, reason=reason,
+                              fallback=False, reason=reason, bound_rebounds=result.rebounds,
                               theta_game={vid: float(result.theta[k]) for k, vid in enumerate(spec.ids)},
                               theta_bound={} if scale.mode == "raw" else
                               {vid: float(bounds[k]) for k, vid in enumerate(spec.ids)})

@@ -263,6 +263,8 @@ class SolverMsg(Struct, kw_only=True):
     reason: Text | None = None
     theta_game: _doc(ThetaMap | None | UnsetType, "player id -> theta the game played (null: NaN)") = UNSET
     theta_bound: _doc(ThetaMap | None | UnsetType, "player id -> breakdown bound theta* (null: none)") = UNSET
+    bound_rebounds: _doc(Count | UnsetType, "breakdowns answered by mapping the thetas onto the bound of the "
+                                            "game that broke down") = UNSET
 
 
 class ShieldMsg(Struct, kw_only=True):
@@ -387,6 +389,8 @@ def encode_plan(plan: Plan, *, check: bool = True) -> bytes:
         values = getattr(solver, key)
         if values:
             obj["solver"][key] = {k: _finite_or_none(v) for k, v in values.items()}
+    if solver.bound_rebounds:
+        obj["solver"]["bound_rebounds"] = solver.bound_rebounds
     if plan.shield is not None:  # optional (absent: the plan was not checked by a shield)
         obj["shield"] = plan.shield
     msg = _to_msg(obj, PlanMsg, PLAN_SCHEMA)
@@ -543,7 +547,8 @@ def decode_plan(payload: bytes) -> Plan:
     s, sh = msg.solver, msg.shield
     solver = SolverReport(method=s.method, iterations=s.iterations, converged=s.converged, solve_ms=s.solve_ms,
                           breakdown_clamped=tuple(s.breakdown_clamped), fallback=s.fallback, reason=s.reason,
-                          theta_game=_theta_map(s.theta_game, math.nan), theta_bound=_theta_map(s.theta_bound, math.inf))
+                          theta_game=_theta_map(s.theta_game, math.nan), theta_bound=_theta_map(s.theta_bound, math.inf),
+                          bound_rebounds=0 if s.bound_rebounds is UNSET else s.bound_rebounds)
     shield = None if sh is None or sh is UNSET else ShieldReport(
         intervened=sh.intervened, rule=sh.rule, against=sh.against, min_margin_m=sh.min_margin_m, decel=sh.decel,
         unresolved=sh.unresolved, first_danger_s=sh.first_danger_s)  # fmt: skip

@@ -36,7 +36,7 @@ import numpy as np
 
 from riskgame.models.costs import Penalty
 
-from .ileq import IleqResult, IleqSettings, NonlinearGame, solve_ileq
+from .ileq import IleqResult, IleqSettings, NonlinearGame, Rebound, solve_ileq
 
 
 @dataclass(frozen=True)
@@ -108,12 +108,15 @@ def _clamped(game: NonlinearGame, U: np.ndarray) -> np.ndarray:
 
 def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: np.ndarray | None = None,
                       multipliers: dict | None = None, settings: ALSettings = ALSettings(),
-                      ileq: IleqSettings = IleqSettings(), checked: tuple[int, ...] | None = None) -> ConstrainedResult:
+                      ileq: IleqSettings = IleqSettings(), checked: tuple[int, ...] | None = None,
+                      rebound: Rebound | None = None) -> ConstrainedResult:
     """Solve ``game`` with player i keeping ``constraints[i]`` (a tuple of constraints, keys
     unique). ``multipliers``: key -> lambda [T+1] to start from (missing keys: 0). ``checked``:
     the players whose violation decides when the outer loop stops (and is reported) and whose
     multipliers are updated (None: all). The wall-clock budget ``ileq.time_budget_s``
-    covers all outer iterations. Never raises for numerical trouble (as ``solve_ileq``)."""
+    covers all outer iterations. ``rebound``: as in ``solve_ileq``; each outer iteration goes on
+    with the thetas the last one ended with, and the result's ``inner.shrunk`` and
+    ``inner.rebounds`` cover all of them. Never raises for numerical trouble (as ``solve_ileq``)."""
     if len(constraints) != len(game.costs):
         raise ValueError("constraints: one tuple per player")
     t0 = time.perf_counter()
@@ -132,7 +135,9 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
     push = np.zeros((game.T, sum(game.m)))
     U = U0
     res = None
-    iters, outer = 0, 0
+    iters, outer, rebounds = 0, 0, 0
+    shrunk: set[int] = set()
+    theta = np.asarray(game.theta, dtype=float)
     violation, worst = 0.0, None
     while outer < settings.max_outer:
         costs = tuple(cost.plus(*(Penalty(c, np.stack([lam[k] for k in c.keys], axis=1), mu) for c in cons))
@@ -141,10 +146,13 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         if res is not None and left <= 0:
             break
         cap = min(ileq.max_iter, settings.inner_max_iter)
-        res = solve_ileq(replace(game, costs=costs, R_push=push if np.any(push) else None), U,
-                         replace(ileq, time_budget_s=max(left, 0.0), max_iter=cap))
+        res = solve_ileq(replace(game, costs=costs, theta=theta, R_push=push if np.any(push) else None), U,
+                         replace(ileq, time_budget_s=max(left, 0.0), max_iter=cap,
+                                 max_rebounds=max(0, ileq.max_rebounds - rebounds)), rebound)
         outer += 1
         iters += res.iterations
+        theta, rebounds = res.theta, rebounds + res.rebounds
+        shrunk.update(res.shrunk)
         U = res.U
         gs, violation, worst = _violations(constraints, res.X, checked)
         for key, g in gs.items():  # lambda <- max(0, lambda + mu g)
@@ -155,5 +163,7 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         clamped = _clamped(game, res.U)
         mu = min(mu * settings.growth, settings.mu_max)
         push = np.where(clamped, np.clip(np.maximum(push * settings.growth, settings.push0), 0, settings.push_max), push)
+    if res is not None:
+        res = replace(res, shrunk=tuple(sorted(shrunk)), rebounds=rebounds)
     return ConstrainedResult(inner=res, multipliers=lam, violation=violation, worst=worst, outer=outer, mu=mu,
                              iterations=iters, solve_time_s=time.perf_counter() - t0)

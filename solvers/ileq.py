@@ -22,13 +22,18 @@ and a current control outside the box is brought into it at once). The projectio
 clamped forward pass of projected iLQR/DDP; the LQ step itself stays a plain LQ game.
 
 On a neurotic breakdown of player i the loop halves theta_i (Wang et al.) and retries; after
-``max_theta_halvings`` it sets theta_i = 0. The result says which players were shrunk.
+``max_theta_halvings`` it sets theta_i = 0. The result says which players were shrunk. A caller
+whose thetas are relative to the game's breakdown bound (``planner/risk_scale.py``) passes
+``rebound``: on a breakdown the thetas are first mapped again onto the bound of the LQ game that
+broke down (at most ``max_rebounds`` times per solve; the bound of a scene moves with the path
+the iteration visits), and halving is what remains when that does not hold.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,6 +56,7 @@ class IleqSettings:
     time_budget_s: float = 0.5  # wall-clock budget; the best iterate so far is returned
     max_theta_halvings: int = 4  # breakdown: halve theta this often, then set it to 0
     theta_zero_below: float = 1e-3  # |theta| below this is treated as 0 after halving
+    max_rebounds: int = 2  # breakdown with a ``rebound``: map the thetas again this often, then halve
 
 
 @dataclass(frozen=True)
@@ -306,12 +312,19 @@ class IleqResult:
     reason: str | None = None
     lq_game: LQGame | None = None
     history: tuple[float, ...] = field(default=(), repr=False)
+    rebounds: int = 0  # breakdowns answered by mapping the thetas onto the bound again (``rebound``)
+
+
+Rebound = Callable[[LQGame], "np.ndarray | None"]
 
 
 def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
-               settings: IleqSettings = IleqSettings()) -> IleqResult:
+               settings: IleqSettings = IleqSettings(), rebound: Rebound | None = None) -> IleqResult:
     """Run the iterative LEQ game from the control guess U0 [T, M] (zeros when None).
 
+    ``rebound(lq) -> theta [N] or None``: on a breakdown, the thetas to go on with for the LQ game
+    ``lq`` that broke down (its ``theta`` the ones that did; each new |theta_i| at most the old,
+    same sign), None to halve (module docstring).
     Never raises for numerical trouble: a breakdown shrinks theta, a singular LQ game or a budget
     overrun stops with the best iterate so far and a ``reason``.
     """
@@ -324,7 +337,7 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
     P = np.zeros((T, M, game.x0.size))
     lq = solved = None  # the last approximation tried / the last one solved
     moves: list[float] = []
-    converged, reason, it = False, None, 0
+    converged, reason, it, rebounds = False, None, 0, 0
     while it < settings.max_iter:
         if time.perf_counter() - t_start > settings.time_budget_s:
             reason = "time budget"
@@ -333,6 +346,14 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
         try:
             P, a, _ = riccati_gains(lq)
         except BreakdownError as exc:
+            new = rebound(lq) if rebound is not None and rebounds < settings.max_rebounds else None
+            if new is not None:
+                new = np.asarray(new, dtype=float)
+                if new.shape != theta.shape or not np.all(np.abs(new) <= np.abs(theta)) or np.any(new * theta < 0):
+                    raise ValueError("rebound: thetas must keep their signs and not grow")
+                rebounds += 1
+                theta = new
+                continue
             i = exc.player
             shrunk.add(i)
             halvings[i] += 1
@@ -367,7 +388,8 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
         solved = game.lq_approximation(X, theta)
     return IleqResult(X=X, U=U, P=P, theta=theta, converged=converged, iterations=it,
                       solve_time_s=time.perf_counter() - t_start, shrunk=tuple(sorted(shrunk)),
-                      reason=None if converged else reason, lq_game=solved, history=tuple(moves))
+                      reason=None if converged else reason, lq_game=solved, history=tuple(moves),
+                      rebounds=rebounds)
 
 
 _NO_BOUNDS = (False,) + tuple(np.zeros(1) for _ in range(4)) + (np.zeros(1, np.int64),) + tuple(

@@ -2,6 +2,7 @@
 the planner playing the paper's whole range without breakdown."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -58,29 +59,63 @@ def road():
 
 
 @pytest.mark.parametrize("dx,v_h", [(5.0, 22.0), (-8.0, 25.0), (15.0, 18.0)])
-def test_the_papers_range_plays_and_a_breakdown_lowers_the_bound(road, dx, v_h):
-    """+5 and -5 for both players over ten replans: -5 never breaks down; a +5 plan that breaks down
-    lowers that player's carried bound, so the next plan holds; the plan reports the user's theta and
-    the game's (inside its bound), and the two ends give different plans."""
-    ends = {}
+def test_the_papers_range_plays_without_breakdown(road, dx, v_h):
+    """+5 and -5 for both players over twenty replans of a contested merge: no theta is ever
+    shrunk; where the carried bound is too high for the game being solved, the thetas are mapped
+    onto the bound of the game that broke down (``rebounds``; it happens in these scenes at +5), so
+    every plan reports the user's theta and plays the game's inside its bound; the two ends give
+    different plans."""
+    from riskgame.planner.merge_gap import MergeGapSettings
+
+    ends, rebounds = {}, 0
     for th in (-5.0, 5.0):
-        cfg = PlannerConfig(theta_ego=th, target_lane=0)
-        warm, broke = None, False
-        for k in range(1, 11):
+        cfg = PlannerConfig(theta_ego=th, target_lane=0, merge_gap=MergeGapSettings(enabled=False))
+        warm = None
+        for k in range(1, 21):
             out = plan_step(_merge_state(k, dx, v_h), "ego", road, cfg, {"h0": HumanEstimate(None, th, "given")}, warm)
             s = out.plan.solver
-            assert not s.fallback, (th, k, s)
-            if th < 0:
-                assert s.breakdown_clamped == ()
-            elif broke and out.warm.bounds_age > 1:  # the plan after a breakdown, no refresh between
-                assert s.breakdown_clamped == (), (k, s)
-            broke = bool(s.breakdown_clamped)
-            if not broke:
-                assert out.plan.theta_ego == pytest.approx(th) and out.plan.humans["h0"].theta == pytest.approx(th)
-                assert 0 < abs(s.theta_game["ego"]) < s.theta_bound["ego"]
+            assert not s.fallback and s.breakdown_clamped == (), (th, k, s)
+            rebounds += out.result.rebounds
+            assert out.plan.theta_ego == pytest.approx(th) and out.plan.humans["h0"].theta == pytest.approx(th)
+            assert 0 < abs(s.theta_game["ego"]) < s.theta_bound["ego"]
             warm = out.warm
         ends[th] = np.array([(p.x, p.y) for p in out.plan.trajectory])
     assert np.max(np.abs(ends[5.0] - ends[-5.0])) > 1e-3
+    if dx == 5.0:
+        assert rebounds > 0  # the rebound is exercised
+
+
+def test_a_breakdown_is_mapped_onto_the_bound_of_the_game_that_broke_down():
+    """solve_ileq's ``rebound``: a game played above its breakdown bound goes on at rho times the
+    bound of the LQ game that broke down (no halving); without it the theta is halved; a rebound
+    that grows a theta is refused."""
+    from riskgame.solvers.ileq import IleqSettings, solve_ileq
+    from riskgame.solvers.lq_game import LQGame
+
+    from riskgame.models.road import RoadModel
+    from riskgame.planner.game_builder import build_game
+
+    road = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=250.0, speed_limit=30.0)
+    state = WorldState("w", 0, 0.0, 0.1, (VehicleState("ego", "ego", 100.0, -1.6, 25.0, 0.0),
+                                          VehicleState("h1", "human", 112.0, -1.6, 20.0, 0.0)))
+    spec = build_game(state, "ego", road, {"h1": 0.0}, 0.0, horizon=20, dt=0.1, radius_m=80.0, max_humans=3,
+                      target_lane=None, v_ref=25.0, accel_std=0.5, lat_accel_std=0.1)
+    X, _ = spec.game.rollout(np.zeros((20, 4)))
+    b = scene_bound(spec.game.lq_approximation(X, np.zeros(2)), RiskScale())
+    game = replace(spec.game, theta=np.array([0.0, 4.0 * b[1]]))  # far beyond h1's bound
+    seen: list[LQGame] = []
+
+    def rebound(lq):
+        seen.append(lq)
+        return np.array([0.0, 0.7 * scene_bound(lq, RiskScale())[1]])
+
+    res = solve_ileq(game, None, IleqSettings(), rebound)
+    assert res.rebounds >= 1 and res.shrunk == () and 0 < res.theta[1] < 4.0 * b[1]
+    riccati_pass(res.lq_game, bound=False)  # holds at the thetas played
+    plain = solve_ileq(game, None, IleqSettings())
+    assert plain.shrunk == (1,) and plain.rebounds == 0
+    with pytest.raises(ValueError, match="rebound"):
+        solve_ileq(game, None, IleqSettings(), lambda lq: np.array([0.0, 8.0 * b[1]]))
 
 
 def test_plan_codec_carries_game_thetas_and_bounds(road):
@@ -130,7 +165,8 @@ def _three_humans(step, joined=None):
 
 def test_the_bound_refresh_after_the_plan_changes_no_plan(road, monkeypatch):
     """The bound refresh that is due runs after the plan is out (``PlannerLoop.finish``): with it
-    the state -> plan path computes a bound only for the first plan; the plans are the same
+    the state -> plan path computes a bound only for the first plan (and on a breakdown, for the
+    game that broke down: ``_Rebound``); the plans are the same
     whether the refresh runs after a plan or at the start of the next (a new human joining
     midway: it plays on the carried humans' tightest bound for one plan, then on its own)."""
     from riskgame.planner import core
@@ -148,8 +184,10 @@ def test_the_bound_refresh_after_the_plan_changes_no_plan(road, monkeypatch):
         a = lazy.step(state).plan
         carried = dict(eager.warm.bounds) if eager.warm is not None else {}
         before = len(calls)
-        b = eager.step(state).plan
-        assert len(calls) == before + (k == 0), k  # the eager loop's path: a bound for the first plan only
+        out = eager.step(state)
+        b = out.plan
+        # the eager loop's path: a bound for the first plan only, and where the solve broke down
+        assert len(calls) - before == (k == 0) + out.result.rebounds, k
         refreshed += eager.warm.refresh is not None
         eager.finish()
         assert eager.warm.refresh is None
