@@ -128,6 +128,9 @@ def test_plan_codec_carries_game_thetas_and_bounds(road):
 
     inf = replace(out.plan, solver=replace(out.plan.solver, theta_bound={"ego": math.inf}))
     assert decode_plan(encode_plan(inf)).solver.theta_bound == {"ego": math.inf}  # null on the wire
+    assert b'"bound_rebounds"' not in encode_plan(inf) and decode_plan(encode_plan(inf)).solver.bound_rebounds == 0
+    twice = replace(out.plan, solver=replace(out.plan.solver, bound_rebounds=2))
+    assert decode_plan(encode_plan(twice)).solver.bound_rebounds == 2
 
 
 def test_mixed_signs_play_inside_the_tighter_of_both_bounds():
