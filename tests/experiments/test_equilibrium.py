@@ -102,6 +102,39 @@ def test_worst_case_bound_holds_for_every_sign_pattern_and_is_tight():
     assert np.all(b < scene_bound(lq, scale))  # measured here: about 0.27 against 0.46
 
 
+def test_theta_decides_the_order_only_at_the_tie():
+    """Measured mechanism behind claim 4: at the tie (offset 0) the thetas break the symmetry and
+    the more risk-averse agent passes the merge point first (the other brakes); 1 m apart the
+    agent ahead at the start passes first whatever the thetas (nominal paths: ``expected_*``;
+    the noise stays in the game, the risk acts on it)."""
+    tie = ZipperMerge(offset_m=0.0)
+    assert not simulate_merge(5.0, -5.0, 0, tie)[0].expected_agent1_yields
+    assert simulate_merge(-5.0, 5.0, 0, tie)[0].expected_agent1_yields
+    ahead2 = replace(tie, offset_m=1.0)
+    assert simulate_merge(5.0, -5.0, 0, ahead2)[0].expected_agent1_yields
+    assert simulate_merge(-5.0, 5.0, 0, ahead2)[0].expected_agent1_yields
+
+
+def test_fixed_design_shares_configurations_and_draws_across_cells():
+    """The paper's design: every cell has the same fixed offsets, and configuration c the same
+    noise seed and number of draws in every cell (common random numbers); the randomised offsets
+    follow, one per run."""
+    from riskgame.experiments import exp_equilibrium as E
+
+    cells = E.cells("full", None)
+    fixed = [c for c in cells if c.params.get("design") == "fixed"]
+    g = E.GRIDS["full"]
+    assert len(fixed) == len(g["thetas"]) ** 2 * len(g["configs"])
+    assert len(cells) - len(fixed) == len(g["thetas"]) ** 2 * g["runs"]
+    assert 0.0 in g["configs"] and sorted(g["configs"]) == sorted(-o for o in g["configs"])  # the tie, symmetric
+    assert g["draws"] >= 20
+    per_config = {}
+    for c in fixed:
+        per_config.setdefault(c.params["human_offset_m"], set()).add((c.params["seed"], c.params["samples"]))
+    assert set(per_config) == set(g["configs"]) and all(len(v) == 1 for v in per_config.values())
+    assert len({next(iter(v))[0] for v in per_config.values()}) == len(g["configs"])
+
+
 def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
     from riskgame.experiments import exp_equilibrium as E
 
@@ -110,12 +143,17 @@ def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
     again = [E.run_cell(c.params) for c in cells[:1]]
     assert again[0]["samples"] == results[0]["samples"]  # determinism for a fixed seed
     summary = E.analyse_merge(cells, results, tmp_path, {})
-    assert (tmp_path / "equilibrium_merge.png").stat().st_size > 0
+    for fig in ("equilibrium_merge.png", "equilibrium_merge_tie.png", "equilibrium_merge_random.png"):
+        assert (tmp_path / fig).stat().st_size > 0
     text = (tmp_path / "report.md").read_text()
-    assert "claim 3" in text and "claim 4" in text
-    assert summary["total_runs"] == len(cells) * E.GRIDS["tiny"]["samples"]
-    assert summary["verdict_claim3"] == "inconclusive"  # one offset: no interval
+    assert "claim 3" in text and "claim 4" in text and "Per configuration" in text and "randomised offsets" in text
+    g = E.GRIDS["tiny"]
+    k = len(g["thetas"]) ** 2
+    assert summary["total_runs"] == k * (len(g["configs"]) * g["draws"] + g["runs"] * g["samples"])
+    assert summary["random_verdict_claim3"] == "inconclusive"  # one randomised offset: no interval
+    assert summary["verdict_claim3"] != "inconclusive"  # 2 configurations x 3 draws: an interval
     assert math.isfinite(summary["variance_explained_by_thetas"])
+    assert set(summary["variance_explained_by_config"]) == {str(c) for c in g["configs"]}
     base = E.baseline_cells("tiny", None)
     out = E.analyse_baseline(base, [E.run_cell(c.params) for c in base], tmp_path, {})
-    assert out["rmse_true_m"] >= 0 and out["rmse_neutral_m"] >= 0
+    assert out["rmse_true_m"] >= 0 and out["rmse_neutral_m"] >= 0 and out["random_rmse_true_m"] >= 0
