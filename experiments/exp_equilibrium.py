@@ -15,6 +15,7 @@ Run ``r`` of every cell has the same start offset and noise seed (common random 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -315,10 +316,31 @@ def _per_config(rows: list[dict]) -> list[tuple]:
             e = [r for r in sel if r["theta_1"] == t1 and r["theta_2"] == t2]
             return ("agent 2" if e[0]["expected_agent1_yields"] else "agent 1") if e else "-"
 
-        out.append((sel[0]["human_offset_m"], len(sel), R.fmt(100 * st["share"], 0), _ci(st["claim3"]),
-                    _ci(st["claim4"]), f"{R.fmt(p, 2)} [{R.fmt(lo, 2)}, {R.fmt(hi, 2)}]",
+        off = sel[0]["human_offset_m"]
+        ahead = (f"{R.fmt(np.mean([bool(r['agent1_yields']) == (off > 0) for r in sel]), 3)}" if off != 0 else "-")
+        out.append((off, len(sel), R.fmt(100 * st["share"], 0), _ci(st["claim3"]),
+                    _ci(st["claim4"]), f"{R.fmt(p, 2)} [{R.fmt(lo, 2)}, {R.fmt(hi, 2)}]", ahead,
                     nominal_first(hi_t, lo_t), nominal_first(lo_t, hi_t)))
     return out
+
+
+def _yield_why(rows: list[dict]) -> str:
+    """What decides who passes first, from the fixed configurations: at the tie the share of the
+    mixed-sign runs in which the averse agent yields, elsewhere the share of all runs in which the
+    agent ahead at the start passes first."""
+    tie = [r for r in rows if r["human_offset_m"] == 0.0 and r["theta_1"] * r["theta_2"] < 0]
+    off = [r for r in rows if r["human_offset_m"] != 0.0]
+    parts = []
+    if tie:
+        k = sum(bool(r["agent1_yields"]) == (r["theta_1"] > 0) for r in tie)
+        p, lo, hi = proportion_ci(k, len(tie))
+        parts.append(f"at the tie (offset 0) the averse agent yields in {R.fmt(p, 2)} [{R.fmt(lo, 2)}, {R.fmt(hi, 2)}] "
+                     f"of the mixed-sign runs: the more risk-averse agent passes first")
+    if off:
+        f = np.mean([bool(r["agent1_yields"]) == (r["human_offset_m"] > 0) for r in off])
+        parts.append(f"at the other offsets the agent ahead at the start passes first in {R.fmt(100 * f, 1)} % of "
+                     f"the runs, whatever the thetas")
+    return "; ".join(parts)
 
 
 def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equilibrium") -> dict:
@@ -336,7 +358,9 @@ def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equ
     if fixed:
         st = _claim_stats(fixed, eq)
         unit = "noise draws x configurations, each cell group averaged over its cells, paired by draw"
-        claims += _claims(st, unit, eq, ", fixed configurations")
+        fc = _claims(st, unit, eq, ", fixed configurations")
+        fc[1] = replace(fc[1], why=_yield_why(fixed))
+        claims += fc
         summary.update(_summary(st, ""))
         _figure(fixed, eq, out / "equilibrium_merge.png",
                 "zipper merge, both agents at the feedback equilibrium: fixed configurations, noise sampled "
@@ -349,7 +373,8 @@ def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equ
         sections.append(("Per configuration (fixed offsets, noise draws)", R.md_table(
             ("offset [m]", "runs", "variance explained by the thetas [%]",
              "claim 3: both averse - both seeking [m]", "claim 4: P(agent 1 yields) averse vs seeking - seeking vs averse",
-             "P(the averse agent yields), mixed cells", "nominal first, (+5, -5)", "nominal first, (-5, +5)"),
+             "P(the averse agent yields), mixed cells", "P(the agent ahead at the start passes first)",
+             "nominal first, (+5, -5)", "nominal first, (-5, +5)"),
             per_config)))
         if tie:
             sections.append(("Per cell at the tie (offset 0; figure `equilibrium_merge_tie.png`)",
