@@ -113,6 +113,28 @@ def test_theta_decides_the_order_only_at_the_tie():
     ahead2 = replace(tie, offset_m=1.0)
     assert simulate_merge(5.0, -5.0, 0, ahead2)[0].expected_agent1_yields
     assert simulate_merge(-5.0, 5.0, 0, ahead2)[0].expected_agent1_yields
+    near = RiskScale(rho=0.95)  # closer to the bound: still no change of order half a metre apart
+    half = replace(tie, offset_m=0.5)
+    assert simulate_merge(5.0, -5.0, 0, half, scale=near)[0].expected_agent1_yields
+    assert simulate_merge(-5.0, 5.0, 0, half, scale=near)[0].expected_agent1_yields
+
+
+def test_both_orders_are_equilibria_at_the_tie():
+    """At the tie with (+5, -5) the solver converges to either order, depending on its start: from
+    the symmetric risk-neutral path the averse agent 1 goes first, from a guess in which it brakes
+    it yields. Equilibrium selection, not a single equilibrium, decides claim 4 here."""
+    from riskgame.experiments.equilibrium import SETTINGS, _passes_first
+    from riskgame.solvers.ileq import solve_ileq
+
+    tie = ZipperMerge(offset_m=0.0)
+    game = merge_game(tie)
+    eq, _ = solve_equilibrium(game, (5.0, -5.0))
+    assert _passes_first(eq.X, tie) == 0
+    guess = np.zeros((tie.steps, 4))
+    guess[:20, 0], guess[:20, 2] = -1.0, 1.0  # [m/s2] agent 1 brakes, agent 2 speeds up for 2 s
+    res = solve_ileq(replace(game, theta=eq.theta_game), guess, SETTINGS)
+    assert res.converged and not res.shrunk
+    assert _passes_first(res.X, tie) == 1
 
 
 def test_fixed_design_shares_configurations_and_draws_across_cells():
