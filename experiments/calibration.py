@@ -80,9 +80,13 @@ class CellSettings:
     window_s: float = 5.0  # [s] CMetric window
     stride_s: float = 1.0  # [s] CMetric window stride
     ileq_time_budget_s: float = 5.0  # [s] per solve: far above the typical 10-60 ms, so runs are reproducible
+    humans: int | None = None  # SUMO humans in the scene (None: the scenario's default, 11)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if d["humans"] is None:  # left out: the cache keys of the grids from before the field stay valid
+            del d["humans"]
+        return d
 
     @property
     def digest(self) -> str:
@@ -129,6 +133,10 @@ GRIDS = {
                   test_seeds=(3,), settings=CellSettings(duration_s=40.0)),
     # about 25-30 minutes at --jobs 2
     "full": Grid("full", THETAS_FULL, _conditions(range(8), (2, 3, 4), (15.0, 25.0, 40.0)), test_seeds=(2, 6)),
+    # the scene in which theta changes what the planner does (the lane-changes experiment's traffic:
+    # 3 lanes, 20 humans, 30 veh/km/lane, 60 s), on seeds of its own; fixed before it was measured
+    "dense": Grid("dense", THETAS_FULL, tuple((3, 30.0, s) for s in range(100, 106)), test_seeds=(104, 105),
+                  settings=CellSettings(humans=20)),
 }
 
 
@@ -238,8 +246,9 @@ def run_cell(cell: Cell, settings: CellSettings = CellSettings(), *, keep_dir: s
         run_dir = Path(keep_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
     try:
+        crowd = {} if settings.humans is None else {"humans": settings.humans}
         scenario = make_scenario(SCENARIO, cell.seed, lanes=cell.lanes, density=cell.density, ego_in_highway=True,
-                                 duration_s=settings.duration_s, out_dir=run_dir)
+                                 duration_s=settings.duration_s, out_dir=run_dir, **crowd)
         controller = CalibrationController(road_from_geometry(scenario.geometry), cell.theta, settings)
         with CoSimulation(scenario, run_dir) as sim:
             counters = run_loop(sim, controller, scenario.steps)

@@ -38,9 +38,10 @@ def add_parser(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="an existing Dask scheduler, e.g. tcp://host:8786, instead of a local cluster")
     p.add_argument("--isolate", action="store_true", help="run every cell in a fresh subprocess")
-    p.add_argument("--grid", choices=("small", "full"), default="small",
+    p.add_argument("--grid", choices=("small", "full", "dense"), default="small",
                    help="small: 5 thetas x 4 traffic conditions, 40 s runs (~6 min at --jobs 2); "
-                        "full: 11 thetas x 8 conditions, 60 s runs (~30 min at --jobs 2)")
+                        "full: 11 thetas x 8 conditions, 60 s runs (~30 min at --jobs 2); "
+                        "dense: 11 thetas x 6 seeds in the lane-changes traffic (3 lanes, 20 humans, 30 veh/km/lane)")
     p.add_argument("--cache", metavar="DIR", default="out/calibration/cells",
                    help="one JSON per run; runs found here are not repeated (default out/calibration/cells)")
     p.add_argument("--duration", type=float, default=None, help="[s] simulated per run (default: the grid's)")

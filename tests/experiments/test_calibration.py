@@ -2,7 +2,7 @@
 the cache, the fit and its warnings."""
 
 from __future__ import annotations
-
+import dataclasses
 import json
 import math
 
@@ -110,6 +110,22 @@ def test_grids_are_what_the_help_says():
     assert len(full.thetas) == 11 and full.thetas[0] == -5.0 and full.thetas[-1] == 5.0
     assert {l for l, _, _ in full.conditions} == {2, 3, 4} and len({d for _, d, _ in full.conditions}) == 3
     assert set(full.test_seeds) <= set(full.seeds)
+    dense = GRIDS["dense"]  # the lane-changes traffic on seeds of its own
+    assert len(dense.cells()) == 66 and dense.settings.humans == 20 and set(dense.test_seeds) <= set(dense.seeds)
+    assert {(l, d) for l, d, _ in dense.conditions} == {(3, 30.0)}
+
+
+def test_humans_setting_keys_the_cache_and_leaves_old_keys_alone():
+    """The number of humans is part of the key when set; unset, the settings hash as before the
+    field existed (cached runs of the small and full grids stay valid)."""
+    import hashlib
+    import json
+
+    plain = CellSettings()
+    old = {k: v for k, v in dataclasses.asdict(plain).items() if k != "humans"}
+    assert plain.digest == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:10]
+    assert CellSettings(humans=20).digest != plain.digest
+    assert CellSettings(**CellSettings(humans=20).to_json()) == CellSettings(humans=20)
 
 
 @pytest.mark.parametrize("extra, message", [
