@@ -2,6 +2,7 @@
 the cache, the fit and its warnings."""
 
 from __future__ import annotations
+
 import dataclasses
 import json
 import math
