@@ -9,7 +9,11 @@ equilibrium of the risk-sensitive game, noise sampled (``experiments.equilibrium
   error is |expected - observed minimum distance| (expected: agent 1's own equilibrium prediction
   at the start), RMSE of each beside the paper's 0.0425 m.
 
-Run ``r`` of every cell has the same start offset and noise seed (common random numbers).
+Two designs, both in every run of the grid. The paper's: a few fixed configurations
+(``CONFIG_OFFSETS``: the tie and symmetric offsets), each with ``draws`` noise draws per cell;
+draw k of a configuration has the same noise in every cell, and the claims are paired by draw.
+The earlier one, reported beside it: one random offset per run, run ``r`` of every cell with the
+same offset and noise seed (common random numbers), the claims paired by run.
 """
 
 from __future__ import annotations
