@@ -274,3 +274,70 @@ def simulate_merge(theta_1: float, theta_2: float, seed: int, setup: ZipperMerge
             converged=true_eq.converged and belief_eq.converged,
             max_abs_accel=float(np.max(np.abs(U))), agent1_share=separation_share(X, setup), steps=setup.steps))
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# equilibrium selection: the two orders of the merge (an analysis beside the experiment)
+
+ORDER_GUESS_ACCEL = 1.0  # [m/s2] the start guess of an order: the first agent speeds up, the other brakes
+ORDER_GUESS_S = 2.0  # [s] for this long, then both coast
+
+
+@dataclass(frozen=True)
+class OrderEquilibrium:
+    """The equilibrium the solver reaches from a start guess in which agent ``guess_first`` (0 or
+    1) goes first: who actually passes first, whether it converged unshrunk, and each player's
+    risk-sensitive criterion [2] (``criteria``)."""
+
+    guess_first: int
+    passes_first: int
+    converged: bool
+    criteria: tuple[float, float]
+
+
+def order_guess(setup: ZipperMerge, first: int) -> np.ndarray:
+    """U [T, 4]: agent ``first`` speeds up by ``ORDER_GUESS_ACCEL`` for ``ORDER_GUESS_S``, the
+    other brakes by as much (longitudinal controls only)."""
+    U = np.zeros((setup.steps, 2 * NU))
+    k = int(round(ORDER_GUESS_S / setup.dt))
+    U[:k, NU * first] = ORDER_GUESS_ACCEL
+    U[:k, NU * (1 - first)] = -ORDER_GUESS_ACCEL
+    return U
+
+
+def criteria(game: NonlinearGame, res: IleqResult) -> tuple[float, float]:
+    """Each player's risk-sensitive criterion of a solved game (as ``planner.lane_choice.
+    ego_criterion`` scores the ego, for both players, with every cost term): the cost of the
+    nominal path (states and effort) plus the risk premium of the LQ approximation at its feedback
+    equilibrium (the exact entropic criterion, ``solvers.riccati``, less the same quadratic cost
+    without noise). NaN where the LQ approximation cannot be evaluated."""
+    from riskgame.models.costs import state_cost
+    from riskgame.planner.lane_choice import lq_path_cost
+    from riskgame.solvers.riccati import solve_riccati
+
+    out = []
+    sol = None
+    if res.lq_game is not None:
+        try:
+            sol = solve_riccati(res.lq_game)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+            sol = None
+    for k in range(2):
+        path = float(state_cost(game.costs[k], res.X).sum() + 0.5 * np.einsum("ta,ab,tb->", res.U, game.R[k], res.U))
+        if sol is None:
+            out.append(math.nan)
+            continue
+        out.append(path + float(sol.risk_cost[k]) - lq_path_cost(res.lq_game, sol.x_mean, sol.u_mean, k))
+    return out[0], out[1]
+
+
+def order_equilibria(game: NonlinearGame, setup: ZipperMerge, theta_game: np.ndarray,
+                     settings: IleqSettings = SETTINGS) -> tuple[OrderEquilibrium, OrderEquilibrium]:
+    """The equilibria of the game at ``theta_game`` [2] (the thetas the experiment played) reached
+    from a start in which agent 1, and one in which agent 2, goes first."""
+    out = []
+    for first in (0, 1):
+        res = solve_ileq(replace(game, theta=np.asarray(theta_game, float)), order_guess(setup, first), settings)
+        out.append(OrderEquilibrium(guess_first=first, passes_first=_passes_first(res.X, setup),
+                                    converged=bool(res.converged and not res.shrunk), criteria=criteria(game, res)))
+    return out[0], out[1]

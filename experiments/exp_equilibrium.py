@@ -42,7 +42,7 @@ OFFSET_SEED = 20200601
 # +-3 m (beyond it, still contested); a symmetric set, so pooled over it neither agent is favoured.
 CONFIG_OFFSETS = (-3.0, -1.0, 0.0, 1.0, 3.0)  # [m] agent 2's start ahead of agent 1
 CONFIG_SEED = 7000  # noise seed of configuration c: CONFIG_SEED + c (draw k the same in every cell)
-MODEL_VERSION = 2  # of the zipper merge (``experiments.equilibrium``): in the cell key, so a change is re-run
+MODEL_VERSION = 3  # 3: the fixed cells carry both orders' equilibria; of the zipper merge (``experiments.equilibrium``): in the cell key, so a change is re-run
 GRIDS = {
     "tiny": {"thetas": [-5.0, 5.0], "configs": [0.0, 1.0], "draws": 3, "runs": 1, "samples": 2, "duration_s": 8.0},
     "full": {"thetas": [-5.0, -3.0, -1.0, 1.0, 3.0, 5.0], "configs": list(CONFIG_OFFSETS), "draws": 40,
@@ -112,7 +112,7 @@ def run_cell(params: dict) -> dict:
     import time
     from dataclasses import asdict
 
-    from .equilibrium import ZipperMerge, simulate_merge
+    from .equilibrium import ZipperMerge, merge_game, order_equilibria, simulate_merge
 
     t0 = time.perf_counter()
     setup = ZipperMerge(offset_m=float(params["human_offset_m"]), horizon_s=float(params["duration_s"]))
@@ -120,7 +120,14 @@ def run_cell(params: dict) -> dict:
                           belief_2=params.get("belief_2"), samples=int(params["samples"]))
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(o).items()}
              for o in outs]
-    return {"samples": clean, "wall_s": round(time.perf_counter() - t0, 3)}
+    result = {"samples": clean}
+    if params.get("design") == "fixed" and params.get("belief_2") is None:
+        # equilibrium selection (an analysis beside the claims): the equilibria reached from a start
+        # with either agent first, at the thetas played, and each player's criterion in each
+        orders = order_equilibria(merge_game(setup), setup, np.array([outs[0].theta_game_1, outs[0].theta_game_2]))
+        result["orders"] = [{"guess_first": o.guess_first, "passes_first": o.passes_first, "converged": o.converged,
+                             "criteria": [None if not math.isfinite(c) else c for c in o.criteria]} for o in orders]
+    return result | {"wall_s": round(time.perf_counter() - t0, 3)}
 
 
 def _rows(cells_, results) -> list[dict]:
@@ -347,6 +354,55 @@ def _yield_why(rows: list[dict]) -> str:
     return "; ".join(parts)
 
 
+SELECTION_TEXT = (
+    "The solver picks the equilibrium its start leads to (the risk-neutral path from constant speeds). "
+    "Each fixed cell is therefore also solved from a start guess in which agent 1 goes first and one in which "
+    "agent 2 does (`experiments.equilibrium.order_equilibria`: the first speeds up by 1 m/s2 for 2 s, the other "
+    "brakes), at the thetas played, and each player's risk-sensitive criterion is evaluated in both (nominal path "
+    "cost plus the LQ approximation's risk premium, `criteria`). An order is payoff-dominant when both players' "
+    "criteria are lower in it (Harsanyi and Selten's payoff dominance). Nominal equilibria, no noise draws; the "
+    "unit is a cell. This is not the claims' measurement: it was added after claim 4 had been measured, to see "
+    "whether the selection explains it.")
+
+
+def _selection(cells_, results) -> tuple[list, dict]:
+    """Per fixed configuration: in how many cells both orders are (converged, distinct) equilibria,
+    in how many one order is payoff-dominant, and in those (mixed-sign cells) whether the averse
+    agent yields in it; elsewhere whether the agent ahead at the start goes first in it."""
+    acc: dict = {}
+    for c, r in zip(cells_, results):
+        if c.params.get("design") != "fixed" or "orders" not in r:
+            continue
+        acc.setdefault(c.params["human_offset_m"], []).append((c.params["theta_1"], c.params["theta_2"], r["orders"]))
+    rows, summary = [], {}
+    for off in sorted(acc):
+        n = both = dom = 0
+        mixed_dom = averse_yields = ahead_first = 0
+        for t1, t2, orders in acc[off]:
+            n += 1
+            ok = all(o["converged"] and o["criteria"][0] is not None and o["criteria"][1] is not None for o in orders)
+            if not ok or orders[0]["passes_first"] == orders[1]["passes_first"]:
+                continue
+            both += 1
+            a, b = (np.array(o["criteria"]) for o in orders)
+            winner = orders[0] if np.all(a < b) else orders[1] if np.all(b < a) else None
+            if winner is None:
+                continue
+            dom += 1
+            first = winner["passes_first"]
+            if off != 0:
+                ahead_first += int(first == (1 if off > 0 else 0))
+            if t1 * t2 < 0:
+                mixed_dom += 1
+                averse = 0 if t1 > 0 else 1
+                averse_yields += int(first != averse)
+        rows.append((off, n, both, dom, mixed_dom, f"{averse_yields} / {mixed_dom}",
+                     f"{ahead_first} / {dom}" if off != 0 else "-"))
+        summary[str(off)] = {"cells": n, "both_orders": both, "dominant": dom, "mixed_dominant": mixed_dom,
+                             "averse_yields": averse_yields, "ahead_first": ahead_first if off != 0 else None}
+    return rows, summary
+
+
 def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equilibrium") -> dict:
     rows = _rows(cells_, results)
     R.write_csv(out / "runs.csv", rows, list(rows[0]))
@@ -384,6 +440,14 @@ def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equ
             sections.append(("Per cell at the tie (offset 0; figure `equilibrium_merge_tie.png`)",
                              R.md_table(header, _grid(tie, eq)[4])))
         summary["variance_explained_by_config"] = {str(c[0]): c[2] for c in per_config}
+        sel_rows, sel_summary = _selection(cells_, results)
+        if sel_rows:
+            sections.append(("Equilibrium selection: both orders (an analysis beside the claims, found after measuring them)",
+                             SELECTION_TEXT + "\n\n" + R.md_table(
+                                 ("offset [m]", "cells", "both orders are equilibria", "one order payoff-dominant",
+                                  "mixed-sign cells with a dominant order", "of these: the averse agent yields in it",
+                                  "cells with a dominant order: the agent ahead at the start first in it"), sel_rows)))
+            summary["selection"] = sel_summary
     if rand:
         st = _claim_stats(rand, eq)
         unit = "runs (offsets), each cell group averaged over its cells and noise draws, paired by run"

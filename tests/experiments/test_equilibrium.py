@@ -137,6 +137,26 @@ def test_both_orders_are_equilibria_at_the_tie():
     assert _passes_first(res.X, tie) == 1
 
 
+def test_order_equilibria_and_their_criteria():
+    """From a start with either agent first the solver reaches that order at the tie; the criteria
+    mirror with the scene (thetas swapped: the same numbers, the players exchanged), and with equal
+    thetas each player's criterion is lower in the order in which it goes first by as much as the
+    other's (the two orders mirror each other)."""
+    from riskgame.experiments.equilibrium import order_equilibria
+
+    tie = ZipperMerge(offset_m=0.0)
+    game = merge_game(tie)
+    eq, _ = solve_equilibrium(game, (5.0, -5.0))
+    a1, a2 = order_equilibria(game, tie, eq.theta_game)
+    assert (a1.passes_first, a2.passes_first) == (0, 1) and a1.converged and a2.converged
+    m1, m2 = order_equilibria(game, tie, eq.theta_game[::-1])
+    np.testing.assert_allclose(m2.criteria[::-1], a1.criteria, rtol=1e-6)
+    np.testing.assert_allclose(m1.criteria[::-1], a2.criteria, rtol=1e-6)
+    same, _ = solve_equilibrium(game, (5.0, 5.0))
+    s1, s2 = order_equilibria(game, tie, same.theta_game)
+    np.testing.assert_allclose(s1.criteria, s2.criteria[::-1], rtol=1e-6)
+
+
 def test_fixed_design_shares_configurations_and_draws_across_cells():
     """The paper's design: every cell has the same fixed offsets, and configuration c the same
     noise seed and number of draws in every cell (common random numbers); the randomised offsets
@@ -176,6 +196,7 @@ def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
     assert summary["verdict_claim3"] != "inconclusive"  # 2 configurations x 3 draws: an interval
     assert math.isfinite(summary["variance_explained_by_thetas"])
     assert set(summary["variance_explained_by_config"]) == {str(c) for c in g["configs"]}
+    assert "Equilibrium selection" in text and set(summary["selection"]) == {str(c) for c in g["configs"]}
     base = E.baseline_cells("tiny", None)
     out = E.analyse_baseline(base, [E.run_cell(c.params) for c in base], tmp_path, {})
     assert out["rmse_true_m"] >= 0 and out["rmse_neutral_m"] >= 0 and out["random_rmse_true_m"] >= 0
