@@ -102,6 +102,81 @@ def test_worst_case_bound_holds_for_every_sign_pattern_and_is_tight():
     assert np.all(b < scene_bound(lq, scale))  # measured here: about 0.27 against 0.46
 
 
+def test_theta_decides_the_order_only_at_the_tie():
+    """Measured mechanism behind claim 4: at the tie (offset 0) the thetas break the symmetry and
+    the more risk-averse agent passes the merge point first (the other brakes); 1 m apart the
+    agent ahead at the start passes first whatever the thetas (nominal paths: ``expected_*``;
+    the noise stays in the game, the risk acts on it)."""
+    tie = ZipperMerge(offset_m=0.0)
+    assert not simulate_merge(5.0, -5.0, 0, tie)[0].expected_agent1_yields
+    assert simulate_merge(-5.0, 5.0, 0, tie)[0].expected_agent1_yields
+    ahead2 = replace(tie, offset_m=1.0)
+    assert simulate_merge(5.0, -5.0, 0, ahead2)[0].expected_agent1_yields
+    assert simulate_merge(-5.0, 5.0, 0, ahead2)[0].expected_agent1_yields
+    near = RiskScale(rho=0.95)  # closer to the bound: still no change of order half a metre apart
+    half = replace(tie, offset_m=0.5)
+    assert simulate_merge(5.0, -5.0, 0, half, scale=near)[0].expected_agent1_yields
+    assert simulate_merge(-5.0, 5.0, 0, half, scale=near)[0].expected_agent1_yields
+
+
+def test_both_orders_are_equilibria_at_the_tie():
+    """At the tie with (+5, -5) the solver converges to either order, depending on its start: from
+    the symmetric risk-neutral path the averse agent 1 goes first, from a guess in which it brakes
+    it yields. Equilibrium selection, not a single equilibrium, decides claim 4 here."""
+    from riskgame.experiments.equilibrium import SETTINGS, _passes_first
+    from riskgame.solvers.ileq import solve_ileq
+
+    tie = ZipperMerge(offset_m=0.0)
+    game = merge_game(tie)
+    eq, _ = solve_equilibrium(game, (5.0, -5.0))
+    assert _passes_first(eq.X, tie) == 0
+    guess = np.zeros((tie.steps, 4))
+    guess[:20, 0], guess[:20, 2] = -1.0, 1.0  # [m/s2] agent 1 brakes, agent 2 speeds up for 2 s
+    res = solve_ileq(replace(game, theta=eq.theta_game), guess, SETTINGS)
+    assert res.converged and not res.shrunk
+    assert _passes_first(res.X, tie) == 1
+
+
+def test_order_equilibria_and_their_criteria():
+    """From a start with either agent first the solver reaches that order at the tie; the criteria
+    mirror with the scene (thetas swapped: the same numbers, the players exchanged), and with equal
+    thetas each player's criterion is lower in the order in which it goes first by as much as the
+    other's (the two orders mirror each other)."""
+    from riskgame.experiments.equilibrium import order_equilibria
+
+    tie = ZipperMerge(offset_m=0.0)
+    game = merge_game(tie)
+    eq, _ = solve_equilibrium(game, (5.0, -5.0))
+    a1, a2 = order_equilibria(game, tie, eq.theta_game)
+    assert (a1.passes_first, a2.passes_first) == (0, 1) and a1.converged and a2.converged
+    m1, m2 = order_equilibria(game, tie, eq.theta_game[::-1])
+    np.testing.assert_allclose(m2.criteria[::-1], a1.criteria, rtol=1e-6)
+    np.testing.assert_allclose(m1.criteria[::-1], a2.criteria, rtol=1e-6)
+    same, _ = solve_equilibrium(game, (5.0, 5.0))
+    s1, s2 = order_equilibria(game, tie, same.theta_game)
+    np.testing.assert_allclose(s1.criteria, s2.criteria[::-1], rtol=1e-6)
+
+
+def test_fixed_design_shares_configurations_and_draws_across_cells():
+    """The paper's design: every cell has the same fixed offsets, and configuration c the same
+    noise seed and number of draws in every cell (common random numbers); the randomised offsets
+    follow, one per run."""
+    from riskgame.experiments import exp_equilibrium as E
+
+    cells = E.cells("full", None)
+    fixed = [c for c in cells if c.params.get("design") == "fixed"]
+    g = E.GRIDS["full"]
+    assert len(fixed) == len(g["thetas"]) ** 2 * len(g["configs"])
+    assert len(cells) - len(fixed) == len(g["thetas"]) ** 2 * g["runs"]
+    assert 0.0 in g["configs"] and sorted(g["configs"]) == sorted(-o for o in g["configs"])  # the tie, symmetric
+    assert g["draws"] >= 20
+    per_config = {}
+    for c in fixed:
+        per_config.setdefault(c.params["human_offset_m"], set()).add((c.params["seed"], c.params["samples"]))
+    assert set(per_config) == set(g["configs"]) and all(len(v) == 1 for v in per_config.values())
+    assert len({next(iter(v))[0] for v in per_config.values()}) == len(g["configs"])
+
+
 def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
     from riskgame.experiments import exp_equilibrium as E
 
@@ -110,12 +185,18 @@ def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
     again = [E.run_cell(c.params) for c in cells[:1]]
     assert again[0]["samples"] == results[0]["samples"]  # determinism for a fixed seed
     summary = E.analyse_merge(cells, results, tmp_path, {})
-    assert (tmp_path / "equilibrium_merge.png").stat().st_size > 0
+    for fig in ("equilibrium_merge.png", "equilibrium_merge_tie.png", "equilibrium_merge_random.png"):
+        assert (tmp_path / fig).stat().st_size > 0
     text = (tmp_path / "report.md").read_text()
-    assert "claim 3" in text and "claim 4" in text
-    assert summary["total_runs"] == len(cells) * E.GRIDS["tiny"]["samples"]
-    assert summary["verdict_claim3"] == "inconclusive"  # one offset: no interval
+    assert "claim 3" in text and "claim 4" in text and "Per configuration" in text and "randomised offsets" in text
+    g = E.GRIDS["tiny"]
+    k = len(g["thetas"]) ** 2
+    assert summary["total_runs"] == k * (len(g["configs"]) * g["draws"] + g["runs"] * g["samples"])
+    assert summary["random_verdict_claim3"] == "inconclusive"  # one randomised offset: no interval
+    assert summary["verdict_claim3"] != "inconclusive"  # 2 configurations x 3 draws: an interval
     assert math.isfinite(summary["variance_explained_by_thetas"])
+    assert set(summary["variance_explained_by_config"]) == {str(c) for c in g["configs"]}
+    assert "Equilibrium selection" in text and set(summary["selection"]) == {str(c) for c in g["configs"]}
     base = E.baseline_cells("tiny", None)
     out = E.analyse_baseline(base, [E.run_cell(c.params) for c in base], tmp_path, {})
-    assert out["rmse_true_m"] >= 0 and out["rmse_neutral_m"] >= 0
+    assert out["rmse_true_m"] >= 0 and out["rmse_neutral_m"] >= 0 and out["random_rmse_true_m"] >= 0
