@@ -180,10 +180,10 @@ class _Rebound:
     """The solver's ``rebound`` (``solvers.ileq.solve_ileq``): when the game breaks down at the
     thetas mapped on the carried bound, the bound of the LQ game that broke down (``_bound``,
     along the played thetas, never above the one used) and the user's thetas mapped onto it.
-    ``bounds`` [N]: the bounds the thetas played were last mapped on."""
+    ``bounds`` [N], ``theta`` [N]: the bounds the thetas played were last mapped on, and those thetas."""
 
-    def __init__(self, theta_user: np.ndarray, bounds: np.ndarray, scale: RiskScale):
-        self.theta_user, self.bounds, self.scale = theta_user, np.asarray(bounds, float), scale
+    def __init__(self, theta_user: np.ndarray, bounds: np.ndarray, theta: np.ndarray, scale: RiskScale):
+        self.theta_user, self.bounds, self.theta, self.scale = theta_user, np.asarray(bounds, float), theta, scale
 
     def __call__(self, lq) -> np.ndarray | None:
         s = self.scale
@@ -192,7 +192,7 @@ class _Rebound:
         new = np.sign(theta) * np.minimum(np.abs(game_theta(self.theta_user, b, s)), np.abs(theta))
         if not np.any(np.abs(new) < np.abs(theta)):  # nothing lower: halving it is
             return None
-        self.bounds = b
+        self.bounds, self.theta = b, new
         return new
 
 
@@ -359,7 +359,7 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
     warm = refresh_bounds(warm, config.risk_scale)  # if the adapter did not, after the last plan
     U0 = _warm_controls(warm, spec, config.horizon)
     game, bounds, age = _scaled_game(spec.game, spec.ids, warm, config.risk_scale, U0)
-    rebound = _Rebound(np.asarray(spec.game.theta, float), bounds, config.risk_scale)
+    rebound = _Rebound(np.asarray(spec.game.theta, float), bounds, np.asarray(game.theta, float), config.risk_scale)
     cres = solve_constrained(game, spec.constraints, U0, warm.multipliers if warm else None, al, config.ileq,
                              checked=(0,),  # the ego's constraints decide; the humans' model them
                              rebound=None if config.risk_scale.mode == "raw" else rebound)
@@ -391,7 +391,7 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                               {vid: float(bounds[k]) for k, vid in enumerate(spec.ids)})
         refresh = None
         if scale.mode != "raw":
-            bounds, refresh = _next_bounds(bounds, age, game.theta, result, scale)
+            bounds, refresh = _next_bounds(bounds, age, rebound.theta, result, scale)
         warm_next = _shift(result, spec, state.step, cres.multipliers, bounds, age, gate, refresh)
         theta_ego = used[spec.ids[0]]
     else:
