@@ -84,6 +84,7 @@ def _rows(cells_: list[Cell], results: list[dict]) -> list[dict]:
                      "min_centre_distance_m": r["min_centre_distance_m"], "merged": merged,
                      "merge_time_s": r["merge_time_s"], "agent1_yields": yielded,
                      "ego_collisions": r["ego_collisions"], "ego_shrink_plans": r["ego_shrink_plans"],
+                     "bound_rebound_plans": r.get("bound_rebound_plans", 0),
                      "theta_1_used_mean": r["theta_ego_used_mean"], "plans": r["plans"]})
     return rows
 
@@ -166,6 +167,7 @@ def analyse_distance(cells_: list[Cell], results: list[dict], out: Path, context
         ("Marginal means", _marginals(rows, "min_gap_m", "mean min gap [m]")),
         ("Box distance", f"Same comparison on the minimum box distance (always defined): {wb['diff']:+.3f} m "
                          f"[{R.fmt(wb['low'], 3)}, {R.fmt(wb['high'], 3)}], p = {R.fmt(wb['p'], 3)}."),
+        ("Risk breakdowns", _breakdowns(rows)),
         ("Set-up", _setup_text(context)),
     ]
     R.write_report(out / "report.md", "Merge: minimum distance over theta_1 x theta_2", claims, sections, context)
@@ -221,6 +223,20 @@ def _ego_effect(rows, key) -> dict:
             diffs.append(float(np.mean(hi) - np.mean(lo)))
     m, low, high, n = mean_ci(diffs)
     return {"mean": m, "low": low, "high": high, "n": n}
+
+
+def _breakdowns(rows) -> str:
+    """Markdown: per ego theta, the plans in which the ego's theta was shrunk for a breakdown and
+    those in which a breakdown was mapped onto the bound of the game instead (``planner/risk_scale.py``)."""
+    t1, _ = _grid_axes(rows)
+    table = R.md_table(("theta_1 (ego)", "plans", "plans with the ego's theta shrunk", "plans with a breakdown mapped "
+                        "onto the game's bound"),
+                       [(v, sum(r["plans"] for r in rows if r["theta_1"] == v),
+                         sum(r["ego_shrink_plans"] for r in rows if r["theta_1"] == v),
+                         sum(r["bound_rebound_plans"] for r in rows if r["theta_1"] == v)) for v in t1])
+    return ("A shrunk theta is a breakdown of the risk-sensitive recursion that the planner answered by halving "
+            "theta (the user's theta then no longer holds); a breakdown mapped onto the game's bound keeps the "
+            "user's theta on the scale of the game actually solved.\n\n" + table)
 
 
 def _setup_text(context) -> str:
