@@ -329,9 +329,12 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
     rate = np.ravel([((p.jerk_max if hard else p.jerk_comfort) * dt, p.jerk_max * dt) for hard in physical_jerk])
     lon_of = np.ravel([(-1, NU * k) for k in range(K)])  # a_y of agent k pairs with its a_x
     lat_row = np.ravel([(-1, NX * k + VY) for k in range(K)])
+    # along the path from the measured acceleration (SUMO's, the change of the logged speed),
+    # releasing the brake before a stop within the rate bound (solvers.ileq.ControlBounds)
+    path_prev = np.ravel([(u_prev[NU * k], np.nan) for k in range(K)])
     return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
                          v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max), lon_of=lon_of, lat_row=lat_row,
-                         lat_ratio=math.tan(p.heading_max))  # the brake release: the shield's (planner/shield.py)
+                         lat_ratio=math.tan(p.heading_max), release_dt=dt, path_accel_prev=path_prev)
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,

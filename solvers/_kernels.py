@@ -1067,13 +1067,13 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
 # -- the clamped rollout of the iterative LEQ loop -----------------------------------------------
 #
 # ``solvers.ileq``'s forward pass, step by step as ``ControlBounds.clamp`` (its reference, kept in
-# Python) does it, in the same order: the rate band, the box, the acceleration along the path, the
-# brake release near standstill, the velocity bound, the heading bound.
+# Python) does it, in the same order: the rate band, the box, the
+# brake release near standstill, the velocity bound, the heading bound, the speed along the path.
 
 
 @njit(cache=True)
 def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, lo, hi, rate, u_prev,
-                           vel_row, v_lo, v_hi, lon_of, lat_row, lat_ratio, release_dt, rel_jerk_margin,
+                           vel_row, v_lo, v_hi, lon_of, lat_row, path_prev, lat_ratio, release_dt, rel_jerk_margin,
                            rows, lat, stop):
     """x_{t+1} = A x_t + B u_t from x0 [n] with u_t = Uref_t - P_t (x_t - Xref_t) - eps d_t
     (``feedback``; else u_t = Uref_t), clamped to the bounds when ``bounded`` (the arrays of
@@ -1109,16 +1109,6 @@ def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, l
                 ub = u_prev[c] if t == 0 else U[t - 1, c]
                 v = _fmin(_fmax(u[c], ub - rate[c]), ub + rate[c])
                 u[c] = _fmin(_fmax(v, lo[c]), hi[c])
-            for k in range(lat.shape[0]):  # along the path within [lo, hi] of a_x (changes a_x)
-                cy = lat[k]
-                cx = lon_of[cy]
-                vx = Ax[vel_row[cx]]
-                vy = Ax[lat_row[cy]]
-                speed = np.hypot(vx, vy)
-                if vx > 0.0 and speed > 1e-6:
-                    along = (vx * u[cx] + vy * u[cy]) / speed
-                    over = _fmax(along - hi[cx], 0.0) - _fmax(lo[cx] - along, 0.0)
-                    u[cx] = u[cx] - over * speed / vx
             for k in range(stop.shape[0]):  # models.vehicle.release_decel
                 c = stop[k]
                 v = _fmax(Ax[vel_row[c]], 0.0)
@@ -1139,24 +1129,41 @@ def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, l
                 vmax = lat_ratio * _fmax(Ax[rx] + B[rx, cx] * u[cx], 0.0)
                 b = B[ry, cy]
                 u[cy] = _fmin(_fmax(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
-                # the speed itself within [lo, hi] dt of a_x with the final a_y (ControlBounds.clamp)
+                # along the path: |v_{t+1}| in the band of ControlBounds.clamp, v_{t+1} scaled
                 vx = Ax[rx]
                 vy = Ax[ry]
+                bx = B[rx, cx]
                 speed = np.hypot(vx, vy)
-                if vx > 0.0 and speed > 1e-6:
-                    bx = B[rx, cx]
-                    vy1 = vy + b * u[cy]
-                    s_hi = speed + hi[cx] * bx
-                    s_lo = speed + lo[cx] * bx
-                    vx1 = vx + bx * u[cx]
-                    if s_hi > abs(vy1):
-                        vx_hi = np.sqrt(_fmax(s_hi * s_hi - vy1 * vy1, 0.0))
-                        if vx1 > vx_hi:
-                            u[cx] = _fmax((vx_hi - vx) / bx, lo[cx])
-                    if s_lo > abs(vy1):
-                        vx_lo = np.sqrt(_fmax(s_lo * s_lo - vy1 * vy1, 0.0))
-                        if vx1 < vx_lo:
-                            u[cx] = _fmin((vx_lo - vx) / bx, hi[cx])
+                ubx = u_prev[cx] if t == 0 else U[t - 1, cx]
+                uby = u_prev[cy] if t == 0 else U[t - 1, cy]
+                a_before = (speed - np.hypot(vx - bx * ubx, vy - b * uby)) / bx
+                if t == 0 and np.isfinite(path_prev[cx]):
+                    a_before = path_prev[cx]
+                a_lo = _fmin(_fmax(a_before - rate[cx], lo[cx]), hi[cx])
+                a_hi = _fmin(_fmax(a_before + rate[cx], lo[cx]), hi[cx])
+                if np.isfinite(release_dt):
+                    J = rel_jerk_margin * (rate[cx] / release_dt)
+                    vs = _fmax(speed, 0.0)
+                    dmax = _fmin(vs / release_dt, J * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * vs / J)
+                                                     - 0.5 * release_dt))
+                    a_lo = _fmax(a_lo, -dmax)
+                    a_hi = _fmax(a_hi, a_lo)
+                s_hi = _fmin(speed + bx * a_hi, v_hi[cx])
+                s_lo = _fmin(_fmax(speed + bx * a_lo, 0.0), s_hi)
+                vx1 = vx + bx * u[cx]
+                vy1 = vy + b * u[cy]
+                s1 = np.hypot(vx1, vy1)
+                target = _fmin(_fmax(s1, s_lo), s_hi)
+                if target != s1:
+                    if s1 > 1e-9:
+                        dxv, dyv = vx1, vy1
+                    elif speed > 1e-9:
+                        dxv, dyv = vx, vy
+                    else:
+                        dxv, dyv = 1.0, 0.0
+                    f = target / np.hypot(dxv, dyv)
+                    u[cx] = (f * dxv - vx) / bx
+                    u[cy] = (f * dyv - vy) / b
         for i in range(n):
             s = Ax[i]
             for c in range(M):

@@ -64,12 +64,22 @@ class ControlBounds:
     control (-1 for none); lat_row [M]: the lateral velocity row it drives; lat_ratio: the
     largest |v_y| / v_x (the heading bound).
 
-    For each (a_x, a_y) pair of a moving car the acceleration along its direction of travel (the
-    velocity at step t) is kept in [lo, hi] of a_x, so a car on a slanted ramp or in a lane change does not
-    accelerate along its path beyond its a_max; with ``release_dt`` finite, a longitudinal
-    control whose velocity has v_lo = 0 brakes at most ``models.vehicle.release_decel(v,
-    release_dt, rate / release_dt)``, so the car releases its brake before it stands within the
-    rate bound (a stop would otherwise end the braking in one step).
+    With ``release_dt`` finite, a longitudinal control whose velocity has v_lo = 0 brakes at most
+    ``models.vehicle.release_decel(v, release_dt, rate / release_dt)``, so the car releases its
+    brake before it stands within the rate bound (a stop would otherwise end the braking in one
+    step).
+
+    Along the path (each paired (a_x, a_y) with ``lon_of``/``lat_row``, the last step of the clamp):
+    what a car's log shows is its speed |v| = sqrt(v_x^2 + v_y^2), whose change includes the
+    lateral velocity's. So the speed over the step, a_s,t = (|v_{t+1}| - |v_t|) / dt, is kept in
+    [lo, hi] of a_x, within ``rate`` of a_x of the previous step's a_s,t-1 = (|v_t| - |v_{t-1}|) / dt
+    (v_{t-1} = v_t - dt u_{t-1}; before step 0 ``path_accel_prev`` where finite, the car's measured
+    acceleration along its path), braking by at most ``release_decel(|v_t|)`` with ``release_dt``
+    finite, and |v_{t+1}| <= v_hi of a_x; the velocity v_{t+1} the controls drive is scaled to the
+    nearest speed in that band (its direction, and so the heading bound, kept), which may move a_x
+    and a_y as components past their rate band or box: what bounds a car is its speed along the
+    path. A band made empty by a previous acceleration outside the box gives way to the box, the
+    rate band to the release.
     """
 
     lo: np.ndarray
@@ -83,13 +93,17 @@ class ControlBounds:
     lat_row: np.ndarray | None = None
     lat_ratio: float = math.inf
     release_dt: float = math.nan  # [s] finite: the brake release near standstill (below)
+    path_accel_prev: np.ndarray | None = None  # [M] per a_x: the acceleration along the path just
+    #   before step 0 [m/s2] (NaN or None: from u_prev and the velocity)
 
     def __post_init__(self):
         M = np.size(self.lo)
         for name in ("lon_of", "lat_row"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, np.full(M, -1))
-        for name in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi", "lon_of", "lat_row"):
+        if self.path_accel_prev is None:
+            object.__setattr__(self, "path_accel_prev", np.full(M, np.nan))
+        for name in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi", "lon_of", "lat_row", "path_accel_prev"):
             a = np.array(getattr(self, name), dtype=np.int64 if name in ("vel_row", "lon_of", "lat_row")
                          else np.float64).ravel()
             a.setflags(write=False)
@@ -108,25 +122,18 @@ class ControlBounds:
         object.__setattr__(self, "_stop", stop)
         object.__setattr__(self, "_kernel_args", (
             True, *(np.array(getattr(self, k)) for k in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi",
-                                                         "lon_of", "lat_row")),
+                                                         "lon_of", "lat_row", "path_accel_prev")),
             float(self.lat_ratio), float(self.release_dt), float(RELEASE_MARGIN),
             *(np.array(a, dtype=np.int64) for a in (self._rows, lat, stop))))  # writable copies: one
         #   compiled specialization of the kernel for every caller
 
-    def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """u [M] clamped given the previous control u_before [M] and A x_t [n]."""
+    def clamp(self, u: np.ndarray, u_before: np.ndarray, Ax: np.ndarray, B: np.ndarray,
+              path_before: np.ndarray | None = None) -> np.ndarray:
+        """u [M] clamped given the previous control u_before [M] and A x_t [n]; path_before [M]:
+        the previous step's acceleration along the path per a_x where finite (step 0:
+        ``path_accel_prev``; None: from u_before)."""
         u = np.minimum(np.maximum(u, u_before - self.rate), u_before + self.rate)
         u = np.minimum(np.maximum(u, self.lo), self.hi)
-        cy = self._lat
-        if cy.size:  # the acceleration along the path within [lo, hi] of a_x, changing a_x only
-            cx, ry = self.lon_of[cy], self.lat_row[cy]
-            vx, vy = Ax[self.vel_row[cx]], Ax[ry]
-            speed = np.hypot(vx, vy)
-            m = (vx > 0.0) & (speed > 1e-6)  # moving
-            cxm, cym, vxm, sm = cx[m], cy[m], vx[m], speed[m]
-            along = (vxm * u[cxm] + vy[m] * u[cym]) / sm
-            over = np.maximum(along - self.hi[cxm], 0.0) - np.maximum(self.lo[cxm] - along, 0.0)
-            u[cxm] = u[cxm] - over * sm / vxm
         cs = self._stop
         if cs.size:
             r = self.vel_row[cs]
@@ -144,23 +151,35 @@ class ControlBounds:
             vmax = self.lat_ratio * np.maximum(vx, 0.0)
             b = B[ry, cy]
             u[cy] = np.minimum(np.maximum(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
-            # the speed itself, |v_{t+1}| - |v_t| in [lo, hi] dt of a_x, with the final a_y: the
-            # first-order rule above misses the lateral change's part (2.61 m/s2 logged in a lane
-            # change planned at a_max = 2.6); only a_x moves, and only toward the band
+            # along the path (class docstring): |v_{t+1}| in the band, by scaling v_{t+1}
             vx, vy = Ax[rx], Ax[ry]
-            speed = np.hypot(vx, vy)
             bx = B[rx, cx]
-            vy1 = vy + b * u[cy]
-            m = (vx > 0.0) & (speed > 1e-6)
-            s_hi = speed + self.hi[cx] * bx
-            s_lo = speed + self.lo[cx] * bx
-            with np.errstate(invalid="ignore"):
-                vx_hi = np.sqrt(np.maximum(s_hi * s_hi - vy1 * vy1, 0.0))
-                vx_lo = np.sqrt(np.maximum(s_lo * s_lo - vy1 * vy1, 0.0))
-            up = m & (s_hi > np.abs(vy1)) & (vx + bx * u[cx] > vx_hi)
-            dn = m & (s_lo > np.abs(vy1)) & (vx + bx * u[cx] < vx_lo)
-            fix = np.where(up, (vx_hi - vx) / bx, np.where(dn, (vx_lo - vx) / bx, u[cx]))
-            u[cx] = np.minimum(np.maximum(fix, self.lo[cx]), self.hi[cx])
+            speed = np.hypot(vx, vy)
+            a_before = (speed - np.hypot(vx - bx * u_before[cx], vy - b * u_before[cy])) / bx
+            if path_before is not None:
+                given = path_before[cx]
+                a_before = np.where(np.isfinite(given), given, a_before)
+            lo, hi, rate = self.lo[cx], self.hi[cx], self.rate[cx]
+            a_lo = np.minimum(np.maximum(a_before - rate, lo), hi)
+            a_hi = np.minimum(np.maximum(a_before + rate, lo), hi)
+            if math.isfinite(self.release_dt):
+                a_lo = np.maximum(a_lo, -release_decel(speed, self.release_dt, rate / self.release_dt))
+                a_hi = np.maximum(a_hi, a_lo)
+            s_hi = np.minimum(speed + bx * a_hi, self.v_hi[cx])
+            s_lo = np.minimum(np.maximum(speed + bx * a_lo, 0.0), s_hi)
+            vx1, vy1 = vx + bx * u[cx], vy + b * u[cy]
+            s1 = np.hypot(vx1, vy1)
+            target = np.minimum(np.maximum(s1, s_lo), s_hi)
+            fix = target != s1
+            if np.any(fix):
+                # the direction of v_{t+1}; from standing still, the current one, else along x
+                moving1, moving0 = s1 > 1e-9, speed > 1e-9
+                dx = np.where(moving1, vx1, np.where(moving0, vx, 1.0))
+                dy = np.where(moving1, vy1, np.where(moving0, vy, 0.0))
+                norm = np.hypot(dx, dy)
+                f = target / norm
+                u[cx] = np.where(fix, (f * dx - vx) / bx, u[cx])
+                u[cy] = np.where(fix, (f * dy - vy) / b, u[cy])
         return u
 
 
@@ -279,7 +298,8 @@ class NonlinearGame:
         for t in range(self.T):
             Ax = self.A @ X[t]
             if self.bounds is not None:
-                U[t] = self.bounds.clamp(U[t], U[t - 1] if t else self.bounds.u_prev, Ax, self.B)
+                U[t] = self.bounds.clamp(U[t], U[t - 1] if t else self.bounds.u_prev, Ax, self.B,
+                                         None if t else self.bounds.path_accel_prev)
             X[t + 1] = Ax + self.B @ U[t]
         return X, U
 
@@ -371,7 +391,8 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
 
 
 _NO_BOUNDS = (False,) + tuple(np.zeros(1) for _ in range(4)) + (np.zeros(1, np.int64),) + tuple(
-    np.zeros(1) for _ in range(2)) + (np.zeros(1, np.int64),) * 2 + (1.0, 1.0, 1.0) + (np.zeros(0, np.int64),) * 3
+    np.zeros(1) for _ in range(2)) + (np.zeros(1, np.int64),) * 2 + (np.zeros(1),) + (1.0, 1.0, 1.0) + (
+    np.zeros(0, np.int64),) * 3
 
 
 def _clamped_rollout(game: NonlinearGame, X, U, P, d, eps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -441,6 +462,7 @@ def _rollout_feedback_reference(game: NonlinearGame, X: np.ndarray, U: np.ndarra
         Un[t] = U[t] - P[t] @ (Xn[t] - X[t]) - eps * d[t]
         Ax = game.A @ Xn[t]
         if bounds is not None:
-            Un[t] = bounds.clamp(Un[t], Un[t - 1] if t else bounds.u_prev, Ax, game.B)
+            Un[t] = bounds.clamp(Un[t], Un[t - 1] if t else bounds.u_prev, Ax, game.B,
+                                 None if t else bounds.path_accel_prev)
         Xn[t + 1] = Ax + game.B @ Un[t]
     return Xn, Un

@@ -108,18 +108,46 @@ def bounds_pair(release_dt=float("nan"), u_prev=(0.0, 0.0)):
 
 def test_the_acceleration_along_a_slanted_path_stays_within_a_max():
     """On a path at 15 deg to the road's x, a_x = a_max plus a lateral a_y would speed the car up
-    along its path beyond a_max: a_x gives way, a_y is kept; the speed over the step changes by
-    exactly a_max dt (the first-order rate along the start's direction would miss the lateral
-    change's part), and braking by at most b_emergency dt."""
+    along its path beyond a_max: the velocity it drives is scaled back (its direction kept), so
+    the speed over the step changes by exactly a_max dt, and braking by at most b_emergency dt."""
     A, B = joint_matrices(1, DT)
     h = np.radians(15.0)
     x = np.array([0.0, 0.0, 10 * np.cos(h), 10 * np.sin(h)])
     speed = lambda v: float(np.hypot(v[2], v[3]))  # noqa: E731
-    u = bounds_pair().clamp(np.array([2.6, 1.0]), np.array([2.6, 1.0]), A @ x, B)
-    assert u[1] == 1.0 and u[0] < 2.6
+    want = np.array([2.6, 1.0])
+    u = bounds_pair().clamp(want.copy(), want.copy(), A @ x, B)
+    v_want, v_got = (A @ x + B @ want)[2:], (A @ x + B @ u)[2:]
+    assert v_want[0] * v_got[1] - v_want[1] * v_got[0] == pytest.approx(0.0, abs=1e-12) and v_want @ v_got > 0
     assert (speed(A @ x + B @ u) - speed(x)) / DT == pytest.approx(P.a_max, abs=1e-9)
     u = bounds_pair().clamp(np.array([-9.0, -1.0]), np.array([-9.0, -1.0]), A @ x, B)
     assert (speed(A @ x + B @ u) - speed(x)) / DT >= -P.b_emergency - 1e-9
+
+
+def test_the_jerk_along_the_path_stays_within_the_rate_bound_in_a_lane_change():
+    """A car on a slanted path (a ramp at 18 deg) steering straight at 10 m/s3 of a_y (its bound)
+    while a_x holds: the speed its log shows changes with the lateral velocity, beyond the rate
+    bound of a_x (2.5 m/s3 here); clamped, the acceleration along the path changes by at most the
+    rate per step, from the measured acceleration along the path (path_accel_prev) on."""
+    A, B = joint_matrices(1, DT)
+    rate = P.jerk_comfort * DT
+    b = ControlBounds(lo=[-P.b_emergency, -P.a_lat_max], hi=[P.a_max, P.a_lat_max], rate=[rate, P.jerk_max * DT],
+                      u_prev=[1.0, 0.0], vel_row=[VX, -1], v_lo=[0.0, -np.inf], v_hi=[P.v_max, np.inf],
+                      lon_of=[-1, 0], lat_row=[-1, 3], lat_ratio=np.tan(P.heading_max), release_dt=DT,
+                      path_accel_prev=[1.0, np.nan])
+    x = np.array([0.0, 0.0, 12.0, 4.0])
+    u_prev, a_prev, along, free = b.u_prev, 1.0, [], []
+    for t in range(25):
+        Ax = A @ x
+        want = np.array([1.0, -min(4.0, 1.0 * (t + 1))])
+        u = b.clamp(want.copy(), u_prev, Ax, B, b.path_accel_prev if t == 0 else None)
+        x1 = Ax + B @ u
+        a = (np.hypot(x1[2], x1[3]) - np.hypot(x[2], x[3])) / DT
+        along.append(a - a_prev)
+        x1f = Ax + B @ want
+        free.append((np.hypot(x1f[2], x1f[3]) - np.hypot(x[2], x[3])) / DT)
+        x, u_prev, a_prev = x1, u, a
+    assert np.max(np.abs(along)) <= rate + 1e-9
+    assert np.max(np.abs(np.diff(np.r_[1.0, free]))) > 1.2 * rate  # unclamped, the lateral part shows
 
 
 def test_a_stop_releases_the_brake_within_the_jerk_bound():

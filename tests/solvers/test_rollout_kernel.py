@@ -1,7 +1,8 @@
 """The compiled clamped rollout of the iterative LEQ loop (``_kernels.clamped_rollout_kernel``)
 against its reference, ``ControlBounds.clamp`` step by step in Python: random multi-agent games
-whose controls hit every clamp (rate band, box, acceleration along the path, brake release,
-velocity and heading bounds), open loop and with feedback, to 1e-12 (m, m/s, m/s2)."""
+whose controls hit every clamp (rate band, box, brake release, velocity and heading bounds, the
+speed along the path from a given or computed previous acceleration along it), open loop and
+with feedback, to 1e-12 (m, m/s, m/s2)."""
 
 import numpy as np
 import pytest
@@ -25,7 +26,9 @@ def game(rng, agents: int, bounded: bool = True) -> NonlinearGame:
                           v_lo=np.zeros(M), v_hi=np.full(M, 36.0),
                           lon_of=np.ravel([[-1, lon[k]] for k in range(agents)]),
                           lat_row=np.ravel([[-1, NX * k + VY] for k in range(agents)]),
-                          lat_ratio=0.15, release_dt=DT)
+                          lat_ratio=0.15, release_dt=DT,
+                          path_accel_prev=np.ravel([[rng.choice([np.nan, rng.uniform(-5, 3)]), np.nan]
+                                                    for _ in range(agents)]))
     x0 = np.ravel([[rng.uniform(0, 100), rng.uniform(-4, 4), rng.choice([0.5, 3.0, 20.0, 35.5]), rng.uniform(-2, 2)]
                    for _ in range(agents)])
     return NonlinearGame(A=A, B=B, W=velocity_noise(agents, DT, 0.5), costs=tuple(PlayerCost(n) for _ in range(agents)),
