@@ -334,7 +334,8 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
     path_prev = np.ravel([(u_prev[NU * k], np.nan) for k in range(K)])
     return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
                          v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max), lon_of=lon_of, lat_row=lat_row,
-                         lat_ratio=math.tan(p.heading_max), release_dt=dt, path_accel_prev=path_prev)
+                         lat_ratio=math.tan(p.heading_max), release_dt=dt, path_accel_prev=path_prev,
+                         rate_max=np.full(NU * K, p.jerk_max * dt))
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,

@@ -1073,7 +1073,8 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
 
 @njit(cache=True)
 def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, lo, hi, rate, u_prev,
-                           vel_row, v_lo, v_hi, lon_of, lat_row, path_prev, lat_ratio, release_dt, rel_jerk_margin,
+                           vel_row, v_lo, v_hi, lon_of, lat_row, path_prev, rate_max, lat_ratio, release_dt,
+                           rel_jerk_margin,
                            rows, lat, stop):
     """x_{t+1} = A x_t + B u_t from x0 [n] with u_t = Uref_t - P_t (x_t - Xref_t) - eps d_t
     (``feedback``; else u_t = Uref_t), clamped to the bounds when ``bounded`` (the arrays of
@@ -1142,11 +1143,17 @@ def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, l
                 a_lo = _fmin(_fmax(a_before - rate[cx], lo[cx]), hi[cx])
                 a_hi = _fmin(_fmax(a_before + rate[cx], lo[cx]), hi[cx])
                 if np.isfinite(release_dt):
-                    J = rel_jerk_margin * (rate[cx] / release_dt)
                     vs = _fmax(speed, 0.0)
-                    dmax = _fmin(vs / release_dt, J * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * vs / J)
-                                                     - 0.5 * release_dt))
-                    a_lo = _fmax(a_lo, -dmax)
+                    J = rel_jerk_margin * (rate[cx] / release_dt)
+                    rel = _fmin(vs / release_dt, J * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * vs / J)
+                                                    - 0.5 * release_dt))
+                    floor = -rel
+                    if a_before + rate[cx] < -rel:  # late: release at up to rate_max
+                        Jh = rel_jerk_margin * (rate_max[cx] / release_dt)
+                        rel_h = _fmin(vs / release_dt, Jh * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * vs / Jh)
+                                                           - 0.5 * release_dt))
+                        floor = _fmax(_fmin(-rel, a_before + rate_max[cx]), -rel_h)
+                    a_lo = _fmax(a_lo, floor)
                     a_hi = _fmax(a_hi, a_lo)
                 s_hi = _fmin(speed + bx * a_hi, v_hi[cx])
                 s_lo = _fmin(_fmax(speed + bx * a_lo, 0.0), s_hi)

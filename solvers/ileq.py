@@ -75,7 +75,9 @@ class ControlBounds:
     [lo, hi] of a_x, within ``rate`` of a_x of the previous step's a_s,t-1 = (|v_t| - |v_{t-1}|) / dt
     (v_{t-1} = v_t - dt u_{t-1}; before step 0 ``path_accel_prev`` where finite, the car's measured
     acceleration along its path), braking by at most ``release_decel(|v_t|)`` with ``release_dt``
-    finite, and |v_{t+1}| <= v_hi of a_x; the velocity v_{t+1} the controls drive is scaled to the
+    finite (where the rate cannot release the brake in time, e.g. after an emergency stop,
+    releasing it at up to ``rate_max``, never braking beyond that rate's release), and
+    |v_{t+1}| <= v_hi of a_x; the velocity v_{t+1} the controls drive is scaled to the
     nearest speed in that band (its direction, and so the heading bound, kept), which may move a_x
     and a_y as components past their rate band or box: what bounds a car is its speed along the
     path. A band made empty by a previous acceleration outside the box gives way to the box, the
@@ -95,6 +97,8 @@ class ControlBounds:
     release_dt: float = math.nan  # [s] finite: the brake release near standstill (below)
     path_accel_prev: np.ndarray | None = None  # [M] per a_x: the acceleration along the path just
     #   before step 0 [m/s2] (NaN or None: from u_prev and the velocity)
+    rate_max: np.ndarray | None = None  # [M] >= rate: the physical rate bound, for a brake release
+    #   the rate cannot make in time (None: rate)
 
     def __post_init__(self):
         M = np.size(self.lo)
@@ -103,7 +107,10 @@ class ControlBounds:
                 object.__setattr__(self, name, np.full(M, -1))
         if self.path_accel_prev is None:
             object.__setattr__(self, "path_accel_prev", np.full(M, np.nan))
-        for name in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi", "lon_of", "lat_row", "path_accel_prev"):
+        if self.rate_max is None:
+            object.__setattr__(self, "rate_max", np.array(self.rate, dtype=float))
+        for name in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi", "lon_of", "lat_row", "path_accel_prev",
+                     "rate_max"):
             a = np.array(getattr(self, name), dtype=np.int64 if name in ("vel_row", "lon_of", "lat_row")
                          else np.float64).ravel()
             a.setflags(write=False)
@@ -112,6 +119,8 @@ class ControlBounds:
                 raise ValueError(f"control bounds: {name} must have one entry per control")
         if np.any(self.lo > 0) or np.any(self.hi < 0) or np.any(self.rate <= 0) or np.any(self.v_lo > self.v_hi):
             raise ValueError("control bounds: need lo <= 0 <= hi, rate > 0 and v_lo <= v_hi")
+        if not np.all(self.rate_max >= self.rate):
+            raise ValueError("control bounds: need rate_max >= rate")
         if not self.lat_ratio > 0:
             raise ValueError("control bounds: lat_ratio must be > 0")
         object.__setattr__(self, "_rows", np.flatnonzero(self.vel_row >= 0))
@@ -122,7 +131,7 @@ class ControlBounds:
         object.__setattr__(self, "_stop", stop)
         object.__setattr__(self, "_kernel_args", (
             True, *(np.array(getattr(self, k)) for k in ("lo", "hi", "rate", "u_prev", "vel_row", "v_lo", "v_hi",
-                                                         "lon_of", "lat_row", "path_accel_prev")),
+                                                         "lon_of", "lat_row", "path_accel_prev", "rate_max")),
             float(self.lat_ratio), float(self.release_dt), float(RELEASE_MARGIN),
             *(np.array(a, dtype=np.int64) for a in (self._rows, lat, stop))))  # writable copies: one
         #   compiled specialization of the kernel for every caller
@@ -163,7 +172,14 @@ class ControlBounds:
             a_lo = np.minimum(np.maximum(a_before - rate, lo), hi)
             a_hi = np.minimum(np.maximum(a_before + rate, lo), hi)
             if math.isfinite(self.release_dt):
-                a_lo = np.maximum(a_lo, -release_decel(speed, self.release_dt, rate / self.release_dt))
+                rel = release_decel(speed, self.release_dt, rate / self.release_dt)
+                # braking beyond what the rate can release in time: release at up to rate_max,
+                # never braking beyond the release at rate_max
+                late = a_before + rate < -rel
+                rmax = self.rate_max[cx]
+                rel_hard = release_decel(speed, self.release_dt, rmax / self.release_dt)
+                floor = np.where(late, np.maximum(np.minimum(-rel, a_before + rmax), -rel_hard), -rel)
+                a_lo = np.maximum(a_lo, floor)
                 a_hi = np.maximum(a_hi, a_lo)
             s_hi = np.minimum(speed + bx * a_hi, self.v_hi[cx])
             s_lo = np.minimum(np.maximum(speed + bx * a_lo, 0.0), s_hi)
@@ -391,7 +407,7 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
 
 
 _NO_BOUNDS = (False,) + tuple(np.zeros(1) for _ in range(4)) + (np.zeros(1, np.int64),) + tuple(
-    np.zeros(1) for _ in range(2)) + (np.zeros(1, np.int64),) * 2 + (np.zeros(1),) + (1.0, 1.0, 1.0) + (
+    np.zeros(1) for _ in range(2)) + (np.zeros(1, np.int64),) * 2 + (np.zeros(1),) * 2 + (1.0, 1.0, 1.0) + (
     np.zeros(0, np.int64),) * 3
 
 

@@ -165,3 +165,29 @@ def test_a_stop_releases_the_brake_within_the_jerk_bound():
             x, a = Ax + B @ u, u
         assert x[VX] < 1e-9  # it stands
         assert (max(jumps) <= P.jerk_max * DT + 1e-9) == within
+
+
+def test_a_brake_the_comfort_rate_cannot_release_in_time_is_released_within_the_physical_rate():
+    """Handed over at 0.5 m/s still braking at 3 m/s2 (after an emergency response), a plan at the
+    comfort rate could not release the brake before the stop (the stop would end the braking in
+    one step: 30 m/s3): it releases at up to rate_max (jerk_max), every change along the path
+    within it, and stands still at the end."""
+    A, B = joint_matrices(1, DT)
+    h = 0.3
+    b = ControlBounds(lo=[-P.b_emergency, -P.a_lat_max], hi=[P.a_max, P.a_lat_max],
+                      rate=[P.jerk_comfort * DT, P.jerk_max * DT], rate_max=[P.jerk_max * DT] * 2,
+                      u_prev=[-3.0 * np.cos(h), -3.0 * np.sin(h)], vel_row=[VX, -1], v_lo=[0.0, -np.inf],
+                      v_hi=[P.v_max, np.inf], lon_of=[-1, 0], lat_row=[-1, 3], lat_ratio=np.tan(P.heading_max),
+                      release_dt=DT, path_accel_prev=[-3.0, np.nan])
+    x = np.array([0.0, 0.0, 0.5 * np.cos(h), 0.5 * np.sin(h)])
+    u_prev, a_prev, jumps = b.u_prev, -3.0, []
+    for t in range(40):
+        Ax = A @ x
+        u = b.clamp(np.array([-3.0 * np.cos(h), -3.0 * np.sin(h)]), u_prev, Ax, B, b.path_accel_prev if t == 0 else None)
+        x1 = Ax + B @ u
+        a = (np.hypot(x1[2], x1[3]) - np.hypot(x[2], x[3])) / DT
+        jumps.append(abs(a - a_prev))
+        x, u_prev, a_prev = x1, u, a
+    assert np.hypot(x[2], x[3]) < 1e-9
+    assert max(jumps) <= P.jerk_max * DT + 1e-9
+    assert max(jumps) > P.jerk_comfort * DT + 1e-3  # the comfort rate alone could not do it

@@ -22,6 +22,7 @@ def game(rng, agents: int, bounded: bool = True) -> NonlinearGame:
         lon = np.arange(0, M, 2)
         b = ControlBounds(lo=np.tile([-8.0, -3.0], agents), hi=np.tile([2.5, 3.0], agents),
                           rate=np.tile([1.0, 0.5], agents), u_prev=rng.uniform(-4, 2, M),
+                          rate_max=np.tile([rng.choice([1.0, 2.0]), 0.5], agents),
                           vel_row=np.ravel([[NX * k + VX, -1] for k in range(agents)]),
                           v_lo=np.zeros(M), v_hi=np.full(M, 36.0),
                           lon_of=np.ravel([[-1, lon[k]] for k in range(agents)]),
