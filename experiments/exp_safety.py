@@ -24,7 +24,8 @@ planner's shield changed, 0 while the planner reports no shield).
 Grids: ``full`` (``make reproduce``) is 27 highway conditions x 8 seeds and 15 merge conditions x
 14 seeds, each twice: 852 runs, about 2.4 h of run time on a 2-core machine (the planner's 60 s
 highway runs take about 30 s each); ``sample`` is 6 highway and 6 merge conditions spread over
-the full grid, one seed (24 runs, 4-9 min); ``tiny`` is the CI check (4 runs of 4 s).
+the full grid, one seed (24 runs, 4-9 min); ``merge`` is the full grid's merge half (420 runs;
+``--runs 2``: 60 runs, about 12 min); ``tiny`` is the CI check (4 runs of 4 s).
 
 The claims are the safety issue's targets: 0 ego-caused collisions; no more collisions into the
 ego than the reference gets; merge completed before the ramp's end in >= 95 % of merges; mean
@@ -72,6 +73,9 @@ GRIDS = {
                                  (4, 25.0, "extreme"), (4, 45.0, "aggressive")],
                "merge_cells": [("slow-conservative", -30.0), ("slow-conservative", 30.0), ("fast-aggressive", -15.0),
                                ("fast-aggressive", 15.0), ("dense-background", 0.0), ("dense-background", 30.0)]},
+    # the full grid's merge half: 15 merge conditions, no highway (``--runs`` for fewer seeds)
+    "merge": {"runs": 14, "merge_s": 30.0, "highway_cells": [], "merge_kinds": list(MERGE_KINDS),
+              "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0]},
 }
 
 
@@ -93,7 +97,8 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
     n_mg = g.get("merge_runs", g["runs"]) if runs is None else runs
     theta = {"kind": "cmetric", "map": risk_map_spec(risk_map)}
     out = []
-    hw = g.get("highway_cells") or [(lanes, d, m) for lanes in g["lanes"] for d in g["densities"] for m in g["mixes"]]
+    hw = g["highway_cells"] if "highway_cells" in g else [(lanes, d, m) for lanes in g["lanes"]
+                                                          for d in g["densities"] for m in g["mixes"]]
     mg = g.get("merge_cells") or [(k, off) for k in g["merge_kinds"] for off in g["offsets"]]
     for lanes, density, mix in hw:
         for r in range(n_hw):

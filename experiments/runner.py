@@ -43,7 +43,7 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("two-egos-merge", "exp_equilibrium", "analyse_two_egos", "two_ego_cells"),
     Experiment("safety", "exp_safety", "analyse"),
 )}
-GRID_NAMES = ("tiny", "full", "sample")  # "sample": only experiments that define it (safety)
+GRID_NAMES = ("tiny", "full", "sample", "merge")  # "sample", "merge": only experiments that define them (safety)
 
 
 def reproduce(names, grid: str, out: Path, *, runs: int | None = None, cache: Path | None = None,
