@@ -1113,7 +1113,7 @@ def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, l
             for k in range(stop.shape[0]):  # models.vehicle.release_decel
                 c = stop[k]
                 v = _fmax(Ax[vel_row[c]], 0.0)
-                J = rel_jerk_margin * (rate[c] / release_dt)
+                J = rel_jerk_margin * (rate_max[c] / release_dt)
                 dmax = _fmin(v / release_dt, J * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * v / J)
                                                 - 0.5 * release_dt))
                 u[c] = _fmax(u[c], -dmax)
@@ -1142,18 +1142,11 @@ def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, l
                     a_before = path_prev[cx]
                 a_lo = _fmin(_fmax(a_before - rate[cx], lo[cx]), hi[cx])
                 a_hi = _fmin(_fmax(a_before + rate[cx], lo[cx]), hi[cx])
-                if np.isfinite(release_dt):
+                if np.isfinite(release_dt):  # the release at rate_max
                     vs = _fmax(speed, 0.0)
-                    J = rel_jerk_margin * (rate[cx] / release_dt)
-                    rel = _fmin(vs / release_dt, J * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * vs / J)
-                                                    - 0.5 * release_dt))
-                    floor = -rel
-                    if a_before + rate[cx] < -rel:  # late: release at up to rate_max
-                        Jh = rel_jerk_margin * (rate_max[cx] / release_dt)
-                        rel_h = _fmin(vs / release_dt, Jh * (np.sqrt(0.25 * release_dt * release_dt + 2.0 * vs / Jh)
-                                                           - 0.5 * release_dt))
-                        floor = _fmax(_fmin(-rel, a_before + rate_max[cx]), -rel_h)
-                    a_lo = _fmax(a_lo, floor)
+                    J = rel_jerk_margin * (rate_max[cx] / release_dt)
+                    a_lo = _fmax(a_lo, -_fmin(vs / release_dt, J * (np.sqrt(0.25 * release_dt * release_dt
+                                                                             + 2.0 * vs / J) - 0.5 * release_dt)))
                     a_hi = _fmax(a_hi, a_lo)
                 s_hi = _fmin(speed + bx * a_hi, v_hi[cx])
                 s_lo = _fmin(_fmax(speed + bx * a_lo, 0.0), s_hi)

@@ -65,9 +65,9 @@ class ControlBounds:
     largest |v_y| / v_x (the heading bound).
 
     With ``release_dt`` finite, a longitudinal control whose velocity has v_lo = 0 brakes at most
-    ``models.vehicle.release_decel(v, release_dt, rate / release_dt)``, so the car releases its
-    brake before it stands within the rate bound (a stop would otherwise end the braking in one
-    step).
+    ``models.vehicle.release_decel(v, release_dt, rate_max / release_dt)``, so the car releases its
+    brake before it stands within the (physical) rate bound (a stop would otherwise end the
+    braking in one step).
 
     Along the path (each paired (a_x, a_y) with ``lon_of``/``lat_row``, the last step of the clamp):
     what a car's log shows is its speed |v| = sqrt(v_x^2 + v_y^2), whose change includes the
@@ -75,8 +75,8 @@ class ControlBounds:
     [lo, hi] of a_x, within ``rate`` of a_x of the previous step's a_s,t-1 = (|v_t| - |v_{t-1}|) / dt
     (v_{t-1} = v_t - dt u_{t-1}; before step 0 ``path_accel_prev`` where finite, the car's measured
     acceleration along its path), braking by at most ``release_decel(|v_t|)`` with ``release_dt``
-    finite (where the rate cannot release the brake in time, e.g. after an emergency stop,
-    releasing it at up to ``rate_max``, never braking beyond that rate's release), and
+    finite, at ``rate_max`` (the physical rate: the brake of an emergency stop is released within
+    the car's jerk; a release at a comfort rate would cap its braking at about 2 sqrt(v)), and
     |v_{t+1}| <= v_hi of a_x; the velocity v_{t+1} the controls drive is scaled to the
     nearest speed in that band (its direction, and so the heading bound, kept), which may move a_x
     and a_y as components past their rate band or box: what bounds a car is its speed along the
@@ -97,8 +97,8 @@ class ControlBounds:
     release_dt: float = math.nan  # [s] finite: the brake release near standstill (below)
     path_accel_prev: np.ndarray | None = None  # [M] per a_x: the acceleration along the path just
     #   before step 0 [m/s2] (NaN or None: from u_prev and the velocity)
-    rate_max: np.ndarray | None = None  # [M] >= rate: the physical rate bound, for a brake release
-    #   the rate cannot make in time (None: rate)
+    rate_max: np.ndarray | None = None  # [M] >= rate: the physical rate bound, the brake release's
+    #   along the path (None: rate)
 
     def __post_init__(self):
         M = np.size(self.lo)
@@ -146,7 +146,7 @@ class ControlBounds:
         cs = self._stop
         if cs.size:
             r = self.vel_row[cs]
-            u[cs] = np.maximum(u[cs], -release_decel(Ax[r], self.release_dt, self.rate[cs] / self.release_dt))
+            u[cs] = np.maximum(u[cs], -release_decel(Ax[r], self.release_dt, self.rate_max[cs] / self.release_dt))
         c = self._rows
         if c.size:
             r = self._vrows
@@ -172,14 +172,9 @@ class ControlBounds:
             a_lo = np.minimum(np.maximum(a_before - rate, lo), hi)
             a_hi = np.minimum(np.maximum(a_before + rate, lo), hi)
             if math.isfinite(self.release_dt):
-                rel = release_decel(speed, self.release_dt, rate / self.release_dt)
-                # braking beyond what the rate can release in time: release at up to rate_max,
-                # never braking beyond the release at rate_max
-                late = a_before + rate < -rel
-                rmax = self.rate_max[cx]
-                rel_hard = release_decel(speed, self.release_dt, rmax / self.release_dt)
-                floor = np.where(late, np.maximum(np.minimum(-rel, a_before + rmax), -rel_hard), -rel)
-                a_lo = np.maximum(a_lo, floor)
+                # the release at rate_max: a comfort rate could not release an emergency stop in
+                # time, and a release at the comfort rate would cap the braking at about 2 sqrt(v)
+                a_lo = np.maximum(a_lo, -release_decel(speed, self.release_dt, self.rate_max[cx] / self.release_dt))
                 a_hi = np.maximum(a_hi, a_lo)
             s_hi = np.minimum(speed + bx * a_hi, self.v_hi[cx])
             s_lo = np.minimum(np.maximum(speed + bx * a_lo, 0.0), s_hi)

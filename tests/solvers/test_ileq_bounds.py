@@ -170,8 +170,8 @@ def test_a_stop_releases_the_brake_within_the_jerk_bound():
 def test_a_brake_the_comfort_rate_cannot_release_in_time_is_released_within_the_physical_rate():
     """Handed over at 0.5 m/s still braking at 3 m/s2 (after an emergency response), a plan at the
     comfort rate could not release the brake before the stop (the stop would end the braking in
-    one step: 30 m/s3): it releases at up to rate_max (jerk_max), every change along the path
-    within it, and stands still at the end."""
+    one step: 30 m/s3): the release is at rate_max (jerk_max), every change along the path within
+    it, and the car stands still at the end."""
     A, B = joint_matrices(1, DT)
     h = 0.3
     b = ControlBounds(lo=[-P.b_emergency, -P.a_lat_max], hi=[P.a_max, P.a_lat_max],
