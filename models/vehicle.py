@@ -98,4 +98,26 @@ def release_extra_distance(b, jerk: float):
     return float(e) if e.ndim == 0 else e
 
 
-__all__ = ["VehicleProfile", "release_decel", "release_extra_distance", "RELEASE_MARGIN"]
+def stop_speed(d, b: float, jerk: float, a_now: float = 0.0):
+    """The largest speed [m/s] from which a car stands within ``d`` [m] when it builds its braking
+    up from ``a_now`` [m/s2] to ``b`` [m/s2] at ``jerk`` [m/s3], brakes at ``b`` and releases the
+    brake before standstill (``release_decel``).
+
+    The build-up takes ``tau = (b - c) / jerk`` (``c = min(max(-a_now, 0), b)``), loses
+    ``dv = (c + b) tau / 2`` of speed and covers ``v tau - c tau^2 / 2 - jerk tau^3 / 6``; braking
+    at ``b`` from ``w = v - dv`` covers ``w^2 / (2 b)``; the release adds
+    ``release_extra_distance(b, jerk)``: ``w`` is the root of the quadratic those sum to ``d``.
+    A distance shorter than that of a stop from ``dv`` (the car would stand before its braking
+    reached ``b``) gives 0: hold. Arrays broadcast.
+    """
+    d = np.asarray(d, dtype=float)
+    c = min(max(-a_now, 0.0), b)
+    tau = (b - c) / jerk
+    dv = 0.5 * (c + b) * tau
+    c0 = dv * tau - 0.5 * c * tau * tau - jerk * tau ** 3 / 6.0 + release_extra_distance(b, jerk)
+    w = b * (np.sqrt(np.maximum(tau * tau - 2.0 * (c0 - d) / b, 0.0)) - tau)
+    v = np.where(d >= c0, w + dv, 0.0)
+    return float(v) if v.ndim == 0 else v
+
+
+__all__ = ["VehicleProfile", "release_decel", "release_extra_distance", "stop_speed", "RELEASE_MARGIN"]

@@ -15,7 +15,7 @@ import numpy as np
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, Plan, ShieldReport, SolverReport, TrajectoryPoint, WorldState
-from riskgame.models.vehicle import VehicleProfile, release_decel
+from riskgame.models.vehicle import VehicleProfile, release_decel, stop_speed
 from riskgame.solvers.constrained import ALSettings, ConstrainedResult, solve_constrained
 from riskgame.solvers.ileq import IleqResult, IleqSettings
 
@@ -277,7 +277,10 @@ def _game_targets(state, ego_id, road, config, gate: GapChoice | None) -> tuple:
         # holding: a car that must wait stops where it can still steer into the lane from rest
         _, vehicle = shield_settings(config)
         x_stop = road.ramp_end_x - road.lane_width / math.tan(vehicle.heading_max) - ego.length - 2.0
-        v_ref = min(v_ref, math.sqrt(2.0 * vehicle.b_comfort * max(0.0, x_stop - ego.x)))
+        # the speed from which its comfort stop (braking built up at the comfort jerk from its
+        # measured acceleration, the brake released before standstill) ends at x_stop
+        a_now = ego.accel if math.isfinite(ego.accel) else 0.0
+        v_ref = min(v_ref, stop_speed(max(0.0, x_stop - ego.x), vehicle.b_comfort, vehicle.jerk_comfort, a_now))
     return (config.target_lane if gate.go else None), v_ref
 
 

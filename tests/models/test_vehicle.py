@@ -44,3 +44,23 @@ def test_release_decel_and_its_extra_distance():
     assert d * d / (2 * Jm) + d * dt / 2 == pytest.approx(4.0)  # the speed the release needs
     assert np.all(np.diff(release_decel(np.linspace(0, 30, 50), dt, J)) > 0)
     assert release_extra_distance(9.0, J) == pytest.approx(9.0 ** 3 / (24 * Jm * Jm))
+
+
+@pytest.mark.parametrize("d,a_now", [(5.0, 0.0), (40.0, 0.0), (40.0, -2.0), (120.0, -3.5), (2.0, -3.5)])
+def test_stop_speed_stands_within_the_distance(d, a_now):
+    """From stop_speed(d, ...), braking built up from a_now at the jerk, held at b and released
+    as release_decel allows (simulated at 1 ms steps), the car stands after d to within 2 % (the
+    release's extra distance is that of the continuous release)."""
+    from riskgame.models.vehicle import release_decel, stop_speed
+
+    b, jerk, dt = 3.5, 2.5, 0.001
+    v = v0 = stop_speed(d, b, jerk, a_now)
+    a, x = a_now, 0.0
+    while v > 0:
+        a = max(a - jerk * dt, -b, -release_decel(v, dt, jerk))
+        v_next = max(v + a * dt, 0.0)
+        x += 0.5 * (v + v_next) * dt
+        v = v_next
+    assert v0 > 0
+    assert x == pytest.approx(d, rel=0.02, abs=0.02)
+    assert stop_speed(0.0, b, jerk) == 0.0 and stop_speed(1.0, b, jerk) == 0.0  # too short to build up
