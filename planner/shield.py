@@ -66,6 +66,14 @@ into - makes the shield intervene:
    enough, ``b_emergency`` and the report says ``unresolved``. The acceleration changes at most by
    ``jerk_max`` per second; speed stays in [0, v_max].
 
+Along the path (:func:`_along_path_limited`, last): the response's speed along the path,
+``sqrt(v_x^2 + v_y^2)`` (what the car's log shows), not only its v_x, stays within the profile: its
+change per step in [-b_emergency, a_max] dt, within ``jerk_max`` dt^2 of the previous step's (from
+the ego's measured acceleration) and the brake release before standstill; where it does not, the
+velocity is scaled to the nearest speed that does (its direction kept) and the path integrated
+again. (The heading bound lets v_y fall with v_x, so a braking response at heading 0.35 rad
+changed its speed along the path at 10.1 m/s3 with v_x's at 8.)
+
 Both may apply at once (the report names the first rule). The shield never brakes less than the
 plan did, never asks for more than the vehicle profile has, and keeps every point finite.
 """
@@ -680,6 +688,49 @@ def _heading_limited(t: np.ndarray, y: np.ndarray, vy: np.ndarray, vx: np.ndarra
     return y_l, vy_l
 
 
+def _along_path_limited(t: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray, vy: np.ndarray,
+                        a_now: float, profile: VehicleProfile, b_max: float):
+    """(x, y, vx, vy) [K] whose speed along the path keeps the profile (module docstring: braking
+    at most ``b_max``, change of acceleration within ``jerk_max``, the brake release of
+    ``release_decel`` at ``jerk_max``), the velocity scaled where it did not; positions integrated
+    again from the start (trapezoid, as the response's) where anything changed."""
+    K = t.size
+    if K < 2:
+        return x, y, vx, vy
+    vx_l, vy_l = np.array(vx, dtype=float), np.array(vy, dtype=float)
+    a_prev = min(max(a_now, -b_max), profile.a_max) if math.isfinite(a_now) else 0.0
+    changed = False
+    s = math.hypot(vx_l[0], vy_l[0])
+    for k in range(K - 1):
+        dt = float(t[k + 1] - t[k])
+        lo = min(max(a_prev - profile.jerk_max * dt, -b_max), profile.a_max)
+        hi = min(max(a_prev + profile.jerk_max * dt, -b_max), profile.a_max)
+        lo = max(lo, -release_decel(s, dt, profile.jerk_max))
+        hi = max(hi, lo)
+        s_hi = min(s + hi * dt, profile.v_max)
+        s_lo = min(max(s + lo * dt, 0.0), s_hi)
+        s1 = math.hypot(vx_l[k + 1], vy_l[k + 1])
+        target = min(max(s1, s_lo), s_hi)
+        if target != s1:
+            if s1 > 1e-9:
+                dx, dy = vx_l[k + 1], vy_l[k + 1]
+            elif s > 1e-9:
+                dx, dy = vx_l[k], vy_l[k]
+            else:
+                dx, dy = 1.0, 0.0
+            f = target / math.hypot(dx, dy)
+            vx_l[k + 1], vy_l[k + 1] = f * dx, f * dy
+            changed = True
+        a_prev = (target - s) / dt
+        s = target
+    if not changed:
+        return x, y, vx, vy
+    dts = np.diff(t)
+    x_l = x[0] + np.concatenate([[0.0], np.cumsum(0.5 * (vx_l[1:] + vx_l[:-1]) * dts)])
+    y_l = y[0] + np.concatenate([[0.0], np.cumsum(0.5 * (vy_l[1:] + vy_l[:-1]) * dts)])
+    return x_l, y_l, vx_l, vy_l
+
+
 def _points(path: _Path, t0: float, h0: float) -> tuple:
     pts = []
     heading = h0
@@ -751,6 +802,7 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         against = braked_for if braked_for is not None else o.ids[int(np.argwhere(danger)[0][1])]
     y, vy = _heading_limited(path.t, lateral.y, lateral.vy, vx, math.tan(ego_profile.heading_max),
                              ego_profile.a_lat_max)
+    x, y, vx, vy = _along_path_limited(path.t, x, y, vx, vy, ego.accel, ego_profile, p.b_emergency_ego)
     response = _path(path.t, x, y, vx, vy, road)
     if not all(np.all(np.isfinite(a)) for a in (response.x, response.y, response.vx, response.vy)):
         # unreachable for states the codec accepts; a plan is never replaced by a non-finite one
