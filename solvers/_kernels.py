@@ -1068,7 +1068,8 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
 #
 # ``solvers.ileq``'s forward pass, step by step as ``ControlBounds.clamp`` (its reference, kept in
 # Python) does it, in the same order: the rate band, the box, the
-# brake release near standstill, the velocity bound, the heading bound, the speed along the path.
+# brake release near standstill, the velocity bound, the heading bound, the acceleration across
+# the path, the speed along it.
 
 
 @njit(cache=True)
@@ -1130,11 +1131,19 @@ def clamped_rollout_kernel(A, B, x0, Xref, Uref, P, d, eps, feedback, bounded, l
                 vmax = lat_ratio * _fmax(Ax[rx] + B[rx, cx] * u[cx], 0.0)
                 b = B[ry, cy]
                 u[cy] = _fmin(_fmax(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
-                # along the path: |v_{t+1}| in the band of ControlBounds.clamp, v_{t+1} scaled
+                # across the path: the normal acceleration within [lo, hi] of a_y (ControlBounds.clamp)
                 vx = Ax[rx]
                 vy = Ax[ry]
                 bx = B[rx, cx]
                 speed = np.hypot(vx, vy)
+                if speed > 1e-6:
+                    nx = -vy / speed
+                    ny = vx / speed
+                    a_n = nx * u[cx] + ny * u[cy]
+                    over = a_n - _fmin(_fmax(a_n, lo[cy]), hi[cy])
+                    u[cx] = u[cx] - over * nx
+                    u[cy] = u[cy] - over * ny
+                # along the path: |v_{t+1}| in the band of ControlBounds.clamp, v_{t+1} scaled
                 ubx = u_prev[cx] if t == 0 else U[t - 1, cx]
                 uby = u_prev[cy] if t == 0 else U[t - 1, cy]
                 a_before = (speed - np.hypot(vx - bx * ubx, vy - b * uby)) / bx

@@ -69,7 +69,9 @@ class ControlBounds:
     brake before it stands within the (physical) rate bound (a stop would otherwise end the
     braking in one step).
 
-    Along the path (each paired (a_x, a_y) with ``lon_of``/``lat_row``, the last step of the clamp):
+    Across the path (each paired (a_x, a_y) with ``lon_of``/``lat_row`` of a moving car, after the
+    heading bound): the acceleration normal to its direction of travel is kept in [lo, hi] of a_y.
+    Along the path (the last step of the clamp):
     what a car's log shows is its speed |v| = sqrt(v_x^2 + v_y^2), whose change includes the
     lateral velocity's. So the speed over the step, a_s,t = (|v_{t+1}| - |v_t|) / dt, is kept in
     [lo, hi] of a_x, within ``rate`` of a_x of the previous step's a_s,t-1 = (|v_t| - |v_{t-1}|) / dt
@@ -160,10 +162,19 @@ class ControlBounds:
             vmax = self.lat_ratio * np.maximum(vx, 0.0)
             b = B[ry, cy]
             u[cy] = np.minimum(np.maximum(u[cy], (-vmax - Ax[ry]) / b), (vmax - Ax[ry]) / b)
-            # along the path (class docstring): |v_{t+1}| in the band, by scaling v_{t+1}
+            # across the path: the acceleration normal to the direction of travel within the box
+            # of a_y (braking at a heading adds to a_y's part across: 4.4 m/s2 logged at a_y = 4)
             vx, vy = Ax[rx], Ax[ry]
             bx = B[rx, cx]
             speed = np.hypot(vx, vy)
+            moving = speed > 1e-6
+            nx = np.where(moving, -vy / np.where(moving, speed, 1.0), 0.0)
+            ny = np.where(moving, vx / np.where(moving, speed, 1.0), 1.0)
+            a_n = nx * u[cx] + ny * u[cy]
+            over = np.where(moving, a_n - np.minimum(np.maximum(a_n, self.lo[cy]), self.hi[cy]), 0.0)
+            u[cx] = u[cx] - over * nx
+            u[cy] = u[cy] - over * ny
+            # along the path (class docstring): |v_{t+1}| in the band, by scaling v_{t+1}
             a_before = (speed - np.hypot(vx - bx * u_before[cx], vy - b * u_before[cy])) / bx
             if path_before is not None:
                 given = path_before[cx]

@@ -191,3 +191,19 @@ def test_a_brake_the_comfort_rate_cannot_release_in_time_is_released_within_the_
     assert np.hypot(x[2], x[3]) < 1e-9
     assert max(jumps) <= P.jerk_max * DT + 1e-9
     assert max(jumps) > P.jerk_comfort * DT + 1e-3  # the comfort rate alone could not do it
+
+
+def test_the_acceleration_across_the_path_stays_within_a_lat_max_when_braking_at_a_heading():
+    """Braking at 3 m/s2 while turning at a heading of 0.2 rad with a_y = a_lat_max: the part of
+    the braking across the road's x adds to a_y's part across the direction of travel (4.5 m/s2);
+    clamped, the acceleration normal to the travel is a_lat_max."""
+    A, B = joint_matrices(1, DT)
+    h = 0.2
+    x = np.array([0.0, 0.0, 8.0 * np.cos(h), 8.0 * np.sin(h)])
+    want = np.array([-3.0 * np.cos(h), P.a_lat_max])
+    b = bounds_pair(u_prev=want)
+    t_hat = x[2:] / np.hypot(x[2], x[3])
+    n_hat = np.array([-t_hat[1], t_hat[0]])
+    assert n_hat @ want > P.a_lat_max + 0.3  # unclamped
+    u = b.clamp(want.copy(), want.copy(), A @ x, B)
+    assert abs(n_hat @ u) <= P.a_lat_max + 1e-9
