@@ -213,3 +213,16 @@ def test_analysis_says_plainly_what_holds(tmp_path):
     assert "| h2 | ego | into_ego | side |" in report
     pairs = (tmp_path / "pairs.csv").read_text().splitlines()
     assert len(pairs) == 1 + len(cells) // 2 and ",0.4000," in pairs[1]  # speed ratio 10 / 25
+
+
+def test_the_merge_grid_is_the_full_grids_merge_half():
+    """``--grid merge``: the full grid's 15 merge conditions, no highway; ``--runs`` seeds each,
+    planner and reference."""
+    from riskgame.experiments.exp_safety import cells
+    from riskgame.models.risk_map import default_risk_map
+
+    rm = default_risk_map()
+    merge = cells("merge", 2, rm)
+    full = [c for c in cells("full", 2, rm) if c.params["scenario"] == "merge"]
+    assert len(merge) == 15 * 2 * 2 and all(c.params["scenario"] == "merge" for c in merge)
+    assert [c.key for c in merge] == [c.key for c in full]
