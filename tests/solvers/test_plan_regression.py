@@ -6,7 +6,10 @@ chained, gives the plans recorded before the work
 at main's 91a14c7; the plans re-recorded for those states by main at 3349238, the planner with
 the merge gap choice, the comfort jerk and the shield changes but before the speed work, which
 reproduced them to 1e-6; then once more by the exact along-path speed clamp of
-``ControlBounds.clamp``, a behaviour change) to within 1e-6 (m, m/s, rad, m/s2), with the same iteration
+``ControlBounds.clamp``, a behaviour change; then once more by the bounds along and across the
+path: the along-path rate, the brake release at jerk_max, the normal acceleration, the shield's
+along-path limit and the merge hold's stop speed, a behaviour change) to within 1e-6 (m, m/s, rad,
+m/s2), with the same iteration
 counts, breakdown shrinks and shield decisions."""
 
 from __future__ import annotations
