@@ -18,7 +18,9 @@ spacing ``Spacing`` as the follower (at the steps it is behind; the ego with ``t
 human with ``human_time_headway``), and its speed in [0, v_max]. Control bounds
 (``solvers.ileq.ControlBounds``), every player, from the ``VehicleProfile``: a_x in
 [-b_emergency, a_max], |a_y| <= a_lat_max, v_x in [0, v_max], |a_y,t - a_y,t-1| <= jerk_max dt and
-|a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622; ``comfort_jerk=False``: jerk_max). A
+|a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622; ``comfort_jerk=False``: jerk_max), the
+same along and across the path (the speed's change and its rate from the measured acceleration,
+the normal acceleration; the brake released before a stop at jerk_max: ``ControlBounds``). A
 player that starts with a spacing deficit (a cut-in) closes it along its comfort response (the
 constraint's recovery slack); braking beyond that is the RSS shield's job, which may use the car's
 full jerk. (Letting the game plan at jerk_max whenever a deficit existed made its first controls
