@@ -18,7 +18,9 @@ spacing ``Spacing`` as the follower (at the steps it is behind; the ego with ``t
 human with ``human_time_headway``), and its speed in [0, v_max]. Control bounds
 (``solvers.ileq.ControlBounds``), every player, from the ``VehicleProfile``: a_x in
 [-b_emergency, a_max], |a_y| <= a_lat_max, v_x in [0, v_max], |a_y,t - a_y,t-1| <= jerk_max dt and
-|a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622; ``comfort_jerk=False``: jerk_max). A
+|a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622; ``comfort_jerk=False``: jerk_max), the
+same along and across the path (the speed's change and its rate from the measured acceleration,
+the normal acceleration; the brake released before a stop at jerk_max: ``ControlBounds``). A
 player that starts with a spacing deficit (a cut-in) closes it along its comfort response (the
 constraint's recovery slack); braking beyond that is the RSS shield's job, which may use the car's
 full jerk. (Letting the game plan at jerk_max whenever a deficit existed made its first controls
@@ -329,9 +331,13 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
     rate = np.ravel([((p.jerk_max if hard else p.jerk_comfort) * dt, p.jerk_max * dt) for hard in physical_jerk])
     lon_of = np.ravel([(-1, NU * k) for k in range(K)])  # a_y of agent k pairs with its a_x
     lat_row = np.ravel([(-1, NX * k + VY) for k in range(K)])
+    # along the path from the measured acceleration (SUMO's, the change of the logged speed),
+    # releasing the brake before a stop within the rate bound (solvers.ileq.ControlBounds)
+    path_prev = np.ravel([(u_prev[NU * k], np.nan) for k in range(K)])
     return ControlBounds(lo=lo, hi=hi, rate=rate, u_prev=u_prev, vel_row=vel_row,
                          v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, p.v_max), lon_of=lon_of, lat_row=lat_row,
-                         lat_ratio=math.tan(p.heading_max))  # the brake release: the shield's (planner/shield.py)
+                         lat_ratio=math.tan(p.heading_max), release_dt=dt, path_accel_prev=path_prev,
+                         rate_max=np.full(NU * K, p.jerk_max * dt))
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,
