@@ -536,6 +536,18 @@ def rollout_kernel(A, B, P, alpha, x0):
 # LLVM vectorises the short dot products of the Cholesky factorisation and the row sums) and FMA
 # contraction. Not "nnan"/"ninf": the breakdown and pivot tests rely on comparisons with NaN.
 # Measured effect on the results: ~1e-15 relative (tests/solvers/test_structured.py, 1e-10).
+#
+# Where the time goes (8 players x 4 states, T = 50, ``riccati_gains``, ~3.0 ms best on the shared
+# 2-core machine; sections timed with clock_gettime in an instrumented copy of the kernel): per
+# player and step, G'Z and H = G'ZG 0.30 ms, the Cholesky of I - theta H 0.27, V = L^-1 G'Z 0.31,
+# V'V (BLAS) 0.23, Zt and zt 0.15, Phi'Zt 0.22, its transpose 0.17, Phi'Zt Phi 0.26; per step,
+# the coupled system 0.18, GP and E 0.26, P'E and E'P (BLAS) 0.19-0.37, the Z and zeta updates
+# 0.36. No part dominates. Measured slower (kept out): sums over the nonzeros of G and Phi as
+# scalar gathers instead of the transpose and BLAS (x1.5), E'P alone with its transpose read in
+# the Z update (x1.1), 2-D indexing instead of row views, a shared inlined or called row-combine
+# helper (x1.3-1.5), fused while-loops over pairs of nonzeros (x1.3-1.7), one BLAS call for the
+# H of all players, an up-looking Cholesky; neutral: error_model="numpy", blocked transposes,
+# one-pass rows for columns with two nonzeros (<= 5 %, within the machine's noise).
 
 _FM = {"reassoc", "contract"}
 
