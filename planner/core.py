@@ -177,22 +177,26 @@ def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | No
 
 
 class _Rebound:
-    """The solver's ``rebound`` (``solvers.ileq.solve_ileq``): when the game breaks down at the
-    thetas mapped on the carried bound, the bound of the LQ game that broke down (``_bound``,
-    along the played thetas, never above the one used) and the user's thetas mapped onto it.
-    ``bounds`` [N], ``theta`` [N]: the bounds the thetas played were last mapped on, and those thetas."""
+    """The solver's ``rebound`` (``solvers.ileq.solve_ileq``): when player i breaks down at the
+    theta mapped on its carried bound, its bound in the LQ game that broke down (``_bound``, along
+    the played thetas, never above the one used) and its user theta mapped onto that; the other
+    players keep theirs. ``bounds`` [N], ``theta`` [N]: the bounds the thetas played were last
+    mapped on, and those thetas."""
 
     def __init__(self, theta_user: np.ndarray, bounds: np.ndarray, theta: np.ndarray, scale: RiskScale):
-        self.theta_user, self.bounds, self.theta, self.scale = theta_user, np.asarray(bounds, float), theta, scale
+        self.theta_user, self.scale = theta_user, scale
+        self.bounds, self.theta = np.array(bounds, dtype=float), np.array(theta, dtype=float)
 
-    def __call__(self, lq) -> np.ndarray | None:
-        s = self.scale
-        b = np.minimum(self.bounds, _bound(lq, s, self.theta_user / s.user_max))
+    def __call__(self, lq, player: int) -> np.ndarray | None:
+        s, i = self.scale, player
         theta = np.asarray(lq.theta, float)
-        new = np.sign(theta) * np.minimum(np.abs(game_theta(self.theta_user, b, s)), np.abs(theta))
-        if not np.any(np.abs(new) < np.abs(theta)):  # nothing lower: halving it is
+        b_i = min(self.bounds[i], float(_bound(lq, s, self.theta_user / s.user_max)[i]))
+        t_i = math.copysign(min(abs(float(game_theta(self.theta_user[i:i + 1], [b_i], s)[0])), abs(theta[i])), theta[i])
+        if not abs(t_i) < abs(theta[i]):  # nothing lower: halving it is
             return None
-        self.bounds, self.theta = b, new
+        new = theta.copy()
+        new[i] = t_i
+        self.bounds[i], self.theta = b_i, new
         return new
 
 

@@ -357,16 +357,16 @@ class IleqResult:
     rebounds: int = 0  # breakdowns answered by mapping the thetas onto the bound again (``rebound``)
 
 
-Rebound = Callable[[LQGame], "np.ndarray | None"]
+Rebound = Callable[[LQGame, int], "np.ndarray | None"]
 
 
 def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
                settings: IleqSettings = IleqSettings(), rebound: Rebound | None = None) -> IleqResult:
     """Run the iterative LEQ game from the control guess U0 [T, M] (zeros when None).
 
-    ``rebound(lq) -> theta [N] or None``: on a breakdown, the thetas to go on with for the LQ game
-    ``lq`` that broke down (its ``theta`` the ones that did; each new |theta_i| at most the old,
-    same sign), None to halve (module docstring).
+    ``rebound(lq, i) -> theta [N] or None``: on a breakdown of player i, the thetas to go on with
+    for the LQ game ``lq`` that broke down (its ``theta`` the ones that did; each new |theta_j| at
+    most the old, same sign), None to halve theta_i (module docstring).
     Never raises for numerical trouble: a breakdown shrinks theta, a singular LQ game or a budget
     overrun stops with the best iterate so far and a ``reason``.
     """
@@ -388,7 +388,7 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
         try:
             P, a, _ = riccati_gains(lq)
         except BreakdownError as exc:
-            new = rebound(lq) if rebound is not None and rebounds < settings.max_rebounds else None
+            new = rebound(lq, exc.player) if rebound is not None and rebounds < settings.max_rebounds else None
             if new is not None:
                 new = np.asarray(new, dtype=float)
                 if new.shape != theta.shape or not np.all(np.abs(new) <= np.abs(theta)) or np.any(new * theta < 0):

@@ -105,17 +105,18 @@ def test_a_breakdown_is_mapped_onto_the_bound_of_the_game_that_broke_down():
     game = replace(spec.game, theta=np.array([0.0, 4.0 * b[1]]))  # far beyond h1's bound
     seen: list[LQGame] = []
 
-    def rebound(lq):
-        seen.append(lq)
+    def rebound(lq, player):
+        seen.append((lq, player))
         return np.array([0.0, 0.7 * scene_bound(lq, RiskScale())[1]])
 
     res = solve_ileq(game, None, IleqSettings(), rebound)
     assert res.rebounds >= 1 and res.shrunk == () and 0 < res.theta[1] < 4.0 * b[1]
+    assert all(player == 1 for _, player in seen)  # the player that broke down
     riccati_pass(res.lq_game, bound=False)  # holds at the thetas played
     plain = solve_ileq(game, None, IleqSettings())
     assert plain.shrunk == (1,) and plain.rebounds == 0
     with pytest.raises(ValueError, match="rebound"):
-        solve_ileq(game, None, IleqSettings(), lambda lq: np.array([0.0, 8.0 * b[1]]))
+        solve_ileq(game, None, IleqSettings(), lambda lq, player: np.array([0.0, 8.0 * b[1]]))
 
 
 def test_plan_codec_carries_game_thetas_and_bounds(road):
