@@ -40,8 +40,9 @@ SCENARIO = {"lanes": 3, "humans": 20, "density": 30.0, "ego_in_highway": True}
 LANE_CHOICE = {"decide_every": 5, "decision_horizon": 60}
 GRIDS = {
     "tiny": {"thetas": [-5.0, 5.0], "runs": 1, "duration_s": 15.0},
-    # 4 seeds: a 60 s run with lane choice takes about 30 s of one core (more seeds: --runs 8)
-    "full": {"thetas": [-5.0, -3.0, -1.0, 0.0, 1.0, 3.0, 5.0], "runs": 4, "duration_s": 60.0},
+    # 12 seeds (36 + 36 runs on either side of 0): with 4 the verdict flipped with small planner
+    # changes (p = 0.006 on one planner, 0.64 on the next); a 60 s run takes about 15-30 s of one core
+    "full": {"thetas": [-5.0, -3.0, -1.0, 0.0, 1.0, 3.0, 5.0], "runs": 12, "duration_s": 60.0},
 }
 
 
