@@ -456,8 +456,11 @@ def test_every_valid_state_among_hostile_ones_gets_a_finite_plan_in_time(live_pl
             try:
                 plan = plans.get(timeout=30.0)
             except queue.Empty:
+                counters = {key: svc.status()["counters"].get(key) for key in
+                            ("states", "plans", "superseded", "ego_absent", "plan_failed")}
                 raise AssertionError(f"no plan for the valid state of step {k}; rejected: "
-                                     f"{svc.rejects.snapshot()}") from None
+                                     f"{svc.rejects.snapshot()}; counters {counters}; planning thread "
+                                     f"alive: {net['worker'].is_alive()}") from None
             waited = time.monotonic() - t0
             waits.append(waited)
             assert plan.step == k, (plan.step, k, svc.rejects.snapshot())
