@@ -54,6 +54,8 @@ class PlannerConfig:
     al: ALSettings = ALSettings()  # augmented-Lagrangian outer loop of the constrained game
     comfort_jerk: bool = True  # every player plans within vehicle.jerk_comfort (a cut-in's deficit
     #   is closed along the comfort response; harder braking is the shield's); False: jerk_max
+    comfort_lateral: bool = True  # every player's acceleration across its path within
+    #   vehicle.a_lat_comfort (a lateral manoeuvre harder than that is the shield's); False: a_lat_max
     risk_scale: RiskScale = RiskScale()  # user theta [-5, 5] -> game theta relative to the bound
     shield: ShieldConfig = ShieldConfig()  # the RSS safety shield (planner/shield.py)
     merge_gap: MergeGapSettings = MergeGapSettings()  # which gap a merge goes for, and when (planner/merge_gap.py)
@@ -359,7 +361,7 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                       target_lane=target_lane, v_ref=v_ref, accel_std=config.accel_std,
                       lat_accel_std=config.lat_accel_std, human_accel_std=config.human_accel_std,
                       human_lat_accel_std=config.human_lat_accel_std, weights=config.weights, spacing=config.spacing,
-                      vehicle=config.vehicle, comfort_jerk=config.comfort_jerk,
+                      vehicle=config.vehicle, comfort_jerk=config.comfort_jerk, comfort_lateral=config.comfort_lateral,
                       prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
     al = config.al if warm is None else replace(config.al, max_outer=config.al.warm_max_outer,
                                                 inner_max_iter=config.al.warm_inner_max_iter)

@@ -17,7 +17,7 @@ Constraints (``models.constraints``), every player: for each other agent, the sp
 spacing ``Spacing`` as the follower (at the steps it is behind; the ego with ``time_headway``, a
 human with ``human_time_headway``), and its speed in [0, v_max]. Control bounds
 (``solvers.ileq.ControlBounds``), every player, from the ``VehicleProfile``: a_x in
-[-b_emergency, a_max], |a_y| <= a_lat_max, v_x in [0, v_max], |a_y,t - a_y,t-1| <= jerk_max dt and
+[-b_emergency, a_max], |a_y| <= a_lat_comfort (``comfort_lateral=False``: a_lat_max), v_x in [0, v_max], |a_y,t - a_y,t-1| <= jerk_max dt and
 |a_x,t - a_x,t-1| <= j dt with j = jerk_comfort (ISO 15622; ``comfort_jerk=False``: jerk_max), the
 same along and across the path (the speed's change and its rate from the measured acceleration,
 the normal acceleration; the brake released before a stop at jerk_max: ``ControlBounds``). A
@@ -160,14 +160,15 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                target_lane: int | None, v_ref: float | None, accel_std: float, lat_accel_std: float,
                weights: GameWeights = GameWeights(), merge_len_m: float = 60.0,
                spacing: SpacingSettings | None = SpacingSettings(), vehicle: VehicleProfile | None = VehicleProfile(),
-               prev_lat_accel: dict | None = None, comfort_jerk: bool = True,
+               prev_lat_accel: dict | None = None, comfort_jerk: bool = True, comfort_lateral: bool = True,
                human_accel_std: float | None = None, human_lat_accel_std: float | None = None) -> GameSpec:
     """The game for ``ego_id`` in ``state``. ``thetas`` maps human id -> theta (missing: 0).
 
     ``spacing`` None: no spacing constraints; ``vehicle`` None: no bounds (and no speed
     constraints). ``prev_lat_accel``: id -> a_y [m/s2] of the previous plan at the step just
     executed (the jerk bound's u_{-1}; missing: 0); a_x's u_{-1} is the vehicle's ``accel``.
-    ``comfort_jerk``: every player plans within ``jerk_comfort`` (False: within ``jerk_max``). ``human_accel_std``,
+    ``comfort_jerk``: every player plans within ``jerk_comfort`` (False: within ``jerk_max``);
+    ``comfort_lateral``: within ``a_lat_comfort`` across its path (False: ``a_lat_max``). ``human_accel_std``,
     ``human_lat_accel_std`` [m/s2]: the humans' noise (None: the ego's), the planner's uncertainty
     about what they will do.
     """
@@ -264,7 +265,8 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             mine.append(Bound(n, (NX * k + PY,) * 2, (1.0, -1.0), (max(road.y_max - hw, v.y), min(right, v.y)),
                               (("road_left", v.id), ("road_right", v.id))))
         cons.append(tuple(mine))
-    bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {}, [not comfort_jerk] * K)
+    bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {}, [not comfort_jerk] * K,
+                                                   vehicle.a_lat_comfort if comfort_lateral else vehicle.a_lat_max)
     game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
                          m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
@@ -312,13 +314,14 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
 
 
 def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict,
-            physical_jerk: list[bool]) -> ControlBounds:
+            physical_jerk: list[bool], a_lat: float) -> ControlBounds:
     """Every player's control bounds from the vehicle profile (module docstring); the rate bound
     of a_x is ``jerk_max dt`` for the players in ``physical_jerk``, ``jerk_comfort dt`` for the
-    others; that of a_y is ``jerk_max dt``."""
+    others; that of a_y is ``jerk_max dt``; the acceleration across the path at most ``a_lat``
+    [m/s2]."""
     K = len(agents)
-    lo = np.tile([-p.b_emergency, -p.a_lat_max], K)
-    hi = np.tile([p.a_max, p.a_lat_max], K)
+    lo = np.tile([-p.b_emergency, -a_lat], K)
+    hi = np.tile([p.a_max, a_lat], K)
     u_prev = np.zeros(NU * K)
     for k, v in enumerate(agents):
         ax = v.accel if math.isfinite(v.accel) else 0.0

@@ -86,9 +86,9 @@ def test_the_ego_keeps_the_spacing_wherever_it_shares_a_lane(lead):
     assert overlap_deficit(out) <= CFG.al.tol
 
 
-@pytest.mark.xfail(strict=True, reason="open: with the constraints the ego overshoots lane 0's centre by ~1 m at 3 s")
 def test_ego_goes_first_when_it_has_the_gap():
-    """The game's equilibrium goes first. The gap (10 m bumper to bumper at 24 m/s, 0.4 s for the
+    """The game's equilibrium goes first (within the comfort lateral acceleration it no longer
+    overshoots lane 0's centre, by about 1 m at 3 s with a_lat_max). The gap (10 m bumper to bumper at 24 m/s, 0.4 s for the
     human behind) is below RSS's safe distance, so the shield aborts the merge in the plan sent."""
     out = plan_step(scene((100.0, -4.8, 24.0), (85.0, -1.6, 24.0)), "ego", ROAD, CFG, {})
     p = out.plan
@@ -172,3 +172,25 @@ def test_a_failed_solve_gives_a_flagged_braking_profile():
     assert p.solver.fallback and "solver failed" in p.solver.reason
     speeds = [q.speed for q in p.trajectory]
     assert all(b <= a for a, b in zip(speeds, speeds[1:])) and all(math.isfinite(q.x) for q in p.trajectory)
+
+
+def _normal_accel(out, k: int = 0) -> np.ndarray:
+    """Agent k's planned acceleration across its direction of travel [T] (m/s2), from the game's
+    solution: (v_x a_y - v_y a_x) / |v| at each step's start."""
+    X, U = out.result.X, out.result.U
+    vx, vy = X[:-1, 4 * k + 2], X[:-1, 4 * k + 3]
+    ax, ay = U[:, 2 * k], U[:, 2 * k + 1]
+    return (vx * ay - vy * ax) / np.maximum(np.hypot(vx, vy), 1e-9)
+
+
+def test_every_player_plans_its_lateral_acceleration_within_the_comfort_limit():
+    """A merge the equilibrium makes at once (the scene above): with ``comfort_lateral`` every
+    player's acceleration across its path stays within ``a_lat_comfort``; without it the ego's lane
+    change uses more (up to ``a_lat_max``), so the bound is what keeps it."""
+    sc = scene((100.0, -4.8, 24.0), (85.0, -1.6, 24.0))
+    p = CFG.vehicle
+    comfort = plan_step(sc, "ego", ROAD, CFG, {})
+    hard = plan_step(sc, "ego", ROAD, replace(CFG, comfort_lateral=False), {})
+    for k in range(len(comfort.spec.ids)):
+        assert np.max(np.abs(_normal_accel(comfort, k))) <= p.a_lat_comfort + 1e-6
+    assert p.a_lat_comfort + 0.2 < np.max(np.abs(_normal_accel(hard))) <= p.a_lat_max + 1e-6
