@@ -16,7 +16,8 @@ Each human's zeta is ``score_log`` over its run (the one estimator: same windows
 online), for the chosen definition and for the paper definition beside it. Trivial baselines from
 the same log (one window over the whole run, ``models.cmetric_driver.driver_signals``): the mean
 speed; the speed against the own lane's flow; the lane-change count; the time headway to the lane
-leader (median, negated: shorter is more aggressive). A learned combination (scikit-learn logistic
+leader (median, negated: shorter is more aggressive). The baselines' lane mates and leader are those
+within 100 m (``BASELINE_PARAMS``), fixed whatever CMetric's own radii. A learned combination (scikit-learn logistic
 regression on the five driver indicators, standardised) is fitted on the SUMO runs only and
 applied to the highway-env runs (on SUMO it is in-sample, and marked so).
 
@@ -128,6 +129,17 @@ def plan_runs(seeds_per_condition: int = 2, *, sources: Sequence[str] = SOURCES,
 # scoring one run
 
 
+def _baseline_params():
+    from riskgame.models.cmetric import CMetricParams
+
+    return CMetricParams(flow_radius=100.0, leader_radius=100.0)
+
+
+BASELINE_PARAMS = _baseline_params()
+"""The trivial baselines' lane mates and lane leader: within 100 m, fixed (not the tuned CMetric radii),
+so that the baselines stay the same definitions whatever CMetric's parameters."""
+
+
 def baselines(log, params) -> dict[str, dict[str, float]]:
     """The trivial baselines of every vehicle of ``log`` (module docstring), one window over the whole log."""
     from riskgame.models.cmetric import _lane_changes
@@ -156,7 +168,7 @@ def score_trajectories(log, truth: dict[str, float], settings: ValidationSetting
     paper = score_log(log, CMetricParams(definition="paper"), window_s=settings.window_s, stride_s=settings.stride_s)
     driver = scores if settings.definition == "driver" else score_log(
         log, CMetricParams(), window_s=settings.window_s, stride_s=settings.stride_s)
-    base = baselines(log, CMetricParams())
+    base = baselines(log, BASELINE_PARAMS)
     humans = []
     for vid, a in sorted(truth.items()):
         s = scores.get(vid)

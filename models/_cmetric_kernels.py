@@ -24,13 +24,13 @@ from numba import njit  # noqa: E402
 
 
 @njit(cache=True)
-def pair_signals(xy, present, speed, u, lane, road, mu, reach, k_nearest, flow_radius, half_lane, min_speed,
-                 standstill, min_gap, cap, pass_band, speed_eps):
+def pair_signals(xy, present, speed, u, lane, road, mu, reach, k_nearest, flow_radius, leader_radius, half_lane,
+                 min_speed, standstill, min_gap, cap, pass_band, speed_eps):
     """Per-frame pair signals of ``models.cmetric_driver.driver_signals`` (its docstring, steps 2 and 4).
 
     ``xy`` [F, V, 2] m, ``present`` [F, V] bool, ``speed`` [F, V] m/s, ``u`` [F, V, 2] unit direction,
-    ``lane``, ``road`` [F, V] int (-1 unknown); ``reach = max(mu, flow_radius)`` [m]: pairs at most
-    this far apart. Returns ``neighbours`` [F, V] int, ``dv``, ``headway``, ``rel_close`` [F, V]
+    ``lane``, ``road`` [F, V] int (-1 unknown); ``reach = max(mu, flow_radius, leader_radius)`` [m]:
+    pairs at most this far apart. Returns ``neighbours`` [F, V] int, ``dv``, ``headway``, ``rel_close`` [F, V]
     (NaN where undefined) and ``net`` [V] net overtakes.
     """
     F, V = present.shape
@@ -49,6 +49,7 @@ def pair_signals(xy, present, speed, u, lane, road, mu, reach, k_nearest, flow_r
     pb = np.empty(n_max, np.int64)
     ps = np.empty(n_max)
     psame = np.empty(n_max, np.bool_)
+    paround = np.empty(n_max, np.bool_)
     idx = np.empty(V, np.int64)
     xs = np.empty(V)
     within = np.zeros(V)
@@ -62,7 +63,7 @@ def pair_signals(xy, present, speed, u, lane, road, mu, reach, k_nearest, flow_r
     t_c = np.zeros(V)
     n_a = np.zeros(V)
     t_a = np.zeros(V)
-    mu2, reach2 = mu * mu, reach * reach
+    mu2, reach2, flow2 = mu * mu, reach * reach, flow_radius * flow_radius
     for f in range(F):
         n = 0
         for v in range(V):
@@ -119,27 +120,34 @@ def pair_signals(xy, present, speed, u, lane, road, mu, reach, k_nearest, flow_r
                     same = li == lj
                 else:
                     same = d < half_lane
-                same = same and abs(s) < flow_radius
+                ahead_same = same and abs(s) < leader_radius  # candidates for the lane leader
+                same = same and abs(s) < flow_radius  # lane mates
                 si, sj = speed[f, i], speed[f, j]
                 if same:
                     cnt[i] += 1.0
                     cnt[j] += 1.0
                     tot[i] += sj
                     tot[j] += si
+                if ahead_same:
                     if s > 0:
                         if s < lead[i]:
                             lead[i] = s
                     elif s < 0:
                         if -s < lead[j]:
                             lead[j] = -s
-                cnt_all[i] += 1.0
-                cnt_all[j] += 1.0
-                tot_all[i] += sj
-                tot_all[j] += si
+                around = rx * rx + ry * ry < flow2  # the surroundings: any lane, within flow_radius
+                if not (same or around):  # only a lane-leader candidate: passes 2 and 3 do not need it
+                    continue
+                if around:
+                    cnt_all[i] += 1.0
+                    cnt_all[j] += 1.0
+                    tot_all[i] += sj
+                    tot_all[j] += si
                 pa[npair] = i
                 pb[npair] = j
                 ps[npair] = s
                 psame[npair] = same
+                paround[npair] = around
                 npair += 1
         # per vehicle: speed against the lane, time gap, closeness to the leader
         for m in range(n):
@@ -160,14 +168,16 @@ def pair_signals(xy, present, speed, u, lane, road, mu, reach, k_nearest, flow_r
             ci, cj = close[i], close[j]
             hi, hj = np.isfinite(ci), np.isfinite(cj)
             if hj:
-                n_a[i] += 1.0
-                t_a[i] += cj
+                if paround[p]:
+                    n_a[i] += 1.0
+                    t_a[i] += cj
                 if psame[p]:
                     n_c[i] += 1.0
                     t_c[i] += cj
             if hi:
-                n_a[j] += 1.0
-                t_a[j] += ci
+                if paround[p]:
+                    n_a[j] += 1.0
+                    t_a[j] += ci
                 if psame[p]:
                     n_c[j] += 1.0
                     t_c[j] += ci

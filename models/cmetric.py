@@ -139,7 +139,8 @@ class CMetricParams:
     # driver definition (models/cmetric_driver.py)
     radius: float = 50.0  # [m] local graph: neighbours closer than this (at most k_nearest of them)
     k_nearest: int = 8  # [-] local graph: at most this many nearest neighbours
-    flow_radius: float = 100.0  # [m] lane mates: same lane, at most this far ahead or behind
+    flow_radius: float = 125.0  # [m] lane mates: same lane, at most this far ahead or behind
+    leader_radius: float = 250.0  # [m] lane leader: the nearest vehicle ahead in the own lane, at most this far
     lane_width: float = 3.6  # [m] same lane by lateral offset < lane_width / 2 where lane indices are not comparable
     direction_s: float = 1.0  # [s] half-span of the displacement giving the direction of travel
     speed_eps: float = 1.0  # [m/s] a pass counts as an overtake when this much faster than the own lane
@@ -152,6 +153,8 @@ class CMetricParams:
     w_overtake: float = 6.0  # [-] weight of one net overtake
     w_lane_change: float = 0.3  # [-] weight of one lane change
     w_reversal: float = 10.0  # [-] weight of one direction reversal (weaving)
+    w_cut_in: float = 2.0  # [1/s] weight of the cut-in tightness (time gap short of cut_in_gap accepted at a lane change)
+    cut_in_gap: float = 4.0  # [s] time gap to the new lane leader at or above which a lane change is not a cut-in
     s_center: float = 0.3  # [-] weighted sum mapped to the middle of [zeta_min, zeta_max]
     s_scale: float = 1.0  # [-] logistic scale of the weighted sum
     min_neighbours: int = 2  # [-] neighbours in the local graph for full context in a frame
@@ -179,7 +182,7 @@ class CMetricParams:
             raise ValueError(f"CMetricParams.definition must be one of {', '.join(DEFINITIONS)}, "
                              f"got {self.definition!r}")
         for name in ("radius", "flow_radius", "lane_width", "direction_s", "s_scale", "closeness_cap", "min_gap",
-                     "pass_band"):
+                     "pass_band", "cut_in_gap", "leader_radius"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"CMetricParams.{name} must be a positive number, got {value!r}")

@@ -151,14 +151,14 @@ def driver_signals(window: TrajectoryWindow, params) -> DriverSignals:
     neighbours, dv, headway, rel_close, net = pair_signals(
         xy, np.ascontiguousarray(present), np.ascontiguousarray(speed, np.float64),
         u, np.ascontiguousarray(window.lane, np.int64),
-        np.ascontiguousarray(window.road, np.int64), float(params.radius), float(max(params.radius, params.flow_radius)),
-        int(params.k_nearest), float(params.flow_radius), 0.5 * float(params.lane_width),
+        np.ascontiguousarray(window.road, np.int64), float(params.radius), float(max(params.radius, params.flow_radius, params.leader_radius)),
+        int(params.k_nearest), float(params.flow_radius), float(params.leader_radius), 0.5 * float(params.lane_width),
         float(params.min_direction_speed), float(params.standstill), float(params.min_gap), float(params.closeness_cap),
         float(params.pass_band), float(params.speed_eps))
     return DriverSignals(weight, neighbours, dv, headway, rel_close, net)
 
 
-INDICATORS = ("speed_vs_lane", "closeness_to_leader", "net_overtakes", "lane_changes", "reversals")
+INDICATORS = ("speed_vs_lane", "closeness_to_leader", "net_overtakes", "lane_changes", "reversals", "cut_in")
 """Per-window indicators of the driver definition, in the order of ``driver_scores``' rows (units in the docstring)."""
 
 
@@ -173,6 +173,16 @@ def _confidence(window: TrajectoryWindow, ctx: np.ndarray) -> np.ndarray:
     return np.minimum(1.0, window.present.sum(axis=0) / max(window.n_frames, 1)) * ctx
 
 
+def cut_in(headway: np.ndarray, changed: np.ndarray, gap: float) -> np.ndarray:
+    """[V] cut-in tightness (module docstring, step 5): the mean over the window's lane changes of
+    ``max(0, gap - h)`` [s], ``h`` the time gap to the new lane leader in the frame of the change
+    (``headway`` [F, V] s, NaN without a leader: contributes 0); 0 without a lane change.
+    ``changed`` [F, V] bool: the frames of a lane change; ``gap`` [s]."""
+    short = np.where(changed & np.isfinite(headway), np.maximum(gap - np.nan_to_num(headway, nan=gap), 0.0), 0.0)
+    n = changed.sum(axis=0)
+    return np.where(n > 0, short.sum(axis=0) / np.maximum(n, 1), 0.0)
+
+
 def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, reversals: np.ndarray):
     """zeta [V], indicators [5, V] (``INDICATORS``) and confidence [V] of every vehicle of ``window``.
 
@@ -182,11 +192,12 @@ def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, re
     sig = driver_signals(window, params)
     m_dv, m_close, ctx = window_means(sig.dv, sig.closeness, sig.weight, sig.neighbours, window.present,
                                       float(params.min_neighbours))
-    ind = np.stack([m_dv, m_close, sig.net_overtakes, (lane_changes != 0).sum(axis=0).astype(float),
-                    np.asarray(reversals, float)])
+    changed = lane_changes != 0
+    ind = np.stack([m_dv, m_close, sig.net_overtakes, changed.sum(axis=0).astype(float),
+                    np.asarray(reversals, float), cut_in(sig.headway, changed, params.cut_in_gap)])
     confidence = _confidence(window, ctx)
     weights = np.array([params.w_speed, params.w_closeness, params.w_overtake, params.w_lane_change,
-                        params.w_reversal])
+                        params.w_reversal, params.w_cut_in])
     S = weights @ ind
     zeta = params.zeta_min + (params.zeta_max - params.zeta_min) / (1.0 + np.exp(-(S - params.s_center) / params.s_scale))
     return zeta, ind, confidence

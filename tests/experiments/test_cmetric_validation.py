@@ -126,3 +126,11 @@ def test_a_fast_lane_sumo_scene_does_not_rank_its_drivers_aggressive(tmp_path):
 def test_bad_arguments(tmp_path, capsys, extra, message):
     assert main(["validate-cmetric", "--out", str(tmp_path), *extra]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_baselines_keep_their_own_radii():
+    """The trivial baselines are fixed definitions: lane mates and lane leader within 100 m, whatever
+    CMetric's tuned radii (so the baseline columns stay comparable across CMetric changes)."""
+    from riskgame.experiments.cmetric_validation import BASELINE_PARAMS
+
+    assert BASELINE_PARAMS.flow_radius == 100.0 and BASELINE_PARAMS.leader_radius == 100.0

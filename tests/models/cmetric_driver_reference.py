@@ -60,10 +60,11 @@ def driver_signals_numpy(window: TrajectoryWindow, params) -> DriverSignals:
     weight = np.where(present, weight, 0.0)
     nodes = np.flatnonzero(present.ravel())
     pts = xy.reshape(-1, 2)[nodes]
-    shift = (nodes // V) * (np.ptp(pts[:, 0]) + 4.0 * max(mu, params.flow_radius))
+    reach = max(mu, params.flow_radius, params.leader_radius)
+    shift = (nodes // V) * (np.ptp(pts[:, 0]) + 4.0 * reach)
     tree = cKDTree(np.column_stack([pts[:, 0] + shift, pts[:, 1]]), balanced_tree=False)
-    # every pair within max(mu, flow_radius), per frame
-    pairs = tree.query_pairs(max(mu, params.flow_radius), output_type="ndarray")
+    # every pair within max(mu, flow_radius, leader_radius), per frame
+    pairs = tree.query_pairs(reach, output_type="ndarray")
     if pairs.size == 0:
         return DriverSignals(weight, neighbours, dv, headway, np.full((F, V), np.nan), net)
     # (np.take: several times faster than fancy indexing for these gathers)
@@ -85,7 +86,10 @@ def driver_signals_numpy(window: TrajectoryWindow, params) -> DriverSignals:
     lane, road = window.lane.ravel(), window.road.ravel()
     li, lj, ri, rj = np.take(lane, a), np.take(lane, b), np.take(road, a), np.take(road, b)
     comparable = (li >= 0) & (lj >= 0) & (ri == rj)
-    same = np.where(comparable, li == lj, d < 0.5 * params.lane_width) & (np.abs(s) < params.flow_radius)
+    lane_pair = np.where(comparable, li == lj, d < 0.5 * params.lane_width)
+    same = lane_pair & (np.abs(s) < params.flow_radius)  # lane mates
+    ahead_same = lane_pair & (np.abs(s) < params.leader_radius)  # candidates for the lane leader
+    around_pair = np.einsum("ij,ij->i", rel, rel) < params.flow_radius ** 2  # the surroundings
     # 4a. lane flow: mean speed of the lane mates
     fi, fj = a, b
     sm = same.astype(float)
@@ -95,15 +99,16 @@ def driver_signals_numpy(window: TrajectoryWindow, params) -> DriverSignals:
     with np.errstate(invalid="ignore", divide="ignore"):
         flow = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan).reshape(F, V)
     # no lane mate: the surroundings (every vehicle within flow_radius, any lane)
-    cnt_all = np.bincount(fi, minlength=F * V) + np.bincount(fj, minlength=F * V)
-    tot_all = np.bincount(fi, sp_j, F * V) + np.bincount(fj, sp_i, F * V)
+    am = around_pair.astype(float)
+    cnt_all = np.bincount(fi, am, F * V) + np.bincount(fj, am, F * V)
+    tot_all = np.bincount(fi, am * sp_j, F * V) + np.bincount(fj, am * sp_i, F * V)
     with np.errstate(invalid="ignore", divide="ignore"):
         around = np.where(cnt_all > 0, tot_all / np.maximum(cnt_all, 1), np.nan).reshape(F, V)
     flow = np.where(np.isfinite(flow), flow, around)
     dv = np.where(present, speed - flow, np.nan)
     # 4b. headway to the lane leader: smallest positive s among lane mates ahead
-    gap_i = np.where(same & (s > 0), s, np.inf)  # j ahead of i
-    gap_j = np.where(same & (s < 0), -s, np.inf)  # i ahead of j
+    gap_i = np.where(ahead_same & (s > 0), s, np.inf)  # j ahead of i
+    gap_j = np.where(ahead_same & (s < 0), -s, np.inf)  # i ahead of j
     lead = np.full(F * V, np.inf)
     np.minimum.at(lead, fi, gap_i)
     np.minimum.at(lead, fj, gap_j)
@@ -119,9 +124,8 @@ def driver_signals_numpy(window: TrajectoryWindow, params) -> DriverSignals:
     has = np.isfinite(close).ravel().astype(float)
     rel_close = np.full((F, V), np.nan)
     has_i, has_j, cf_i, cf_j = np.take(has, fi), np.take(has, fj), np.take(cf, fi), np.take(cf, fj)
-    for mask in (sm, None):  # lane mates first, then the surroundings where no lane mate has a leader
-        hi_, hj_, ci_, cj_ = (has_i, has_j, cf_i, cf_j) if mask is None else (
-            mask * has_i, mask * has_j, mask * cf_i, mask * cf_j)
+    for mask in (sm, am):  # lane mates first, then the surroundings where no lane mate has a leader
+        hi_, hj_, ci_, cj_ = mask * has_i, mask * has_j, mask * cf_i, mask * cf_j
         n_c = np.bincount(fi, hj_, F * V) + np.bincount(fj, hi_, F * V)
         t_c = np.bincount(fi, cj_, F * V) + np.bincount(fj, ci_, F * V)
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -94,6 +94,52 @@ def test_a_lane_change_registers_in_dense_traffic():
     assert after.zeta - before.zeta > 0.1
 
 
+def test_a_lane_change_into_a_short_gap_is_a_cut_in():
+    """The same lane change scores higher when the gap accepted in front is short (cut-in tightness)."""
+    def change(t):
+        return 0 if t < 2.0 else 1
+
+    def scene(lead_x):
+        # 'mover' changes from lane 0 to lane 1 at t = 2 s; lane 1's car ahead of it at lead_x
+        return road({"mover": (0.0, 25.0, change), "l0lead": (60.0, 25.0, 0), "l1lead": (lead_x, 25.0, 1),
+                     "l1back": (-40.0, 25.0, 1)}, frames=50)
+
+    tight, open_ = cmetric(scene(60.0))["mover"], cmetric(scene(57.0 + 50.0 + 4.0 * 25.0))["mover"]
+    # at the change (t = 2 s): the new leader 60 m ahead, time gap (60 - 7) / 25 = 2.12 s, 4 - 2.12 short
+    # (to 0.01: the mover's direction of travel tilts with its 3.6 m lateral step, so s is a little shorter)
+    assert tight.indicators["cut_in"] == pytest.approx(DRIVER.cut_in_gap - (60.0 - DRIVER.standstill) / 25.0, abs=0.01)
+    assert open_.indicators["cut_in"] == 0.0  # a gap of more than 4 s is not a cut-in
+    assert tight.indicators["lane_changes"] == open_.indicators["lane_changes"] == 1.0
+    assert tight.zeta > open_.zeta + 0.1
+    # no lane change, no cut-in
+    assert cmetric(scene(60.0))["l1back"].indicators["cut_in"] == 0.0
+
+
+def test_cut_in_tightness_direct():
+    from riskgame.models.cmetric_driver import cut_in
+
+    nan = np.nan
+    headway = np.array([[1.0, nan, 2.0], [0.5, 3.0, nan], [5.0, 1.0, 2.5]])
+    changed = np.array([[True, True, False], [False, False, False], [True, False, False]])
+    # car 0: changes at frames 0 (h 1.0 -> 3.0 short) and 2 (h 5.0 -> 0): mean 1.5; car 1: no leader -> 0;
+    # car 2: no change -> 0
+    assert np.allclose(cut_in(headway, changed, 4.0), [1.5, 0.0, 0.0], atol=1e-12)
+
+
+def test_the_lane_leader_is_looked_for_beyond_the_lane_mates():
+    """A leader 180 m ahead gives a time gap (within leader_radius) but is no lane mate (beyond flow_radius)."""
+    w = road({"a": (0.0, 30.0, 0), "b": (180.0, 25.0, 0), "c": (20.0, 30.0, 1)})
+    assert DRIVER.flow_radius < 180.0 < DRIVER.leader_radius
+    sig = driver_signals(w, DRIVER)
+    a = w.ids.index("a")
+    gap = 180.0 - 5.0 * np.arange(50) * DT  # b 5 m/s slower
+    assert np.allclose(sig.headway[:, a], (gap - DRIVER.standstill) / 30.0, atol=1e-9)
+    # no lane mate within flow_radius: the speed is taken against the surroundings (c, 30 m/s)
+    assert np.allclose(sig.dv[:, a], 0.0, atol=1e-9)
+    short = driver_signals(w, CMetricParams(leader_radius=100.0))
+    assert np.isnan(short.headway[:, a]).all()
+
+
 def test_edge_weight_and_confidence():
     w = road(platoons(speeds=(25.0, 25.0), n=8))
     sig = driver_signals(w, DRIVER)
@@ -125,7 +171,8 @@ def test_signals_against_a_direct_per_pair_computation(rng):
                    w.speed[f, i] - np.mean(w.speed[f, around]) if around else np.nan)
             got = sig.dv[f, i]
             assert (np.isnan(ref) and np.isnan(got)) or got == pytest.approx(ref, abs=1e-9)
-            ahead = [w.xy[f, j, 0] - w.xy[f, i, 0] for j in mates if w.xy[f, j, 0] > w.xy[f, i, 0]]
+            ahead = [w.xy[f, j, 0] - w.xy[f, i, 0] for j in range(n) if j != i and w.lane[f, j] == w.lane[f, i]
+                     and 0 < w.xy[f, j, 0] - w.xy[f, i, 0] < p.leader_radius]
             ref_h = max(min(ahead) - p.standstill, p.min_gap) / w.speed[f, i] if ahead else np.nan
             got_h = sig.headway[f, i]
             assert (np.isnan(ref_h) and np.isnan(got_h)) or got_h == pytest.approx(ref_h, abs=1e-9)
