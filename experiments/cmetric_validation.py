@@ -18,7 +18,7 @@ the same log (one window over the whole run, ``models.cmetric_driver.driver_sign
 speed; the speed against the own lane's flow; the lane-change count; the time headway to the lane
 leader (median, negated: shorter is more aggressive). The baselines' lane mates and leader are those
 within 100 m (``BASELINE_PARAMS``), fixed whatever CMetric's own radii. A learned combination (scikit-learn logistic
-regression on the five driver indicators, standardised) is fitted on the SUMO runs only and
+regression on the six driver indicators, standardised) is fitted on the SUMO runs only and
 applied to the highway-env runs (on SUMO it is in-sample, and marked so).
 
 Per condition (population x lanes x density, pooled over its seeds): Spearman's rho between ``a``

@@ -21,8 +21,9 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
 
 2. Local graph ``N_i(t)``: the ``k`` nearest vehicles closer than ``mu`` (``radius``; default 8
    within 50 m), not the connected group. Lane mates ``M_i(t)``: the vehicles with ``|s_ij| < flow_radius``
-   (100 m) in ``i``'s lane: same lane index where the two lane indices are comparable (same road
-   code, or both roads unknown, and both lanes known), else ``d_ij < lane_width / 2``.
+   (125 m) in ``i``'s lane: same lane index where the two lane indices are comparable (same road
+   code, or both roads unknown, and both lanes known), else ``d_ij < lane_width / 2``. Lane leader:
+   the nearest vehicle ahead in ``i``'s lane (the same test) with ``s_ij < leader_radius`` (250 m).
 
 3. Edge weight (how much of the neighbourhood was observed). ``e`` the window's mean direction of
    travel, ``[a(t), b(t)]`` the extent of all present vehicles along ``e`` in frame ``t``::
@@ -35,11 +36,12 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
 4. Per-frame signals.
 
    * Speed against the own lane's flow: ``dv_i(t) = v_i - mean_{j in M_i} v_j`` [m/s]; without a
-     lane mate, against the surroundings (every vehicle with ``|s_ij| < flow_radius``, any lane);
+     lane mate, against the surroundings (every vehicle closer than ``flow_radius``, any lane);
      undefined without either. (The mean speed of the whole observed lane instead of the lane
      mates was tried: worse on the tuning runs, rho 0.38 against 0.55, and it ranked the fast lane
      of the fast-lane scene aggressive, AUC 0.77.)
-   * Time gap to the lane leader (the nearest lane mate ahead, centre distance ``s``):
+   * Time gap to the lane leader (centre distance ``s``; up to ``leader_radius``, so that a
+     free-flowing car whose leader is 100-250 m ahead has a long time gap rather than none):
      ``h_i(t) = max(s - standstill, min_gap) / v_i`` [s], ``standstill`` (7 m) the centre distance
      of two stopped cars (a car length and a minimum gap), so that a driver keeping a constant time
      gap has the same ``h`` at any speed (undefined without a leader or below
@@ -70,7 +72,12 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
    overtaking             ``net_overtakes = o_i``                                    vehicles
    sudden lane change     ``lane_changes = m``, lane changes in the window            -
    weaving                ``reversals = q``, lane changes reversing the previous one  -
+   gap acceptance         ``cut_in = mean over the lane changes of max(0, g - h)``    s
    ====================== ========================================================= ==========
+
+   ``cut_in``: at each lane change, how far the time gap ``h`` to the new lane leader in the frame
+   of the change falls short of ``cut_in_gap`` ``g`` (4 s); no leader within ``leader_radius``
+   counts 0, and so does a window without a lane change. A driver who cuts in accepts a short gap.
 
    A style that cannot be observed (no lane mate, no leader) contributes 0, the value of a driver
    that does not express it. The closeness to the lane leader is the local form of the paper's
@@ -79,13 +86,16 @@ Window of ``F`` frames of period ``dt``; vehicle ``i`` at frame ``t``: position 
 6. CMetric: a weighted sum of the indicators, squashed onto the paper's range::
 
        S    = w_speed speed_vs_lane + w_closeness closeness_to_leader + w_overtake net_overtakes
-              + w_lane_change lane_changes + w_reversal reversals
+              + w_lane_change lane_changes + w_reversal reversals + w_cut_in cut_in
        zeta = zeta_min + (zeta_max - zeta_min) / (1 + exp(-(S - s_center) / s_scale))
 
-   Defaults ``w = (1 s/m, 4 s, 6, 0.3, 10)``, ``s_center = 0.3``, ``s_scale = 1``, ``[3, 8]``: round
-   values of a logistic regression of "more aggressive than the median of its run" on the
-   indicators of SUMO tuning runs (seeds 200-211 of ``highway`` and ``merge``, never used for
-   validation; docs/cmetric_validation.md); ``s_center`` is about the mean ``S`` of those drivers.
+   Defaults ``w = (1 s/m, 4 s, 6, 0.3, 10, 2 /s)``, ``s_center = 0.3``, ``s_scale = 1``, ``[3, 8]``:
+   the first five round values of a logistic regression of "more aggressive than the median of its
+   run" on the indicators of SUMO tuning runs (seeds 200-211 of ``highway`` and ``merge``, never used
+   for validation; docs/cmetric_validation.md); ``s_center`` is about the mean ``S`` of those drivers.
+   ``w_cut_in``, ``flow_radius`` and ``leader_radius`` were chosen on tuning runs too (SUMO seeds
+   200-247, highway-env seeds 1000-1035, fast-lane scenes 10-17; docs/cmetric_validation.md, "What
+   changed on 2026-12-16").
 
 7. Confidence in [0, 1]::
 
@@ -105,7 +115,7 @@ import numpy as np
 from ._cmetric_kernels import directions_and_weight, pair_signals, window_means
 from .trajectory import TrajectoryWindow
 
-__all__ = ["INDICATORS", "DriverSignals", "driver_signals", "driver_scores", "context_confidence"]
+__all__ = ["INDICATORS", "DriverSignals", "driver_signals", "driver_scores", "context_confidence", "cut_in"]
 
 
 @dataclass(frozen=True)
@@ -184,7 +194,7 @@ def cut_in(headway: np.ndarray, changed: np.ndarray, gap: float) -> np.ndarray:
 
 
 def driver_scores(window: TrajectoryWindow, params, lane_changes: np.ndarray, reversals: np.ndarray):
-    """zeta [V], indicators [5, V] (``INDICATORS``) and confidence [V] of every vehicle of ``window``.
+    """zeta [V], indicators [6, V] (``INDICATORS``) and confidence [V] of every vehicle of ``window``.
 
     ``lane_changes`` [F, V]: direction of each lane change (0 = none), ``reversals`` [V]
     (``models.cmetric``); ``params``: CMetricParams. Module docstring, steps 5-7.
