@@ -139,7 +139,8 @@ def driver_signals_numpy(window: TrajectoryWindow, params) -> DriverSignals:
     np.minimum.at(first_j_ahead, key[same & (s > 0)], f[same & (s > 0)])
     np.minimum.at(first_i_ahead, key[same & (s < 0)], f[same & (s < 0)])
     # a sign change needs |s| < pass_band at both frames (relative speed below pass_band / dt)
-    cand = np.flatnonzero(np.abs(s) < params.pass_band)
+    # (pairs more than flow_radius apart that are not lane mates: only lane-leader candidates)
+    cand = np.flatnonzero((np.abs(s) < params.pass_band) & (same | around_pair))
     order = cand[np.argsort(key[cand] * F + f[cand], kind="stable")]
     k_s, f_s, s_s = key[order], f[order], s[order]
     cont = (k_s[1:] == k_s[:-1]) & (f_s[1:] == f_s[:-1] + 1)
