@@ -57,8 +57,13 @@ def live_planner():
                 try:
                     assert alive.wait_alive(10.0, keys.planner_alive_key(config.world, config.ego))
                     plans: queue.Queue = queue.Queue()
-                    sub = client.declare_subscriber(keys.plan_key(config.world, config.ego),
-                                                    lambda s: plans.put(decode_plan(s.payload.to_bytes())))
+                    def on_plan(sample):  # a plan that does not decode fails the test, not the callback
+                        try:
+                            plans.put(decode_plan(sample.payload.to_bytes()))
+                        except Exception as exc:  # noqa: BLE001 - reported through the queue
+                            plans.put(AssertionError(f"a published plan did not decode: {exc!r}"))
+
+                    sub = client.declare_subscriber(keys.plan_key(config.world, config.ego), on_plan)
                     pub = client.declare_publisher(keys.state_key(config.world))
                     if first_state is not None:  # the subscription is up once a plan answers a state
                         for _ in range(100):

@@ -461,6 +461,8 @@ def test_every_valid_state_among_hostile_ones_gets_a_finite_plan_in_time(live_pl
                 raise AssertionError(f"no plan for the valid state of step {k}; rejected: "
                                      f"{svc.rejects.snapshot()}; counters {counters}; planning thread "
                                      f"alive: {net['worker'].is_alive()}") from None
+            if isinstance(plan, Exception):
+                raise plan
             waited = time.monotonic() - t0
             waits.append(waited)
             assert plan.step == k, (plan.step, k, svc.rejects.snapshot())
