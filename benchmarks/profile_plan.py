@@ -20,6 +20,11 @@ state through the service's own path: ``decode_state`` (codec) -> ``PlannerLoop.
 * ``shield``: the RSS shield (``planner.shield.shield_plan``),
 * ``other``: the remainder of the path (plan assembly, Python overhead).
 
+Counts per plan: AL outer iterations, iterative LEQ iterations (all outer iterations), LQ
+approximations, Riccati passes (breakdown retries included), iterations that reused the LQ game
+just solved (``solvers.ileq._same_model``: no pass), line-search trials, and the plans whose last
+inner solve stopped at its iteration cap (the real-time iteration goes on in the next plan).
+
 Zenoh's share is the service latency (``bench_loop``) minus this in-process time.
 
 ``--cprofile`` adds the top functions by own time for the 6-human scene.
@@ -102,6 +107,8 @@ class PhaseTimers:
         self.calls = dict.fromkeys(PHASES, 0)
         self._stack: list[list] = []
         self._saved: list = []
+        self.reused = 0  # iterations that reused the LQ game just solved (no Riccati pass)
+        self.approximations = 0  # LQ approximations (each quadratizes every player's cost)
 
     def _wrap(self, phase, fn):
         def timed(*a, **k):
@@ -126,6 +133,7 @@ class PhaseTimers:
     def __enter__(self):
         from riskgame.planner import core, loop
         from riskgame.solvers import constrained, ileq
+        from riskgame.solvers.lq_game import LQGame
 
         self._patch(loop, "estimate_each", "estimates")
         self._patch(core, "build_game", "build_game")
@@ -135,9 +143,25 @@ class PhaseTimers:
         self._patch(ileq, "quadratize", "quadratize")
         self._patch(ileq, "riccati_gains", "riccati")
         self._patch(ileq, "_rollout_feedback", "rollout")
-        self._patch(ileq, "LQGame", "lq_game")
+        self._patch(LQGame, "__post_init__", "lq_game")  # every LQ game built (``with_`` copies too)
+        self._saved.append((ileq.NonlinearGame, "lq_approximation", ileq.NonlinearGame.lq_approximation))
+        approx = ileq.NonlinearGame.lq_approximation
+
+        def counted_approx(game, X, theta):
+            self.approximations += 1
+            return approx(game, X, theta)
+        ileq.NonlinearGame.lq_approximation = counted_approx
         self._patch(core, "_next_bounds", "next_bounds")
         self._patch(core, "shield_plan", "shield")
+        if hasattr(ileq, "_same_model"):  # a tree without it (before_after's "before") counts 0
+            self._saved.append((ileq, "_same_model", ileq._same_model))
+            inner = ileq._same_model
+
+            def counted(a, b):
+                same = inner(a, b)
+                self.reused += same
+                return same
+            ileq._same_model = counted
         return self
 
     def __exit__(self, *exc):
@@ -184,6 +208,8 @@ def replay(humans: int, states: list, timers: bool = True) -> dict:
                          **{f"{p}_ms": 1e3 * tm.t[p] for p in PHASES},
                          "outer": c.outer if c else 0, "inner_iterations": c.iterations if c else 0,
                          "riccati_passes": tm.calls["riccati"], "line_search_trials": tm.calls["rollout"],
+                         "lq_approximations": tm.approximations, "reused_models": tm.reused,
+                         "inner_limit": bool(c and c.inner is not None and c.inner.reason == "iteration limit"),
                          "players": len(out.spec.ids) if out.spec else 0,
                          "shield_intervened": bool(out.plan.shield and out.plan.shield.intervened)})
         else:
@@ -206,8 +232,15 @@ def summarize(rows: list) -> dict:
             v = np.array([r[f"{p}_ms"] for r in rows])
             out[f"{p}_ms_mean"] = float(v.mean())
             out[f"{p}_share"] = float(v.sum() / tot.sum())
-        for key in ("outer", "inner_iterations", "riccati_passes", "line_search_trials", "players"):
-            out[f"{key}_mean"] = float(np.mean([r[key] for r in rows]))
+        for key in ("outer", "inner_iterations", "riccati_passes", "line_search_trials", "lq_approximations",
+                    "reused_models", "players"):
+            v = np.array([r.get(key, 0) for r in rows], dtype=float)
+            out[f"{key}_mean"] = float(v.mean())
+            out[f"{key}_max"] = int(v.max())
+        for key in ("outer", "inner_iterations", "riccati_passes"):  # plans per count
+            vals, counts = np.unique([r[key] for r in rows], return_counts=True)
+            out[f"{key}_histogram"] = {str(int(v)): int(c) for v, c in zip(vals, counts)}
+        out["inner_limit_plans"] = int(sum(r.get("inner_limit", False) for r in rows))
         out["shield_interventions"] = int(sum(r["shield_intervened"] for r in rows))
     return out
 
@@ -245,6 +278,15 @@ def print_table(res: dict) -> None:
               + f"   {s['outer_mean']:5.2f} {s['inner_iterations_mean']:6.2f}")
     print("(ms per plan: the phases are means of the wall time; total median / mean / p99 of the in-process "
           "state -> plan bytes, wall and this process's CPU time)")
+    print("per plan: AL outer iterations, iterative LEQ iterations, LQ approximations (quadratizations), "
+          "Riccati passes, iterations that reused the model just solved, line-search trials (rollouts):")
+    for r in res["cases"]:
+        s = r["summary"]
+        print(f"  {r['humans']} humans: outer {s['outer_mean']:.2f} {s['outer_histogram']}, iterations "
+              f"{s['inner_iterations_mean']:.2f} {s['inner_iterations_histogram']} (at the cap in "
+              f"{s['inner_limit_plans']} plans), approximations {s['lq_approximations_mean']:.2f}, Riccati passes "
+              f"{s['riccati_passes_mean']:.2f} {s['riccati_passes_histogram']}, reused {s['reused_models_mean']:.2f}, "
+              f"trials {s['line_search_trials_mean']:.2f}")
 
 
 def main(argv=None) -> dict:

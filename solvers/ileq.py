@@ -13,6 +13,15 @@ iteration:
    trust region around the old one;
 4. stop when the path moves less than ``tol``.
 
+An iteration whose approximation is the LQ game just solved (bit-identical Q, the same thetas,
+l equal up to rounding: every active cost term affine between the two paths, e.g. tracking and
+lane terms with no proximity or penalty active) after that game's full step (eps = 1) needs no
+Riccati pass: the accepted path is the clamped rollout of that game's equilibrium strategy
+``u = -P x - a`` from x0 (with eps = 1 the rollout's ``U - P (x - X) - d`` is exactly that), and
+the same strategy rolls out to the same path, so the step is zero and the iteration has
+converged (``IleqSettings.reuse_same_model``; the plan differs from computing that pass by the
+rounding of l only).
+
 Bounds (``ControlBounds``): where the game carries them, every rollout (the initial guess and each
 forward pass) clamps the controls, so every iterate, and the plan, is inside them by construction:
 ``u_t`` to the rate band ``[u_{t-1} - rate, u_{t-1} + rate]`` (u_{-1} the agents' current
@@ -41,7 +50,7 @@ import numpy as np
 from riskgame.models.costs import PlayerCost, quadratize
 from riskgame.models.vehicle import RELEASE_MARGIN, release_decel
 
-from .lq_game import BreakdownError, LQGame, NonUniqueEquilibriumError
+from .lq_game import BreakdownError, LQGame, NonUniqueEquilibriumError, psd_factor
 from .riccati import riccati_gains
 
 
@@ -57,6 +66,8 @@ class IleqSettings:
     max_theta_halvings: int = 4  # breakdown: halve theta this often, then set it to 0
     theta_zero_below: float = 1e-3  # |theta| below this is treated as 0 after halving
     max_rebounds: int = 2  # breakdown with a ``rebound``: map the thetas again this often, then halve
+    reuse_same_model: bool = True  # an approximation that is the LQ game just solved (``_same_model``)
+    #   after its full step ends the iteration converged without another Riccati pass (its step is 0)
 
 
 @dataclass(frozen=True)
@@ -218,6 +229,27 @@ def _frozen(a) -> np.ndarray:
     return b
 
 
+#: factors (G [T, n, r], L0 [n, 0]) of a time-invariant W [n, n] over T steps with x0_cov = 0,
+#: keyed by T and W's bytes (every plan of a scene with the same players has the same W: the
+#: factorization is done once, ``lq_game.psd_factor``)
+_FACTORS: dict[tuple, tuple] = {}
+
+
+def _noise_factors(W: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
+    """(noise_factor, x0_factor) of the LQ approximations of a game with noise W [n, n] per step
+    and a known initial state (``LQGame``'s own factorization, cached)."""
+    W = np.ascontiguousarray(W, dtype=np.float64)
+    key = (T, W.shape, W.tobytes())
+    f = _FACTORS.get(key)
+    if f is None:
+        n = W.shape[0]
+        f = tuple(_frozen(a) for a in (psd_factor(np.broadcast_to(W, (T, n, n))), psd_factor(np.zeros((n, n)))))
+        if len(_FACTORS) >= 16:
+            _FACTORS.pop(next(iter(_FACTORS)))
+        _FACTORS[key] = f
+    return f
+
+
 #: effort weights found valid, keyed by their bytes and player sizes (the constrained loop
 #: rebuilds the same game once per outer iteration: check R once)
 _EFFORT_OK: dict[tuple, bool] = {}
@@ -278,27 +310,18 @@ class NonlinearGame:
             quadratize(c, X, out=(Q[i], l[i]))
         Q.setflags(write=False)  # handed over: the LQ game keeps them without a copy
         l.setflags(write=False)
-        A, B, W, R, x0, x0_cov, factors = self._lq_static()
+        first = self.__dict__.get("_lq_first")
+        if first is not None:  # the path-independent parts (and W's factor) from the first one
+            return first.with_(Q=Q, l=l, theta=theta)
+        T, n = self.T, self.x0.size
+        A, B, W, R, x0, x0_cov = (_frozen(a) for a in (
+            np.broadcast_to(self.A, (T, n, n)), np.broadcast_to(self.B, (T,) + self.B.shape),
+            np.broadcast_to(self.W, (T, n, n)), self.effort_weights(), self.x0, np.zeros((n, n))))
         lq = LQGame(A=A, B=B, W=W, Q=Q, l=l, R=R, theta=theta, x0=x0, x0_cov=x0_cov, m=self.m, names=self.names,
                     dt=self.dt, check=False,  # Gauss-Newton Q are PSD by construction; R checked in __post_init__
-                    factors=factors)
-        if factors is None:  # the first approximation of this game factors W; the others reuse it
-            self.__dict__["_lq_static_parts"] = (A, B, W, R, x0, x0_cov, (lq.noise_factor, lq.x0_factor))
+                    factors=_noise_factors(self.W, T))
+        self.__dict__["_lq_first"] = lq
         return lq
-
-    def _lq_static(self) -> tuple:
-        """The parts of every LQ approximation that do not depend on the path, built once per game:
-        A, B, W per step, R (``effort_weights``), x0, x0_cov = 0, as read-only C-contiguous float64
-        (the LQ game keeps them as they are), and the factors of W and x0_cov once the first
-        approximation has computed them (None before)."""
-        cached = self.__dict__.get("_lq_static_parts")
-        if cached is None:
-            T, n = self.T, self.x0.size
-            parts = (np.broadcast_to(self.A, (T, n, n)), np.broadcast_to(self.B, (T,) + self.B.shape),
-                     np.broadcast_to(self.W, (T, n, n)), self.effort_weights(), self.x0, np.zeros((n, n)))
-            cached = tuple(_frozen(a) for a in parts) + (None,)
-            object.__setattr__(self, "_lq_static_parts", cached)
-        return cached
 
     def effort_weights(self) -> np.ndarray:
         """R [N, T, M, M]: the effort weights per step, with R_push on each owner's diagonal."""
@@ -380,11 +403,19 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
     lq = solved = None  # the last approximation tried / the last one solved
     moves: list[float] = []
     converged, reason, it, rebounds = False, None, 0, 0
+    full_step = False  # the last accepted step was the full one (eps = 1) of the LQ game ``solved``
     while it < settings.max_iter:
         if time.perf_counter() - t_start > settings.time_budget_s:
             reason = "time budget"
             break
         lq = game.lq_approximation(X, theta)
+        if full_step and settings.reuse_same_model and _same_model(solved, lq):
+            # the LQ game just solved, whose full step (eps = 1) gave X, U: the clamped rollout of
+            # its equilibrium strategy from x0, so this iteration's step is zero (module docstring)
+            it += 1
+            moves.append(0.0)
+            converged = True
+            break
         try:
             P, a, _ = riccati_gains(lq)
         except BreakdownError as exc:
@@ -420,6 +451,7 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
             reason = "step size control failed"
             break
         X, U = Xn, Un
+        full_step = eps == 1.0
         moves.append(move)
         if move < settings.tol:
             converged = True
@@ -432,6 +464,22 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
                       solve_time_s=time.perf_counter() - t_start, shrunk=tuple(sorted(shrunk)),
                       reason=None if converged else reason, lq_game=solved, history=tuple(moves),
                       rebounds=rebounds)
+
+
+#: [1] rounding of l between two Gauss-Newton models of the same affine residuals about two paths
+#: (``r(X) - J X`` at two X), relative to 1 + max |l|: at most 1.4e-14 absolute on the planner's
+#: scenes (benchmarks/profile_plan.py)
+SAME_MODEL_RTOL = 1e-12
+
+
+def _same_model(a: LQGame | None, b: LQGame) -> bool:
+    """True when the LQ game b is a up to rounding: the same thetas, bit-identical Q and l within
+    ``SAME_MODEL_RTOL`` (1 + max |l|) (A, B, W, R are the game's own in both)."""
+    if a is None or not np.array_equal(a.theta, b.theta):
+        return False
+    if float(np.max(np.abs(a.l - b.l))) > SAME_MODEL_RTOL * (1.0 + float(np.max(np.abs(a.l)))):
+        return False
+    return bool(np.array_equal(a.Q, b.Q))
 
 
 _NO_BOUNDS = (False,) + tuple(np.zeros(1) for _ in range(4)) + (np.zeros(1, np.int64),) + tuple(

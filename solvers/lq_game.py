@@ -84,6 +84,9 @@ def _check(name: str, a: np.ndarray, shape: tuple[int, ...]) -> None:
         raise GameInputError(f"{name}: contains a non-finite number")
 
 
+_ARRAYS = ("A", "B", "W", "Q", "l", "R", "theta", "x0", "x0_cov")
+
+
 @dataclass(frozen=True)
 class LQGame:
     """Risk-sensitive LQ game data, all float64, read-only.
@@ -115,6 +118,10 @@ class LQGame:
     #: (noise_factor, x0_factor) already known for these W and x0_cov (``with_`` and the iterative
     #: LEQ loop, whose approximations share one W), trusted as given; None: factored here
     factors: tuple | None = field(default=None, repr=False, compare=False)
+    #: names of the arrays taken unchanged from an already validated game (``with_``): they are
+    #: read-only float64 and finite already, so only their shapes are checked again (the
+    #: iterative LEQ loop builds one approximation per iteration with the same A, B, W, R)
+    trusted: frozenset = field(default=frozenset(), repr=False, compare=False)
     #: derived: W_t = G_t G_t' with G: [T, n, r]; x0_cov = L0 L0' with L0: [n, r0]
     noise_factor: np.ndarray = field(init=False, repr=False, compare=False)
     x0_factor: np.ndarray = field(init=False, repr=False, compare=False)
@@ -144,8 +151,13 @@ class LQGame:
             "x0_cov": (np.asarray(self.x0_cov, dtype=np.float64), (n, n)),
         }
         for key, (a, shape) in arrays.items():
-            _check(key, a, shape)
+            if key in self.trusted and not a.flags.writeable:
+                if a.shape != shape:
+                    raise GameInputError(f"{key}: expected shape {shape}, got {a.shape}")
+            else:
+                _check(key, a, shape)
             object.__setattr__(self, key, _ro(a))
+        object.__setattr__(self, "trusted", frozenset())  # not kept: a copy checks what it changes
         names = tuple(self.names) or tuple(f"player{i}" for i in range(N))
         if len(names) != N:
             raise GameInputError(f"names: expected {N} names, got {len(names)}")
@@ -215,12 +227,14 @@ class LQGame:
         return self.with_(theta=np.asarray(theta, float))
 
     def with_(self, **changes) -> "LQGame":
-        """A copy with some fields replaced (validated again)."""
+        """A copy with some fields replaced (validated again; the arrays kept are this game's,
+        already checked: only their shapes are checked again, ``trusted``)."""
         fields = dict(A=self.A, B=self.B, W=self.W, Q=self.Q, l=self.l, R=self.R,
                       theta=self.theta, x0=self.x0, x0_cov=self.x0_cov, m=self.m,
                       names=self.names, dt=self.dt, check=self.check)
         if "W" not in changes and "x0_cov" not in changes:
             fields["factors"] = (self.noise_factor, self.x0_factor)
+        fields["trusted"] = frozenset(k for k in _ARRAYS if k not in changes)
         fields.update(changes)
         return LQGame(**fields)
 

@@ -32,3 +32,24 @@ def test_plans_are_those_recorded_before_the_speed_work(case):
     worst = [(k, largest_difference(ref, got)) for k, (ref, got) in enumerate(zip(case["plans"], new))]
     bad = [(k, d) for k, d in worst if not d <= TOL]
     assert not bad, f"plans changed (state index, largest difference): {bad}"
+
+
+def _replan_with(case: dict, **ileq_changes) -> list[dict]:
+    from dataclasses import replace
+
+    from plan_regression import make_loop, plan_summary, state_from
+
+    loop = make_loop(case["humans"], case.get("scenario", "highway"))
+    loop.config = replace(loop.config, ileq=replace(loop.config.ileq, **ileq_changes))
+    return [plan_summary(loop.step(state_from(d)).plan) for d in case["states"]]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"{c.get('scenario', 'highway')}-{c['humans']}humans-step"
+                                             f"{c['states'][0]['step']}" for c in CASES])
+def test_skipping_the_pass_of_the_model_just_solved_changes_the_plans_by_rounding_only(case):
+    """``IleqSettings.reuse_same_model`` against the loop that runs every Riccati pass, warm
+    starts chained: the same iteration counts, shrinks and shield decisions, plans within 1e-9."""
+    full = _replan_with(case, reuse_same_model=False)
+    fast = _replan_with(case)
+    worst = max(largest_difference(a, b) for a, b in zip(full, fast))
+    assert worst <= 1e-9

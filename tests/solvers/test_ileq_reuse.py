@@ -1,0 +1,141 @@
+"""Fewer, cheaper iterations of the iterative LEQ loop, with the same plans.
+
+* An approximation that is the LQ game just solved after its full step needs no Riccati pass:
+  that step is zero (``IleqSettings.reuse_same_model``). Checked against the loop that does the
+  pass anyway: the same paths to rounding, the same iteration counts, and the pass it skipped
+  does move the path by rounding only.
+* The LQ approximations after the first share its validated parts (``LQGame.with_``,
+  ``trusted``) and one factorization of W per scene (``ileq._noise_factors``): bit-identical to
+  building each on its own; a changed array is still checked.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from riskgame.models.costs import Path, PlayerCost, Proximity, Tracking
+from riskgame.models.dynamics import NU, NX, PX, VX, joint_matrices, velocity_noise
+from riskgame.models.vehicle import VehicleProfile
+from riskgame.solvers import ileq
+from riskgame.solvers.ileq import ControlBounds, IleqSettings, NonlinearGame, solve_ileq
+from riskgame.solvers.lq_game import GameInputError, LQGame, psd_factor
+
+DT, T = 0.1, 30
+P = VehicleProfile()
+SETTINGS = IleqSettings(time_budget_s=3600.0)
+
+
+def two_cars(gap: float, prox: float, a_prev=(0.0, 0.0, 0.0, 0.0), v_ref=(20.0, 14.0)) -> NonlinearGame:
+    """Two cars in one lane ``gap`` m apart, each tracking its speed and the lane; with
+    ``prox`` > 0 a proximity term (non-affine) between them; bounds of the vehicle profile."""
+    n, K = 2 * NX, 2
+    A, B = joint_matrices(K, DT)
+    costs = []
+    for k in range(K):
+        o = NX * k
+        terms = (Tracking(n, o + VX, v_ref[k], 10.0), Path(n, o + PX, np.array([0.0]), np.array([0.0]), 5.0))
+        if prox > 0:
+            terms += (Proximity(n, o + PX, (NX * (1 - k) + PX,), prox, 12.0, 2.0),)
+        costs.append(PlayerCost(n, terms))
+    R = np.zeros((K, 2 * NU, 2 * NU))
+    for k in range(K):
+        R[k, NU * k, NU * k] = R[k, NU * k + 1, NU * k + 1] = 1.0
+    b = ControlBounds(lo=[-P.b_emergency, -P.a_lat_max] * K, hi=[P.a_max, P.a_lat_max] * K,
+                      rate=[P.jerk_max * DT] * (NU * K), u_prev=a_prev, vel_row=[VX, -1, NX + VX, -1],
+                      v_lo=np.zeros(NU * K), v_hi=np.full(NU * K, P.v_max))
+    x0 = np.array([0.0, 0.3, 16.0, 0.0, gap, -0.2, 15.0, 0.0])
+    return NonlinearGame(A=A, B=B, W=velocity_noise(K, DT, 0.5), costs=tuple(costs), R=R, theta=np.array([0.5, -0.5]),
+                         x0=x0, m=(NU,) * K, T=T, dt=DT, bounds=b)
+
+
+def solve_counting(game, U0=None, settings=SETTINGS, monkeypatch=None):
+    """``solve_ileq`` and the number of Riccati passes it ran."""
+    passes = []
+    inner = ileq.riccati_gains
+
+    def counted(lq):
+        passes.append(1)
+        return inner(lq)
+
+    monkeypatch.setattr(ileq, "riccati_gains", counted)
+    res = solve_ileq(game, U0, settings)
+    monkeypatch.setattr(ileq, "riccati_gains", inner)
+    return res, len(passes)
+
+
+def test_an_affine_model_converges_without_the_confirming_pass_to_the_same_path(monkeypatch):
+    """Tracking and lane terms only (affine residuals: the model about the new path is the one
+    solved), the acceleration at its rate bound for a while: the loop that skips the
+    pass returns the path of the loop that runs it (which moves it by rounding only), in the
+    same iterations, with one Riccati pass fewer."""
+    a_prev = (2.0, 0.0, -2.0, 0.0)
+    game = two_cars(gap=40.0, prox=0.0, a_prev=a_prev, v_ref=(17.0, 14.0))
+    full, n_full = solve_counting(game, settings=replace(SETTINGS, reuse_same_model=False), monkeypatch=monkeypatch)
+    fast, n_fast = solve_counting(game, monkeypatch=monkeypatch)
+    assert full.converged and fast.converged
+    assert full.iterations == fast.iterations == 2 and n_fast == n_full - 1 == 1
+    assert full.history[-1] < 1e-9  # the skipped pass's step: rounding
+    np.testing.assert_allclose(fast.X, full.X, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.U, full.U, rtol=0, atol=1e-9)
+    jerk = np.abs(np.diff(np.vstack([a_prev, fast.U]), axis=0))
+    assert np.any(jerk >= P.jerk_max * DT - 1e-9)  # a clamp was active: the rate bound
+    np.testing.assert_allclose(fast.P, full.P, rtol=0, atol=1e-9)
+    assert fast.lq_game is not None and np.array_equal(fast.lq_game.Q, full.lq_game.Q)
+
+
+def test_a_model_that_changes_is_solved_again_bit_for_bit(monkeypatch):
+    """Cars close enough for the proximity term (non-affine) to be active: every iteration's model
+    differs from the last one, nothing is skipped and the result is the one without the skip."""
+    game = two_cars(gap=8.0, prox=200.0)
+    full, n_full = solve_counting(game, settings=replace(SETTINGS, reuse_same_model=False), monkeypatch=monkeypatch)
+    fast, n_fast = solve_counting(game, monkeypatch=monkeypatch)
+    assert n_fast == n_full and fast.iterations == full.iterations >= 3
+    np.testing.assert_array_equal(fast.X, full.X)
+    np.testing.assert_array_equal(fast.U, full.U)
+
+
+def test_after_a_shortened_step_the_pass_is_run(monkeypatch):
+    """A trust region that halves every step (eps < 1): the same model does not mean a zero step
+    then, so the pass runs and the result is the one without the skip, bit for bit."""
+    game = two_cars(gap=40.0, prox=0.0, v_ref=(30.0, 5.0))
+    tight = replace(SETTINGS, trust=0.5, max_iter=40)
+    full, n_full = solve_counting(game, settings=replace(tight, reuse_same_model=False), monkeypatch=monkeypatch)
+    fast, n_fast = solve_counting(game, settings=tight, monkeypatch=monkeypatch)
+    assert n_full > 2 and n_fast >= n_full - 1  # at most the pass after the last, full, step is skipped
+    if n_fast == n_full:
+        np.testing.assert_array_equal(fast.X, full.X)
+    else:
+        np.testing.assert_allclose(fast.X, full.X, rtol=0, atol=1e-9)
+
+
+def test_the_approximations_share_the_first_ones_parts_bit_for_bit():
+    game = two_cars(gap=10.0, prox=200.0)
+    X, _ = game.rollout(np.zeros((T, 2 * NU)))
+    X2 = X + 0.3
+    a = game.lq_approximation(X, np.array([0.5, -0.5]))
+    b = game.lq_approximation(X2, np.array([0.2, -0.1]))
+    fresh = replace(game).lq_approximation(X2, np.array([0.2, -0.1]))  # a new game: built on its own
+    own = LQGame(A=fresh.A, B=fresh.B, W=np.array(fresh.W), Q=fresh.Q, l=fresh.l, R=fresh.R, theta=fresh.theta,
+                 x0=fresh.x0, x0_cov=fresh.x0_cov, m=fresh.m)  # its own factorization of W, fully checked
+    for key in ("A", "B", "W", "Q", "l", "R", "theta", "x0", "x0_cov", "noise_factor", "x0_factor"):
+        np.testing.assert_array_equal(getattr(b, key), getattr(fresh, key))
+        np.testing.assert_array_equal(getattr(b, key), getattr(own, key))
+    assert b.A is a.A and b.R is a.R and b.noise_factor is a.noise_factor  # shared, not copied
+    np.testing.assert_array_equal(b.noise_factor, psd_factor(np.broadcast_to(game.W, (T,) + game.W.shape)))
+
+
+def test_a_copy_still_checks_what_it_changes():
+    game = two_cars(gap=10.0, prox=200.0)
+    lq = game.lq_approximation(game.rollout(np.zeros((T, 2 * NU)))[0], game.theta)
+    Q = np.array(lq.Q)
+    Q[1, 3, 0, 0] = np.nan
+    with pytest.raises(GameInputError, match="Q: contains a non-finite"):
+        lq.with_(Q=Q)
+    with pytest.raises(GameInputError, match="theta: expected shape"):
+        lq.with_(theta=np.zeros(3))
+    A = np.array(lq.A)
+    A[0, 0, 0] = np.inf  # a writable array named trusted is checked all the same
+    with pytest.raises(GameInputError, match="A: contains a non-finite"):
+        LQGame(A=A, B=lq.B, W=lq.W, Q=lq.Q, l=lq.l, R=lq.R, theta=lq.theta, x0=lq.x0, x0_cov=lq.x0_cov, m=lq.m,
+               trusted=frozenset({"A"}))
