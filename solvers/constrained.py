@@ -82,14 +82,18 @@ class ConstrainedResult:
 
 
 def _violations(constraints, X: np.ndarray, checked) -> tuple[dict, float, tuple | None]:
+    """(key -> g [T+1], the largest violation, its key) of the checked players' constraints along
+    X (None: all players'); the others' are not evaluated (neither stop the loop nor are updated)."""
     gs, worst, worst_key = {}, 0.0, None
     for i, cons in enumerate(constraints):
+        if checked is not None and i not in checked:
+            continue
         for c in cons:
             g, _ = c.evaluate(X)
             for k, key in enumerate(c.keys):
                 gs[key] = g[:, k]
                 v = float(np.max(g[:, k]))
-                if v > worst and (checked is None or i in checked):
+                if v > worst:
                     worst, worst_key = v, key
     return gs, worst, worst_key
 
@@ -129,8 +133,6 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
                     raise ValueError(f"constraints: duplicate key {key!r}")
                 l0 = None if multipliers is None else multipliers.get(key)
                 lam[key] = np.zeros(T1) if l0 is None or np.shape(l0) != (T1,) else np.clip(l0, 0.0, settings.lambda_max)
-    checked_keys = {key for i, cons in enumerate(constraints) if checked is None or i in checked
-                    for c in cons for key in c.keys}
     mu = settings.mu0
     push = np.zeros((game.T, sum(game.m)))
     U = U0
@@ -155,9 +157,8 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         shrunk.update(res.shrunk)
         U = res.U
         gs, violation, worst = _violations(constraints, res.X, checked)
-        for key, g in gs.items():  # lambda <- max(0, lambda + mu g)
-            if checked is None or key in checked_keys:
-                lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
+        for key, g in gs.items():  # lambda <- max(0, lambda + mu g), the checked players' only
+            lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
         if violation <= settings.tol or res.reason not in (None, "iteration limit"):
             break
         clamped = _clamped(game, res.U)

@@ -80,7 +80,8 @@ def _ro(a: np.ndarray) -> np.ndarray:
 def _check(name: str, a: np.ndarray, shape: tuple[int, ...]) -> None:
     if a.shape != shape:
         raise GameInputError(f"{name}: expected shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    # a finite sum has finite terms only (NaN and inf propagate); an overflowing sum asks each entry
+    if not np.isfinite(np.sum(a)) and not np.all(np.isfinite(a)):
         raise GameInputError(f"{name}: contains a non-finite number")
 
 

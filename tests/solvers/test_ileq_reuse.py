@@ -7,6 +7,7 @@
 * The LQ approximations after the first share its validated parts (``LQGame.with_``,
   ``trusted``) and one factorization of W per scene (``ileq._noise_factors``): bit-identical to
   building each on its own; a changed array is still checked.
+* The augmented-Lagrangian loop evaluates only the constraints that decide it (``checked``).
 """
 
 from dataclasses import replace
@@ -139,3 +140,28 @@ def test_a_copy_still_checks_what_it_changes():
     with pytest.raises(GameInputError, match="A: contains a non-finite"):
         LQGame(A=A, B=lq.B, W=lq.W, Q=lq.Q, l=lq.l, R=lq.R, theta=lq.theta, x0=lq.x0, x0_cov=lq.x0_cov, m=lq.m,
                trusted=frozenset({"A"}))
+
+
+def test_the_outer_loop_evaluates_and_updates_the_checked_players_constraints_only():
+    """``solve_constrained(checked=(0,))``: the violation it reports and the multipliers it updates
+    are those of player 0's constraints along the returned path, computed here on their own; the
+    other player's multipliers come back as they were given (it models, it does not decide)."""
+    from riskgame.models.constraints import Spacing
+    from riskgame.solvers.constrained import ALSettings, solve_constrained
+
+    game = two_cars(gap=14.0, prox=0.0, v_ref=(22.0, 14.0))  # the follower (0) closes on its leader
+    n = game.x0.size
+    cons = ((Spacing(n, 0, (NX,), (("gap", "f", "l"),)),), (Spacing(n, NX, (0,), (("gap", "l", "f"),)),))
+    given = {("gap", "f", "l"): np.full(T + 1, 0.5), ("gap", "l", "f"): np.full(T + 1, 2.0)}
+    al = ALSettings(max_outer=1)
+    res = solve_constrained(game, cons, multipliers=given, settings=al, ileq=SETTINGS, checked=(0,))
+    g0 = cons[0][0].evaluate(res.inner.X)[0][:, 0]
+    assert res.outer == 1 and res.violation == pytest.approx(max(0.0, float(np.max(g0))), abs=0)
+    assert res.violation > al.tol  # the constraint binds: its multiplier moves
+    np.testing.assert_array_equal(res.multipliers[("gap", "f", "l")],
+                                  np.clip(given[("gap", "f", "l")] + al.mu0 * g0, 0.0, al.lambda_max))
+    np.testing.assert_array_equal(res.multipliers[("gap", "l", "f")], given[("gap", "l", "f")])
+    every = solve_constrained(game, cons, multipliers=given, settings=al, ileq=SETTINGS, checked=None)
+    g1 = cons[1][0].evaluate(every.inner.X)[0][:, 0]
+    np.testing.assert_array_equal(every.multipliers[("gap", "l", "f")],
+                                  np.clip(given[("gap", "l", "f")] + al.mu0 * g1, 0.0, al.lambda_max))
