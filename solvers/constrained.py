@@ -82,17 +82,17 @@ class ConstrainedResult:
 
 
 def _violations(constraints, X: np.ndarray, checked) -> tuple[dict, float, tuple | None]:
-    """(key -> g [T+1], the largest violation, its key) of the checked players' constraints along
-    X (None: all players'); the others' are not evaluated (neither stop the loop nor are updated)."""
+    """(constraint position (i, j) -> g [T+1, K], the largest violation, its key) of the checked
+    players' constraints along X (None: all players'); the others' are not evaluated (they neither
+    stop the loop nor are updated)."""
     gs, worst, worst_key = {}, 0.0, None
     for i, cons in enumerate(constraints):
         if checked is not None and i not in checked:
             continue
-        for c in cons:
+        for j, c in enumerate(cons):
             g, _ = c.evaluate(X)
-            for k, key in enumerate(c.keys):
-                gs[key] = g[:, k]
-                v = float(np.max(g[:, k]))
+            gs[i, j] = g
+            for key, v in zip(c.keys, np.max(g, axis=0).tolist()):
                 if v > worst:
                     worst, worst_key = v, key
     return gs, worst, worst_key
@@ -125,14 +125,19 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         raise ValueError("constraints: one tuple per player")
     t0 = time.perf_counter()
     T1 = game.T + 1
-    lam = {}
-    for cons in constraints:
-        for c in cons:
-            for key in c.keys:
-                if key in lam:
+    lam = {}  # constraint position (i, j) -> lambda [T+1, K], one column per key
+    seen: set = set()
+    for i, cons in enumerate(constraints):
+        for j, c in enumerate(cons):
+            L = np.zeros((T1, len(c.keys)))
+            for k, key in enumerate(c.keys):
+                if key in seen:
                     raise ValueError(f"constraints: duplicate key {key!r}")
+                seen.add(key)
                 l0 = None if multipliers is None else multipliers.get(key)
-                lam[key] = np.zeros(T1) if l0 is None or np.shape(l0) != (T1,) else np.clip(l0, 0.0, settings.lambda_max)
+                if l0 is not None and np.shape(l0) == (T1,):
+                    L[:, k] = l0
+            lam[i, j] = np.clip(L, 0.0, settings.lambda_max)
     mu = settings.mu0
     push = np.zeros((game.T, sum(game.m)))
     U = U0
@@ -142,8 +147,8 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
     theta = np.asarray(game.theta, dtype=float)
     violation, worst = 0.0, None
     while outer < settings.max_outer:
-        costs = tuple(cost.plus(*(Penalty(c, np.stack([lam[k] for k in c.keys], axis=1), mu) for c in cons))
-                      for cost, cons in zip(game.costs, constraints))
+        costs = tuple(cost.plus(*(Penalty(c, lam[i, j], mu) for j, c in enumerate(cons)))
+                      for i, (cost, cons) in enumerate(zip(game.costs, constraints)))
         left = ileq.time_budget_s - (time.perf_counter() - t0)
         if res is not None and left <= 0:
             break
@@ -157,8 +162,8 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         shrunk.update(res.shrunk)
         U = res.U
         gs, violation, worst = _violations(constraints, res.X, checked)
-        for key, g in gs.items():  # lambda <- max(0, lambda + mu g), the checked players' only
-            lam[key] = np.clip(lam[key] + mu * g, 0.0, settings.lambda_max)
+        for ij, g in gs.items():  # lambda <- max(0, lambda + mu g), the checked players' only
+            lam[ij] = np.clip(lam[ij] + mu * g, 0.0, settings.lambda_max)
         if violation <= settings.tol or res.reason not in (None, "iteration limit"):
             break
         clamped = _clamped(game, res.U)
@@ -166,5 +171,9 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         push = np.where(clamped, np.clip(np.maximum(push * settings.growth, settings.push0), 0, settings.push_max), push)
     if res is not None:
         res = replace(res, shrunk=tuple(sorted(shrunk)), rebounds=rebounds)
-    return ConstrainedResult(inner=res, multipliers=lam, violation=violation, worst=worst, outer=outer, mu=mu,
+    by_key = {}
+    for (i, j), L in lam.items():
+        rows = L.T.copy()  # one contiguous lambda [T+1] per key
+        by_key.update(zip(constraints[i][j].keys, rows))
+    return ConstrainedResult(inner=res, multipliers=by_key, violation=violation, worst=worst, outer=outer, mu=mu,
                              iterations=iters, solve_time_s=time.perf_counter() - t0)
