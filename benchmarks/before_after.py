@@ -2,7 +2,9 @@
 (``benchmarks.bench_loop``'s cases) and the in-process time per plan phase
 (``benchmarks.profile_plan``'s replay of recorded states), for this source tree and another one
 (the "before", e.g. main's commit exported with ``git archive``), run alternately so that the
-machine's load (noted per run) hits both alike.
+machine's load (noted per run) hits both alike. With ``--states``, the replays' plans of the same
+recorded states are compared too (largest difference, and how many plans changed a discrete
+outcome: iteration count, convergence, breakdown shrink, shield decision).
 
 The other tree is given as a folder holding a ``riskgame`` package (its subpackages as the
 installed layout has them: ``riskgame/models``, ``riskgame/solvers``, ...), put on PYTHONPATH for
@@ -24,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.bench_loop import latency_case
+from benchmarks.profile_plan import plan_difference
 
 RESULTS = Path(__file__).resolve().parent / "results" / "before_after.json"
 HERE = Path(__file__).resolve().parent
@@ -68,9 +71,17 @@ def main(argv=None) -> dict:
                 f = Path(tmp) / f"replay-{which}.json"
                 load = os.getloadavg()[0]
                 subprocess.run([sys.executable, "-m", "benchmarks.profile_plan", "--replay",
-                                str(Path(args.states).resolve()), "--out", str(f)], check=True, env=trees[which],
-                               cwd=str(run_dir))
+                                str(Path(args.states).resolve()), "--out", str(f),
+                                "--plans-out", str(Path(tmp) / f"plans-{which}.json")], check=True,
+                               env=trees[which], cwd=str(run_dir))
                 out["replay"][which] = {"load_1min_before": load, **json.loads(f.read_text())}
+            before = json.loads((Path(tmp) / "plans-before.json").read_text())
+            after = json.loads((Path(tmp) / "plans-after.json").read_text())
+            out["plans"] = {}
+            for k, plans in before.items():
+                d = [plan_difference(a, b) for a, b in zip(plans, after[k])]
+                out["plans"][k] = {"plans": len(d), "largest_difference": max(d), "identical": sum(x == 0 for x in d),
+                                   "discrete_changes": sum(x == float("inf") for x in d)}
             print("in-process state -> plan bytes (profile_plan replay of the same recorded states), ms per plan")
             print(f"{'humans':>6} {'before p50':>10} {'after p50':>10} {'before p99':>10} {'after p99':>10} "
                   f"{'before cpu p50':>14} {'after cpu p50':>13} {'before cpu p99':>14} {'after cpu p99':>13}")
@@ -81,6 +92,18 @@ def main(argv=None) -> dict:
                       f"{b['cpu_ms_p99']:14.2f} {a['cpu_ms_p99']:13.2f}")
             print(f"(load 1 min before the replays: {out['replay']['before']['load_1min_before']:.2f} / "
                   f"{out['replay']['after']['load_1min_before']:.2f})")
+            print("per plan, before -> after: Riccati passes, LQ approximations, iterations (the replay's counts)")
+            for k in args.humans:
+                b, a = out["replay"]["before"][str(k)], out["replay"]["after"][str(k)]
+                print(f"{k:>6} passes {b['riccati_passes_mean']:.2f} -> {a['riccati_passes_mean']:.2f}, approximations "
+                      f"{b.get('lq_approximations_mean', float('nan')):.2f} -> {a['lq_approximations_mean']:.2f}, "
+                      f"iterations {b['inner_iterations_mean']:.2f} -> {a['inner_iterations_mean']:.2f}")
+            print("the same states' plans, before vs after (ego trajectory and predictions; inf: a discrete outcome "
+                  "differs)")
+            for k, r in out["plans"].items():
+                print(f"{k:>6} humans: largest difference {r['largest_difference']:.3g} over {r['plans']} plans "
+                      f"({r['identical']} identical, {r['discrete_changes']} with another iteration count, "
+                      f"convergence, shrink or shield decision)")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {RESULTS}")

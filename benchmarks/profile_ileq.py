@@ -6,12 +6,14 @@ The recorded games are then solved again, once with each Riccati kernel, with ti
 parts of an iteration (ileq.py is not edited: its module-level names are wrapped for the replay):
 
 * quadratization (``models.costs.quadratize``, every player's Gauss-Newton Q, l),
-* building the LQ game (``LQGame`` construction inside ``NonlinearGame.lq_approximation``),
+* building the LQ game (``LQGame`` construction inside ``NonlinearGame.lq_approximation``, the
+  first one's copies included),
 * the Riccati pass (``riccati_gains``; includes the passes that broke down and were retried),
 * the feedback rollouts of the line search (``_rollout_feedback``: one per step-size trial),
 * the rest (the solve's own bookkeeping, the initial rollout).
 
-Counts per solve: iterations, Riccati passes, breakdown retries, line-search trials.
+Counts per solve: iterations, Riccati passes, breakdown retries, iterations that reused the LQ
+game just solved (``solvers.ileq._same_model``: no pass), line-search trials.
 
 Run: ``python -m benchmarks.profile_ileq [--steps 100]``; each scene runs in its own process
 (libsumo: one simulation per process); writes ``benchmarks/results/ileq_profile.json``.
@@ -83,6 +85,7 @@ class _Timers:
         self.t = dict.fromkeys(PARTS, 0.0)
         self.calls = dict.fromkeys(PARTS, 0)
         self.breakdowns = 0
+        self.reused = 0
 
     def _wrap(self, part, fn):
         def timed(*a, **k):
@@ -95,8 +98,11 @@ class _Timers:
         return timed
 
     def __enter__(self):
+        from riskgame.solvers.lq_game import LQGame
+
         m = self.ileq
-        self.saved = (m.quadratize, m.riccati_gains, m._rollout_feedback, m.LQGame)
+        self.saved = (m.quadratize, m.riccati_gains, m._rollout_feedback, LQGame.__post_init__,
+                      getattr(m, "_same_model", None))
         m.quadratize = self._wrap("quadratize", m.quadratize)
         gains = self._wrap("riccati", m.riccati_gains)
 
@@ -108,12 +114,24 @@ class _Timers:
                 raise
         m.riccati_gains = counted
         m._rollout_feedback = self._wrap("rollout", m._rollout_feedback)
-        m.LQGame = self._wrap("lq_game", m.LQGame)  # looked up by lq_approximation at call time
+        LQGame.__post_init__ = self._wrap("lq_game", LQGame.__post_init__)  # every LQ game built
+        if self.saved[-1] is not None:  # iterations that reused the LQ game just solved (no pass)
+            same = self.saved[-1]
+
+            def counted_same(a, b):
+                out = same(a, b)
+                self.reused += out
+                return out
+            m._same_model = counted_same
         return self
 
     def __exit__(self, *exc):
+        from riskgame.solvers.lq_game import LQGame
+
         m = self.ileq
-        m.quadratize, m.riccati_gains, m._rollout_feedback, m.LQGame = self.saved
+        m.quadratize, m.riccati_gains, m._rollout_feedback, LQGame.__post_init__, same = self.saved
+        if same is not None:
+            m._same_model = same
 
 
 def replay(games: list, kernel: str) -> dict:
@@ -136,6 +154,7 @@ def replay(games: list, kernel: str) -> dict:
             rows.append({"players": len(game.costs), "n": int(game.x0.size), "T": game.T, "total_s": total,
                          "iterations": res.iterations, "converged": res.converged,
                          "riccati_passes": tm.calls["riccati"], "breakdown_retries": tm.breakdowns,
+                         "reused_models": tm.reused,
                          "line_search_trials": tm.calls["rollout"],
                          **{f"{p}_s": tm.t[p] for p in PARTS}})
     finally:
@@ -148,7 +167,7 @@ def summarize(rows: list) -> dict:
     out = {"solves": len(rows), "players": sorted({r["players"] for r in rows}),
            "solve_ms_median": 1e3 * float(np.median(tot)), "solve_ms_p90": 1e3 * float(np.percentile(tot, 90)),
            "converged_share": float(np.mean([r["converged"] for r in rows]))}
-    for key in ("iterations", "riccati_passes", "breakdown_retries", "line_search_trials"):
+    for key in ("iterations", "riccati_passes", "breakdown_retries", "line_search_trials", "reused_models"):
         v = np.array([r[key] for r in rows], dtype=float)
         out[f"{key}_mean"] = float(v.mean())
         out[f"{key}_max"] = int(v.max())
@@ -159,7 +178,7 @@ def summarize(rows: list) -> dict:
         s = sum(r[f"{p}_s"] for r in rows)
         out[f"{p}_share"] = s / T
         calls = sum(r["riccati_passes"] if p == "riccati" else r["line_search_trials"] if p == "rollout"
-                    else r["iterations"] for r in rows)
+                    else r["iterations"] + r["breakdown_retries"] for r in rows)  # approximations
         out[f"{p}_ms_per_call"] = 1e3 * s / max(calls, 1)
     out["other_share"] = 1.0 - sum(out[f"{p}_share"] for p in PARTS)
     return out
@@ -176,7 +195,8 @@ def print_scene(r: dict) -> None:
           f"players per game {r['dense']['players']}")
     d = r["dense"]
     print(f"  per solve: {d['iterations_mean']:.1f} iterations (max {d['iterations_max']}), "
-          f"{d['riccati_passes_mean']:.1f} Riccati passes ({d['breakdown_retries_mean']:.2f} breakdown retries), "
+          f"{d['riccati_passes_mean']:.1f} Riccati passes ({d['breakdown_retries_mean']:.2f} breakdown retries, "
+          f"{d['reused_models_mean']:.2f} iterations reusing the model just solved), "
           f"{d['line_search_trials_per_iteration']:.2f} line-search trials per iteration; "
           f"converged {100 * d['converged_share']:.0f} %")
     print(f"  {'kernel':<11} {'solve ms':>9} {'p90':>7}   " + "  ".join(f"{p:>16}" for p in PARTS + ("other",)))
@@ -185,7 +205,7 @@ def print_scene(r: dict) -> None:
         parts = [f"{100 * s[p + '_share']:5.1f}% {s[p + '_ms_per_call']:6.3f}ms" for p in PARTS]
         print(f"  {k:<11} {s['solve_ms_median']:9.2f} {s['solve_ms_p90']:7.2f}   " + "  ".join(parts)
               + f"  {100 * s['other_share']:5.1f}%")
-    print("  (share of the solve time; ms per call: per iteration for quadratize and lq_game, per pass "
+    print("  (share of the solve time; ms per call: per LQ approximation for quadratize and lq_game, per pass "
           "for riccati, per trial for rollout)")
 
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import pickle
 import subprocess
@@ -221,6 +222,27 @@ def replay(humans: int, states: list, timers: bool = True) -> dict:
     return {"rows": rows, "plans": plans}
 
 
+def plan_numbers(plan) -> dict:
+    """What two trees' plans are compared by (``benchmarks.before_after``): the ego's trajectory
+    (x, y, speed, heading, accel per point), each prediction's (x, y), and the discrete outcomes."""
+    s, sh = plan.solver, plan.shield
+    return {"trajectory": [[p.x, p.y, p.speed, p.heading, p.accel] for p in plan.trajectory],
+            "predictions": {h: [[p.x, p.y] for p in pts] for h, pts in sorted(plan.predictions.items())},
+            "discrete": [s.iterations, s.converged, s.fallback, list(s.breakdown_clamped),
+                         sh.rule if sh and sh.intervened else None]}
+
+
+def plan_difference(a: dict, b: dict) -> float:
+    """Largest absolute difference of two ``plan_numbers`` [m, m/s, rad, m/s2]; inf when a discrete
+    outcome or the set of predictions differs."""
+    if a["discrete"] != b["discrete"] or set(a["predictions"]) != set(b["predictions"]):
+        return math.inf
+    pairs = [(a["trajectory"], b["trajectory"])] + [(a["predictions"][h], b["predictions"][h]) for h in a["predictions"]]
+    if any(np.shape(x) != np.shape(y) for x, y in pairs):
+        return math.inf
+    return max((float(np.max(np.abs(np.subtract(x, y)))) for x, y in pairs if len(x)), default=0.0)
+
+
 def summarize(rows: list) -> dict:
     tot = np.array([r["total_ms"] for r in rows])
     cpu = np.array([r["cpu_ms"] for r in rows])
@@ -299,6 +321,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--replay", metavar="DIR", help="only replay the states recorded in DIR (states-<k>.pkl) "
                                                     "and write the summaries to --out (benchmarks.before_after)")
     ap.add_argument("--out", help=argparse.SUPPRESS)
+    ap.add_argument("--plans-out", help=argparse.SUPPRESS)  # internal (--replay): the plans, for a comparison
     args = ap.parse_args(argv)
     if args.states:
         Path(args.states).write_bytes(pickle.dumps(record(args.humans, args.steps)))
@@ -307,12 +330,16 @@ def main(argv=None) -> dict:
         from riskgame.solvers.riccati import warm_up
 
         warm_up()
-        res = {}
+        res, plans = {}, {}
         for k in HUMANS:
             states = pickle.loads((Path(args.replay) / f"states-{k}.pkl").read_bytes())
             replay(k, states[:5])  # warm: every path taken once
-            res[k] = summarize(replay(k, states)["rows"])
+            r = replay(k, states)
+            res[k] = summarize(r["rows"])
+            plans[k] = [plan_numbers(p) for p in r["plans"]]
         Path(args.out).write_text(json.dumps(res))
+        if args.plans_out:
+            Path(args.plans_out).write_text(json.dumps(plans))
         return res
     from riskgame.solvers.riccati import warm_up
 
