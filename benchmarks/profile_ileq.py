@@ -22,6 +22,7 @@ Run: ``python -m benchmarks.profile_ileq [--steps 100]``; each scene runs in its
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import subprocess
@@ -44,7 +45,7 @@ PARTS = ("quadratize", "lq_game", "riccati", "rollout")
 
 def record(scene: str, steps: int, seed: int = 0) -> list:
     """Run the closed loop of ``scene`` for ``steps`` steps; return the games the planner solved
-    as (NonlinearGame, U0, IleqSettings) in order (every inner solve of the augmented-Lagrangian
+    as (NonlinearGame, U0, IleqSettings, rebound) in order (every inner solve of the augmented-Lagrangian
     loop, its penalties included)."""
     from riskgame.experiments.closed_loop import ILEQ, PlannerController
     from riskgame.planner.core import PlannerConfig
@@ -58,9 +59,10 @@ def record(scene: str, steps: int, seed: int = 0) -> list:
     games = []
     inner = core.solve_ileq
 
-    def recording(game, U0=None, settings=ILEQ):
-        games.append((game, None if U0 is None else np.array(U0), settings))
-        return inner(game, U0, settings)
+    def recording(game, U0=None, settings=ILEQ, rebound=None):
+        # the planner's rebound keeps state (the bounds it last mapped on): a copy as it was
+        games.append((game, None if U0 is None else np.array(U0), settings, copy.deepcopy(rebound)))
+        return inner(game, U0, settings, rebound)
 
     core.solve_ileq = recording
     warm_up()
@@ -146,10 +148,11 @@ def replay(games: list, kernel: str) -> dict:
         riccati.STRUCTURED_MIN_N, riccati.STRUCTURED_MAX_FILL = 0, 1.0
     rows = []
     try:
-        for game, U0, settings in games:
+        for game, U0, settings, rebound in games:
+            rebound = copy.deepcopy(rebound)  # each replay from the state it was recorded in
             with _Timers() as tm:
                 t0 = time.perf_counter()
-                res = solve_ileq(game, U0, settings)
+                res = solve_ileq(game, U0, settings, rebound)
                 total = time.perf_counter() - t0
             rows.append({"players": len(game.costs), "n": int(game.x0.size), "T": game.T, "total_s": total,
                          "iterations": res.iterations, "converged": res.converged,
