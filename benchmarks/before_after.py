@@ -10,7 +10,8 @@ The other tree is given as a folder holding a ``riskgame`` package (its subpacka
 installed layout has them: ``riskgame/models``, ``riskgame/solvers``, ...), put on PYTHONPATH for
 its runs; every run starts in a folder outside both trees.
 
-Run: ``python -m benchmarks.before_after --before DIR [--steps 300] [--states DIR]``; writes
+Run: ``python -m benchmarks.before_after --before DIR [--steps 300] [--states DIR [--rounds R]]
+[--skip-latency]``; writes
 ``benchmarks/results/before_after.json``.
 """
 
@@ -46,6 +47,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--humans", type=int, nargs="+", default=[1, 3, 6])
     ap.add_argument("--states", help="folder of states-<k>.pkl (benchmarks.profile_plan --keep-states): "
                                      "also the in-process replay, before and after")
+    ap.add_argument("--rounds", type=int, default=1, help="replays of the recorded states per tree (alternating)")
+    ap.add_argument("--skip-latency", action="store_true", help="only the in-process replays (with --states)")
     args = ap.parse_args(argv)
     out = {"before": str(Path(args.before).resolve()), "cpu_count": os.cpu_count(), "steps": args.steps,
            "latency": [], "replay": {}}
@@ -57,7 +60,7 @@ def main(argv=None) -> dict:
         run_dir.mkdir()
         print(f"state -> plan latency over Zenoh, before vs after, {args.steps} lock-step steps per run")
         print(f"{'humans':>6} {'':>6} {'p50 ms':>8} {'p99 ms':>8} {'fallback':>8} {'load':>5}")
-        for i, k in enumerate(args.humans):
+        for i, k in enumerate([] if args.skip_latency else args.humans):
             order = ("before", "after") if i % 2 == 0 else ("after", "before")
             row = {"humans": k}
             for which in order:
@@ -67,14 +70,19 @@ def main(argv=None) -> dict:
                       f"{r['fallback_steps']:8d} {r['load_1min_before']:5.2f}", flush=True)
             out["latency"].append(row)
         if args.states:
-            for which in ("before", "after"):
-                f = Path(tmp) / f"replay-{which}.json"
-                load = os.getloadavg()[0]
-                subprocess.run([sys.executable, "-m", "benchmarks.profile_plan", "--replay",
-                                str(Path(args.states).resolve()), "--out", str(f),
-                                "--plans-out", str(Path(tmp) / f"plans-{which}.json")], check=True,
-                               env=trees[which], cwd=str(run_dir))
-                out["replay"][which] = {"load_1min_before": load, **json.loads(f.read_text())}
+            out["replay_rounds"] = []
+            for rnd in range(args.rounds):  # alternately, so that the load hits both alike
+                this = {}
+                for which in ("before", "after") if rnd % 2 == 0 else ("after", "before"):
+                    f = Path(tmp) / f"replay-{which}.json"
+                    load = os.getloadavg()[0]
+                    subprocess.run([sys.executable, "-m", "benchmarks.profile_plan", "--replay",
+                                    str(Path(args.states).resolve()), "--out", str(f),
+                                    "--plans-out", str(Path(tmp) / f"plans-{which}.json")], check=True,
+                                   env=trees[which], cwd=str(run_dir))
+                    this[which] = {"load_1min_before": load, **json.loads(f.read_text())}
+                out["replay_rounds"].append(this)
+            out["replay"] = out["replay_rounds"][0]
             before = json.loads((Path(tmp) / "plans-before.json").read_text())
             after = json.loads((Path(tmp) / "plans-after.json").read_text())
             out["plans"] = {}
@@ -85,15 +93,22 @@ def main(argv=None) -> dict:
             print("in-process state -> plan bytes (profile_plan replay of the same recorded states), ms per plan")
             print(f"{'humans':>6} {'before p50':>10} {'after p50':>10} {'before p99':>10} {'after p99':>10} "
                   f"{'before cpu p50':>14} {'after cpu p50':>13} {'before cpu p99':>14} {'after cpu p99':>13}")
-            for k in args.humans:
+            for k in dict.fromkeys(args.humans):  # each scene once
                 b, a = out["replay"]["before"][str(k)], out["replay"]["after"][str(k)]
                 print(f"{k:>6} {b['total_ms_median']:10.2f} {a['total_ms_median']:10.2f} {b['total_ms_p99']:10.2f} "
                       f"{a['total_ms_p99']:10.2f} {b['cpu_ms_median']:14.2f} {a['cpu_ms_median']:13.2f} "
                       f"{b['cpu_ms_p99']:14.2f} {a['cpu_ms_p99']:13.2f}")
             print(f"(load 1 min before the replays: {out['replay']['before']['load_1min_before']:.2f} / "
                   f"{out['replay']['after']['load_1min_before']:.2f})")
+            if args.rounds > 1:
+                print(f"CPU ms per plan, median over the plans, in each of {args.rounds} alternating rounds "
+                      "(before / after):")
+                for k in dict.fromkeys(args.humans):  # each scene once
+                    cells = [f"{r['before'][str(k)]['cpu_ms_median']:.2f} / {r['after'][str(k)]['cpu_ms_median']:.2f}"
+                             for r in out["replay_rounds"]]
+                    print(f"{k:>6}  " + ",  ".join(cells))
             print("per plan, before -> after: Riccati passes, LQ approximations, iterations (the replay's counts)")
-            for k in args.humans:
+            for k in dict.fromkeys(args.humans):  # each scene once
                 b, a = out["replay"]["before"][str(k)], out["replay"]["after"][str(k)]
                 print(f"{k:>6} passes {b['riccati_passes_mean']:.2f} -> {a['riccati_passes_mean']:.2f}, approximations "
                       f"{b.get('lq_approximations_mean', float('nan')):.2f} -> {a['lq_approximations_mean']:.2f}, "
