@@ -20,6 +20,11 @@ state through the service's own path: ``decode_state`` (codec) -> ``PlannerLoop.
 * ``shield``: the RSS shield (``planner.shield.shield_plan``),
 * ``other``: the remainder of the path (plan assembly, Python overhead).
 
+Counts per plan: AL outer iterations, iterative LEQ iterations (all outer iterations), LQ
+approximations, Riccati passes (breakdown retries included), iterations that reused the LQ game
+just solved (``solvers.ileq._same_model``: no pass), line-search trials, and the plans whose last
+inner solve stopped at its iteration cap (the real-time iteration goes on in the next plan).
+
 Zenoh's share is the service latency (``bench_loop``) minus this in-process time.
 
 ``--cprofile`` adds the top functions by own time for the 6-human scene.
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import pickle
 import subprocess
@@ -102,6 +108,8 @@ class PhaseTimers:
         self.calls = dict.fromkeys(PHASES, 0)
         self._stack: list[list] = []
         self._saved: list = []
+        self.reused = 0  # iterations that reused the LQ game just solved (no Riccati pass)
+        self.approximations = 0  # LQ approximations (each quadratizes every player's cost)
 
     def _wrap(self, phase, fn):
         def timed(*a, **k):
@@ -126,6 +134,7 @@ class PhaseTimers:
     def __enter__(self):
         from riskgame.planner import core, loop
         from riskgame.solvers import constrained, ileq
+        from riskgame.solvers.lq_game import LQGame
 
         self._patch(loop, "estimate_each", "estimates")
         self._patch(core, "build_game", "build_game")
@@ -135,9 +144,25 @@ class PhaseTimers:
         self._patch(ileq, "quadratize", "quadratize")
         self._patch(ileq, "riccati_gains", "riccati")
         self._patch(ileq, "_rollout_feedback", "rollout")
-        self._patch(ileq, "LQGame", "lq_game")
+        self._patch(LQGame, "__post_init__", "lq_game")  # every LQ game built (``with_`` copies too)
+        self._saved.append((ileq.NonlinearGame, "lq_approximation", ileq.NonlinearGame.lq_approximation))
+        approx = ileq.NonlinearGame.lq_approximation
+
+        def counted_approx(game, X, theta):
+            self.approximations += 1
+            return approx(game, X, theta)
+        ileq.NonlinearGame.lq_approximation = counted_approx
         self._patch(core, "_next_bounds", "next_bounds")
         self._patch(core, "shield_plan", "shield")
+        if hasattr(ileq, "_same_model"):  # a tree without it (before_after's "before") counts 0
+            self._saved.append((ileq, "_same_model", ileq._same_model))
+            inner = ileq._same_model
+
+            def counted(a, b):
+                same = inner(a, b)
+                self.reused += same
+                return same
+            ileq._same_model = counted
         return self
 
     def __exit__(self, *exc):
@@ -184,6 +209,8 @@ def replay(humans: int, states: list, timers: bool = True) -> dict:
                          **{f"{p}_ms": 1e3 * tm.t[p] for p in PHASES},
                          "outer": c.outer if c else 0, "inner_iterations": c.iterations if c else 0,
                          "riccati_passes": tm.calls["riccati"], "line_search_trials": tm.calls["rollout"],
+                         "lq_approximations": tm.approximations, "reused_models": tm.reused,
+                         "inner_limit": bool(c and c.inner is not None and c.inner.reason == "iteration limit"),
                          "players": len(out.spec.ids) if out.spec else 0,
                          "shield_intervened": bool(out.plan.shield and out.plan.shield.intervened)})
         else:
@@ -193,6 +220,27 @@ def replay(humans: int, states: list, timers: bool = True) -> dict:
             loop.finish()
         plans.append(out.plan)
     return {"rows": rows, "plans": plans}
+
+
+def plan_numbers(plan) -> dict:
+    """What two trees' plans are compared by (``benchmarks.before_after``): the ego's trajectory
+    (x, y, speed, heading, accel per point), each prediction's (x, y), and the discrete outcomes."""
+    s, sh = plan.solver, plan.shield
+    return {"trajectory": [[p.x, p.y, p.speed, p.heading, p.accel] for p in plan.trajectory],
+            "predictions": {h: [[p.x, p.y] for p in pts] for h, pts in sorted(plan.predictions.items())},
+            "discrete": [s.iterations, s.converged, s.fallback, list(s.breakdown_clamped),
+                         sh.rule if sh and sh.intervened else None]}
+
+
+def plan_difference(a: dict, b: dict) -> float:
+    """Largest absolute difference of two ``plan_numbers`` [m, m/s, rad, m/s2]; inf when a discrete
+    outcome or the set of predictions differs."""
+    if a["discrete"] != b["discrete"] or set(a["predictions"]) != set(b["predictions"]):
+        return math.inf
+    pairs = [(a["trajectory"], b["trajectory"])] + [(a["predictions"][h], b["predictions"][h]) for h in a["predictions"]]
+    if any(np.shape(x) != np.shape(y) for x, y in pairs):
+        return math.inf
+    return max((float(np.max(np.abs(np.subtract(x, y)))) for x, y in pairs if len(x)), default=0.0)
 
 
 def summarize(rows: list) -> dict:
@@ -206,8 +254,15 @@ def summarize(rows: list) -> dict:
             v = np.array([r[f"{p}_ms"] for r in rows])
             out[f"{p}_ms_mean"] = float(v.mean())
             out[f"{p}_share"] = float(v.sum() / tot.sum())
-        for key in ("outer", "inner_iterations", "riccati_passes", "line_search_trials", "players"):
-            out[f"{key}_mean"] = float(np.mean([r[key] for r in rows]))
+        for key in ("outer", "inner_iterations", "riccati_passes", "line_search_trials", "lq_approximations",
+                    "reused_models", "players"):
+            v = np.array([r.get(key, 0) for r in rows], dtype=float)
+            out[f"{key}_mean"] = float(v.mean())
+            out[f"{key}_max"] = int(v.max())
+        for key in ("outer", "inner_iterations", "riccati_passes"):  # plans per count
+            vals, counts = np.unique([r[key] for r in rows], return_counts=True)
+            out[f"{key}_histogram"] = {str(int(v)): int(c) for v, c in zip(vals, counts)}
+        out["inner_limit_plans"] = int(sum(r.get("inner_limit", False) for r in rows))
         out["shield_interventions"] = int(sum(r["shield_intervened"] for r in rows))
     return out
 
@@ -245,6 +300,15 @@ def print_table(res: dict) -> None:
               + f"   {s['outer_mean']:5.2f} {s['inner_iterations_mean']:6.2f}")
     print("(ms per plan: the phases are means of the wall time; total median / mean / p99 of the in-process "
           "state -> plan bytes, wall and this process's CPU time)")
+    print("per plan: AL outer iterations, iterative LEQ iterations, LQ approximations (quadratizations), "
+          "Riccati passes, iterations that reused the model just solved, line-search trials (rollouts):")
+    for r in res["cases"]:
+        s = r["summary"]
+        print(f"  {r['humans']} humans: outer {s['outer_mean']:.2f} {s['outer_histogram']}, iterations "
+              f"{s['inner_iterations_mean']:.2f} {s['inner_iterations_histogram']} (at the cap in "
+              f"{s['inner_limit_plans']} plans), approximations {s['lq_approximations_mean']:.2f}, Riccati passes "
+              f"{s['riccati_passes_mean']:.2f} {s['riccati_passes_histogram']}, reused {s['reused_models_mean']:.2f}, "
+              f"trials {s['line_search_trials_mean']:.2f}")
 
 
 def main(argv=None) -> dict:
@@ -257,6 +321,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--replay", metavar="DIR", help="only replay the states recorded in DIR (states-<k>.pkl) "
                                                     "and write the summaries to --out (benchmarks.before_after)")
     ap.add_argument("--out", help=argparse.SUPPRESS)
+    ap.add_argument("--plans-out", help=argparse.SUPPRESS)  # internal (--replay): the plans, for a comparison
     args = ap.parse_args(argv)
     if args.states:
         Path(args.states).write_bytes(pickle.dumps(record(args.humans, args.steps)))
@@ -265,12 +330,16 @@ def main(argv=None) -> dict:
         from riskgame.solvers.riccati import warm_up
 
         warm_up()
-        res = {}
+        res, plans = {}, {}
         for k in HUMANS:
             states = pickle.loads((Path(args.replay) / f"states-{k}.pkl").read_bytes())
             replay(k, states[:5])  # warm: every path taken once
-            res[k] = summarize(replay(k, states)["rows"])
+            r = replay(k, states)
+            res[k] = summarize(r["rows"])
+            plans[k] = [plan_numbers(p) for p in r["plans"]]
         Path(args.out).write_text(json.dumps(res))
+        if args.plans_out:
+            Path(args.plans_out).write_text(json.dumps(plans))
         return res
     from riskgame.solvers.riccati import warm_up
 
