@@ -283,7 +283,7 @@ def plan_step(state: WorldState, ego_id: str, road: RoadModel, config: PlannerCo
         out = _plan(state, ego_id, road, config, estimates, thetas, warm)
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
         out = fallback_outcome(state, ego_id, config, f"solver failed: {exc}")
-    return _shielded(out, state, road, config)
+    return _shielded(out, state, road, config, warm)
 
 
 _DEFAULT_SHIELD, _DEFAULT_VEHICLE = ShieldConfig(), VehicleProfile()
@@ -295,10 +295,39 @@ def shield_settings(config: PlannerConfig) -> tuple[ShieldConfig, VehicleProfile
     return (getattr(config, "shield", None) or _DEFAULT_SHIELD, getattr(config, "vehicle", None) or _DEFAULT_VEHICLE)
 
 
-def _shielded(out: PlanOutcome, state: WorldState, road: RoadModel, config: PlannerConfig) -> PlanOutcome:
-    """Every plan, solved or fallback, through the RSS shield (``planner/shield.py``)."""
+def _shielded(out: PlanOutcome, state: WorldState, road: RoadModel, config: PlannerConfig,
+              warm: WarmStart | None = None) -> PlanOutcome:
+    """Every plan, solved or fallback, through the RSS shield (``planner/shield.py``), which starts
+    a lateral response from the lateral acceleration of the step just executed (``warm.applied``).
+    A plan the shield changed is what the car executes: its first step's lateral acceleration
+    becomes the ego's ``applied`` one, the next plan's u_{-1} (else the next game's jerk bound,
+    and the next abort, would start from the game's own plan, which was not driven)."""
     shield, vehicle = shield_settings(config)
-    return replace(out, plan=shield_plan(out.plan, state, road, shield, vehicle))
+    ego = out.plan.ego
+    a_lat_now = float(warm.applied[ego][1]) if warm is not None and ego in warm.applied else 0.0
+    plan = shield_plan(out.plan, state, road, shield, vehicle, a_lat_now)
+    next_warm = out.warm
+    if plan.shield is not None and plan.shield.intervened and next_warm is not None and ego in next_warm.applied:
+        ay = executed_lat_accel(plan, state)
+        if math.isfinite(ay):
+            u = next_warm.applied[ego].copy()
+            u[1] = ay
+            next_warm = replace(next_warm, applied={**next_warm.applied, ego: u})
+    return replace(out, plan=plan, warm=next_warm)
+
+
+def executed_lat_accel(plan: Plan, state: WorldState) -> float:
+    """The acceleration along the network's y [m/s2] over the first step of ``plan`` (the car
+    follows the plan exactly): the change of ``speed sin(heading)`` from the ego's state to the
+    plan's first point, over its time step; NaN without one."""
+    ego = state.by_id().get(plan.ego)
+    if ego is None or not plan.trajectory:
+        return math.nan
+    p0 = plan.trajectory[0]
+    dt = p0.t - state.time
+    if not dt > 0:
+        return math.nan
+    return (p0.speed * math.sin(p0.heading) - ego.speed * math.sin(ego.heading)) / dt
 
 
 def fallback_outcome(state: WorldState, ego_id: str, config: PlannerConfig, reason: str) -> PlanOutcome:

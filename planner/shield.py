@@ -543,12 +543,15 @@ def _abort_target(path: _Path, road: RoadModel | None) -> tuple[np.ndarray, np.n
     return np.full(K, min(pool, key=lambda c: abs(c - y0))), np.zeros(K)
 
 
-def _lateral_return(path: _Path, y_star: np.ndarray, vy_star: np.ndarray, omega: float, a_lat: float, jerk: float):
+def _lateral_return(path: _Path, y_star: np.ndarray, vy_star: np.ndarray, omega: float, a_lat: float, jerk: float,
+                    ay0: float = 0.0):
     """Critically damped tracking of (y*, vy*) [K] from the path's start: y [K], vy [K]; lateral
-    acceleration within ``a_lat`` [m/s2], its change within ``jerk`` [m/s3]."""
+    acceleration within ``a_lat`` [m/s2], its change within ``jerk`` [m/s3] from ``ay0``, the
+    lateral acceleration the car has (that of the step just executed: started from 0 at every
+    replan, an abort under way would brake its lateral speed by only ``jerk dt`` per step)."""
     t, ys, vys = path.t.tolist(), y_star.tolist(), vy_star.tolist()
     y, vy = [float(path.y[0])], [float(path.vy[0])]
-    ay, w2, c = 0.0, omega * omega, 2.0 * omega
+    ay, w2, c = float(ay0) if math.isfinite(ay0) else 0.0, omega * omega, 2.0 * omega
     for k in range(len(t) - 1):
         dt = t[k + 1] - t[k]
         want = -w2 * (y[k] - ys[k]) - c * (vy[k] - vys[k])
@@ -756,10 +759,13 @@ def _min_margin(chk: ShieldCheck, resp: np.ndarray) -> float | None:
 
 
 def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
-                config: ShieldConfig = _DEFAULT_CONFIG, ego_profile: VehicleProfile = _PASSENGER_CAR) -> Plan:
+                config: ShieldConfig = _DEFAULT_CONFIG, ego_profile: VehicleProfile = _PASSENGER_CAR,
+                a_lat_now: float = 0.0) -> Plan:
     """``plan`` checked by the RSS shield: unchanged with ``shield.intervened`` False when it is
     safe, else with its trajectory replaced by the proper response (module docstring). The
-    report's ``min_margin_m`` is that of the plan sent, over the vehicles the ego answers for."""
+    report's ``min_margin_m`` is that of the plan sent, over the vehicles the ego answers for.
+    ``a_lat_now`` [m/s2]: the ego's acceleration along the network's y over the step just
+    executed (a lane-change abort's lateral response starts from it)."""
     if not config.enabled or not plan.trajectory:
         return plan
     ego = state.by_id()[plan.ego]
@@ -776,7 +782,7 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
     lat_caused = np.zeros_like(chk.ahead)
     abort_path = None
     ya, vya = _lateral_return(path, *_abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
-                              RELEASE_MARGIN * ego_profile.jerk_max)
+                              RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
     if np.max(np.abs(ya - path.y)) > 0.1:  # the plan leaves its lane: would staying in it be safe?
         abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
         lat_abort = _lat_margin(ya[:K], abort_path.vy_lane[:K], ego.width, _cut(o, slice(None, K)), p)

@@ -194,3 +194,23 @@ def test_every_player_plans_its_lateral_acceleration_within_the_comfort_limit():
     for k in range(len(comfort.spec.ids)):
         assert np.max(np.abs(_normal_accel(comfort, k))) <= p.a_lat_comfort + 1e-6
     assert p.a_lat_comfort + 0.2 < np.max(np.abs(_normal_accel(hard))) <= p.a_lat_max + 1e-6
+
+
+def test_a_plan_the_shield_changed_is_the_next_plan_s_previous_control():
+    """The shield aborts the merge of the ego-goes-first scene: what the car executes is the
+    shield's plan, so its first lateral acceleration (not the game's) is carried as the ego's
+    u_{-1} (the next game's jerk bound and the next abort start from it)."""
+    from riskgame.planner.core import executed_lat_accel
+
+    sc = scene((100.0, -4.8, 24.0), (85.0, -1.6, 24.0))
+    out = plan_step(sc, "ego", ROAD, CFG, {})
+    assert out.plan.shield.intervened and out.plan.shield.rule == "lane_change_abort"
+    game_ay = float(out.result.U[0, 1])
+    sent_ay = executed_lat_accel(out.plan, sc)
+    assert abs(game_ay - sent_ay) > 0.1  # the abort does not steer as the game planned
+    assert out.warm.applied["ego"][1] == pytest.approx(sent_ay, abs=1e-12)
+    # a plan the shield leaves alone carries the game's own control: the same first step
+    free = plan_step(scene((100.0, -1.6, 25.0)), "ego", ROAD, CFG, {})
+    assert not free.plan.shield.intervened
+    assert free.warm.applied["ego"][1] == pytest.approx(float(free.result.U[0, 1]), abs=1e-12)
+    assert executed_lat_accel(free.plan, scene((100.0, -1.6, 25.0))) == pytest.approx(float(free.result.U[0, 1]), abs=1e-6)

@@ -544,3 +544,43 @@ def test_the_along_path_limit_bounds_what_the_heading_bound_adds_to_the_speed_ch
     assert s[-1] < 1e-9
     np.testing.assert_allclose(np.diff(xl), 0.5 * (vxl[1:] + vxl[:-1]) * DT, atol=1e-12)
     np.testing.assert_allclose(np.diff(yl), 0.5 * (vyl[1:] + vyl[:-1]) * DT, atol=1e-12)
+
+
+def _replan_abort(a_lat_from_previous: bool, steps: int = 10):
+    """An abort replanned every step, the car following each plan's first step (as SUMO does):
+    halfway over at 1.2 m/s toward lane 1, a car alongside in it, the same lane change planned
+    again each step. Returns the car's y per step and its lateral acceleration per step."""
+    from riskgame.planner.core import executed_lat_accel
+
+    vy, ay = 1.2, 0.0
+    ego = car("ego", 100.0, 0.0, math.hypot(30.0, vy), heading=math.atan2(vy, 30.0), role="ego")
+    ys, ays = [ego.y], []
+    for k in range(steps):
+        t = k * DT
+        state = world(ego, car("h2", 98.0 + 30.0 * t, 1.6, 30.0), time=t)
+        pts = tuple(TrajectoryPoint(t=t + p.t, x=ego.x + (p.x - 100.0), y=ego.y + (p.y - 0.0), speed=p.speed,
+                                    heading=p.heading) for p in lane_change(100.0, 0.0, 1.6 - ego.y, 30.0, duration=1.5))
+        plan = Plan(world="w", ego="ego", step=k, time=t, dt=DT, trajectory=pts)
+        out = shield_plan(plan, state, ROAD, a_lat_now=ay if a_lat_from_previous else 0.0)
+        assert out.shield.intervened and out.shield.rule == "lane_change_abort", (k, ego.y)
+        ay = executed_lat_accel(out, state)
+        p0 = out.trajectory[0]
+        ego = car("ego", p0.x, p0.y, p0.speed, heading=p0.heading, role="ego")
+        ys.append(ego.y)
+        ays.append(ay)
+    return np.array(ys), np.array(ays)
+
+
+def test_an_abort_replanned_every_step_keeps_braking_its_lateral_speed():
+    """Each replan's abort starts from the lateral acceleration the car has (the step just
+    executed), so it brakes the lateral speed at up to a_lat_comfort within the jerk bound; from 0
+    at every replan it got only jerk * dt per step (0.8 m/s2) and crept on toward the car alongside."""
+    ys, ays = _replan_abort(True)
+    assert np.max(np.abs(ays)) <= CAR.a_lat_comfort + 1e-9
+    assert np.max(np.abs(np.diff(ays))) / DT <= RELEASE_MARGIN * CAR.jerk_max + 1e-6  # within the jerk bound
+    assert np.min(ays) < -0.9 * CAR.a_lat_comfort  # it reaches the comfort braking
+    # stopped within the jerk-limited comfort stop of 1.2 m/s: about v^2 / (2 a) + the ramp
+    ramp = CAR.a_lat_comfort / (RELEASE_MARGIN * CAR.jerk_max)
+    assert ys.max() - ys[0] <= 1.2 ** 2 / (2 * CAR.a_lat_comfort) + 1.2 * ramp + 0.02
+    creeping, _ = _replan_abort(False)
+    assert creeping.max() - creeping[0] > ys.max() - ys[0] + 0.1  # the old behaviour: farther toward h2
