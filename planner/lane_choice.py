@@ -94,6 +94,11 @@ def ego_criterion(outcome: PlanOutcome) -> tuple[float, float]:
     return path + premium, premium
 
 
+def state_step(out: PlanOutcome) -> int:
+    """The step an outcome was planned for."""
+    return out.plan.step
+
+
 def _aged(warm: WarmStart | None, step: int, max_age: int = 20) -> WarmStart | None:
     """A warm start made at an earlier step, shifted to answer ``step`` (None if too old or newer)."""
     if warm is None:
@@ -166,7 +171,20 @@ class LaneChooser:
             self._warm.pop(key, None)
         return out
 
+    def _driven(self, out: PlanOutcome) -> PlanOutcome:
+        """``out`` is the plan the car drives: every candidate's warm start of this step carries
+        its executed controls as ``applied`` (the next plans' u_{-1} and the shield's lateral
+        start), not its own first controls, which were never driven."""
+        applied = out.warm.applied if out.warm is not None else {}
+        for key, w in self._warm.items():
+            if w is not out.warm and w.step == state_step(out):
+                self._warm[key] = replace(w, applied=applied)
+        return out
+
     def __call__(self, state: WorldState, estimates: dict[str, HumanEstimate]) -> PlanOutcome:
+        return self._driven(self._choose(state, estimates))
+
+    def _choose(self, state: WorldState, estimates: dict[str, HumanEstimate]) -> PlanOutcome:
         ego = state.by_id()[self.ego_id]
         current = self.road.nearest_lane(ego.y)
         if current < 0:  # on a ramp: no choice here

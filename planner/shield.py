@@ -551,7 +551,8 @@ def _lateral_return(path: _Path, y_star: np.ndarray, vy_star: np.ndarray, omega:
     replan, an abort under way would brake its lateral speed by only ``jerk dt`` per step)."""
     t, ys, vys = path.t.tolist(), y_star.tolist(), vy_star.tolist()
     y, vy = [float(path.y[0])], [float(path.vy[0])]
-    ay, w2, c = float(ay0) if math.isfinite(ay0) else 0.0, omega * omega, 2.0 * omega
+    ay = min(max(float(ay0), -a_lat), a_lat) if math.isfinite(ay0) else 0.0  # the box wins, both sides
+    w2, c = omega * omega, 2.0 * omega
     for k in range(len(t) - 1):
         dt = t[k + 1] - t[k]
         want = -w2 * (y[k] - ys[k]) - c * (vy[k] - vys[k])

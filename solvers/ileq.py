@@ -245,7 +245,7 @@ def _noise_factors(W: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
         n = W.shape[0]
         f = tuple(_frozen(a) for a in (psd_factor(np.broadcast_to(W, (T, n, n))), psd_factor(np.zeros((n, n)))))
         if len(_FACTORS) >= 16:
-            _FACTORS.pop(next(iter(_FACTORS)))
+            _FACTORS.pop(next(iter(_FACTORS), None), None)  # threads may race here: never a KeyError
         _FACTORS[key] = f
     return f
 
@@ -266,7 +266,7 @@ def _check_effort(R: np.ndarray, m: tuple[int, ...]) -> None:
         if not np.allclose(Rii, Rii.T) or np.min(np.linalg.eigvalsh(Rii)) <= 0:
             raise ValueError(f"R: R^ii is not symmetric positive definite (player {i})")
     if len(_EFFORT_OK) >= 64:
-        _EFFORT_OK.pop(next(iter(_EFFORT_OK)))
+        _EFFORT_OK.pop(next(iter(_EFFORT_OK), None), None)
     _EFFORT_OK[key] = True
 
 

@@ -111,3 +111,18 @@ def test_bad_arguments():
         LaneChooser("ego", ROAD, UNTIMED, decision_horizon=1)
     with pytest.raises(ValueError):
         LaneChooser("ego", ROAD, UNTIMED, arrive_tol_m=0.0)
+
+
+def test_every_candidate_carries_the_controls_that_were_driven():
+    """At a decision step each candidate lane is planned, but only the chosen plan is driven:
+    every candidate's warm start carries the driven plan's first controls as ``applied`` (the next
+    plans' u_{-1} and the shield's lateral start), not its own, which no car executed."""
+    ch = LaneChooser("ego", ROAD, UNTIMED, decide_every=1, decision_horizon=None)
+    out = ch(scene(), {})
+    assert len(ch._warm) == 3  # the ego's lane and both neighbours were planned
+    own = {key: w for key, w in ch._warm.items() if w is out.warm}
+    assert len(own) == 1
+    for w in ch._warm.values():
+        assert set(w.applied) == set(out.warm.applied)
+        for vid, u in out.warm.applied.items():
+            np.testing.assert_array_equal(w.applied[vid], u)

@@ -584,3 +584,21 @@ def test_an_abort_replanned_every_step_keeps_braking_its_lateral_speed():
     assert ys.max() - ys[0] <= 1.2 ** 2 / (2 * CAR.a_lat_comfort) + 1.2 * ramp + 0.02
     creeping, _ = _replan_abort(False)
     assert creeping.max() - creeping[0] > ys.max() - ys[0] + 0.1  # the old behaviour: farther toward h2
+
+
+def test_an_abort_from_beyond_the_comfort_limit_is_mirror_symmetric():
+    """A lateral acceleration the car has beyond a_lat_comfort (braking at a heading adds to it)
+    is clipped into the box first: aborts to the left and to the right mirror each other."""
+    from riskgame.planner.shield import _lateral_return, _path
+
+    t = np.arange(31) * DT
+    x = 100.0 + 25.0 * t
+    out = []
+    for sign in (1.0, -1.0):
+        path = _path(t, x, sign * (0.5 + 0.9 * t), np.full(31, 25.0), np.full(31, sign * 0.9), ROAD)
+        y, vy = _lateral_return(path, np.full(31, 0.0), np.zeros(31), 1.5, CAR.a_lat_comfort,
+                                RELEASE_MARGIN * CAR.jerk_max, ay0=sign * 3.3)
+        out.append((y, vy))
+    np.testing.assert_allclose(out[0][0], -out[1][0], atol=1e-12)
+    np.testing.assert_allclose(out[0][1], -out[1][1], atol=1e-12)
+    assert np.max(np.abs(np.diff(out[0][1]) / DT)) <= CAR.a_lat_comfort + 1e-9
