@@ -44,7 +44,8 @@ the lane it is leaving). The front car has no longitudinal duty.
 The check and the response
 --------------------------
 The ego's path is the current state (step 0) plus the planned points within ``check_horizon_s``;
-every other vehicle within ``radius_m`` is predicted to keep its heading and speed, or to keep
+every other vehicle within ``radius_m`` is predicted to keep its heading and speed (a lane change
+ending at the next lane centre, ``_lane_change_ends``), or to keep
 braking at its observed deceleration until it stops (a braking leader is extrapolated, an
 accelerating one is not). At every step and for every vehicle the RSS margins are computed with
 the ego's *planned* speed and lateral velocity (the worst case of the others is in the formulas).
@@ -377,7 +378,36 @@ def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldC
     v = sp - b_obs * tt
     c, sn = np.cos(hd), np.sin(hd)
     x, y, vx, vy = x0 + s * c, y0 + s * sn, v * c, v * sn
+    y, vy = _lane_change_ends(road, y0, sn, y, vy)
     return _Others(ids, x, y, vx, vy, _lane_vy(road, x, y, vx, vy), ln, wd, np.maximum(p.b_max_other, b_obs), alat)
+
+
+def _lane_change_ends(road: RoadModel | None, y0: np.ndarray, sn: np.ndarray, y: np.ndarray, vy: np.ndarray):
+    """A car on the road's lanes moving across them is predicted to end its lane change at the
+    next lane centre in its direction of motion (then keep that lane), not to drift on across the
+    road: y, vy [K, N] clipped there. (Extrapolated at its heading, a car changing into the lane
+    beside the ego was predicted to be past that lane's centre and clear of the ego within a
+    second, while it stopped at the centre: a human rear-ended a slow ego that changed into the
+    same lane just ahead of it, lane-changes grid, highway seed 10.) Cars on the on-ramp's curve
+    (below the lanes) are left as they are."""
+    if road is None or not road.lane_y:
+        return y, vy
+    centres = np.sort(np.asarray(road.lane_y, dtype=float))
+    tol = 0.01  # [m] a car this close to a centre is on it: its next centre is the following one
+    target = np.full(y0.shape, np.nan)
+    for i, (yi, si) in enumerate(zip(y0, sn)):
+        if not (road.y_min <= yi <= road.y_max) or si == 0.0:
+            continue
+        beyond = centres[centres > yi + tol] if si > 0 else centres[centres < yi - tol]
+        if beyond.size:
+            target[i] = beyond[0] if si > 0 else beyond[-1]
+    has = np.isfinite(target)
+    if not has.any():
+        return y, vy
+    up = (sn > 0)[None, :]
+    tg = np.where(has, target, 0.0)[None, :]
+    past = has[None, :] & np.where(up, y >= tg, y <= tg)
+    return np.where(past, tg, y), np.where(past, 0.0, vy)
 
 
 def _lane_vy(road: RoadModel | None, x, y, vx, vy):

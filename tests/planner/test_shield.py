@@ -602,3 +602,25 @@ def test_an_abort_from_beyond_the_comfort_limit_is_mirror_symmetric():
     np.testing.assert_allclose(out[0][0], -out[1][0], atol=1e-12)
     np.testing.assert_allclose(out[0][1], -out[1][1], atol=1e-12)
     assert np.max(np.abs(np.diff(out[0][1]) / DT)) <= CAR.a_lat_comfort + 1e-9
+
+
+def test_another_car_s_lane_change_is_predicted_to_end_at_the_next_lane_centre():
+    """A car changing lanes (1.3 m/s across, from lane 1 toward lane 0's centre at -1.6) is
+    predicted to stop there and keep that lane, not to drift on across the road; a car on a lane
+    centre keeping its lane, and one on the on-ramp's curve below the lanes, are left as they are."""
+    from riskgame.planner.shield import _others
+
+    vy = 1.3
+    ego = car("ego", 100.0, 1.6, 25.0, role="ego")
+    changing = car("h1", 90.0, -0.5, math.hypot(25.0, vy), heading=-math.atan2(vy, 25.0))
+    keeping = car("h2", 120.0, 1.6, 25.0)
+    ramp = car("h3", 60.0, -6.0, 20.0, heading=0.2)
+    t = np.arange(31) * DT
+    o = _others(world(ego, changing, keeping, ramp), ego, t, rss_params(ShieldConfig(), CAR), ShieldConfig(), MERGE)
+    i, k, r = (o.ids.index(v) for v in ("h1", "h2", "h3"))
+    assert o.y[:, i].min() == pytest.approx(-1.6) and o.y[-1, i] == pytest.approx(-1.6)
+    reached = np.flatnonzero(o.y[:, i] <= -1.6 + 1e-12)[0]
+    assert 0.7 < t[reached] < 1.0  # 1.1 m at 1.3 m/s
+    assert np.all(o.vy[reached:, i] == 0.0) and np.all(o.vy[:reached, i] < 0)
+    np.testing.assert_allclose(o.y[:, k], 1.6)
+    np.testing.assert_allclose(o.y[:, r], -6.0 + 20.0 * t * math.sin(0.2))  # the ramp: at its heading
