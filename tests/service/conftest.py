@@ -64,7 +64,11 @@ def live_planner():
                             plans.put(AssertionError(f"a published plan did not decode: {exc!r}"))
 
                     sub = client.declare_subscriber(keys.plan_key(config.world, config.ego), on_plan)
-                    pub = client.declare_publisher(keys.state_key(config.world))
+                    # BLOCK: the tests send hostile payloads of 100 KB and more; with zenoh's default
+                    # (DROP) a loaded machine lost such a sample and the valid state behind it (a
+                    # fresh-clone CI run: neither was counted by the service, 'no plan for step 7')
+                    pub = client.declare_publisher(keys.state_key(config.world),
+                                                   congestion_control=zenoh.CongestionControl.BLOCK)
                     if first_state is not None:  # the subscription is up once a plan answers a state
                         for _ in range(100):
                             put_json(pub, None, encode_state(first_state))

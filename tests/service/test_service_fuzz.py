@@ -151,7 +151,7 @@ def planner_network():
             plans: queue.Queue = queue.Queue()
             sub = client.declare_subscriber(keys.plan_key("default", "ego"),
                                             lambda s: plans.put(decode_plan(s.payload.to_bytes())))
-            pub = client.declare_publisher(keys.state_key("default"))
+            pub = client.declare_publisher(keys.state_key("default"), congestion_control=zenoh.CongestionControl.BLOCK)
             # the subscription is up once a plan answers a state
             for _ in range(100):
                 put_json(pub, None, encode_state(_state(1)))
