@@ -94,11 +94,6 @@ def ego_criterion(outcome: PlanOutcome) -> tuple[float, float]:
     return path + premium, premium
 
 
-def state_step(out: PlanOutcome) -> int:
-    """The step an outcome was planned for."""
-    return out.plan.step
-
-
 def _aged(warm: WarmStart | None, step: int, max_age: int = 20) -> WarmStart | None:
     """A warm start made at an earlier step, shifted to answer ``step`` (None if too old or newer)."""
     if warm is None:
@@ -177,7 +172,7 @@ class LaneChooser:
         start), not its own first controls, which were never driven."""
         applied = out.warm.applied if out.warm is not None else {}
         for key, w in self._warm.items():
-            if w is not out.warm and w.step == state_step(out):
+            if w is not out.warm and w.step == out.plan.step:
                 self._warm[key] = replace(w, applied=applied)
         return out
 

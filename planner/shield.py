@@ -394,14 +394,11 @@ def _lane_change_ends(road: RoadModel | None, y0: np.ndarray, sn: np.ndarray, y:
         return y, vy
     centres = np.sort(np.asarray(road.lane_y, dtype=float))
     tol = 0.01  # [m] a car this close to a centre is on it: its next centre is the following one
-    target = np.full(y0.shape, np.nan)
-    for i, (yi, si) in enumerate(zip(y0, sn)):
-        if not (road.y_min <= yi <= road.y_max) or si == 0.0:
-            continue
-        beyond = centres[centres > yi + tol] if si > 0 else centres[centres < yi - tol]
-        if beyond.size:
-            target[i] = beyond[0] if si > 0 else beyond[-1]
-    has = np.isfinite(target)
+    above = np.searchsorted(centres, y0 + tol, side="right")  # the first centre above y0 + tol
+    below = np.searchsorted(centres, y0 - tol, side="left") - 1  # the last centre below y0 - tol
+    idx = np.where(sn > 0, above, below)
+    has = (road.y_min <= y0) & (y0 <= road.y_max) & (sn != 0.0) & (idx >= 0) & (idx < centres.size)
+    target = np.where(has, centres[np.clip(idx, 0, centres.size - 1)], np.nan)
     if not has.any():
         return y, vy
     up = (sn > 0)[None, :]
