@@ -95,18 +95,18 @@ HIGHWAYENV_VEHICLES = 24
 def plan_runs(seeds_per_condition: int = 2, *, sources: Sequence[str] = SOURCES, first_seed: int = 100,
               sumo_lanes: Sequence[int] = SUMO_LANES, sumo_densities: Sequence[float] = SUMO_DENSITIES,
               merge_densities: Sequence[float] = MERGE_DENSITIES, he_lanes: Sequence[int] = HIGHWAYENV_LANES,
-              he_densities: Sequence[float] = HIGHWAYENV_DENSITIES) -> list[ValidationRun]:
+              he_densities: Sequence[float] = HIGHWAYENV_DENSITIES, first_he_seed: int = 0) -> list[ValidationRun]:
     """Every condition of the chosen sources with ``seeds_per_condition`` consecutive seeds each.
 
     SUMO seeds start at ``first_seed`` (100: held out from the calibration, seeds 0-7, and the
-    tuning, 200-211) and count up over all SUMO runs; highway-env seeds start at 0.
+    tuning, 200-211) and count up over all SUMO runs; highway-env seeds start at ``first_he_seed``.
     """
     unknown = sorted(set(sources) - set(SOURCES))
     if unknown:
         raise ValueError(f"unknown source(s) {', '.join(unknown)} (known: {', '.join(SOURCES)})")
     runs: list[ValidationRun] = []
     seed = first_seed
-    he_seed = 0
+    he_seed = first_he_seed
     for k in range(seeds_per_condition):
         if "sumo-highway" in sources:
             for lanes in sumo_lanes:

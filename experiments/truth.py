@@ -4,8 +4,9 @@ SUMO humans have no theta; they have one aggressiveness ``a`` in [0, 1] that set
 (``sumo_scenarios.population``). The experiments need a theta for them (the "true theta" the
 baseline compares against, the theta_2 of the merge grid), so this module fixes one, through the
 paper's relation M (``models/data/risk_map_paper_prior.json``: theta = 3.65 - 0.76 zeta, Chandra
-et al. 2022 Fig. 3a). It is a fixed modelling choice of the experiments, deliberately not the
-calibrated map the planner loads (whose fit on our closed loop is flat, ``docs/calibration.md``)::
+et al. 2022 Fig. 3a). It is a fixed modelling choice of the experiments, deliberately not the map
+the planner loads: that map is fitted to estimate this truth from measured CMetric
+(``riskgame calibrate --source population``, ``docs/calibration.md``)::
 
     zeta_nominal(a) = ZETA_MIN + (ZETA_MAX - ZETA_MIN) * a        (CMetric's range [3, 8], spread
                                                                    linearly over the population)

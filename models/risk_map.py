@@ -14,9 +14,11 @@ when it clusters zeta alone, the default).
 ``RiskMap.theta`` clamps to the range the planner can solve, ``[theta_min, theta_max]`` (large
 positive theta brings on the neurotic breakdown of the risk-sensitive recursion), and says whether
 it clamped. A map is a small JSON file (schema ``riskgame.risk_map/1``) carrying its provenance. The
-shipped default (``models/data/risk_map_default.json``) is the output of ``riskgame calibrate``
-(``docs/calibration.md``: on the highway scenario the fitted relation is flat, R^2 ~ 0.01, and the
-file's provenance warns so); the paper's prior ships as ``models/data/risk_map_paper_prior.json``.
+shipped default (``models/data/risk_map_default.json``) is the output of ``riskgame calibrate
+--source population`` (``docs/calibration.md``: fitted on SUMO humans of known aggressiveness, driver
+definition, R^2 0.58); the planner-driven calibration (flat on our closed loop, R^2 ~ 0.01) ships as
+``models/data/risk_map_planner_calibration.json``, the paper's prior as
+``models/data/risk_map_paper_prior.json``.
 """
 
 from __future__ import annotations

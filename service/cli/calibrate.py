@@ -1,4 +1,5 @@
-"""``riskgame calibrate``: regenerate the zeta -> theta map from planner-driven highway runs.
+"""``riskgame calibrate``: regenerate the zeta -> theta map from planner-driven highway runs, or
+(``--source population``) from SUMO's humans of known aggressiveness.
 
 Runs the grid of ``experiments/calibration.py`` on the sweep engine (``experiments/sweep.py``: a
 Dask cluster of ``--jobs`` worker processes, or ``--scheduler``; cached per run in ``--cache`` so an
@@ -27,7 +28,16 @@ def add_parser(sub) -> None:
                        description="The planner drives the ego on the highway scenario with a fixed theta per run "
                                    "over a grid of thetas and traffic conditions; the ego's CMetric zeta and its "
                                    "theta give the map theta = beta1 zeta + beta0 and its KMeans classes "
-                                   "(Chandra et al. ICRA 2022, Fig. 3a).")
+                                   "(Chandra et al. ICRA 2022, Fig. 3a). --source population fits the map on SUMO's "
+                                   "human drivers instead, whose aggressiveness is known "
+                                   "(experiments/population_calibration.py): the shipped map.")
+    p.add_argument("--source", choices=("planner", "population"), default="planner",
+                   help="planner: planner-driven runs over --grid (default); population: SUMO humans of known "
+                        "aggressiveness on the highway (2-4 lanes, two densities) and the merge, seeds from 300")
+    p.add_argument("--seeds-per-condition", type=int, default=6,
+                   help="--source population: seeds per traffic condition; the last is held out (default 6)")
+    p.add_argument("--other-simulator", action="store_true",
+                   help="--source population: also score highway-env drivers (never fitted)")
     p.add_argument("--out", metavar="FILE", default=None,
                    help="risk map JSON to write (default: the shipped map, models/data/risk_map_default.json)")
     p.add_argument("--figure", metavar="FILE", default=None, help="PNG to write (default: --out with .png)")
@@ -42,8 +52,9 @@ def add_parser(sub) -> None:
                    help="small: 5 thetas x 4 traffic conditions, 40 s runs (~6 min at --jobs 2); "
                         "full: 11 thetas x 8 conditions, 60 s runs (~30 min at --jobs 2); "
                         "dense: 11 thetas x 6 seeds in the lane-changes traffic (3 lanes, 20 humans, 30 veh/km/lane)")
-    p.add_argument("--cache", metavar="DIR", default="out/calibration/cells",
-                   help="one JSON per run; runs found here are not repeated (default out/calibration/cells)")
+    p.add_argument("--cache", metavar="DIR", default=None,
+                   help="one JSON per run; runs found here are not repeated (default out/calibration/cells, "
+                        "with --source population out/calibration/population)")
     p.add_argument("--duration", type=float, default=None, help="[s] simulated per run (default: the grid's)")
     p.add_argument("--thetas", metavar="LIST", default=None, help="comma-separated thetas instead of the grid's")
     p.add_argument("--conditions", metavar="LIST", default=None,
@@ -154,6 +165,81 @@ def format_result(cal, run, out: Path, figure: Path, points: Path) -> str:
     return "\n".join(lines)
 
 
+def _population_command(args) -> str:
+    parts = ["riskgame calibrate --source population", f"--seeds-per-condition {args.seeds_per_condition}",
+             f"--jobs {args.jobs}"]
+    if args.other_simulator:
+        parts.append("--other-simulator")
+    for flag, value in (("--out", args.out), ("--figure", args.figure), ("--points", args.points),
+                        ("--cache", args.cache), ("--duration", args.duration), ("--scheduler", args.scheduler)):
+        if value is not None:
+            parts.append(f"{flag} {shlex.quote(str(value))}")
+    return " ".join(parts)
+
+
+def _fmt(x, spec=".2f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+def format_population(cal, n_runs: int, stats, out: Path, figure: Path, points: Path) -> str:
+    s, m = cal.summary, cal.risk_map
+    lines = [f"riskgame calibrate --source population: {n_runs} runs ({stats.computed} computed, {stats.cached} "
+             f"cached) in {stats.wall_s:.0f} s; CMetric {m.cmetric_definition}, humans with confidence >= "
+             f"{s['min_confidence']:g} ({s['humans_below_confidence']} below it left out)",
+             f"  theta = {m.beta1:+.4f} * zeta {m.beta0:+.4f}   R^2 = {m.r2:.4f}   ({s['train']['n']} humans)"]
+    for name, key in (("fitted humans", "train"), ("held-out SUMO humans", "test"),
+                      ("highway-env drivers (never fitted)", "other_simulator")):
+        t = s.get(key)
+        if not t or not t.get("n"):
+            continue
+        lines.append(f"  {name}: n {t['n']}, R^2 {_fmt(t['r2'])}, theta RMSE {t['rmse_theta']:.2f}, Spearman(zeta, a) "
+                     f"{_fmt(t['spearman_zeta_a'])}, 4-class accuracy {t['class_accuracy']:.2f} (largest class "
+                     f"{t['class_chance']:.2f}), side accuracy {t['side_accuracy']:.2f}")
+    lines.append("  class boundaries (zeta): " + ", ".join(f"{b:.3f}" for b in m.thresholds))
+    for name, (z, th) in zip(m.classes, m.centers):
+        lines.append(f"    {name:<18} centre zeta {z:.3f}, mean theta {th:+.2f}")
+    lines.append(f"  map: {out}\n  figure: {figure}\n  points: {points}")
+    return "\n".join(lines)
+
+
+def run_population_source(args, out: Path, figure: Path, points: Path) -> int:
+    from riskgame.experiments.figures import plot_risk_map
+    from riskgame.experiments.population_calibration import run_population
+
+    if args.seeds_per_condition < 2:
+        raise UserError("--seeds-per-condition must be at least 2 (the last repetition is held out)")
+    if args.duration is not None and not args.duration > 0:
+        raise UserError("--duration must be positive")
+    if args.other_simulator:
+        from riskgame.experiments.highwayenv_population import available
+
+        if (why := available()) is not None:
+            raise UserError(f"--other-simulator: {why}")
+    from riskgame.experiments.sweep import SweepError
+
+    print(f"riskgame calibrate --source population: {args.seeds_per_condition} seeds per traffic condition, "
+          f"--jobs {args.jobs}, cache {args.cache}", flush=True)
+    try:
+        cal, runs, stats, records = run_population(
+            args.seeds_per_condition, other_simulator=args.other_simulator, jobs=args.jobs, cache_dir=args.cache,
+            scheduler=args.scheduler, progress=not args.no_progress, command=_population_command(args),
+            duration_s=60.0 if args.duration is None else args.duration)
+    except ValueError as exc:
+        raise UserError(f"cannot fit the map: {exc}") from None
+    except SweepError as exc:
+        raise UserError(f"runs failed: {exc}") from None
+    cal.risk_map.save(out)
+    plot_risk_map(cal.risk_map, cal.train, cal.test, figure)
+    points.write_text(json.dumps({"schema": "riskgame.population_calibration_points/1", "summary": cal.summary,
+                                  "runs": [{"run": r["run"], "humans": [{k: h[k] for k in
+                                                                         ("id", "aggressiveness", "zeta",
+                                                                          "confidence", "windows")}
+                                                                        for h in r["humans"]]}
+                                           for r in records]}, indent=1) + "\n")
+    print(format_population(cal, len(runs), stats, out, figure, points))
+    return 0
+
+
 def run(args) -> int:
 
     from riskgame.experiments.calibration import fit_calibration, run_grid
@@ -170,6 +256,10 @@ def run(args) -> int:
             p.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise UserError(f"{p.parent}: {exc.strerror}") from None
+    if args.source == "population":
+        args.cache = args.cache or "out/calibration/population"
+        return run_population_source(args, out, figure, points)
+    args.cache = args.cache or "out/calibration/cells"
     cells = grid.cells()
     print(f"riskgame calibrate: grid {grid.name}: {len(grid.thetas)} thetas x {len(grid.conditions)} traffic "
           f"conditions = {len(cells)} runs of {grid.settings.duration_s:g} s, --jobs {args.jobs}, cache {args.cache}",

@@ -9,12 +9,17 @@ import pytest
 
 from riskgame.models.behaviour import id_sort_key
 from riskgame.models.cmetric import NOT_ENOUGH_CONTEXT
-from riskgame.models.risk_map import default_risk_map, fit_risk_map
+from pathlib import Path
+
+import riskgame.models as _models
+from riskgame.models.risk_map import default_risk_map, fit_risk_map, load_risk_map
 from riskgame.models.scene import VehicleState, WorldState
 from riskgame.models.trajectory_io import LOG_COLUMNS
 from riskgame.planner.cmetric_source import CMetricTheta
 from riskgame.planner.history import History
 from riskgame.service.cli import main
+
+PLANNER_MAP = Path(_models.__file__).parent / "data" / "risk_map_planner_calibration.json"  # paper definition
 
 DT = 0.1  # [s]
 HISTORY_FRAMES = 51  # the planner service's 5 s history (service/planner_node.py)
@@ -59,7 +64,7 @@ def test_the_service_and_riskgame_cmetric_give_the_same_class(tmp_path, rng, cap
     history = History(HISTORY_FRAMES)
     for s, vs in enumerate(frames):
         history.push(WorldState(world="w", step=s, time=s * DT, dt=DT, vehicles=tuple(vs)))
-    risk_map, map_path = driver_map(tmp_path) if definition == "driver" else (default_risk_map(), None)
+    risk_map, map_path = driver_map(tmp_path) if definition == "driver" else (load_risk_map(PLANNER_MAP), PLANNER_MAP)
     source = CMetricTheta(risk_map)  # the definition follows the map, as riskgame cmetric's default
     online = source(history, [v.id for v in frames[0]])
     # the same frames the service keeps (its last 5 s), through the command line
@@ -101,10 +106,10 @@ def test_cli_orders_numeric_ids_as_numbers_and_takes_the_definition(tmp_path, rn
     assert out["estimator"]["definition"] == "paper" and out["estimator"]["radius_m"] == 25.0
     assert out["estimator"]["window_s"] == 4.0
     assert set(out["vehicles"]["3"]["parts"]) == {"overspeeding", "overtaking", "sudden_lane_change", "weaving"}
-    assert main(["cmetric", str(path), "--definition", "driver"]) == 0
+    assert main(["cmetric", str(path), "--definition", "paper"]) == 0
     captured = capsys.readouterr()
-    assert captured.out.splitlines()[0].startswith("definition driver, window 5 s")
-    assert "fitted on the paper definition" in captured.err  # the shipped map predates the driver definition
+    assert captured.out.splitlines()[0].startswith("definition paper, window 5 s")
+    assert "fitted on the driver definition" in captured.err  # the shipped map's zetas are the driver definition's
     assert main(["cmetric", str(path), "--radius", "-1"]) == 2
     assert "--radius" in capsys.readouterr().err
     assert sorted(["h10", "h2", "10", "9", "a"], key=id_sort_key) == ["9", "10", "a", "h2", "h10"]
@@ -114,8 +119,10 @@ def test_a_map_names_the_definition_it_was_fitted_on(tmp_path):
     z = np.linspace(3.5, 7.5, 20)
     fitted = fit_risk_map(z, -z, {"seeds": "synthetic"}, command="test")
     assert fitted.cmetric_definition == "driver"  # the default definition, as score_log's
-    assert default_risk_map().cmetric_definition == "paper"  # shipped before the driver definition existed
-    assert CMetricTheta(default_risk_map()).params.definition == "paper"
+    assert default_risk_map().cmetric_definition == "driver"  # the population calibration
+    assert CMetricTheta(default_risk_map()).params.definition == "driver"
+    planner_map = load_risk_map(PLANNER_MAP)  # fitted before the driver definition existed: no field
+    assert planner_map.cmetric_definition == "paper" and CMetricTheta(planner_map).params.definition == "paper"
     assert CMetricTheta(fitted).params.definition == "driver"
 
 

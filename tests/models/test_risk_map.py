@@ -131,7 +131,8 @@ def test_paper_prior_ships_beside_the_calibrated_map():
 def test_default_map_is_a_calibration_with_provenance():
     m = default_risk_map()
     p = m.provenance
-    assert p["source"] == "calibration" and p["command"].startswith("riskgame calibrate")
+    assert p["source"] == "population calibration" and p["command"].startswith("riskgame calibrate --source population")
+    assert m.cmetric_definition == "driver" and m.beta1 < 0
     assert p["n_points"] > 0 and p["seeds"]["train_seeds"] and p["package_version"]
     assert m.r2 is not None and 0.0 <= m.r2 <= 1.0
     assert len(m.thresholds) == len(m.classes) - 1
