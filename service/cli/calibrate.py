@@ -247,6 +247,12 @@ def run(args) -> int:
 
     if args.jobs < 1:
         raise UserError("--jobs must be at least 1")
+    if not args.verbose:  # dask's INFO lines (cluster start and stop) would bury the progress and the result
+        import logging
+
+        import distributed  # noqa: F401 - configures its loggers on import; quieten them after
+
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     grid = _grid(args)
     out = Path(args.out) if args.out else _default_map_path()
     figure = Path(args.figure) if args.figure else out.with_suffix(".png")
