@@ -32,6 +32,7 @@ from riskgame.sumo_scenarios.bridge import CoSimulation
 from . import keys
 from .codec import decode_plan, encode_state
 from .counters import RejectCounter
+from .heap import freeze_heap
 from .zenoh_session import LivelinessWatch, declare_decoding_subscriber, declare_json_publisher, put_json, \
     status_queryable
 
@@ -110,6 +111,7 @@ class BridgeNode:
                 if not self._planners.wait_alive(self.pacing.wait_for_planners_s, keys.planner_alive_key(self.world, ego)):
                     _LOG.warning("no planner for ego %s after %.0f s; starting without it", ego,
                                  self.pacing.wait_for_planners_s)
+        freeze_heap()  # no full collection of the start-up's objects (SUMO, the network) mid-step
         dt = self.sim.dt
         t_wall0 = time.perf_counter()
         first = True

@@ -49,6 +49,7 @@ import functools
 import json
 import math
 import numbers
+import operator
 import re
 import sys
 import types
@@ -356,6 +357,8 @@ _VERIFY_REQUIRED = ("max_abs_gain_diff", "max_abs_traj_diff_m", "nash_gap", "ibr
 _MAP_VALUES = {"predictions": Points, "humans": HumanMsg, "routes": RouteMsg, "theta_game": Number | None, "theta_bound": Number | None}
 #: the allowed values of each enumerated field, by its name (for the message)
 _CHOICES = {"role": ROLES, "status": VERIFY_STATUSES}
+#: msgspec's decoder of each message type (:func:`_read_canonical`)
+_DECODERS = {kind: msgspec.json.Decoder(kind) for kind in (StateMsg, PlanMsg, VerifyMsg)}
 
 
 # ---------------------------------------------------------------------------------- encoders
@@ -555,9 +558,8 @@ def decode_plan(payload: bytes) -> Plan:
     return Plan(
         world=msg.world, ego=msg.ego, step=msg.step, time=msg.time, dt=msg.dt,
         trajectory=_trajectory(msg.trajectory),
-        predictions={h: _trajectory(points) for h, points in msg.predictions.items()},
-        humans={h: HumanEstimate(cmetric=e.cmetric, theta=e.theta, cls=e.cls, window_s=e.window_s)
-                for h, e in msg.humans.items()},
+        predictions=msgspec.convert(msg.predictions, _PREDICTIONS, from_attributes=True),
+        humans=msgspec.convert(msg.humans, _HUMANS, from_attributes=True),
         theta_ego=msg.theta_ego, solver=solver, shield=shield,
     )  # fmt: skip
 
@@ -601,8 +603,34 @@ def decode_status(payload: bytes) -> dict:
 
 
 def _read(payload: bytes, schema: str, kind: type):
-    """The message of type ``kind`` in ``payload``: the envelope by :func:`_load`, the fields by msgspec."""
+    """The message of type ``kind`` in ``payload``: the envelope by :func:`_load`, the fields by msgspec;
+    a payload in this codec's own form by :func:`_read_canonical` (the same message, a fifth of the time)."""
+    msg = _read_canonical(payload, kind)
+    if msg is not None:
+        _schema({"schema": msg.schema}, schema)
+        return msg
     return _convert(_load(payload, schema), kind)
+
+
+def _read_canonical(payload: bytes, kind: type):
+    """The message of type ``kind`` in ``payload`` if the payload is exactly what :func:`_write`
+    writes for it (every riskgame sender's form), else None (then :func:`_load` decides).
+
+    msgspec decodes the payload into ``kind`` (JSON types, bounds) and the message is written
+    again: equal bytes mean the payload is compact ASCII JSON with each field once, no unknown
+    field, no duplicate key, no ``NaN``/``Infinity``/overflow and every float in its shortest form,
+    which :func:`_load` and :func:`_convert` accept as the same message (the shortest digits of a
+    float read back to that float in any correct reader). Anything else (other spacing or order,
+    unknown fields, non-ASCII escapes, every hostile payload) goes the full way, so what is
+    accepted and every rejection stay the same."""
+    if not isinstance(payload, bytes) or len(payload) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        msg = _DECODERS[kind].decode(payload)
+        again = _ENCODER.encode(msg)
+    except (msgspec.DecodeError, UnicodeEncodeError, OverflowError, RecursionError):  # ValidationError included
+        return None
+    return msg if again == payload else None
 
 
 def _convert(obj: dict, kind: type):
@@ -612,9 +640,15 @@ def _convert(obj: dict, kind: type):
         raise _validation_error(exc, obj) from None
 
 
+_POINTS = tuple[TrajectoryPoint, ...]
+_PREDICTIONS = dict[str, _POINTS]
+_HUMANS = dict[str, HumanEstimate]
+
+
 def _trajectory(points: list[PointMsg]) -> tuple[TrajectoryPoint, ...]:
-    astuple = msgspec.structs.astuple
-    return tuple(TrajectoryPoint(*astuple(p)) for p in points)
+    """The points as the model's (msgspec builds the frozen dataclasses without their ``__init__``;
+    the fields of :class:`PointMsg` are :class:`TrajectoryPoint`'s, checked already)."""
+    return msgspec.convert(points, _POINTS, from_attributes=True)
 
 
 def _theta_map(values: dict | None | UnsetType, none_is: float) -> dict:
@@ -655,6 +689,9 @@ def _state_rules(msg: StateMsg) -> None:
 
 
 def _increasing(points: list[PointMsg], where: str) -> None:
+    times = [p.t for p in points]
+    if all(map(operator.lt, times, times[1:])):  # finite already (the type's bounds): the usual case, at C speed
+        return
     previous = -math.inf
     for i, p in enumerate(points):
         if not p.t > previous:

@@ -46,6 +46,7 @@ from riskgame.planner.plausibility import StateLimits
 from . import keys
 from .codec import VerifyReport, decode_state, encode_plan, encode_verify
 from .counters import RejectCounter
+from .heap import freeze_heap
 from .verify_worker import VerifyJob, VerifySettings, VerifyWorker, job_from_outcome
 from .zenoh_session import (LivelinessWatch, declare_decoding_subscriber, declare_json_publisher, put_json,
                             status_queryable)
@@ -324,10 +325,12 @@ def dump_game(folder: str, world: str, ego: str, step: int, out) -> None:
 
 
 def plan_for(loop: PlannerLoop, world: str, state: WorldState, reset: bool, check: bool,
-             dump_games: str | None = None) -> EgoPlan:
+             dump_games: str | None = None, keep: list | None = None) -> EgoPlan:
     """Step ``loop`` on ``state`` (after a reset if ``reset``) and encode its plan; never raises
     for one state the loop cannot plan for. ``dump_games``: a folder for the game solved
-    (:func:`dump_game`)."""
+    (:func:`dump_game`). ``keep``: a list the plan's outcome is appended to, for the caller to
+    drop once the plan is out (freeing the solve's arrays and objects takes 0.1-0.2 ms with 3-6
+    humans, which need not stand between a plan and its publication)."""
     ego = loop.ego_id
     try:
         if reset:
@@ -337,6 +340,8 @@ def plan_for(loop: PlannerLoop, world: str, state: WorldState, reset: bool, chec
             out = loop.step(state)
         except StateRefused as err:
             return EgoPlan(ego, state.step, refused=(err.reason, err.detail))
+        if keep is not None:
+            keep.append(out)
         s = out.plan.solver
         if dump_games is not None:
             dump_game(dump_games, world, ego, state.step, out)
@@ -372,6 +377,7 @@ class PlannerService(EgoEndpoint):
                                                 partial(decode_state, limits=self.loop.limits), self._on_state,
                                                 self.rejects)
         _LOG.info("compiled kernels loaded in %.2f s", _warm_up())
+        freeze_heap()  # no full collection of the start-up's objects in the middle of a plan
         self.go_live()
 
     def _on_state(self, state: WorldState, sample) -> None:
@@ -396,7 +402,9 @@ class PlannerService(EgoEndpoint):
             self._new_run = False
             if check is None:
                 check = self._verifier is not None and (self.counters["plans"] + 1) % self.config.verify_every == 0
-        self.publish(plan_for(self.loop, self.config.world, state, reset, check, self.config.dump_games))
+        outcome: list = []
+        self.publish(plan_for(self.loop, self.config.world, state, reset, check, self.config.dump_games, outcome))
+        del outcome[:]  # freed once the plan is out
         self.loop.finish()  # the next plan's bookkeeping, once this one is out
 
     def close(self) -> None:
@@ -450,7 +458,9 @@ def _pool_main(conn, road, planner, make_theta, history_s, limits, world) -> Non
     """A pool process: loads the kernels, then for each ``(state, [(ego, reset, check), ...])``
     steps those egos' loops in order, sending one :class:`EgoPlan` each and then ``None``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when the pool stops
-    conn.send(_warm_up())
+    warm = _warm_up()
+    freeze_heap()  # no full collection of the start-up's objects in the middle of a plan
+    conn.send(warm)
     loops: dict[str, PlannerLoop] = {}
     theta = make_theta()
     while True:
@@ -461,12 +471,14 @@ def _pool_main(conn, road, planner, make_theta, history_s, limits, world) -> Non
         if msg is None:
             return
         state, items = msg
+        outcomes: list = []  # freed once the plans are out
         for ego, reset, check in items:
             loop = loops.get(ego)
             if loop is None:
                 loop = loops[ego] = PlannerLoop(ego, road, planner, theta, history_s=history_s, limits=limits)
-            conn.send(plan_for(loop, world, state, reset, check))
+            conn.send(plan_for(loop, world, state, reset, check, keep=outcomes))
         conn.send(None)
+        del outcomes[:]
         for ego, _, _ in items:  # the next plans' bookkeeping, once these are out
             loops[ego].finish()
 
@@ -530,8 +542,10 @@ class _ThreadPlanner:
             loop = self._loops.get(ego)
             if loop is None:
                 loop = self._loops[ego] = PlannerLoop(ego, road, planner, theta, history_s=history_s, limits=limits)
-            yield plan_for(loop, self._world, state, reset, check)
-            loop.finish()  # once the caller has published this plan
+            outcome: list = []
+            yield plan_for(loop, self._world, state, reset, check, keep=outcome)
+            del outcome[:]  # once the caller has published this plan
+            loop.finish()
 
     def describe_exit(self) -> str:
         return "planning thread failed"
@@ -583,6 +597,7 @@ class MultiPlannerService:
         if config.threads:
             _LOG.info("compiled kernels loaded in %.2f s", _warm_up())
             self._theta = make_theta()
+            freeze_heap()  # no full collection of the start-up's objects in the middle of a plan
             self._planners: list = []
         else:
             self._planners = [_ProcessPlanner(f"riskgame-plan-{k}", *args) for k in range(n)]
