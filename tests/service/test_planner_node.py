@@ -217,3 +217,33 @@ def test_shield_interventions_are_in_the_plan_and_counted_in_the_status(network)
     assert status["counters"]["shield_unresolved"] == 0
     shield = status["config"]["planner"]["shield"]
     assert shield["enabled"] and shield["rho_ego_s"] == 0.5 and shield["others"]["b_max"] == 4.5
+
+
+def test_plan_for_keeps_the_outcome_for_the_caller_and_sends_its_plan_bit_for_bit():
+    """``plan_for(..., keep=)``: the outcome is handed over (to be freed once the plan is out) and
+    the payload is exactly its plan's encoding; without ``keep`` the same plan (but its wall time)."""
+    import json
+
+    from riskgame.models.scene import VehicleState, WorldState
+    from riskgame.planner.core import PlannerConfig
+    from riskgame.planner.estimates import FixedTheta
+    from riskgame.planner.loop import PlannerLoop
+    from riskgame.service.codec import encode_plan
+    from riskgame.service.planner_node import plan_for
+    from riskgame.sumo_scenarios.roads import road_for_scenario
+
+    def loop():
+        return PlannerLoop("ego", road_for_scenario("merge"), PlannerConfig(target_lane=0, theta_ego=1.0),
+                           FixedTheta(-1.0))
+
+    state = WorldState("w", 3, 0.3, 0.1, (VehicleState("ego", "ego", 450.0, -4.8, 20.0, 0.0),
+                                          VehicleState("h0", "human", 458.0, -1.6, 22.0, 0.0)))
+    kept: list = []
+    res = plan_for(loop(), "w", state, reset=False, check=False, keep=kept)
+    [out] = kept
+    assert res.payload == encode_plan(out.plan) and not res.fallback
+    again = json.loads(plan_for(loop(), "w", state, reset=False, check=False).payload)
+    first = json.loads(res.payload)
+    for msg in (again, first):
+        msg["solver"].pop("solve_ms")  # a wall time
+    assert again == first
