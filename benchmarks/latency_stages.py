@@ -21,6 +21,11 @@ stages of one step line up across the two processes:
   decode it (``put_plan``: the put call, apart),
 * bridge: ``decode_plan``, ``on_plan`` (the bridge's checks and the latency stamp).
 
+Shown apart (not in the sum): the put calls (``put_state``, ``put_plan``), the previous plan's
+``PlannerLoop.finish`` (``finish``: the warm start's bound refresh, after the plan is out) and
+how much of it was still running when this step's state was sent (``finish_overlap``: the
+planning thread takes the state only after it, so this shows up in ``wake`` and around it).
+
 Every garbage collection in both processes is timed too (count, total, largest, by generation).
 
 The stages add up to the bridge's latency (``total``: from before the state's encoding to the end
@@ -52,7 +57,7 @@ from riskgame.service.zenoh_session import free_port
 RESULTS = Path(__file__).resolve().parent / "results" / "latency_stages.json"
 STAGES = ("encode_state", "state_transport", "decode_state", "admit", "wake", "check_history", "estimates",
           "plan_step", "encode_plan", "plan_for_other", "publish_other", "plan_transport", "decode_plan", "on_plan")
-INFO = ("put_state", "put_plan")  # the senders' put calls (they overlap the receivers' stages)
+INFO = ("put_state", "put_plan", "finish", "finish_overlap")  # not in the sum (see the module's docstring)
 
 _STAMPS: list[tuple[str, int, float]] = []  # (event, step, perf_counter)
 
@@ -118,7 +123,8 @@ def _instrument_planner() -> None:
         return out
     pn.plan_for = timed_plan_for
 
-    for mod, name, before, after in ((loop_mod, "estimate_each", "p_est0", "p_est1"),
+    for mod, name, before, after in ((loop_mod.PlannerLoop, "finish", "p_fin0", "p_fin1"),
+                                     (loop_mod, "estimate_each", "p_est0", "p_est1"),
                                      (loop_mod, "plan_step", "p_ps0", "p_ps1"),
                                      (pn, "encode_plan", "p_enc0", "p_enc1")):
         fn = getattr(mod, name)
@@ -220,6 +226,10 @@ def stage_table(bridge: list, planner: list) -> dict[str, list[float]]:
         rows["total"].append(1e3 * sum(d.values()))
         rows["put_state"].append(1e3 * (bs["b_pub1"] - bs["b_enc1"]))
         rows["put_plan"].append(1e3 * (ps["p_put1"] - ps["p_put0"]))
+        prev = p.get(step - 1, {})
+        if "p_fin0" in prev and "p_fin1" in prev:
+            rows["finish"].append(1e3 * (prev["p_fin1"] - prev["p_fin0"]))
+            rows["finish_overlap"].append(1e3 * max(0.0, prev["p_fin1"] - bs["b_enc1"]))
         rows["bridge_latency"].append(1e3 * (bs["b_done"] - bs["b_pub0"]))
     return rows
 

@@ -24,6 +24,14 @@ Decoders are strict and raise only :class:`MessageError`:
   roles ``ego`` or ``human``, lists at most :data:`MAX_VEHICLES` / :data:`MAX_POINTS` long,
   trajectory times strictly increasing, counts and durations non-negative, ``dt`` positive.
 
+Decoding a payload in the codec's own form (what every riskgame encoder writes) takes a fast
+path: msgspec decodes it straight into the message type and writes it again, and equal bytes
+prove it is compact ASCII JSON with each field once and finite numbers, which the full reading
+above would accept as the same message; any other payload (other spacing, unknown fields,
+non-ASCII escapes, every hostile one) is read the full way. The types and the rules across fields
+apply either way; what is accepted and every rejection are the same (measured: a plan with 6
+humans, 30 KB, 0.8 -> 0.2 ms; ``tests/service/test_codec_fast_path.py``).
+
 Unknown fields are ignored, so a minor version may add fields. Encoders check what they write
 (``check=True``: the types' bounds and the rules across fields - valid and unique ids, increasing
 times), so a sender cannot emit what a receiver would drop for its form; ``check=False`` keeps
