@@ -32,7 +32,10 @@ The stages add up to the bridge's latency (``total``: from before the state's en
 of the plan's handling, as the bridge's own ``plan_latency_ms`` measures it up to its stamp).
 
 Run: ``python -m benchmarks.latency_stages [--humans 3 6] [--steps 200]``; prints the median and
-p99 of each stage and of their sum; writes ``benchmarks/results/latency_stages.json``.
+p99 of each stage and of their sum; writes ``benchmarks/results/latency_stages.json``. With
+``--before DIR [--rounds R]`` (a tree as for ``benchmarks.before_after``), that tree and this one
+are run alternately and the stages printed side by side; writes
+``benchmarks/results/latency_stages_before_after.json``.
 """
 
 from __future__ import annotations
@@ -360,9 +363,10 @@ def main(argv=None) -> dict:
     out["load_after"] = os.getloadavg()
     print(f"machine load (1 min) {out['load_before'][0]:.2f} before, {out['load_after'][0]:.2f} after, "
           f"{os.cpu_count()} cores")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    path = RESULTS.with_name("latency_stages_before_after.json") if args.before else RESULTS
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
     return out
 
 
