@@ -57,7 +57,6 @@ import functools
 import json
 import math
 import numbers
-import operator
 import re
 import sys
 import types
@@ -697,9 +696,6 @@ def _state_rules(msg: StateMsg) -> None:
 
 
 def _increasing(points: list[PointMsg], where: str) -> None:
-    times = [p.t for p in points]
-    if all(map(operator.lt, times, times[1:])):  # finite already (the type's bounds): the usual case, at C speed
-        return
     previous = -math.inf
     for i, p in enumerate(points):
         if not p.t > previous:
