@@ -62,3 +62,12 @@ def make_status() -> dict:
         "config": {"horizon": 30, "theta_ego": 0.5, "method": "ileq"},
         "counters": {"plans": 120, "rejected": {"not_json": 2}},
     }
+
+
+def json_paths(obj: object, prefix: tuple = ()) -> list[tuple]:
+    """Every path (keys and list indices) into the JSON value ``obj``, the root excluded."""
+    out = [prefix] if prefix else []
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
+    for key, value in items:
+        out.extend(json_paths(value, prefix + (key,)))
+    return out

@@ -31,7 +31,7 @@ from riskgame.service.codec import (
     encode_verify,
 )
 
-from service_samples import make_plan, make_state, make_status, make_verify
+from service_samples import make_plan, make_state, make_status, make_verify, json_paths
 
 
 def _bits(x: float) -> bytes:
@@ -371,12 +371,6 @@ def test_fuzz_arbitrary_json(value, which):
     _decode_only_message_error(which, _dump(value))
 
 
-def _paths(obj: object, prefix: tuple = ()) -> list[tuple]:
-    out = [prefix] if prefix else []
-    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
-    for key, value in items:
-        out.extend(_paths(value, prefix + (key,)))
-    return out
 
 
 VALID = {
@@ -392,7 +386,7 @@ VALID = {
 def test_fuzz_mutated_valid_messages(data, which):
     obj = copy.deepcopy(VALID[which])
     for _ in range(data.draw(st.integers(1, 3))):
-        paths = _paths(obj)
+        paths = json_paths(obj)
         if not paths:
             break
         path = data.draw(st.sampled_from(paths))
@@ -412,7 +406,7 @@ def test_fuzz_mutated_states_decoded_with_plausibility_bounds(data):
     obj = copy.deepcopy(VALID[decode_state])
     obj["vehicles"][2]["y"], obj["vehicles"][2]["speed"] = 0.0, 20.0  # the sample's extremes
     for _ in range(data.draw(st.integers(1, 3))):
-        path = data.draw(st.sampled_from(_paths(obj)))
+        path = data.draw(st.sampled_from(json_paths(obj)))
         obj = _set(obj, path, data.draw(json_values | st.sampled_from([1e308, -1e308, 1e300, 5e-324, 2**62])))
     try:
         state = decode_state(_dump(obj), limits=limits)

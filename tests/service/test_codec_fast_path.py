@@ -27,7 +27,7 @@ from riskgame.service import codec
 from riskgame.service.codec import MessageError, decode_plan, decode_state, encode_plan, encode_state, encode_verify
 from riskgame.service.heap import freeze_heap
 
-from service_samples import make_plan, make_state, make_verify
+from service_samples import make_plan, make_state, make_verify, json_paths
 
 KINDS = {"state": (codec.STATE_SCHEMA, codec.StateMsg), "plan": (codec.PLAN_SCHEMA, codec.PlanMsg),
          "verify": (codec.VERIFY_SCHEMA, codec.VerifyMsg)}
@@ -215,12 +215,6 @@ json_values = st.recursive(json_scalars, lambda c: st.lists(c, max_size=3) | st.
                            max_leaves=8)
 
 
-def _paths(obj, prefix=()):
-    out = [prefix] if prefix else []
-    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
-    for key, value in items:
-        out.extend(_paths(value, prefix + (key,)))
-    return out
 
 
 @FUZZ
@@ -229,7 +223,7 @@ def test_fuzz_edited_values_give_the_same_outcome_either_way(data, which):
     """A value of the message replaced (any JSON value, non-finite included), written compactly as
     msgspec writes (so the edit often stays in the codec's form and takes the fast path)."""
     obj = json.loads(PAYLOADS[which])
-    path = data.draw(st.sampled_from(_paths(obj)))
+    path = data.draw(st.sampled_from(json_paths(obj)))
     target = obj
     for key in path[:-1]:
         target = target[key]

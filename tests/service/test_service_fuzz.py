@@ -31,7 +31,7 @@ from riskgame.service.codec import REASONS, decode_plan, decode_state, encode_pl
 from riskgame.service.planner_node import PlannerService, ServiceConfig
 from riskgame.service.zenoh_session import LivelinessWatch, free_port, make_config, put_json, query_status
 
-from service_samples import make_plan
+from service_samples import make_plan, json_paths
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=600.0, speed_limit=25.0)
 TIMEOUT = 10.0
@@ -54,12 +54,6 @@ def _dump(obj) -> bytes:
     return json.dumps(obj, allow_nan=True).encode()  # NaN and Infinity literals on purpose
 
 
-def _paths(obj, prefix=()):
-    out = [prefix] if prefix else []
-    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
-    for key, value in items:
-        out.extend(_paths(value, prefix + (key,)))
-    return out
 
 
 INDEX = st.integers(0, 2**32)  # an index into a sequence not known yet (taken modulo its length)
@@ -95,7 +89,7 @@ def realize(recipe, valid: dict) -> bytes:
     obj = copy.deepcopy(valid)
     if kind == "mutated":
         for index, drop, value in arg:
-            paths = _paths(obj)
+            paths = json_paths(obj)
             if not paths:
                 break
             path = paths[index % len(paths)]
@@ -104,7 +98,7 @@ def realize(recipe, valid: dict) -> bytes:
             else:
                 _set(obj, path, value)
         return _dump(obj)
-    floats = [p for p in _paths(obj) if type(_get(obj, p)) is float]
+    floats = [p for p in json_paths(obj) if type(_get(obj, p)) is float]
     for index, value in arg:
         _set(obj, floats[index % len(floats)], value)
     return _dump(obj)
