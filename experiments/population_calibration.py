@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from riskgame.models.risk_map import RiskMap
+
 FIRST_SEED = 300  # SUMO seeds of the population calibration (module docstring)
 SOURCES = ("sumo-highway", "sumo-merge")  # fitted on; highway-env may be scored beside (never fitted)
 
@@ -59,7 +61,7 @@ class PopulationPoint:
 class PopulationCalibration:
     """The fitted map and how it scores: ``summary`` is JSON-able (fit, held-out and per-source figures)."""
 
-    risk_map: object  # models.risk_map.RiskMap
+    risk_map: RiskMap
     train: np.ndarray  # [N, 2] (zeta, theta_true) of the fitted humans
     test: np.ndarray  # [M, 2] of the held-out SUMO humans
     summary: dict
@@ -169,8 +171,12 @@ def fit_population(records: Sequence[dict], test: frozenset = frozenset(), *, ex
                "by_source": by_source, "min_confidence": min_confidence,
                "humans_below_confidence": sum(1 for r in list(records) + list(extra) for h in r["humans"]
                                               if h["zeta"] is None or h["confidence"] < min_confidence)}
-    pairs = lambda ps: np.array([(p.zeta, p.theta_true) for p in ps], dtype=float).reshape(-1, 2)  # noqa: E731
-    return PopulationCalibration(m, pairs(train), pairs(held), summary)
+    return PopulationCalibration(m, _pairs(train), _pairs(held), summary)
+
+
+def _pairs(points: Sequence[PopulationPoint]) -> np.ndarray:
+    """[N, 2] (zeta, theta_true) of ``points``."""
+    return np.array([(p.zeta, p.theta_true) for p in points], dtype=float).reshape(-1, 2)
 
 
 def _with_source(m, source: str):
@@ -187,7 +193,8 @@ def run_population(seeds_per_condition: int = 6, *, other_simulator: bool = Fals
                    duration_s: float = 60.0):
     """Simulate and score the population runs on the project's sweep engine (cached per run in
     ``cache_dir``), then fit (``fit_population``). ``other_simulator``: also score highway-env drivers
-    (the same seeds per condition, never fitted). Returns ``(PopulationCalibration, runs, stats)``."""
+    (the same seeds per condition, never fitted). Returns ``(PopulationCalibration, runs, stats, records)``:
+    the runs simulated (SUMO first), the sweep's ``SweepStats`` and every run's scored record."""
     import dataclasses
 
     from .cmetric_validation import ValidationSettings, plan_runs, sweep_validation
