@@ -36,6 +36,7 @@ import numpy as np
 from riskgame.models.risk_map import RiskMap
 
 FIRST_SEED = 300  # SUMO seeds of the population calibration (module docstring)
+FIRST_HIGHWAYENV_SEED = 2000  # highway-env seeds scored beside the fit (the validation uses 0-35, tuning 1000-1035)
 SOURCES = ("sumo-highway", "sumo-merge")  # fitted on; highway-env may be scored beside (never fitted)
 
 
@@ -96,18 +97,12 @@ def population_points(records: Sequence[dict], min_confidence: float) -> list[Po
     return pts
 
 
-def _spearman(x, y) -> float | None:
-    from scipy.stats import spearmanr
-
-    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
-        return None
-    return float(spearmanr(x, y).statistic)
-
 
 def score_points(risk_map, points: Sequence[PopulationPoint]) -> dict:
     """How ``risk_map`` predicts ``points``: n, R^2 and RMSE of theta, Spearman(zeta, a), the k-class
     accuracy against the true class (``truth.true_class``) and the accuracy of the side (aggressive or
     conservative), each beside chance (the largest true class' share)."""
+    from .calibration import _spearman
     from .truth import true_class
 
     if not points:
@@ -156,9 +151,8 @@ def fit_population(records: Sequence[dict], test: frozenset = frozenset(), *, ex
              "(experiments/truth.py), not on planner-driven runs (those are flat: docs/calibration.md). "
              "Classes: KMeans on zeta (k = 4).")
     m = fit_risk_map([p.zeta for p in train], [p.theta_true for p in train], seeds_info, features="zeta",
-                     command=command, notes=notes,
+                     command=command, notes=notes, source="population calibration",
                      cmetric={"definition": definition, "window_s": window_s, "stride_s": stride_s})
-    m = _with_source(m, "population calibration")
     extra_pts = population_points(extra, min_confidence)
     by_source = {}
     for src in sorted({p.source for p in pts} | {p.source for p in extra_pts}):
@@ -178,14 +172,6 @@ def _pairs(points: Sequence[PopulationPoint]) -> np.ndarray:
     """[N, 2] (zeta, theta_true) of ``points``."""
     return np.array([(p.zeta, p.theta_true) for p in points], dtype=float).reshape(-1, 2)
 
-
-def _with_source(m, source: str):
-    import dataclasses
-
-    return dataclasses.replace(m, provenance={**dict(m.provenance), "source": source})
-
-
-FIRST_HIGHWAYENV_SEED = 2000  # highway-env seeds scored beside the fit (the validation uses 0-35, tuning 1000-1035)
 
 
 def run_population(seeds_per_condition: int = 6, *, other_simulator: bool = False, jobs: int = 1, cache_dir=None,

@@ -193,7 +193,7 @@ def _default_cmetric() -> dict:
 
 def fit_risk_map(zeta, theta, seeds_info, *, n_clusters: int = 4, features: str = "zeta", random_state: int = 0,
                  n_init: int = 10, theta_range: tuple[float, float] = THETA_RANGE, command: str | None = None,
-                 notes: str = "", cmetric: Mapping | None = None) -> RiskMap:
+                 notes: str = "", cmetric: Mapping | None = None, source: str = "calibration") -> RiskMap:
     """Fit M on (zeta, theta) pairs of drivers with known theta.
 
     Parameters
@@ -214,6 +214,9 @@ def fit_risk_map(zeta, theta, seeds_info, *, n_clusters: int = 4, features: str 
         The command that regenerates the map (default: this process' command line).
     notes : str
         Free text for the provenance.
+    source : str
+        What the drivers of known theta were (``provenance["source"]``): "calibration" (planner-driven
+        runs) or "population calibration" (SUMO humans, ``experiments.population_calibration``).
     cmetric : mapping, optional
         How the zetas were made, stored as ``provenance["cmetric"]`` (``{"definition", "window_s",
         "stride_s"}``); default: ``CMetricParams()``'s definition (what ``score_log`` uses by default)
@@ -251,7 +254,7 @@ def fit_risk_map(zeta, theta, seeds_info, *, n_clusters: int = 4, features: str 
     thresholds = tuple(0.5 * (centers[1:, 0] + centers[:-1, 0]))
     classes = CLASS_NAMES if n_clusters == 4 else tuple(f"class {k}" for k in range(n_clusters))
     provenance = {
-        "source": "calibration",
+        "source": source,
         "command": command if command is not None else " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
         "seeds": seeds_info,
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
