@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from riskgame.planner.risk_scale import RiskScale, seeking_reach
+
 from . import report as R
 from .cells import Cell
 from .metrics import eta_squared, mean_ci, proportion_ci, rmse, welch
@@ -473,7 +475,7 @@ def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equ
         b = [_num(r["bound_1"]) for r in rows if r.get("sample", 0) == 0]
         sections.append(("theta* (the scene's bound, agent 1, per offset)",
                          f"median {R.fmt(float(np.median(b)), 3)}, range [{R.fmt(min(b), 3)}, {R.fmt(max(b), 3)}]; "
-                         f"+5 plays at 0.7 theta*. Largest applied |control| over all runs "
+                         f"+5 plays at {R.fmt(RiskScale().rho, 2)} theta*, -5 at -{R.fmt(seeking_reach(RiskScale()), 2)} theta*. Largest applied |control| over all runs "
                          f"{R.fmt(max(_num(r['max_abs_accel']) for r in rows), 2)} m/s2."))
     title = ("Zipper merge at the feedback equilibrium" if eq else "SUMO merge with two egos")
     R.write_report(out / "report.md", f"{title}: distance and yielding over theta_1 x theta_2", claims, sections, context)
@@ -498,9 +500,10 @@ EQ_SETUP = ("A symmetric zipper merge (`experiments/equilibrium.py`, `ZipperMerg
             "(centres y = -1.6 m for agent 1, +1.6 m for agent 2) converge over 40 m into one lane at the merge point, "
             "60 m ahead of the pair's centre; both start at 20 m/s and want 20 m/s. Both agents have the same cost "
             "structure (the planner's `GameWeights`) and the same noise (unmodelled acceleration, 1.0 m/s2 along, "
-            "0.2 m/s2 across: the planner's figure for a human). theta on the scene's scale: theta_game = (theta / 5) "
-            "0.7 theta*, theta* the bound of the risk-neutral equilibrium's LQ game in which the player does not break "
-            "down whatever the other plays at +-5. The feedback Nash equilibrium (iterative LEQ from constant speeds, "
+            "0.2 m/s2 across: the planner's figure for a human). theta on the scene's scale (`planner/risk_scale.py`): "
+            "theta_game = kappa(theta) theta*, +5 at 0.7 theta* and -5 at -1.72 theta* (it divides the risk premium "
+            "of a noise mode by the factor by which +5 multiplies it), theta* the bound of the risk-neutral "
+            "equilibrium's LQ game in which the player does not break down whatever the other plays at +-5. The feedback Nash equilibrium (iterative LEQ from constant speeds, "
             "8 s horizon) is solved once per cell and offset; both agents then follow its feedback strategy "
             "u = U_t - P_t (x - X_t) while the sampled noise acts. 'Nominal': the equilibrium's own noiseless path.\n\n"
             "**The design (the paper's setting, fixed before it was measured):** a fixed scene, the samples of a cell "

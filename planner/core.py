@@ -25,7 +25,7 @@ from riskgame.solvers.lq_game import LQGame
 
 from .game_builder import GameSpec, GameWeights, SpacingSettings, build_game
 from .merge_gap import GapChoice, MergeGapSettings, choose_gap, merging
-from .risk_scale import RiskScale, game_theta, scene_bound, user_theta
+from .risk_scale import RiskScale, direction, game_theta, scene_bound, user_theta
 from .shield import ShieldConfig, rss_params, shield_plan
 
 
@@ -66,8 +66,8 @@ class BoundRefresh:
     """A refresh of the carried risk bounds that is due (``planner/risk_scale.py``): the bound of
     the LQ game the plan solved (its constraint penalties included), never above ``cap``.
 
-    lq: that LQ game; direction [N]: the thetas played on the user's scale, theta_user / user_max
-    (``scene_bound(direction=...)``); cap [N]: the most each bound may be (the bound the plan used,
+    lq: that LQ game; direction [N]: the thetas played as theta_game / (rho theta*)
+    (``risk_scale.direction``, ``scene_bound(direction=...)``); cap [N]: the most each bound may be (the bound the plan used,
     after any breakdown shrink; a periodic refresh: RELAX times it)."""
 
     lq: LQGame
@@ -123,7 +123,7 @@ RELAX = 2.0  # a carried bound may rise by this factor per refresh (planner/risk
 
 def _bound(lq, scale: RiskScale, direction: np.ndarray) -> np.ndarray:
     """theta* [N]: the all-averse bound and, where the thetas played have mixed signs, the
-    tighter of it and the bound along them (``direction`` [N] = theta_user / user_max): a
+    tighter of it and the bound along them (``direction`` [N], ``risk_scale.direction``): a
     risk-seeking opponent can break an averse player down before an averse one does."""
     b = scene_bound(lq, scale)
     d = np.nan_to_num(np.asarray(direction, dtype=float))
@@ -192,7 +192,7 @@ class _Rebound:
     def __call__(self, lq, player: int) -> np.ndarray | None:
         s, i = self.scale, player
         theta = np.asarray(lq.theta, float)
-        b_i = min(self.bounds[i], float(_bound(lq, s, self.theta_user / s.user_max)[i]))
+        b_i = min(self.bounds[i], float(_bound(lq, s, direction(self.theta_user, s))[i]))
         t_i = math.copysign(min(abs(float(game_theta(self.theta_user[i:i + 1], [b_i], s)[0])), abs(theta[i])), theta[i])
         if not abs(t_i) < abs(theta[i]):  # nothing lower: halving it is
             return None
@@ -224,7 +224,7 @@ def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0)
         age = 0
     elif new.any():
         X, _ = game.rollout(np.zeros((game.T, sum(game.m))) if U0 is None else U0)
-        fresh = _bound(game.lq_approximation(X, np.zeros(N)), scale, np.asarray(game.theta, float) / scale.user_max)
+        fresh = _bound(game.lq_approximation(X, np.zeros(N)), scale, direction(game.theta, scale))
         # a bound learnt from a breakdown rises again at most by RELAX per refresh
         b = np.where(np.isnan(b), fresh, np.minimum(fresh, RELAX * b))
         age = 0
@@ -414,7 +414,10 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                  for k, vid in enumerate(spec.ids) if k > 0}
         scale = config.risk_scale
         # Python floats: the codec converts the plan directly (a numpy scalar sends it the slow way)
-        used = {vid: float(user_theta(result.theta[k], bounds[k], scale)) for k, vid in enumerate(spec.ids)}
+        # the user's theta as given unless the solve shrank it (then the shrunk one, on the user's scale)
+        given = np.clip(np.asarray(spec.game.theta, float), -scale.user_max, scale.user_max)
+        used = {vid: float(user_theta(result.theta[k], bounds[k], scale)) if k in result.shrunk else float(given[k])
+                for k, vid in enumerate(spec.ids)}
         humans = {h: HumanEstimate(e.cmetric, used[h], e.cls, e.window_s) for h, e in humans.items()}
         feasible = cres.violation <= config.al.tol
         reason = result.reason

@@ -9,9 +9,24 @@ game relative to that bound (``mode = "bound"``):
 
     theta_game_i = (clip(theta_user_i, -5, 5) / 5) * rho * theta*_i
 
-so +5 is strongly risk-averse but inside the bound (``rho < 1``) in every scene, and -5 is as
-strongly risk-seeking as +5 is averse (the risk-seeking side never breaks down for a positive
-semi-definite cost, so it is scaled by the same bound).
+so +5 is strongly risk-averse but inside the bound (``rho < 1``) in every scene. The
+risk-seeking side (``seeking = "premium"``, the default) is made as strong as the averse side by
+what theta does to the criterion: for one noise mode of the cost, Psi = lambda w^2 / 2 with
+w ~ N(0, 1), the entropic criterion is (1/theta) log E exp(theta Psi) = -log(1 - kappa) / (2 theta)
+with kappa = theta lambda, i.e. the risk-neutral premium lambda / 2 times
+
+    f(kappa) = -log(1 - kappa) / kappa      (f(0) = 1; increasing; -> inf at kappa = 1, -> 0 as kappa -> -inf)
+
+On the scene's tightest mode (kappa = theta_game / theta*), +theta multiplies the premium by
+m = f(rho theta / 5) and -theta divides it by the same m:
+
+    theta_user >= 0:  kappa = rho theta_user / 5
+    theta_user <  0:  kappa = -x,  f(-x) = log(1 + x) / x = 1 / f(rho |theta_user| / 5)
+
+At rho = 0.7, +5 multiplies the premium by 1.72 and -5 plays at kappa = -1.74 (against -0.70 for
+a mirror image, which reduced the premium only by a factor 1.32). ``seeking = "mirror"`` keeps
+the mirror image, theta_game = (theta_user / 5) rho theta* on both sides. The risk-seeking side
+never breaks down for a positive semi-definite cost, so it may go beyond the bound.
 
 theta* is the scene's breakdown bound in the LQ approximation about the plan (``scene_bound``):
 the risk-neutral pass gives each player's margin b0_i = min_t 1 / lambda_max(G'Z^i_{t+1}G) with
@@ -50,10 +65,13 @@ class RiskScale:
     max_bound: float = 1e3  # theta* above this (little noise acts on the player) counts as this
     iterations: int = 6  # bisection passes for the breakdown fraction s* (precision 2^-iterations)
     refresh_steps: int = 10  # plans between two computations of the bound (carried in between)
+    seeking: str = "premium"  # theta < 0: "premium" (divides the risk premium as +theta multiplies it) or "mirror"
 
     def __post_init__(self):
         if self.mode not in ("bound", "raw"):
             raise ValueError(f"risk scale mode must be 'bound' or 'raw', got {self.mode!r}")
+        if self.seeking not in ("premium", "mirror"):
+            raise ValueError(f"risk scale seeking must be 'premium' or 'mirror', got {self.seeking!r}")
         if not (self.user_max > 0 and 0 < self.rho < 1 and self.max_bound > 0):
             raise ValueError("risk scale: need user_max > 0, 0 < rho < 1, max_bound > 0")
         if self.iterations < 1 or self.refresh_steps < 1:
@@ -64,9 +82,9 @@ def scene_bound(lq, scale: RiskScale, direction=None) -> np.ndarray:
     """theta*_i [N] of the LQ game ``lq`` (its own thetas ignored): s* b0_i, see the module
     docstring. A player on whose cost no noise acts has b0 = inf (reported as inf).
 
-    ``direction`` [N] in [-1, 1] (default: all 1, every player averse together): s* is the
-    largest fraction at which the recursion with player i at ``s direction_i b0_i`` still holds,
-    i.e. the bound along the thetas actually played (``theta_user / user_max``). A risk-seeking
+    ``direction`` [N] in [-``seeking_reach`` / rho, 1] (default: all 1, every player averse together): s*
+    is the largest fraction at which the recursion with player i at ``s direction_i b0_i`` still
+    holds, i.e. the bound along the thetas actually played (``direction(theta_user, scale)``). A risk-seeking
     opponent can break an averse player down earlier than an averse one (measured in the
     equilibrium merge, ``experiments/equilibrium.py``), so the all-averse case is not always the
     tightest."""
@@ -79,7 +97,7 @@ def scene_bound(lq, scale: RiskScale, direction=None) -> np.ndarray:
     except (BreakdownError, NonUniqueEquilibriumError):  # a singular coupled system: no bound known
         return np.full(N, np.inf)
     capped = np.where(np.isfinite(b0) & (b0 > 0), np.minimum(b0, scale.max_bound), scale.max_bound)
-    d = np.ones(N) if direction is None else np.clip(np.asarray(direction, float), -1.0, 1.0)
+    d = np.ones(N) if direction is None else np.clip(np.asarray(direction, float), -seeking_reach(scale) / scale.rho, 1.0)
     lo, hi = 0.0, 1.0
     for _ in range(scale.iterations):
         mid = 0.5 * (lo + hi)
@@ -93,15 +111,80 @@ def scene_bound(lq, scale: RiskScale, direction=None) -> np.ndarray:
     return np.where(np.isfinite(b0), lo * capped, np.inf)
 
 
+def premium_factor(kappa: np.ndarray) -> np.ndarray:
+    """f(kappa) = -log(1 - kappa) / kappa [same shape] for kappa < 1: the entropic criterion of one
+    Gaussian noise mode over its risk-neutral value (module docstring); f(0) = 1."""
+    k = np.asarray(kappa, float)
+    small = np.abs(k) < 1e-6
+    safe = np.where(small, 0.5, k)
+    return np.where(small, 1.0 + 0.5 * k + k * k / 3.0, -np.log1p(-safe) / safe)
+
+
+def _seeking_kappa(ka: np.ndarray) -> np.ndarray:
+    """x >= 0 with f(-x) f(ka) = 1 [same shape] for averse kappas ka in [0, 1): Newton on
+    log(1 + x) - c x, c = 1 / f(ka), from the series x = ka + 5/6 ka^2 + O(ka^3) (below 0.05; alone
+    below 1e-5) or the Lambert-W root (branch -1) above."""
+    from scipy.special import lambertw
+
+    ka = np.asarray(ka, float)
+    series = ka + 5.0 / 6.0 * ka * ka
+    tiny = ka < 1e-5
+    c = 1.0 / premium_factor(np.where(tiny, 0.5, ka))
+    x = np.where(ka < 0.05, series, np.real(-lambertw(-c * np.exp(-c), -1) / c) - 1.0)
+    for _ in range(4):
+        x = x - (np.log1p(x) - c * x) / (1.0 / (1.0 + x) - c)  # the derivative is < 0 at the root
+    return np.where(tiny, series, x)
+
+
+def _averse_kappa(x: float) -> float:
+    """The inverse of ``_seeking_kappa``: ka in [0, 1) with f(ka) = 1 / f(-x), x >= 0 (Newton on
+    -log(1 - ka) - m ka, m = x / log(1 + x), from the series ka = x - 5/6 x^2 or the Lambert-W
+    root, branch 0)."""
+    from scipy.special import lambertw
+
+    series = x - 5.0 / 6.0 * x * x
+    if x < 1e-5:
+        return series
+    m = x / math.log1p(x)
+    k = series if x < 0.05 else 1.0 + float(np.real(lambertw(-m * math.exp(-m), 0))) / m
+    for _ in range(4):
+        k = min(max(k - (-math.log1p(-k) - m * k) / (1.0 / (1.0 - k) - m), 0.0), 1.0 - 1e-15)
+    return k
+
+
+def kappa(theta_user: np.ndarray, scale: RiskScale) -> np.ndarray:
+    """theta_game / theta* [N] for the user's thetas [N] (clipped to +-user_max; module
+    docstring): rho u on the averse side (u = theta_user / user_max), and on the seeking side the
+    mirror (rho u) or the premium-matched -x."""
+    u = np.clip(np.asarray(theta_user, float), -scale.user_max, scale.user_max) / scale.user_max
+    k = scale.rho * u
+    if scale.seeking == "mirror" or not np.any(u < 0):
+        return k
+    seek = -_seeking_kappa(np.abs(np.where(u < 0, k, 0.0)))
+    return np.where(u < 0, seek, k)
+
+
+def seeking_reach(scale: RiskScale) -> float:
+    """|kappa| of -user_max: how far beyond -rho the seeking side reaches (rho for "mirror")."""
+    return float(-kappa(np.array([-scale.user_max]), scale)[0])
+
+
+def direction(theta_user: np.ndarray, scale: RiskScale) -> np.ndarray:
+    """The played thetas as a direction for ``scene_bound`` [N]: kappa / rho (1 at +user_max)."""
+    return kappa(theta_user, scale) / scale.rho
+
+
+def _bounds(bound, scale: RiskScale) -> np.ndarray:
+    b = np.asarray(bound, float)
+    return np.where(np.isfinite(b) & (b > 0), np.minimum(b, scale.max_bound), scale.max_bound)
+
+
 def game_theta(theta_user: np.ndarray, bound: np.ndarray, scale: RiskScale) -> np.ndarray:
     """The game's thetas [N] for the user's ``theta_user`` [N] and the bounds ``bound`` [N]
     (theta*_i > 0; inf or NaN: no noise acts on that player's cost, ``max_bound`` is used)."""
-    u = np.clip(np.asarray(theta_user, float), -scale.user_max, scale.user_max)
     if scale.mode == "raw":
-        return u
-    b = np.asarray(bound, float)
-    b = np.where(np.isfinite(b) & (b > 0), np.minimum(b, scale.max_bound), scale.max_bound)
-    return u / scale.user_max * scale.rho * b
+        return np.clip(np.asarray(theta_user, float), -scale.user_max, scale.user_max)
+    return kappa(theta_user, scale) * _bounds(bound, scale)
 
 
 def user_theta(theta_game: float, bound: float, scale: RiskScale) -> float:
@@ -109,5 +192,7 @@ def user_theta(theta_game: float, bound: float, scale: RiskScale) -> float:
     (a theta shrunk for breakdown, reported in the user's terms)."""
     if scale.mode == "raw":
         return float(theta_game)
-    b = bound if math.isfinite(bound) and bound > 0 else scale.max_bound
-    return float(theta_game) * scale.user_max / (scale.rho * min(b, scale.max_bound))
+    k = float(theta_game) / float(_bounds(bound, scale))
+    if k < 0 and scale.seeking == "premium":
+        k = -_averse_kappa(-k)
+    return k * scale.user_max / scale.rho

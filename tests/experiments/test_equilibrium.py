@@ -18,7 +18,7 @@ from riskgame.experiments.equilibrium import (
     solve_equilibrium,
     worst_case_bound,
 )
-from riskgame.planner.risk_scale import RiskScale, scene_bound
+from riskgame.planner.risk_scale import RiskScale, direction, scene_bound, seeking_reach
 from riskgame.solvers.lq_game import BreakdownError
 from riskgame.solvers.riccati import riccati_pass
 
@@ -72,7 +72,9 @@ def test_theta_changes_the_equilibrium_and_never_breaks_down_on_the_scale():
     for pair in itertools.product((-5.0, 5.0), repeat=2):
         eqs[pair], neutral = solve_equilibrium(game, pair, neutral=neutral)
         assert eqs[pair].shrunk == () and eqs[pair].converged
-        assert np.all(np.abs(eqs[pair].theta_game) < eqs[pair].bound)
+        averse = np.array(pair) > 0  # inside the bound; the seeking side may reach beyond it
+        reach = np.where(averse, 1.0, seeking_reach(RiskScale()) * (1 + 1e-12))
+        assert np.all(np.abs(eqs[pair].theta_game) < reach * eqs[pair].bound)
     assert np.max(np.abs(eqs[(5.0, 5.0)].U - eqs[(-5.0, -5.0)].U)) > 0.1  # [m/s2]
     share_averse = separation_share(eqs[(5.0, -5.0)].X, CONTESTED)
     share_seeking = separation_share(eqs[(-5.0, 5.0)].X, CONTESTED)
@@ -80,21 +82,23 @@ def test_theta_changes_the_equilibrium_and_never_breaks_down_on_the_scale():
 
 
 def test_worst_case_bound_holds_for_every_sign_pattern_and_is_tight():
-    """At theta* every pattern of averse / seeking players at +-theta* passes the recursion; 10 %
-    beyond it some pattern breaks down (the bisection's precision is 2^-6); and a risk-seeking
-    opponent lowers the bound below the all-averse one of ``scene_bound``."""
+    """At theta* every pattern of averse / seeking players at the ends of the range (+theta*,
+    -reach / rho theta*: the ratio of +-5 on the scale) passes the recursion; 10 % beyond it some pattern breaks down (the bisection's
+    precision is 2^-6); and a risk-seeking opponent lowers the bound below the all-averse one of
+    ``scene_bound``."""
     game = merge_game(CONTESTED)
     _, neutral = solve_equilibrium(game, (0.0, 0.0))
     lq = neutral.lq_game
     scale = RiskScale()
     b = worst_case_bound(lq, scale)
     assert np.all(np.isfinite(b)) and np.all(b > 0)
-    for signs in itertools.product((1.0, -1.0), repeat=2):
-        riccati_pass(lq.with_theta(np.array(signs) * b), bound=False)  # does not raise
+    ends = [direction(5.0 * np.array(signs), scale) for signs in itertools.product((1.0, -1.0), repeat=2)]
+    for e in ends:
+        riccati_pass(lq.with_theta(e * b), bound=False)  # does not raise
     broke = 0
-    for signs in itertools.product((1.0, -1.0), repeat=2):
+    for e in ends:
         try:
-            riccati_pass(lq.with_theta(1.1 * np.array(signs) * b), bound=False)
+            riccati_pass(lq.with_theta(1.1 * e * b), bound=False)
         except BreakdownError:
             broke += 1
     assert broke >= 1

@@ -9,7 +9,7 @@ import pytest
 
 from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
 from riskgame.planner.core import PlannerConfig, plan_step
-from riskgame.planner.risk_scale import RiskScale, game_theta, scene_bound, user_theta
+from riskgame.planner.risk_scale import RiskScale, game_theta, kappa, premium_factor, scene_bound, seeking_reach, user_theta
 from riskgame.service.codec import decode_plan, encode_plan
 from riskgame.solvers.lq_game import BreakdownError
 from riskgame.solvers.random_games import random_game
@@ -17,16 +17,51 @@ from riskgame.solvers.riccati import riccati_pass
 
 
 def test_mapping_ends_and_inverse():
-    s = RiskScale(rho=0.7)
     b = np.array([2.0, 10.0, np.inf])
-    np.testing.assert_allclose(game_theta([5.0, -5.0, 5.0], b, s), [1.4, -7.0, 0.7 * s.max_bound])
-    np.testing.assert_allclose(game_theta([9.0, 0.0, -9.0], b, s), [1.4, 0.0, -0.7 * s.max_bound])  # clipped
-    for u, bi in ((2.5, 2.0), (-4.0, 10.0)):
-        assert user_theta(game_theta([u], [bi], s)[0], bi, s) == pytest.approx(u)
+    mirror = RiskScale(rho=0.7, seeking="mirror")
+    np.testing.assert_allclose(game_theta([5.0, -5.0, 5.0], b, mirror), [1.4, -7.0, 0.7 * mirror.max_bound])
+    np.testing.assert_allclose(game_theta([9.0, 0.0, -9.0], b, mirror), [1.4, 0.0, -0.7 * mirror.max_bound])  # clipped
+    s = RiskScale(rho=0.7)
+    # the averse side is the mirror's; -5 reaches kappa = -1.7228 (log(1 + x) / x = 1 / f(0.7))
+    np.testing.assert_allclose(game_theta([5.0, 2.5, 9.0], b, s), [1.4, 3.5, 0.7 * s.max_bound])
+    assert seeking_reach(s) == pytest.approx(1.72285, abs=1e-5)
+    np.testing.assert_allclose(game_theta([-5.0, -9.0], b[:2], s), [-2.0 * 1.72285, -10.0 * 1.72285], rtol=1e-5)
+    for scale in (s, mirror):
+        for u, bi in ((2.5, 2.0), (-4.0, 10.0), (-1e-7, 3.0), (-0.003, 3.0), (-5.0, 1.0)):
+            assert user_theta(game_theta([u], [bi], scale)[0], bi, scale) == pytest.approx(u, rel=1e-9, abs=1e-15)
     raw = RiskScale(mode="raw")
     np.testing.assert_allclose(game_theta([1.5, -2.0], b[:2], raw), [1.5, -2.0])
     with pytest.raises(ValueError, match="rho"):
         RiskScale(rho=1.0)
+    with pytest.raises(ValueError, match="seeking"):
+        RiskScale(seeking="both")
+
+
+@pytest.mark.parametrize("rho", [0.3, 0.7, 0.95])
+def test_seeking_divides_the_premium_as_averse_multiplies_it(rho):
+    """On the premium curve f(kappa) = -log(1 - kappa) / kappa: f(kappa(-u)) f(kappa(+u)) = 1 for
+    every u, kappa increasing in u, kappa(+u) = rho u / 5; the reach is finite for every rho < 1."""
+    s = RiskScale(rho=rho)
+    u = np.concatenate([-np.logspace(-9, np.log10(5.0), 200), np.linspace(0.0, 5.0, 101)])
+    k_minus, k_plus = kappa(u, s), kappa(-u, s)
+    np.testing.assert_allclose(premium_factor(k_minus) * premium_factor(k_plus), 1.0, rtol=1e-12)
+    grid = np.linspace(-5.0, 5.0, 1001)
+    assert np.all(np.diff(kappa(grid, s)) > 0)
+    np.testing.assert_allclose(kappa(np.linspace(0, 5, 11), s), rho * np.linspace(0, 1, 11), rtol=0, atol=1e-15)
+    assert rho < seeking_reach(s) < np.inf
+
+
+@pytest.mark.parametrize("kappa_value", [0.3, -0.6, -1.72])
+def test_premium_factor_is_the_entropic_criterion_of_a_gaussian_mode(kappa_value):
+    """Monte Carlo: Psi = lambda w^2 / 2, w ~ N(0, 1); (1/theta) log E exp(theta Psi) over its
+    risk-neutral value lambda / 2 equals f(theta lambda) (1e6 draws, seeded, within 1 %)."""
+    rng = np.random.default_rng(11)
+    lam = 2.0
+    theta = kappa_value / lam
+    w = rng.standard_normal(1_000_000)
+    psi = 0.5 * lam * w * w
+    crit = np.log(np.mean(np.exp(theta * psi))) / theta
+    assert crit / (0.5 * lam) == pytest.approx(float(premium_factor(np.array(kappa_value))), rel=0.01)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -77,7 +112,9 @@ def test_the_papers_range_plays_without_breakdown(road, dx, v_h):
             assert not s.fallback and s.breakdown_clamped == (), (th, k, s)
             rebounds += out.result.rebounds
             assert out.plan.theta_ego == pytest.approx(th) and out.plan.humans["h0"].theta == pytest.approx(th)
-            assert 0 < abs(s.theta_game["ego"]) < s.theta_bound["ego"]
+            # averse: inside the bound; seeking: at most the reach beyond it (it cannot break down)
+            reach = 1.0 if th > 0 else seeking_reach(cfg.risk_scale) * (1 + 1e-12)
+            assert 0 < abs(s.theta_game["ego"]) < reach * s.theta_bound["ego"]
             warm = out.warm
         ends[th] = np.array([(p.x, p.y) for p in out.plan.trajectory])
     assert np.max(np.abs(ends[5.0] - ends[-5.0])) > 1e-3
