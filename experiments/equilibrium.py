@@ -87,6 +87,8 @@ class Equilibrium:
     bound: np.ndarray
     shrunk: tuple[int, ...]
     converged: bool
+    result: IleqResult | None = None  # the solve it came from (its last LQ game: ``criteria``)
+    selected: str = "start"  # how it was chosen: "start" (the solve's own), "payoff" (``select_equilibrium``)
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,7 @@ class MergeOutcome:
     max_abs_accel: float  # [m/s2] largest |control| applied (the equilibrium's demand)
     agent1_share: float  # agent 1's share of the separation gained over the run (``separation_share``)
     steps: int
+    selected: str = "start"  # how agent 2's (the true game's) equilibrium was chosen (``Equilibrium.selected``)
 
 
 def merge_game(setup: ZipperMerge, weights: GameWeights = GameWeights()) -> NonlinearGame:
@@ -174,7 +177,8 @@ def solve_equilibrium(game: NonlinearGame, theta_user: tuple[float, float], scal
             break
         bound = np.minimum(bound, worst_case_bound(res.lq_game, scale))
     return Equilibrium(X=res.X, U=res.U, P=res.P, theta_game=np.array(res.theta), bound=bound,
-                       shrunk=tuple(res.shrunk), converged=bool(res.converged and neutral.converged)), neutral
+                       shrunk=tuple(res.shrunk), converged=bool(res.converged and neutral.converged),
+                       result=res), neutral
 
 
 def worst_case_bound(lq, scale: RiskScale) -> np.ndarray:
@@ -251,14 +255,22 @@ def sample_run(plays: tuple[Equilibrium, Equilibrium], game: NonlinearGame, setu
 
 def simulate_merge(theta_1: float, theta_2: float, seed: int, setup: ZipperMerge = ZipperMerge(),
                    belief_2: float | None = None, samples: int = 1,
-                   scale: RiskScale = RiskScale()) -> list[MergeOutcome]:
+                   scale: RiskScale = RiskScale(), selection: str = "start") -> list[MergeOutcome]:
     """``samples`` sampled runs of the merge for one offset: agent 1 (theta_1) plays the
     equilibrium of the game in which agent 2's theta is ``belief_2`` (default: the truth
-    ``theta_2``), agent 2 that of the true game. Noise seeded by ``seed``."""
+    ``theta_2``), agent 2 that of the true game. Noise seeded by ``seed``. ``selection``: "start"
+    (the equilibrium the solve from the risk-neutral path reaches) or "payoff"
+    (``select_equilibrium``, for every equilibrium solved)."""
+    if selection not in SELECTIONS:
+        raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     game = merge_game(setup)
     true_eq, neutral = solve_equilibrium(game, (theta_1, theta_2), scale)
     belief_eq = true_eq if belief_2 is None or belief_2 == theta_2 else \
         solve_equilibrium(game, (theta_1, belief_2), scale, neutral=neutral)[0]
+    if selection == "payoff":
+        picked = select_equilibrium(game, setup, true_eq)
+        belief_eq = picked if belief_eq is true_eq else select_equilibrium(game, setup, belief_eq)
+        true_eq = picked
     expected = _min_distance(belief_eq.X, setup)
     expected_yield = _passes_first(belief_eq.X, setup) == 1
     rng = np.random.default_rng(seed)
@@ -273,7 +285,8 @@ def simulate_merge(theta_1: float, theta_2: float, seed: int, setup: ZipperMerge
             theta_game_1=float(belief_eq.theta_game[0]), theta_game_2=float(belief_eq.theta_game[1]),
             bound_1=float(true_eq.bound[0]), bound_2=float(true_eq.bound[1]), shrunk=shrunk,
             converged=true_eq.converged and belief_eq.converged,
-            max_abs_accel=float(np.max(np.abs(U))), agent1_share=separation_share(X, setup), steps=setup.steps))
+            max_abs_accel=float(np.max(np.abs(U))), agent1_share=separation_share(X, setup), steps=setup.steps,
+            selected=true_eq.selected))
     return out
 
 
@@ -330,6 +343,39 @@ def criteria(game: NonlinearGame, res: IleqResult) -> tuple[float, float]:
             continue
         out.append(path + float(sol.risk_cost[k]) - lq_path_cost(res.lq_game, sol.x_mean, sol.u_mean, k))
     return out[0], out[1]
+
+
+SELECTIONS = ("start", "payoff")
+
+
+def select_equilibrium(game: NonlinearGame, setup: ZipperMerge, eq: Equilibrium,
+                       settings: IleqSettings = SETTINGS) -> Equilibrium:
+    """Equilibrium selection by payoff dominance (Harsanyi and Selten 1988) between the merge's two
+    orders: the game at ``eq``'s thetas is also solved from a start in which agent 1, and one in
+    which agent 2, goes first (``order_guess``). When both orders are equilibria (converged, no
+    theta shrunk) and in one of them *both* players' risk-sensitive criteria (``criteria``) are
+    lower than in the other, that one is returned (``selected = "payoff"``; the one ``eq`` passes
+    in, if it is of that order); otherwise ``eq`` unchanged: with no dominant order nothing in the
+    game itself picks one, and the solve's own start decides as before."""
+    if eq.result is None or not eq.converged or eq.shrunk:
+        return eq
+    by_order: dict[int, tuple[Equilibrium, tuple[float, float]]] = {_passes_first(eq.X, setup): (eq, criteria(game, eq.result))}
+    for first in (0, 1):
+        res = solve_ileq(replace(game, theta=np.asarray(eq.theta_game, float)), order_guess(setup, first), settings)
+        if not res.converged or res.shrunk:
+            continue
+        order = _passes_first(res.X, setup)
+        if order not in by_order:
+            by_order[order] = (Equilibrium(X=res.X, U=res.U, P=res.P, theta_game=np.array(res.theta),
+                                           bound=eq.bound, shrunk=(), converged=True, result=res), criteria(game, res))
+    if len(by_order) < 2:
+        return eq
+    (e0, c0), (e1, c1) = by_order[0], by_order[1]
+    a, b = np.array(c0), np.array(c1)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return eq
+    winner = e0 if np.all(a < b) else e1 if np.all(b < a) else None
+    return eq if winner is None else replace(winner, selected="payoff")
 
 
 def order_equilibria(game: NonlinearGame, setup: ZipperMerge, theta_game: np.ndarray,

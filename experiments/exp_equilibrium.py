@@ -44,11 +44,18 @@ OFFSET_SEED = 20200601
 # +-3 m (beyond it, still contested); a symmetric set, so pooled over it neither agent is favoured.
 CONFIG_OFFSETS = (-3.0, -1.0, 0.0, 1.0, 3.0)  # [m] agent 2's start ahead of agent 1
 CONFIG_SEED = 7000  # noise seed of configuration c: CONFIG_SEED + c (draw k the same in every cell)
+# Equilibrium selection by payoff dominance (``equilibrium.select_equilibrium``), added after claim
+# 4 had been measured with the solve's own start: it is therefore also measured on configurations
+# fixed before it was first run and never used before (speeds 15 and 25 m/s instead of 20, offsets
+# 0 and +-0.5 m), with both selections, so the rule is tested where it was not found.
+CONFIRM_CONFIGS = tuple((v, o) for v in (15.0, 25.0) for o in (-0.5, 0.0, 0.5))  # (speed [m/s], offset [m])
+CONFIRM_SEED = 7100  # noise seed of confirmation configuration c: CONFIRM_SEED + c
 MODEL_VERSION = 3  # 3: the fixed cells carry both orders' equilibria; of the zipper merge (``experiments.equilibrium``): in the cell key, so a change is re-run
 GRIDS = {
-    "tiny": {"thetas": [-5.0, 5.0], "configs": [0.0, 1.0], "draws": 3, "runs": 1, "samples": 2, "duration_s": 8.0},
+    "tiny": {"thetas": [-5.0, 5.0], "configs": [0.0, 1.0], "draws": 3, "runs": 1, "samples": 2, "duration_s": 8.0,
+             "confirm": [(15.0, 0.0)]},
     "full": {"thetas": [-5.0, -3.0, -1.0, 1.0, 3.0, 5.0], "configs": list(CONFIG_OFFSETS), "draws": 40,
-             "runs": 20, "samples": 10, "duration_s": 8.0},
+             "runs": 20, "samples": 10, "duration_s": 8.0, "confirm": list(CONFIRM_CONFIGS)},
 }
 # "configs"/"draws": the fixed configurations and noise draws per cell (the paper's design);
 # "runs"/"samples": the randomised offsets (one per run) and noise draws per run (the earlier
@@ -68,21 +75,43 @@ def _cell(theta_1: float, theta_2: float, run: int, g: dict, belief_2: float | N
                                 "samples": g["samples"], "setting": f"zipper-{MODEL_VERSION}"})
 
 
-def _fixed_cell(theta_1: float, theta_2: float, c: int, g: dict, belief_2: float | None) -> Cell:
+def _fixed_cell(theta_1: float, theta_2: float, c: int, g: dict, belief_2: float | None,
+                selection: str = "start") -> Cell:
     """Configuration ``c`` of a cell (the fixed offset ``g["configs"][c]``): its equilibria solved
-    once, ``draws`` noise draws seeded ``CONFIG_SEED + c`` (the same draws in every cell)."""
-    return Cell("equilibrium", {"theta_1": theta_1, "theta_2": theta_2, "belief_2": belief_2,
-                                "seed": CONFIG_SEED + c, "human_offset_m": float(g["configs"][c]),
-                                "duration_s": g["duration_s"], "samples": g["draws"], "design": "fixed",
+    once, ``draws`` noise draws seeded ``CONFIG_SEED + c`` (the same draws in every cell);
+    ``selection`` as in ``equilibrium.simulate_merge`` (design "fixed-payoff" for "payoff")."""
+    params = {"theta_1": theta_1, "theta_2": theta_2, "belief_2": belief_2,
+              "seed": CONFIG_SEED + c, "human_offset_m": float(g["configs"][c]),
+              "duration_s": g["duration_s"], "samples": g["draws"], "design": "fixed",
+              "setting": f"zipper-{MODEL_VERSION}"}
+    if selection != "start":
+        params |= {"design": f"fixed-{selection}", "selection": selection}
+    return Cell("equilibrium", params)
+
+
+def _confirm_cell(theta_1: float, theta_2: float, c: int, g: dict, selection: str) -> Cell:
+    """Confirmation configuration ``c`` (``g["confirm"][c]``: speed, offset) with ``selection``:
+    design "confirm-start" or "confirm-payoff", ``draws`` noise draws seeded ``CONFIRM_SEED + c``."""
+    speed, off = g["confirm"][c]
+    return Cell("equilibrium", {"theta_1": theta_1, "theta_2": theta_2, "belief_2": None,
+                                "seed": CONFIRM_SEED + c, "human_offset_m": float(off), "speed": float(speed),
+                                "duration_s": g["duration_s"], "samples": g["draws"],
+                                "design": f"confirm-{selection}", "selection": selection,
                                 "setting": f"zipper-{MODEL_VERSION}"})
 
 
 def cells(grid: str, runs: int | None, risk_map=None, name: str = "equilibrium-merge") -> list[Cell]:
-    """The fixed configurations (the paper's design), then the randomised offsets (the earlier one)."""
+    """The fixed configurations (the paper's design), then the randomised offsets (the earlier
+    one), then the fixed configurations with payoff-dominant selection and the confirmation
+    configurations with both selections."""
     g = GRIDS[grid]
     n = g["runs"] if runs is None else runs
-    return ([_fixed_cell(a, b, c, g, None) for a in g["thetas"] for b in g["thetas"] for c in range(len(g["configs"]))]
-            + [_cell(a, b, r, g, None) for a in g["thetas"] for b in g["thetas"] for r in range(n)])
+    pairs = [(a, b) for a in g["thetas"] for b in g["thetas"]]
+    return ([_fixed_cell(a, b, c, g, None) for a, b in pairs for c in range(len(g["configs"]))]
+            + [_cell(a, b, r, g, None) for a, b in pairs for r in range(n)]
+            + [_fixed_cell(a, b, c, g, None, "payoff") for a, b in pairs for c in range(len(g["configs"]))]
+            + [_confirm_cell(a, b, c, g, sel) for sel in ("start", "payoff") for a, b in pairs
+               for c in range(len(g["confirm"]))])
 
 
 def baseline_cells(grid: str, runs: int | None, risk_map=None) -> list[Cell]:
@@ -117,9 +146,11 @@ def run_cell(params: dict) -> dict:
     from .equilibrium import ZipperMerge, merge_game, order_equilibria, simulate_merge
 
     t0 = time.perf_counter()
-    setup = ZipperMerge(offset_m=float(params["human_offset_m"]), horizon_s=float(params["duration_s"]))
+    setup = ZipperMerge(offset_m=float(params["human_offset_m"]), horizon_s=float(params["duration_s"]),
+                        speed=float(params.get("speed", ZipperMerge.speed)))
     outs = simulate_merge(float(params["theta_1"]), float(params["theta_2"]), int(params["seed"]), setup,
-                          belief_2=params.get("belief_2"), samples=int(params["samples"]))
+                          belief_2=params.get("belief_2"), samples=int(params["samples"]),
+                          selection=params.get("selection", "start"))
     clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(o).items()}
              for o in outs]
     result = {"samples": clean}
@@ -139,7 +170,8 @@ def _rows(cells_, results) -> list[dict]:
     for c, r in zip(cells_, results):
         head = {"design": c.params.get("design", "random"), "theta_1": c.params["theta_1"],
                 "theta_2": c.params["theta_2"], "belief_2": c.params["belief_2"],
-                "seed": c.params["seed"], "human_offset_m": c.params["human_offset_m"]}
+                "seed": c.params["seed"], "human_offset_m": c.params["human_offset_m"],
+                "speed": c.params.get("speed")}
         for k, s in enumerate(r.get("samples", [r])):
             rows.append({**head, "sample": k, **{key: v for key, v in s.items() if key != "wall_s"}})
     return rows
@@ -170,9 +202,9 @@ def analyse_two_egos(cells_, results, out: Path, context: dict) -> dict:
 
 def _unit_of(r: dict):
     """The statistical unit a row belongs to, the same in every cell (common random numbers): in
-    the fixed design one noise draw of one configuration (the draws are independent), in the
+    the fixed designs (and the confirmation ones) one noise draw of one configuration (the draws are independent), in the
     randomised one a run (its offset; its noise draws share it and are averaged)."""
-    return (r["seed"], r["sample"]) if r["design"] == "fixed" else r["seed"]
+    return r["seed"] if r["design"] == "random" else (r["seed"], r["sample"])
 
 
 def _units(rows: list[dict], key: str) -> dict:
@@ -405,6 +437,46 @@ def _selection(cells_, results) -> tuple[list, dict]:
     return rows, summary
 
 
+PAYOFF_TEXT = (
+    "`experiments.equilibrium.select_equilibrium`: the game at the thetas played is also solved from a start in "
+    "which agent 1, and one in which agent 2, goes first; when both orders are equilibria and in one of them both "
+    "players' risk-sensitive criteria are lower, the agents play that one (payoff dominance, Harsanyi and Selten "
+    "1988); otherwise the solve's own start decides, as in the claims above. The rule was added after claim 4 had "
+    "been measured, so on the fixed configurations it is exploratory. The confirmation configurations (speeds 15 "
+    "and 25 m/s instead of 20, offsets -0.5, 0 and +0.5 m) were fixed before it was first run and never used "
+    "before; they are run with both selections, the same noise draws in each.")
+PAYOFF_DESIGNS = (("fixed-payoff", "payoff_", ", payoff-dominant selection, fixed configurations (exploratory)"),
+                  ("confirm-start", "confirm_start_", ", the solve's own start, confirmation configurations"),
+                  ("confirm-payoff", "confirm_payoff_", ", payoff-dominant selection, confirmation configurations"))
+
+
+def _payoff_sections(rows: list[dict], eq: bool, summary: dict) -> list[tuple]:
+    """The claims under payoff-dominant selection (``PAYOFF_TEXT``), per design, and per
+    configuration how often the selection was decided by payoff dominance; adds to ``summary``."""
+    present = [(d, p, lab) for d, p, lab in PAYOFF_DESIGNS if any(r["design"] == d for r in rows)]
+    if not present:
+        return []
+    claims, per = [], []
+    unit = "noise draws x configurations, each cell group averaged over its cells, paired by draw"
+    for design, prefix, label in present:
+        sel = [r for r in rows if r["design"] == design]
+        st = _claim_stats(sel, eq)
+        claims += _claims(st, unit, eq, label)
+        summary.update(_summary(st, prefix))
+        for key in sorted({(r["speed"], r["human_offset_m"]) for r in sel}, key=lambda k: (_num(k[0]), k[1])):
+            cfg = [r for r in sel if (r["speed"], r["human_offset_m"]) == key and r["sample"] == 0]
+            mixed = [r for r in cfg if r["theta_1"] * r["theta_2"] < 0]
+            yields = [bool(r["expected_agent1_yields"]) == (r["theta_1"] > 0) for r in mixed]
+            per.append((design, R.fmt(_num(key[0]) if key[0] is not None else 20.0, 0), key[1], len(cfg),
+                        sum(r.get("selected") == "payoff" for r in cfg),
+                        f"{sum(yields)} / {len(mixed)}"))
+    text = PAYOFF_TEXT + "\n\n" + R.md_table(("claim", "ours", "paper", "here", "why"),
+                                              ((c.claim, c.ours, c.paper, f"**{c.verdict}**", c.why) for c in claims))
+    text += "\n\n" + R.md_table(("design", "speed [m/s]", "offset [m]", "cells", "decided by payoff dominance",
+                                  "mixed-sign cells: the averse agent yields (nominal)"), per)
+    return [("Equilibrium selection by payoff dominance, with a confirmation", text)]
+
+
 def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equilibrium") -> dict:
     rows = _rows(cells_, results)
     R.write_csv(out / "runs.csv", rows, list(rows[0]))
@@ -450,6 +522,7 @@ def analyse_merge(cells_, results, out: Path, context: dict, setting: str = "equ
                                   "mixed-sign cells with a dominant order", "of these: the averse agent yields in it",
                                   "cells with a dominant order: the agent ahead at the start first in it"), sel_rows)))
             summary["selection"] = sel_summary
+    sections += _payoff_sections(rows, eq, summary)
     if rand:
         st = _claim_stats(rand, eq)
         unit = "runs (offsets), each cell group averaged over its cells and noise draws, paired by run"

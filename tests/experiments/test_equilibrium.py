@@ -170,8 +170,17 @@ def test_fixed_design_shares_configurations_and_draws_across_cells():
     cells = E.cells("full", None)
     fixed = [c for c in cells if c.params.get("design") == "fixed"]
     g = E.GRIDS["full"]
-    assert len(fixed) == len(g["thetas"]) ** 2 * len(g["configs"])
-    assert len(cells) - len(fixed) == len(g["thetas"]) ** 2 * g["runs"]
+    k = len(g["thetas"]) ** 2
+    assert len(fixed) == k * len(g["configs"])
+    assert sum(c.params.get("design", "random") == "random" for c in cells) == k * g["runs"]
+    # payoff-dominant selection: the fixed configurations again, and the confirmation ones with both
+    payoff = [c for c in cells if c.params.get("design") == "fixed-payoff"]
+    assert [(c.params["seed"], c.params["human_offset_m"]) for c in payoff] == \
+        [(c.params["seed"], c.params["human_offset_m"]) for c in fixed]
+    confirm = [c for c in cells if c.params.get("design", "").startswith("confirm-")]
+    assert len(confirm) == 2 * k * len(g["confirm"])
+    assert not {c.params["seed"] for c in confirm} & {c.params["seed"] for c in fixed}  # draws of their own
+    assert len(cells) == len(fixed) + k * g["runs"] + len(payoff) + len(confirm)
     assert 0.0 in g["configs"] and sorted(g["configs"]) == sorted(-o for o in g["configs"])  # the tie, symmetric
     assert g["draws"] >= 20
     per_config = {}
@@ -195,7 +204,10 @@ def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
     assert "claim 3" in text and "claim 4" in text and "Per configuration" in text and "randomised offsets" in text
     g = E.GRIDS["tiny"]
     k = len(g["thetas"]) ** 2
-    assert summary["total_runs"] == k * (len(g["configs"]) * g["draws"] + g["runs"] * g["samples"])
+    assert summary["total_runs"] == k * (2 * len(g["configs"]) * g["draws"] + g["runs"] * g["samples"]
+                                         + 2 * len(g["confirm"]) * g["draws"])
+    assert "payoff dominance, with a confirmation" in text
+    assert {"payoff_verdict_claim4", "confirm_start_verdict_claim4", "confirm_payoff_verdict_claim4"} <= set(summary)
     assert summary["random_verdict_claim3"] == "inconclusive"  # one randomised offset: no interval
     assert summary["verdict_claim3"] != "inconclusive"  # 2 configurations x 3 draws: an interval
     assert math.isfinite(summary["variance_explained_by_thetas"])
@@ -204,3 +216,30 @@ def test_tiny_grid_analysis_writes_the_report_and_heat_maps(tmp_path):
     base = E.baseline_cells("tiny", None)
     out = E.analyse_baseline(base, [E.run_cell(c.params) for c in base], tmp_path, {})
     assert out["rmse_true_m"] >= 0 and out["rmse_neutral_m"] >= 0 and out["random_rmse_true_m"] >= 0
+
+
+def test_payoff_selection_plays_the_order_in_which_both_players_are_better_off():
+    """``select_equilibrium`` at the tie: the equilibrium returned is one of the two orders; if it
+    was decided by payoff dominance, both players' criteria are lower in it than in the other order;
+    if not, it is the solve's own equilibrium unchanged."""
+    from riskgame.experiments.equilibrium import _passes_first, criteria, order_guess, select_equilibrium
+    from riskgame.solvers.ileq import solve_ileq
+
+    setup = ZipperMerge(offset_m=0.0, accel_std=1.0)
+    game = merge_game(setup)
+    decided = 0
+    for pair in ((5.0, -5.0), (-5.0, 5.0), (3.0, -1.0)):
+        eq, _ = solve_equilibrium(game, pair)
+        picked = select_equilibrium(game, setup, eq)
+        if picked.selected == "start":
+            assert picked is eq
+            continue
+        decided += 1
+        mine = np.array(criteria(game, picked.result))
+        other_first = 1 - _passes_first(picked.X, setup)
+        res = solve_ileq(replace(game, theta=np.asarray(eq.theta_game)), order_guess(setup, other_first))
+        assert _passes_first(res.X, setup) == other_first and res.converged
+        assert np.all(mine < np.array(criteria(game, res)))
+    assert decided >= 1  # measured: all three are decided by payoff dominance
+    with pytest.raises(ValueError, match="selection"):
+        simulate_merge(1.0, -1.0, 0, setup, selection="best")
