@@ -5,9 +5,9 @@ the largest theta with ``I - theta G'Z G`` positive definite at every step (Wang
 Sec. IV: the "neurotic breakdown" of the risk-sensitive recursion; ``solvers.riccati.RiccatiPass``).
 A raw theta of +2 is mild in one scene and breaks the recursion down in another. The user's theta
 (the paper's range [-5, 5], from CMetric and the risk map, or given) is therefore mapped onto the
-game relative to that bound (``mode = "bound"``):
+game relative to that bound (``mode = "bound"``), for theta_user_i >= 0 as
 
-    theta_game_i = (clip(theta_user_i, -5, 5) / 5) * rho * theta*_i
+    theta_game_i = (min(theta_user_i, 5) / 5) * rho * theta*_i
 
 so +5 is strongly risk-averse but inside the bound (``rho < 1``) in every scene. The
 risk-seeking side (``seeking = "premium"``, the default) is made as strong as the averse side by
@@ -23,7 +23,7 @@ m = f(rho theta / 5) and -theta divides it by the same m:
     theta_user >= 0:  kappa = rho theta_user / 5
     theta_user <  0:  kappa = -x,  f(-x) = log(1 + x) / x = 1 / f(rho |theta_user| / 5)
 
-At rho = 0.7, +5 multiplies the premium by 1.72 and -5 plays at kappa = -1.74 (against -0.70 for
+At rho = 0.7, +5 multiplies the premium by 1.72 and -5 plays at kappa = -1.72 (against -0.70 for
 a mirror image, which reduced the premium only by a factor 1.32). ``seeking = "mirror"`` keeps
 the mirror image, theta_game = (theta_user / 5) rho theta* on both sides. The risk-seeking side
 never breaks down for a positive semi-definite cost, so it may go beyond the bound.
