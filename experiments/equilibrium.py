@@ -48,7 +48,7 @@ from riskgame.models.costs import Hinge, Path, PlayerCost, Proximity, Tracking
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY, joint_matrices, velocity_noise
 from riskgame.models.spacing import box_distance
 from riskgame.planner.game_builder import GameWeights
-from riskgame.planner.risk_scale import RiskScale, direction, game_theta, scene_bound
+from riskgame.planner.risk_scale import RiskScale, direction, game_theta, neutral_margin, scene_bound
 from riskgame.solvers.ileq import IleqResult, IleqSettings, NonlinearGame, solve_ileq
 
 
@@ -191,9 +191,10 @@ def worst_case_bound(lq, scale: RiskScale) -> np.ndarray:
     played at rho = 0.7 still broke down whenever the other was risk-seeking."""
     N = lq.N
     out = np.full(N, np.inf)
+    b0 = neutral_margin(lq)  # shared by every pattern
     for signs in itertools.product((1.0, -1.0), repeat=N):
         ends = direction(np.array(signs) * scale.user_max, scale)  # the ends of the range
-        b = scene_bound(lq, scale, ends)
+        b = scene_bound(lq, scale, ends, margin=b0)
         for i in range(N):
             if signs[i] > 0:  # only an averse player can break down: the pattern bounds it
                 out[i] = min(out[i], b[i])

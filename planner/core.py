@@ -25,7 +25,7 @@ from riskgame.solvers.lq_game import LQGame
 
 from .game_builder import GameSpec, GameWeights, SpacingSettings, build_game
 from .merge_gap import GapChoice, MergeGapSettings, choose_gap, merging
-from .risk_scale import RiskScale, direction, game_theta, scene_bound, user_theta
+from .risk_scale import RiskScale, direction, game_theta, neutral_margin, scene_bound, user_theta
 from .shield import ShieldConfig, rss_params, shield_plan
 
 
@@ -125,10 +125,11 @@ def _bound(lq, scale: RiskScale, direction: np.ndarray) -> np.ndarray:
     """theta* [N]: the all-averse bound and, where the thetas played have mixed signs, the
     tighter of it and the bound along them (``direction`` [N], ``risk_scale.direction``): a
     risk-seeking opponent can break an averse player down before an averse one does."""
-    b = scene_bound(lq, scale)
+    b0 = neutral_margin(lq)  # shared by both bisections
+    b = scene_bound(lq, scale, margin=b0)
     d = np.nan_to_num(np.asarray(direction, dtype=float))
-    if np.any(d < 0) and np.any(d > 0):
-        b = np.minimum(b, scene_bound(lq, scale, direction=d))
+    if b0 is not None and np.any(d < 0) and np.any(d > 0):
+        b = np.minimum(b, scene_bound(lq, scale, direction=d, margin=b0))
     return b
 
 

@@ -78,7 +78,21 @@ class RiskScale:
             raise ValueError("risk scale: need iterations >= 1 and refresh_steps >= 1")
 
 
-def scene_bound(lq, scale: RiskScale, direction=None) -> np.ndarray:
+def neutral_margin(lq) -> np.ndarray | None:
+    """b0_i [N]: each player's margin min_t 1 / lambda_max(G'Z^i_{t+1}G) in the risk-neutral pass
+    of ``lq`` (its own thetas ignored); None when the coupled system is singular (no bound known).
+    ``scene_bound`` computes it, or takes it to save the pass when several bounds of one game are
+    wanted."""
+    from riskgame.solvers.lq_game import BreakdownError, NonUniqueEquilibriumError
+    from riskgame.solvers.riccati import riccati_pass
+
+    try:
+        return riccati_pass(lq.with_theta(np.zeros(lq.N)), bound=True).theta_max
+    except (BreakdownError, NonUniqueEquilibriumError):
+        return None
+
+
+def scene_bound(lq, scale: RiskScale, direction=None, margin=None) -> np.ndarray:
     """theta*_i [N] of the LQ game ``lq`` (its own thetas ignored): s* b0_i, see the module
     docstring. A player on whose cost no noise acts has b0 = inf (reported as inf).
 
@@ -87,14 +101,13 @@ def scene_bound(lq, scale: RiskScale, direction=None) -> np.ndarray:
     holds, i.e. the bound along the thetas actually played (``direction(theta_user, scale)``). A risk-seeking
     opponent can break an averse player down earlier than an averse one (measured in the
     equilibrium merge, ``experiments/equilibrium.py``), so the all-averse case is not always the
-    tightest."""
+    tightest. ``margin``: b0 [N] from ``neutral_margin(lq)``, if already known (None computes it)."""
     from riskgame.solvers.lq_game import BreakdownError, NonUniqueEquilibriumError
     from riskgame.solvers.riccati import riccati_pass
 
     N = lq.N
-    try:
-        b0 = riccati_pass(lq.with_theta(np.zeros(N)), bound=True).theta_max
-    except (BreakdownError, NonUniqueEquilibriumError):  # a singular coupled system: no bound known
+    b0 = neutral_margin(lq) if margin is None else margin
+    if b0 is None:  # a singular coupled system: no bound known
         return np.full(N, np.inf)
     capped = np.where(np.isfinite(b0) & (b0 > 0), np.minimum(b0, scale.max_bound), scale.max_bound)
     d = np.ones(N) if direction is None else np.clip(np.asarray(direction, float), -seeking_reach(scale) / scale.rho, 1.0)
