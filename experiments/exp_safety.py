@@ -12,6 +12,10 @@ passenger-car vType, no ``moveToXY``). SUMO's SSM device is on the ego in every 
 * **merge**: the on-ramp, 30 s; ``slow-conservative`` (h0 and 3 background humans at a = 0),
   ``fast-aggressive`` (the same at a = 1) and ``dense-background`` (11 background humans at 30
   veh/km/lane, a sampled), h0 started ``human_offset_m`` from -30 to +30 m.
+* **merged-into**: the same merge the other way round: the ego drives in lane 0 in h0's place (at
+  the speed limit, placed to be beside the ramp's first slot at x = 500 m at constant speeds,
+  shifted by the offset) and a SUMO human merges from the ramp in front of, beside or behind it;
+  the same three kinds of traffic (the merging human's aggressiveness as the others'), 30 s.
 
 Per run (``runs.csv``) and per pair (``pairs.csv``, planner vs reference on the same cell and
 seed): collisions split into ego-caused (the ego is SUMO's collider), into the ego (a human the
@@ -21,11 +25,12 @@ the reference's; SUMO SSM's minimum TTC and conflicts; the share of steps with t
 band, physical bounds of ``models.vehicle.VehicleProfile``); shield interventions (plans the
 planner's shield changed, 0 while the planner reports no shield).
 
-Grids: ``full`` (``make reproduce``) is 27 highway conditions x 8 seeds and 15 merge conditions x
-14 seeds, each twice: 852 runs, about 2.4 h of run time on a 2-core machine (the planner's 60 s
-highway runs take about 30 s each); ``sample`` is 6 highway and 6 merge conditions spread over
-the full grid, one seed (24 runs, 4-9 min); ``merge`` is the full grid's merge half (420 runs;
-``--runs 2``: 60 runs, about 12 min); ``tiny`` is the CI check (4 runs of 4 s).
+Grids: ``full`` (``make reproduce``) is 27 highway conditions x 8 seeds and 15 merge and 15
+merged-into conditions x 14 seeds, each twice: 1272 runs, about 2.6 h of run time on a 2-core
+machine (the planner's 60 s highway runs take about 30 s each); ``sample`` is 6 highway, 6 merge
+and 2 merged-into conditions spread over the full grid, one seed (28 runs, 4-9 min); ``merge`` is
+the full grid's merge and merged-into half (840 runs; ``--runs 2``: 120 runs); ``tiny`` is the CI
+check (4 runs of 4 s).
 
 The claims are the safety issue's targets: 0 ego-caused collisions; no more collisions into the
 ego than the reference gets; merge completed before the ramp's end in >= 95 % of merges; mean
@@ -66,16 +71,17 @@ GRIDS = {
              "merge_kinds": ["slow-conservative"], "offsets": [0.0], "merge_s": 4.0},
     "full": {"runs": 8, "lanes": [2, 3, 4], "densities": [25.0, 35.0, 45.0], "mixes": ["mixed", "extreme", "aggressive"],
              "highway_s": 60.0, "merge_kinds": list(MERGE_KINDS), "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0],
-             "merge_s": 30.0, "merge_runs": 14},
+             "merge_s": 30.0, "merge_runs": 14, "merged_into": True},
     # a spread of the full grid's conditions, one run each (6 highway + 6 merges, planner and reference)
     "sample": {"runs": 1, "highway_s": 60.0, "merge_s": 30.0,
                "highway_cells": [(2, 25.0, "mixed"), (2, 45.0, "extreme"), (3, 35.0, "aggressive"), (3, 45.0, "mixed"),
                                  (4, 25.0, "extreme"), (4, 45.0, "aggressive")],
                "merge_cells": [("slow-conservative", -30.0), ("slow-conservative", 30.0), ("fast-aggressive", -15.0),
-                               ("fast-aggressive", 15.0), ("dense-background", 0.0), ("dense-background", 30.0)]},
-    # the full grid's merge half: 15 merge conditions, no highway (``--runs`` for fewer seeds)
+                               ("fast-aggressive", 15.0), ("dense-background", 0.0), ("dense-background", 30.0)],
+               "merged_into_cells": [("fast-aggressive", 0.0), ("dense-background", -15.0)]},
+    # the full grid's merge half: 15 merge and 15 merged-into conditions, no highway (``--runs`` for fewer seeds)
     "merge": {"runs": 14, "merge_s": 30.0, "highway_cells": [], "merge_kinds": list(MERGE_KINDS),
-              "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0]},
+              "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0], "merged_into": True},
 }
 
 
@@ -118,6 +124,17 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
                     "scenario": "merge", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
                     "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
                     "pair": "h0", "tag": f"merge/{kind}/{off:+g} m"}))
+    mi = g.get("merged_into_cells") or ([(k, off) for k in g["merge_kinds"] for off in g["offsets"]]
+                                        if g.get("merged_into") else [])
+    for kind, off in mi:
+        for r in range(n_mg):
+            sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"], ego_ids=[], lane_ego="ego",
+                      ramp_humans=1)
+            for d in DRIVERS:
+                out.append(Cell("closed_loop", {
+                    "scenario": "merge", "scene": "merged-into", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
+                    "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
+                    "pair": f"h{sp['humans']}", "tag": f"merged-into/{kind}/{off:+g} m"}))
     return out
 
 
@@ -132,7 +149,8 @@ def _rows(cells_: list[Cell], results: list[dict]) -> list[dict]:
     rows = []
     for c, r in zip(cells_, results):
         p = c.params
-        row = {"scene": p["scenario"], "condition": p["tag"], "seed": p["seed"], "driver": p.get("ego_driver", "plan")}
+        row = {"scene": p.get("scene", p["scenario"]), "condition": p["tag"], "seed": p["seed"],
+               "driver": p.get("ego_driver", "plan")}
         row.update({k: r.get(k) for k in RUN_COLUMNS if k not in row and k != "bounds_outside_by"})
         row["bounds_outside"] = r.get("bounds_outside") or {}
         row["bounds_outside_by"] = " ".join(f"{k}:{v}" for k, v in sorted(row["bounds_outside"].items()))
@@ -250,7 +268,7 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
     R.write_csv(out / "pairs.csv", pairs, pair_cols)
 
     stats = {}
-    for scene in ("highway", "merge", "all"):
+    for scene in ("highway", "merge", "merged-into", "all"):
         for d in DRIVERS:
             sel = [r for r in rows if r["driver"] == d and (scene == "all" or r["scene"] == scene)]
             if sel:

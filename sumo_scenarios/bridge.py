@@ -103,6 +103,11 @@ class NoDisplayError(RuntimeError):
     """sumo-gui was asked for but there is no display to open it on."""
 
 
+class SimulationError(RuntimeError):
+    """SUMO stopped the simulation (a fatal error of libsumo / traci, e.g. a vehicle it cannot
+    insert as routed); the message is one line: when, and SUMO's reason."""
+
+
 EGO_DRIVERS = ("plan", "sumo")
 SSM_FILE = "ssm.xml"
 
@@ -499,7 +504,10 @@ class CoSimulation:
             for ego in self._egos:
                 if ego in self._last:
                     self._control(ego, t_next)
-        ls.simulationStep()
+        try:
+            ls.simulationStep()
+        except ls.FatalTraCIError as exc:
+            raise SimulationError(f"SUMO stopped at t = {self.time:.1f} s: {' '.join(str(exc).split())}") from None
         self.step_index += 1
         self.time = ls.simulation.getTime()
         self._events_after_step()

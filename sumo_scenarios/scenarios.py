@@ -246,6 +246,7 @@ def merge(
     duration_s: float = 40.0,
     ego_ids: Sequence[str] = ("ego",),
     lane_ego: str | None = None,
+    ramp_humans: int = 0,
     out_dir: Path | None = None,
 ) -> Scenario:
     """The paper's scene: the ego merges from an on-ramp into a lane where a human drives.
@@ -269,11 +270,17 @@ def merge(
     duration_s
         [s] Suggested run length.
     ego_ids
-        One or two ego ids; all start on the ramp (``ego`` 30 m along it, a second 25 m behind).
+        Zero, one or two ego ids that start on the ramp (the first 30 m along it, a second 25 m
+        behind); zero only with ``lane_ego``.
     lane_ego
         An ego id that takes ``h0``'s place in the target lane (same start, at the road's speed
-        limit): both merge agents are planned (the two-egos experiment). ``humans`` still counts
-        that slot, so ``humans - 1`` SUMO humans remain (the background).
+        limit): both merge agents are planned (the two-egos experiment), or, with no ramp ego and
+        ``ramp_humans``, the ego is the one merged into. ``humans`` still counts that slot, so
+        ``humans - 1`` SUMO humans remain (the background).
+    ramp_humans
+        SUMO humans that start on the ramp, in the ramp slots behind the ramp egos (at most two
+        ramp vehicles in all), at the ramp's speed limit; ids ``h<humans>``, ``h<humans+1>``; their
+        aggressiveness follows the others' (a sequence gives ``humans + ramp_humans`` values).
     out_dir
         Run directory for the generated files (default: a fresh temporary directory).
     """
@@ -282,8 +289,13 @@ def merge(
         lane_ego = _check_ids((lane_ego,))[0]
         if lane_ego in egos:
             raise ValueError(f"lane_ego {lane_ego!r} is also a ramp ego")
-    if not 1 <= len(egos) <= 2:
-        raise ValueError(f"merge takes one or two egos, got {len(egos)}")
+    if len(egos) > 2 or (not egos and lane_ego is None):
+        raise ValueError(f"merge takes one or two ramp egos (none only with lane_ego), got {len(egos)}")
+    if isinstance(ramp_humans, bool) or not isinstance(ramp_humans, int) or ramp_humans < 0:
+        raise ValueError(f"ramp_humans must be a whole number >= 0, got {ramp_humans!r}")
+    if len(egos) + ramp_humans > 2:
+        raise ValueError(f"the ramp has room for two vehicles at the start, got {len(egos)} egos and "
+                         f"ramp_humans={ramp_humans}")
     if humans < 1:
         raise ValueError(f"merge needs at least one human (h0), got humans={humans}")
     if density <= 0:
@@ -291,11 +303,15 @@ def merge(
     net = _merge_net()
     geom = merge_geometry(net, MERGE_MAIN_ROUTE, "ramp", "hw_acc")
     rng_a, rng_x = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    agg = _human_aggressiveness(aggressiveness, humans, rng_a)
+    agg = _human_aggressiveness(aggressiveness, humans + ramp_humans, rng_a)
 
     vehicles: list[VehicleSpec] = []
     for i, e in enumerate(egos):
         vehicles.append(VehicleSpec(e, ROLE_EGO, MERGE_RAMP_ROUTE, 0, MERGE_EGO_DEPART_POS - i * MERGE_EGO_SPACING, MERGE_EGO_DEPART_SPEED, None))
+    for j in range(ramp_humans):
+        vehicles.append(VehicleSpec(f"h{humans + j}", ROLE_HUMAN, MERGE_RAMP_ROUTE, 0,
+                                    MERGE_EGO_DEPART_POS - (len(egos) + j) * MERGE_EGO_SPACING,
+                                    "max", agg[humans + j]))  # a cautious driver's top speed is below the limit
 
     # time for the ego to reach MERGE_MEET_X at the ramp speed along the ramp (+ the junction)
     ramp = geom.ramp
@@ -304,7 +320,10 @@ def merge(
     t_meet = ego_path / MERGE_EGO_DEPART_SPEED
     lane_len_in = read_lanes(net)["hw_in"][0]["shape"][-1][0]  # hw_in's lanes start at x = 0
     v0 = geom.speed_limit * driver_params(agg[0]).speed_factor  # h0's desired speed [m/s]
-    x_h0 = float(np.clip(MERGE_MEET_X - v0 * t_meet + human_offset_m, 10.0, lane_len_in - 5.0))
+    # the lane-0 vehicle is placed to be beside the first ramp vehicle at MERGE_MEET_X, both at
+    # constant speed: h0 at its desired speed, a lane ego at the speed limit it departs with
+    v_lane = v0 if lane_ego is None else geom.speed_limit
+    x_h0 = float(np.clip(MERGE_MEET_X - v_lane * t_meet + human_offset_m, 10.0, lane_len_in - 5.0))
     if lane_ego is None:
         vehicles.append(VehicleSpec("h0", ROLE_HUMAN, MERGE_MAIN_ROUTE, 0, x_h0, round(v0, 2), agg[0]))
     else:
@@ -335,6 +354,7 @@ def merge(
         "duration_s": duration_s,
         "ego_ids": list(egos),
         "lane_ego": lane_ego,
+        "ramp_humans": ramp_humans,
     }
     return Scenario("merge", seed, params, geom, tuple(vehicles), files, float(duration_s))
 

@@ -63,7 +63,7 @@ def parse_params(items: list[str]) -> dict:
 def run(args) -> int:
     import tempfile
 
-    from riskgame.sumo_scenarios.bridge import BridgeConfig, CoSimulation, NoDisplayError, display_problem
+    from riskgame.sumo_scenarios.bridge import BridgeConfig, CoSimulation, NoDisplayError, SimulationError, display_problem
     from riskgame.sumo_scenarios.scenarios import make_scenario
 
     from riskgame.service.bridge_node import BridgeNode, PacingConfig
@@ -116,6 +116,8 @@ def run(args) -> int:
                     bar = tqdm(total=steps, unit="step", file=sys.stderr)
                 try:
                     node.run(steps, stop, progress=bar.update if bar else None)
+                except SimulationError as exc:
+                    raise UserError(f"{exc} (log so far: {log_dir})") from None
                 finally:
                     if bar:
                         bar.close()

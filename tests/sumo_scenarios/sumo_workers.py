@@ -402,3 +402,25 @@ def scripted_scene_job(kind: str, seed: int, log_dir: str, steps: int = 200) -> 
             out[vid] = {"x": v.x.tolist(), "y": v.y.tolist(), "speed": v.speed.tolist(), "step": v.step.tolist(),
                         "length": float(v.length[0]) if len(v) else 5.0}
     return out
+
+
+def fatal_job(tmp: str) -> dict:
+    """A merge whose ego departs faster than the ramp allows: SUMO refuses to insert it and stops;
+    the bridge says so in one line (``SimulationError``), and a new simulation starts after it."""
+    from dataclasses import replace
+
+    from riskgame.sumo_scenarios.bridge import BridgeConfig, CoSimulation, SimulationError
+    from riskgame.sumo_scenarios.scenarios import _write_run_dir, make_scenario
+
+    sc = make_scenario("merge", 0, out_dir=Path(tmp) / "ok")
+    bad = tuple(replace(v, depart_speed=60.0) if v.id == "ego" else v for v in sc.vehicles)
+    sc = replace(sc, vehicles=bad, files=_write_run_dir("merge", 0, sc.files.net, bad, Path(tmp) / "bad"))
+    message = None
+    with CoSimulation(sc, Path(tmp) / "bad", BridgeConfig()) as sim:
+        try:
+            for _ in range(5):
+                sim.step()
+        except SimulationError as exc:
+            message = str(exc)
+    after = run_headless("merge", 10, 0, Path(tmp) / "after")
+    return {"message": message, "after_steps": after.counters.steps}

@@ -66,8 +66,9 @@ def test_plan_problem_names_the_defect(mutate, problem):
 
 @pytest.mark.parametrize(
     "name, params",
-    [("merge", {}), ("merge", {"humans": 6}), ("highway", {}), ("highway", {"lanes": 2}), ("highway", {"lanes": 3, "ego_in_highway": True})],
-    ids=["merge", "merge-background", "highway", "highway-2lanes", "highway-3lanes-ego"],
+    [("merge", {}), ("merge", {"humans": 6}), ("highway", {}), ("highway", {"lanes": 2}), ("highway", {"lanes": 3, "ego_in_highway": True}),
+     ("merge", {"ego_ids": [], "lane_ego": "ego", "ramp_humans": 1, "humans": 3, "aggressiveness": 0.0})],
+    ids=["merge", "merge-background", "highway", "highway-2lanes", "highway-3lanes-ego", "merge-ramp-human"],
 )
 def test_smoke_every_scenario(sumo, tmp_path, name, params):
     """Each registered scenario builds and runs headless for 5 s; the log is complete."""
@@ -217,3 +218,10 @@ def test_latest_plan_wins_and_older_plans_are_rejected(sumo, tmp_path):
     assert c["plans_received"] == 2  # two valid plans for the same step: the later one drives
     assert c["plans_rejected"] == 2  # the older plan, and the plan for the human h0
     assert out["ego"] == pytest.approx(out["expected"], abs=1e-9)
+
+
+def test_a_vehicle_sumo_cannot_insert_is_a_one_line_error_and_sumo_restarts(sumo, tmp_path):
+    out = sumo.run(w.fatal_job, str(tmp_path))
+    assert out["message"] is not None and "\n" not in out["message"]
+    assert out["message"].startswith("SUMO stopped at t = 0.0 s:") and "'ego'" in out["message"]
+    assert out["after_steps"] == 10

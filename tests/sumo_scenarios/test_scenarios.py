@@ -141,3 +141,24 @@ def test_merge_lane_ego_takes_h0s_place():
     assert set(sc.true_aggressiveness()) == {"h1", "h2"}
     with pytest.raises(ValueError, match="also a ramp ego"):
         make_scenario("merge", 0, lane_ego="ego")
+
+
+def test_merge_with_a_human_on_the_ramp_and_the_ego_in_lane_0():
+    """The scene the other way round: no ramp ego, the ego in h0's place, a SUMO human merging
+    from the ramp's first slot (its aggressiveness follows the others'); the ramp holds two."""
+    from riskgame.sumo_scenarios import make_scenario
+
+    sc = make_scenario("merge", 3, ego_ids=[], lane_ego="ego", ramp_humans=1, humans=4, aggressiveness=[0.1, 0.2, 0.3, 0.4, 0.9])
+    by_id = {v.id: v for v in sc.vehicles}
+    assert sc.ego_ids == ("ego",) and by_id["ego"].route[0] == "hw_in" and by_id["ego"].depart_lane == 0
+    ramp = by_id["h4"]
+    assert ramp.role == "human" and ramp.route[0] == "ramp" and ramp.depart_pos == 30.0 and ramp.aggressiveness == 0.9
+    assert set(sc.true_aggressiveness()) == {"h1", "h2", "h3", "h4"} and sc.params["ramp_humans"] == 1
+    behind = make_scenario("merge", 3, ramp_humans=1)  # the paper's ego first on the ramp, the human 25 m behind
+    assert {v.id: v.depart_pos for v in behind.vehicles if v.route[0] == "ramp"} == {"ego": 30.0, "h1": 5.0}
+    with pytest.raises(ValueError, match="room for two"):
+        make_scenario("merge", 0, ego_ids=["ego", "ego2"], ramp_humans=1)
+    with pytest.raises(ValueError, match="none only with lane_ego"):
+        make_scenario("merge", 0, ego_ids=[])
+    with pytest.raises(ValueError, match="ramp_humans"):
+        make_scenario("merge", 0, ramp_humans=-1)
