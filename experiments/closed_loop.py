@@ -211,6 +211,7 @@ def run_closed_loop(params: dict) -> dict:
             "merge_before_ramp_end": summary["merge_before_ramp_end"],
             "merge_speed_m_s": summary["merge_speed_m_s"],
             "lane_changes": metrics.lane_changes(ego.y, road.lane_y),
+            "lane_change_gaps_m": [g if math.isfinite(g) else None for g in metrics.lane_change_gaps(table, EGO, road.lane_y)],
             "lane_switches": 0 if chooser is None else chooser.lane_changes,
             "leader_theta_mean": float(np.mean(ctrl.leader_theta)) if ctrl.leader_theta else math.nan,
             "leader_steps": len(ctrl.leader_theta),

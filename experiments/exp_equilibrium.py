@@ -50,6 +50,7 @@ CONFIG_SEED = 7000  # noise seed of configuration c: CONFIG_SEED + c (draw k the
 # 0 and +-0.5 m), with both selections, so the rule is tested where it was not found.
 CONFIRM_CONFIGS = tuple((v, o) for v in (15.0, 25.0) for o in (-0.5, 0.0, 0.5))  # (speed [m/s], offset [m])
 CONFIRM_SEED = 7100  # noise seed of confirmation configuration c: CONFIRM_SEED + c
+DEFAULT_SPEED = 20.0  # [m/s] ``ZipperMerge.speed``, the cells without a "speed" parameter
 MODEL_VERSION = 3  # 3: the fixed cells carry both orders' equilibria; of the zipper merge (``experiments.equilibrium``): in the cell key, so a change is re-run
 GRIDS = {
     "tiny": {"thetas": [-5.0, 5.0], "configs": [0.0, 1.0], "draws": 3, "runs": 1, "samples": 2, "duration_s": 8.0,
@@ -463,11 +464,12 @@ def _payoff_sections(rows: list[dict], eq: bool, summary: dict) -> list[tuple]:
         st = _claim_stats(sel, eq)
         claims += _claims(st, unit, eq, label)
         summary.update(_summary(st, prefix))
-        for key in sorted({(r["speed"], r["human_offset_m"]) for r in sel}, key=lambda k: (_num(k[0]), k[1])):
+        for key in sorted({(r["speed"], r["human_offset_m"]) for r in sel},
+                          key=lambda k: (DEFAULT_SPEED if k[0] is None else k[0], k[1])):
             cfg = [r for r in sel if (r["speed"], r["human_offset_m"]) == key and r["sample"] == 0]
             mixed = [r for r in cfg if r["theta_1"] * r["theta_2"] < 0]
             yields = [bool(r["expected_agent1_yields"]) == (r["theta_1"] > 0) for r in mixed]
-            per.append((design, R.fmt(_num(key[0]) if key[0] is not None else 20.0, 0), key[1], len(cfg),
+            per.append((design, R.fmt(DEFAULT_SPEED if key[0] is None else key[0], 0), key[1], len(cfg),
                         sum(r.get("selected") == "payoff" for r in cfg),
                         f"{sum(yields)} / {len(mixed)}"))
     text = PAYOFF_TEXT + "\n\n" + R.md_table(("claim", "ours", "paper", "here", "why"),

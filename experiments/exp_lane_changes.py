@@ -100,6 +100,7 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
            and np.ptp([a for a, _ in with_leader]) > 0 and np.ptp([b for _, b in with_leader]) > 0 else None)
 
     _figure(out / "lane_changes.png", per, rows, by_class)
+    gaps_section, gaps_summary = _accepted_gaps(cells_, results)
     verdict = R.verdict_from_interval(w["diff"], w["low"], w["high"], +1)
     ours = (f"{np.mean(seeking):.2f} lane changes per {GRIDS[context['grid']]['duration_s']:.0f} s run at theta < 0 vs "
             f"{np.mean(averse):.2f} at theta > 0; difference {w['diff']:+.2f} [95 % CI {R.fmt(w['low'], 2)}, "
@@ -127,6 +128,7 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
             [(b["leader_class"], b["runs"], b["lane_changes_mean"],
               f"[{R.fmt(b['ci95_low'], 2)}, {R.fmt(b['ci95_high'], 2)}]") for b in by_class])
          + f"\n\nLane changes vs the followed human's mean estimated theta: {rho_txt}."),
+        ("Gaps accepted at lane changes (an analysis beside the claim)", gaps_section),
         ("Reading", _reading(per, collisions)),
         ("Set-up", f"`highway` with {SCENARIO['lanes']} lanes, {SCENARIO['humans']} humans (aggressiveness "
                    f"uniform on [0, 1] per seed), {SCENARIO['density']:.0f} veh/km/lane, "
@@ -137,7 +139,39 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
     R.write_report(out / "report.md", TITLE, claims, sections, context)
     return {"verdict": verdict, "diff": w["diff"], "low": w["low"], "high": w["high"], "p": w["p"],
             "seeking_mean": float(np.mean(seeking)) if seeking else math.nan,
-            "averse_mean": float(np.mean(averse)) if averse else math.nan, "ego_collisions_per_run": collisions}
+            "averse_mean": float(np.mean(averse)) if averse else math.nan, "ego_collisions_per_run": collisions,
+            **gaps_summary}
+
+
+def _accepted_gaps(cells_: list[Cell], results: list[dict]) -> tuple[str, dict]:
+    """The bumper gap the ego accepted at each lane change (``metrics.lane_change_gaps``: the
+    tighter of the gaps ahead and behind in the lane entered; an empty lane counts as no gap
+    constraint and is left out) per theta, and whether it grows with theta (Spearman over the lane
+    changes; theta < 0 against theta > 0, Welch): does theta change which gaps the ego takes, where
+    it hardly changes how often it changes lanes? Results without the field (older cells) are left
+    out."""
+    by_theta: dict[float, list[float]] = {}
+    for c, r in zip(cells_, results):
+        if "lane_change_gaps_m" not in r:
+            continue
+        by_theta.setdefault(c.params["theta_ego"], []).extend(g for g in r["lane_change_gaps_m"] if g is not None)
+    pts = [(th, g) for th, gs in by_theta.items() for g in gs]
+    if len(pts) < 3:
+        return "Not measured in these runs (no lane changes with a vehicle in the lane entered).", {}
+    table = [(th, len(gs), R.fmt(float(np.median(gs)), 1) if gs else "", R.fmt(float(np.mean(gs)), 1) if gs else "",
+              R.fmt(float(np.min(gs)), 1) if gs else "") for th, gs in sorted(by_theta.items())]
+    rho = stats.spearmanr([a for a, _ in pts], [b for _, b in pts])
+    w = welch([g for th, g in pts if th < 0], [g for th, g in pts if th > 0])
+    text = R.md_table(("theta_ego", "lane changes with a vehicle in the lane entered", "median gap [m]", "mean [m]",
+                       "smallest [m]"), table)
+    text += (f"\n\nSpearman(theta_ego, accepted gap) over the lane changes = {rho.statistic:+.2f} "
+             f"(p = {R.fmt(rho.pvalue, 3)}, n = {len(pts)}); mean gap at theta < 0 minus theta > 0 "
+             f"{w['diff']:+.1f} m [95 % CI {R.fmt(w['low'], 1)}, {R.fmt(w['high'], 1)}], Welch p = {R.fmt(w['p'], 3)}. "
+             "The tighter of the bumper gaps to the nearest vehicle ahead and behind in the lane entered, at the step "
+             "the ego's centre crosses into it (negative: a vehicle alongside); lane changes are not independent "
+             "within a run, so the p-values are optimistic.")
+    return text, {"gap_spearman": float(rho.statistic), "gap_spearman_p": float(rho.pvalue), "gap_changes": len(pts),
+                  "gap_diff_m": w["diff"], "gap_diff_low": w["low"], "gap_diff_high": w["high"]}
 
 
 def _reading(per: list[dict], collisions: float) -> str:

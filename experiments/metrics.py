@@ -60,6 +60,28 @@ def lane_changes(y: np.ndarray, lane_y, settle_m: float = 0.8) -> int:
     return int(np.count_nonzero(np.diff(settled))) if settled.size else 0
 
 
+def lane_change_gaps(table, ego: str, lane_y) -> list[float]:
+    """[m] The gap the ego accepted at each of its lane changes: at every step where the lane
+    nearest to its centre changes, the tighter of the bumper gaps to the nearest vehicle ahead and
+    behind it in the lane it enters (``inf`` when that lane is empty there). ``table`` a
+    ``TrajectoryTable`` of the run, ``lane_y`` the lane centres [m]."""
+    centres = np.asarray(lane_y, dtype=float)
+    me = table.vehicle(ego)
+    if len(me) < 2:
+        return []
+    lane = np.abs(me.y[:, None] - centres[None, :]).argmin(axis=1)
+    others = table.select(table.id != ego)
+    o_lane = np.abs(others.y[:, None] - centres[None, :]).argmin(axis=1)
+    gaps = []
+    for k in np.flatnonzero(np.diff(lane)) + 1:
+        step = me.step[k]
+        sel = (others.step == step) & (o_lane == lane[k])
+        dx = others.x[sel] - me.x[k]
+        bumper = np.abs(dx) - 0.5 * (others.length[sel] + me.length[k])
+        gaps.append(float(bumper.min()) if bumper.size else math.inf)
+    return gaps
+
+
 def mean_ci(values, level: float = 0.95) -> tuple[float, float, float, int]:
     """(mean, low, high, n): Student-t interval of the mean of the finite ``values``
     (``scipy.stats.ttest_1samp``; low = high = mean for n = 1 or equal values; all NaN for n = 0)."""

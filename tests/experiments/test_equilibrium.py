@@ -181,6 +181,7 @@ def test_fixed_design_shares_configurations_and_draws_across_cells():
     assert len(confirm) == 2 * k * len(g["confirm"])
     assert not {c.params["seed"] for c in confirm} & {c.params["seed"] for c in fixed}  # draws of their own
     assert len(cells) == len(fixed) + k * g["runs"] + len(payoff) + len(confirm)
+    assert E.DEFAULT_SPEED == ZipperMerge().speed
     assert 0.0 in g["configs"] and sorted(g["configs"]) == sorted(-o for o in g["configs"])  # the tie, symmetric
     assert g["draws"] >= 20
     per_config = {}

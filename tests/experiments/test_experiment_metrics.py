@@ -44,6 +44,26 @@ def test_lane_changes_count_settled_lanes_only():
     assert M.lane_changes(np.array([1.6, 1.6]), lanes) == 0
 
 
+def test_lane_change_gaps_are_the_tighter_gap_in_the_lane_entered():
+    """The ego crosses from lane 0 (y 0) into lane 1 (y 3.2) at step 2 with a car 14 m ahead and
+    one 9 m behind there (centres; 5 m cars: bumper gaps 9 and 4 m), and back at step 4 into lane
+    0, where car c is 31 m ahead (26 m); the cars of the lane it leaves do not count, and an empty
+    lane entered gives inf."""
+    from dataclasses import fields
+
+    def cat(*ts):
+        return TrajectoryTable(**{f.name: np.concatenate([getattr(t, f.name) for t in ts]) for f in fields(TrajectoryTable)})
+
+    ego = table([0, 1, 2, 3, 4, 5], [0, 10, 20, 30, 40, 50], [0.0, 1.0, 2.0, 3.2, 1.0, 0.0], "ego")
+    ahead = table([0, 1, 2, 3, 4, 5], [14, 24, 34, 44, 54, 64], [3.2] * 6, "a")
+    behind = table([0, 1, 2, 3, 4, 5], [-9, 1, 11, 21, 31, 41], [3.2] * 6, "b")
+    beside_old = table([0, 1, 2, 3, 4, 5], [1, 11, 21, 31, 71, 81], [0.0] * 6, "c")  # lane 0, far ahead at step 4
+    gaps = M.lane_change_gaps(cat(ego, ahead, behind, beside_old), "ego", (0.0, 3.2))
+    assert gaps[0] == pytest.approx(4.0) and gaps[1] == pytest.approx(26.0)
+    assert M.lane_change_gaps(cat(ego, ahead), "ego", (0.0, 3.2))[1] == math.inf
+    assert M.lane_change_gaps(table([0], [0], [0], "ego"), "ego", (0.0, 3.2)) == []
+
+
 def test_mean_ci_and_proportions():
     m, lo, hi, n = M.mean_ci([1.0, 2.0, 3.0, None, math.nan])
     assert (m, n) == (2.0, 3) and lo < 2.0 < hi
