@@ -415,10 +415,13 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                  for k, vid in enumerate(spec.ids) if k > 0}
         scale = config.risk_scale
         # Python floats: the codec converts the plan directly (a numpy scalar sends it the slow way)
-        # the user's theta as given unless the solve shrank it (then the shrunk one, on the user's scale)
+        # the theta played on the user's scale; the user's own where that is it up to the inverse
+        # map's rounding (a shrink in any outer iteration shows as a lower value)
         given = np.clip(np.asarray(spec.game.theta, float), -scale.user_max, scale.user_max)
-        used = {vid: float(user_theta(result.theta[k], bounds[k], scale)) if k in result.shrunk else float(given[k])
-                for k, vid in enumerate(spec.ids)}
+        used = {}
+        for k, vid in enumerate(spec.ids):
+            u = float(user_theta(result.theta[k], bounds[k], scale))
+            used[vid] = float(given[k]) if abs(u - given[k]) <= 1e-9 * max(1.0, abs(given[k])) else u
         humans = {h: HumanEstimate(e.cmetric, used[h], e.cls, e.window_s) for h, e in humans.items()}
         feasible = cres.violation <= config.al.tol
         reason = result.reason
