@@ -16,6 +16,9 @@ passenger-car vType, no ``moveToXY``). SUMO's SSM device is on the ego in every 
   the speed limit, placed to be beside the ramp's first slot at x = 500 m at constant speeds,
   shifted by the offset) and a SUMO human merges from the ramp in front of, beside or behind it;
   the same three kinds of traffic (the merging human's aggressiveness as the others'), 30 s.
+* **ramp-follower**: the paper's merge with a SUMO human 25 m behind the ego on the ramp (its
+  aggressiveness as the others'), so that an ego that slows or waits at the ramp's end has
+  someone behind it; the same traffic and offsets, 30 s.
 
 Per run (``runs.csv``) and per pair (``pairs.csv``, planner vs reference on the same cell and
 seed): collisions split into ego-caused (the ego is SUMO's collider), into the ego (a human the
@@ -25,12 +28,12 @@ the reference's; SUMO SSM's minimum TTC and conflicts; the share of steps with t
 band, physical bounds of ``models.vehicle.VehicleProfile``); shield interventions (plans the
 planner's shield changed, 0 while the planner reports no shield).
 
-Grids: ``full`` (``make reproduce``) is 27 highway conditions x 8 seeds and 15 merge and 15
-merged-into conditions x 14 seeds, each twice: 1272 runs, about 2.6 h of run time on a 2-core
-machine (the planner's 60 s highway runs take about 30 s each); ``sample`` is 6 highway, 6 merge
-and 2 merged-into conditions spread over the full grid, one seed (28 runs, 4-9 min); ``merge`` is
-the full grid's merge and merged-into half (840 runs; ``--runs 2``: 120 runs); ``tiny`` is the CI
-check (4 runs of 4 s).
+Grids: ``full`` (``make reproduce``) is 27 highway conditions x 8 seeds and 15 conditions each of
+merge, merged-into and ramp-follower x 14 seeds, each twice: 1692 runs, about 2.8 h of run time
+on a 2-core machine (the planner's 60 s highway runs take about 30 s each); ``sample`` is 6
+highway, 6 merge, 2 merged-into and 2 ramp-follower conditions spread over the full grid, one seed
+(32 runs, 4-9 min); ``merge`` is the full grid without the highway (1260 runs; ``--runs 2``: 180
+runs); ``tiny`` is the CI check (4 runs of 4 s).
 
 The claims are the safety issue's targets: 0 ego-caused collisions; no more collisions into the
 ego than the reference gets; merge completed before the ramp's end in >= 95 % of merges; mean
@@ -66,22 +69,24 @@ AY_P95_LIMIT = 2.0  # [m/s2]
 MERGE_TARGET = 0.95
 MERGE_FROM_REST_M_S = 3.0  # [m/s] a merge slower than this started from (nearly) standing at the ramp's end
 SPEED_TARGET = 0.90
+MERGING_SCENES = ("merge", "ramp-follower")  # the scenes in which the ego merges from the ramp
 GRIDS = {
     "tiny": {"runs": 1, "lanes": [2], "densities": [30.0], "mixes": ["mixed"], "highway_s": 4.0,
              "merge_kinds": ["slow-conservative"], "offsets": [0.0], "merge_s": 4.0},
     "full": {"runs": 8, "lanes": [2, 3, 4], "densities": [25.0, 35.0, 45.0], "mixes": ["mixed", "extreme", "aggressive"],
              "highway_s": 60.0, "merge_kinds": list(MERGE_KINDS), "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0],
-             "merge_s": 30.0, "merge_runs": 14, "merged_into": True},
+             "merge_s": 30.0, "merge_runs": 14, "merged_into": True, "ramp_follower": True},
     # a spread of the full grid's conditions, one run each (6 highway + 6 merges, planner and reference)
     "sample": {"runs": 1, "highway_s": 60.0, "merge_s": 30.0,
                "highway_cells": [(2, 25.0, "mixed"), (2, 45.0, "extreme"), (3, 35.0, "aggressive"), (3, 45.0, "mixed"),
                                  (4, 25.0, "extreme"), (4, 45.0, "aggressive")],
                "merge_cells": [("slow-conservative", -30.0), ("slow-conservative", 30.0), ("fast-aggressive", -15.0),
                                ("fast-aggressive", 15.0), ("dense-background", 0.0), ("dense-background", 30.0)],
-               "merged_into_cells": [("fast-aggressive", 0.0), ("dense-background", -15.0)]},
+               "merged_into_cells": [("fast-aggressive", 0.0), ("dense-background", -15.0)],
+               "ramp_follower_cells": [("slow-conservative", 15.0), ("fast-aggressive", -30.0)]},
     # the full grid's merge half: 15 merge and 15 merged-into conditions, no highway (``--runs`` for fewer seeds)
     "merge": {"runs": 14, "merge_s": 30.0, "highway_cells": [], "merge_kinds": list(MERGE_KINDS),
-              "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0], "merged_into": True},
+              "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0], "merged_into": True, "ramp_follower": True},
 }
 
 
@@ -135,6 +140,16 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
                     "scenario": "merge", "scene": "merged-into", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
                     "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
                     "pair": f"h{sp['humans']}", "tag": f"merged-into/{kind}/{off:+g} m"}))
+    rf = g.get("ramp_follower_cells") or ([(k, off) for k in g["merge_kinds"] for off in g["offsets"]]
+                                          if g.get("ramp_follower") else [])
+    for kind, off in rf:
+        for r in range(n_mg):
+            sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"], ramp_humans=1)
+            for d in DRIVERS:
+                out.append(Cell("closed_loop", {
+                    "scenario": "merge", "scene": "ramp-follower", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
+                    "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
+                    "pair": "h0", "tag": f"ramp-follower/{kind}/{off:+g} m"}))
     return out
 
 
@@ -217,7 +232,7 @@ def _group_stats(sel: list[dict]) -> dict:
     """Totals and means of one group of runs (one driver)."""
     n = len(sel)
     ttc = [r["min_ttc_s"] for r in sel if r["min_ttc_s"] is not None]
-    merges = [r for r in sel if r["scene"] == "merge"]
+    merges = [r for r in sel if r["scene"] in MERGING_SCENES]
     ok = sum(1 for r in merges if r["merge_before_ramp_end"])
     return {"runs": n,
             "ego_caused": sum(r["collisions_ego_caused"] or 0 for r in sel),
@@ -268,7 +283,7 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
     R.write_csv(out / "pairs.csv", pairs, pair_cols)
 
     stats = {}
-    for scene in ("highway", "merge", "merged-into", "all"):
+    for scene in ("highway", "merge", "merged-into", "ramp-follower", "all"):
         for d in DRIVERS:
             sel = [r for r in rows if r["driver"] == d and (scene == "all" or r["scene"] == scene)]
             if sel:
@@ -295,10 +310,10 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
             claims.append(R.Claim("collisions into the ego no more than the reference's",
                                   f"planner {P['into_ego']}, reference {S['into_ego']} (same seeds)", "<= reference",
                                   R.HOLDS if P["into_ego"] <= S["into_ego"] else R.DOES_NOT_HOLD))
-        mp = stats.get(("merge", "plan"))
-        if mp is not None and mp["merges"]:
+        mp = P  # every merge of the ego (the scenes in MERGING_SCENES)
+        if mp["merges"]:
             p, lo, hi = proportion_ci(mp["merge_ok"], mp["merges"])
-            ms = stats.get(("merge", "sumo"))
+            ms = S
             ref = "" if ms is None else (f"; reference {ms['merge_ok']}/{ms['merges']}, at a median "
                                          f"{ms['merge_speed_median']:.1f} m/s")
             claims.append(R.Claim("merge completed before the ramp's end in >= 95 % of merges",
