@@ -69,6 +69,9 @@ AY_P95_LIMIT = 2.0  # [m/s2]
 MERGE_TARGET = 0.95
 MERGE_FROM_REST_M_S = 3.0  # [m/s] a merge slower than this started from (nearly) standing at the ramp's end
 SPEED_TARGET = 0.90
+# the merge's scenes and their scenario parameters beyond the merge kind's (module docstring)
+MERGE_SCENES = {"merge": {}, "merged-into": {"ego_ids": [], "lane_ego": "ego", "ramp_humans": 1},
+                "ramp-follower": {"ramp_humans": 1}}
 MERGING_SCENES = ("merge", "ramp-follower")  # the scenes in which the ego merges from the ramp
 GRIDS = {
     "tiny": {"runs": 1, "lanes": [2], "densities": [30.0], "mixes": ["mixed"], "highway_s": 4.0,
@@ -110,7 +113,6 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
     out = []
     hw = g["highway_cells"] if "highway_cells" in g else [(lanes, d, m) for lanes in g["lanes"]
                                                           for d in g["densities"] for m in g["mixes"]]
-    mg = g.get("merge_cells") or [(k, off) for k in g["merge_kinds"] for off in g["offsets"]]
     for lanes, density, mix in hw:
         for r in range(n_hw):
             humans = HIGHWAY_HUMANS[lanes]
@@ -121,35 +123,20 @@ def cells(grid: str, runs: int | None, risk_map: RiskMap) -> list[Cell]:
                     "scenario": "highway", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
                     "humans_theta": theta, "target_lane": None, "v_ref": None, "ego_driver": d, "ssm": True,
                     "tag": f"highway/{lanes} lanes/{density:g} veh/km/{mix}"}))
-    for kind, off in mg:
-        for r in range(n_mg):
-            sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"])
-            for d in DRIVERS:
-                out.append(Cell("closed_loop", {
-                    "scenario": "merge", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
-                    "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
-                    "pair": "h0", "tag": f"merge/{kind}/{off:+g} m"}))
-    mi = g.get("merged_into_cells") or ([(k, off) for k in g["merge_kinds"] for off in g["offsets"]]
-                                        if g.get("merged_into") else [])
-    for kind, off in mi:
-        for r in range(n_mg):
-            sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"], ego_ids=[], lane_ego="ego",
-                      ramp_humans=1)
-            for d in DRIVERS:
-                out.append(Cell("closed_loop", {
-                    "scenario": "merge", "scene": "merged-into", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
-                    "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
-                    "pair": f"h{sp['humans']}", "tag": f"merged-into/{kind}/{off:+g} m"}))
-    rf = g.get("ramp_follower_cells") or ([(k, off) for k in g["merge_kinds"] for off in g["offsets"]]
-                                          if g.get("ramp_follower") else [])
-    for kind, off in rf:
-        for r in range(n_mg):
-            sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"], ramp_humans=1)
-            for d in DRIVERS:
-                out.append(Cell("closed_loop", {
-                    "scenario": "merge", "scene": "ramp-follower", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
-                    "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
-                    "pair": "h0", "tag": f"ramp-follower/{kind}/{off:+g} m"}))
+    for scene, extra in MERGE_SCENES.items():
+        conds = g.get(f"{scene.replace('-', '_')}_cells")
+        if conds is None:
+            everything = scene == "merge" or g.get(scene.replace("-", "_"), False)
+            conds = [(k, off) for k in g["merge_kinds"] for off in g["offsets"]] if everything else []
+        for kind, off in conds:
+            for r in range(n_mg):
+                sp = dict(MERGE_KINDS[kind], human_offset_m=off, duration_s=g["merge_s"], **extra)
+                for d in DRIVERS:
+                    p = {"scenario": "merge", "seed": r, "scenario_params": sp, "theta_ego": 0.0,
+                         "humans_theta": theta, "target_lane": 0, "v_ref": None, "ego_driver": d, "ssm": True,
+                         "pair": f"h{sp['humans']}" if scene == "merged-into" else "h0",
+                         "tag": f"{scene}/{kind}/{off:+g} m"}
+                    out.append(Cell("closed_loop", p if scene == "merge" else {**p, "scene": scene}))
     return out
 
 

@@ -415,13 +415,11 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                  for k, vid in enumerate(spec.ids) if k > 0}
         scale = config.risk_scale
         # Python floats: the codec converts the plan directly (a numpy scalar sends it the slow way)
-        # the theta played on the user's scale; the user's own where that is it up to the inverse
-        # map's rounding (a shrink in any outer iteration shows as a lower value)
+        # the theta played on the user's scale: the user's own where it is the one last mapped on
+        # its bound (``_Rebound.theta``); the inverse map (about 70 us a player) only for a shrink
         given = np.clip(np.asarray(spec.game.theta, float), -scale.user_max, scale.user_max)
-        used = {}
-        for k, vid in enumerate(spec.ids):
-            u = float(user_theta(result.theta[k], bounds[k], scale))
-            used[vid] = float(given[k]) if abs(u - given[k]) <= 1e-9 * max(1.0, abs(given[k])) else u
+        used = {vid: float(given[k]) if result.theta[k] == rebound.theta[k]
+                else float(user_theta(result.theta[k], bounds[k], scale)) for k, vid in enumerate(spec.ids)}
         humans = {h: HumanEstimate(e.cmetric, used[h], e.cls, e.window_s) for h, e in humans.items()}
         feasible = cres.violation <= config.al.tol
         reason = result.reason
