@@ -19,6 +19,10 @@ passenger-car vType, no ``moveToXY``). SUMO's SSM device is on the ego in every 
 * **ramp-follower**: the paper's merge with a SUMO human 25 m behind the ego on the ramp (its
   aggressiveness as the others'), so that an ego that slows or waits at the ramp's end has
   someone behind it; the same traffic and offsets, 30 s.
+* **ramp-leader**: the paper's merge with a SUMO human 25 m ahead of the ego on the ramp (its
+  aggressiveness as the others', at its own top speed: a cautious one drives below the ramp's
+  limit), which the ego follows along the ramp's slope and corner and then merges after; the
+  same traffic and offsets, 30 s.
 
 Per run (``runs.csv``) and per pair (``pairs.csv``, planner vs reference on the same cell and
 seed): collisions split into ego-caused (the ego is SUMO's collider), into the ego (a human the
@@ -29,11 +33,11 @@ band, physical bounds of ``models.vehicle.VehicleProfile``); shield intervention
 planner's shield changed, 0 while the planner reports no shield).
 
 Grids: ``full`` (``make reproduce``) is 27 highway conditions x 8 seeds and 15 conditions each of
-merge, merged-into and ramp-follower x 14 seeds, each twice: 1692 runs, about 2.8 h of run time
-on a 2-core machine (the planner's 60 s highway runs take about 30 s each); ``sample`` is 6
-highway, 6 merge, 2 merged-into and 2 ramp-follower conditions spread over the full grid, one seed
-(32 runs, 4-9 min); ``merge`` is the full grid without the highway (1260 runs; ``--runs 2``: 180
-runs); ``tiny`` is the CI check (4 runs of 4 s).
+merge, merged-into, ramp-follower and ramp-leader x 14 seeds, each twice: 2112 runs, about 30 min
+on this 2-core machine; ``sample`` is 6 highway, 6 merge and 2 each of merged-into, ramp-follower
+and ramp-leader conditions spread over the full grid, one seed (36 runs); ``merge`` is the full
+grid without the highway (1680 runs; ``--runs 2``: 240 runs); ``tiny`` is the CI check (4 runs of
+4 s).
 
 The claims are the safety issue's targets: 0 ego-caused collisions; no more collisions into the
 ego than the reference gets; merge completed before the ramp's end in >= 95 % of merges; mean
@@ -71,14 +75,14 @@ MERGE_FROM_REST_M_S = 3.0  # [m/s] a merge slower than this started from (nearly
 SPEED_TARGET = 0.90
 # the merge's scenes and their scenario parameters beyond the merge kind's (module docstring)
 MERGE_SCENES = {"merge": {}, "merged-into": {"ego_ids": [], "lane_ego": "ego", "ramp_humans": 1},
-                "ramp-follower": {"ramp_humans": 1}}
-MERGING_SCENES = ("merge", "ramp-follower")  # the scenes in which the ego merges from the ramp
+                "ramp-follower": {"ramp_humans": 1}, "ramp-leader": {"ramp_leaders": 1}}
+MERGING_SCENES = ("merge", "ramp-follower", "ramp-leader")  # the scenes in which the ego merges from the ramp
 GRIDS = {
     "tiny": {"runs": 1, "lanes": [2], "densities": [30.0], "mixes": ["mixed"], "highway_s": 4.0,
              "merge_kinds": ["slow-conservative"], "offsets": [0.0], "merge_s": 4.0},
     "full": {"runs": 8, "lanes": [2, 3, 4], "densities": [25.0, 35.0, 45.0], "mixes": ["mixed", "extreme", "aggressive"],
              "highway_s": 60.0, "merge_kinds": list(MERGE_KINDS), "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0],
-             "merge_s": 30.0, "merge_runs": 14, "merged_into": True, "ramp_follower": True},
+             "merge_s": 30.0, "merge_runs": 14, "merged_into": True, "ramp_follower": True, "ramp_leader": True},
     # a spread of the full grid's conditions, one run each (6 highway + 6 merges, planner and reference)
     "sample": {"runs": 1, "highway_s": 60.0, "merge_s": 30.0,
                "highway_cells": [(2, 25.0, "mixed"), (2, 45.0, "extreme"), (3, 35.0, "aggressive"), (3, 45.0, "mixed"),
@@ -86,10 +90,12 @@ GRIDS = {
                "merge_cells": [("slow-conservative", -30.0), ("slow-conservative", 30.0), ("fast-aggressive", -15.0),
                                ("fast-aggressive", 15.0), ("dense-background", 0.0), ("dense-background", 30.0)],
                "merged_into_cells": [("fast-aggressive", 0.0), ("dense-background", -15.0)],
-               "ramp_follower_cells": [("slow-conservative", 15.0), ("fast-aggressive", -30.0)]},
+               "ramp_follower_cells": [("slow-conservative", 15.0), ("fast-aggressive", -30.0)],
+               "ramp_leader_cells": [("slow-conservative", 0.0), ("dense-background", 15.0)]},
     # the full grid's merge half: 15 merge and 15 merged-into conditions, no highway (``--runs`` for fewer seeds)
     "merge": {"runs": 14, "merge_s": 30.0, "highway_cells": [], "merge_kinds": list(MERGE_KINDS),
-              "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0], "merged_into": True, "ramp_follower": True},
+              "offsets": [-30.0, -15.0, 0.0, 15.0, 30.0], "merged_into": True, "ramp_follower": True,
+              "ramp_leader": True},
 }
 
 
@@ -270,7 +276,7 @@ def analyse(cells_: list[Cell], results: list[dict], out: Path, context: dict) -
     R.write_csv(out / "pairs.csv", pairs, pair_cols)
 
     stats = {}
-    for scene in ("highway", "merge", "merged-into", "ramp-follower", "all"):
+    for scene in ("highway",) + tuple(MERGE_SCENES) + ("all",):
         for d in DRIVERS:
             sel = [r for r in rows if r["driver"] == d and (scene == "all" or r["scene"] == scene)]
             if sel:

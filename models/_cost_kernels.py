@@ -61,8 +61,24 @@ def _fmin(a, b):
 
 
 @njit(cache=True)
+def lateral_shift(sx, sy, x):
+    """(s(x), s'(x)) of the piecewise-linear lateral shift through (sx, sy) [P], constant beyond
+    its ends (``models.road.lateral_shift``; P = 0: no shift)."""
+    P = sx.shape[0]
+    if P == 0:
+        return 0.0, 0.0
+    if x <= sx[0]:
+        return sy[0], 0.0
+    if x >= sx[P - 1]:
+        return sy[P - 1], 0.0
+    i = np.searchsorted(sx, x) - 1
+    slope = (sy[i + 1] - sy[i]) / (sx[i + 1] - sx[i])
+    return sy[i] + slope * (x - sx[i]), slope
+
+
+@njit(cache=True)
 def spacing_evaluate(X, f, L, len_f, len_l, wid_f, wid_l, s0, time_headway, decel, gate, eps, slack,
-                     has_slack, lateral_push, inactive):
+                     has_slack, lateral_push, inactive, sx, sy, framed):
     """``models.constraints.Spacing.evaluate`` along X [T1, n] for the follower at x[f] and the
     leaders at x[L[k]]: (g [T1, K], dg/dx[cols] [T1, K, 6]); the formulas are that method's."""
     T1 = X.shape[0]
@@ -71,6 +87,7 @@ def spacing_evaluate(X, f, L, len_f, len_l, wid_f, wid_l, s0, time_headway, dece
     J = np.zeros((T1, K, 6))
     for t in range(T1):
         xf, yf, vf = X[t, f], X[t, f + 1], X[t, f + 2]
+        sf, dsf = lateral_shift(sx, sy, xf)
         for k in range(K):
             j = L[k]
             xl, yl, vl = X[t, j], X[t, j + 1], X[t, j + 2]
@@ -89,6 +106,10 @@ def spacing_evaluate(X, f, L, len_f, len_l, wid_f, wid_l, s0, time_headway, dece
             if has_slack:
                 h = h - slack[t, k]
             dy = yf - yl
+            sl, dsl = 0.0, 0.0
+            if framed[k]:
+                sl, dsl = lateral_shift(sx, sy, xl)
+                dy = (yf - sf) - (yl - sl)
             half = 0.5 * (wid_f + wid_l[k])
             c = np.abs(dy) - half
             span = gate + half
@@ -100,17 +121,17 @@ def spacing_evaluate(X, f, L, len_f, len_l, wid_f, wid_l, s0, time_headway, dece
                 dgam = 0.0
             g[t, k] = gam * h
             lat = dgam * h if lateral_push else 0.0
-            J[t, k, 0] = gam
+            J[t, k, 0] = gam - (lat * dsf if framed[k] else 0.0)
             J[t, k, 1] = lat
             J[t, k, 2] = gam * dreq_vf
-            J[t, k, 3] = -gam
+            J[t, k, 3] = -gam + (lat * dsl if framed[k] else 0.0)
             J[t, k, 4] = -lat
             J[t, k, 5] = gam * dreq_vl
     return g, J
 
 
 @njit(cache=True)
-def proximity_residual(X, pi, J_idx, Lx, Ly):
+def proximity_residual(X, pi, J_idx, Lx, Ly, sx, sy, framed):
     """``models.costs.Proximity.residual`` along X [T1, n] for the agent at x[pi] and the others
     at x[J_idx[k]]: (r [T1, K], dr/d(pix, piy, pjx, pjy) [T1, K, 4]); the formulas are that method's."""
     T1 = X.shape[0]
@@ -119,19 +140,24 @@ def proximity_residual(X, pi, J_idx, Lx, Ly):
     J = np.zeros((T1, K, 4))
     Lx2, Ly2 = Lx ** 2, Ly ** 2
     for t in range(T1):
+        si, dsi = lateral_shift(sx, sy, X[t, pi])
         for k in range(K):
             j = J_idx[k]
             dx = X[t, pi] - X[t, j]
             dy = X[t, pi + 1] - X[t, j + 1]
+            sj, dsj = 0.0, 0.0
+            if framed[k]:
+                sj, dsj = lateral_shift(sx, sy, X[t, j])
+                dy = dy - si + sj
             d = np.sqrt((dx / Lx) ** 2 + (dy / Ly) ** 2)
             if d < 1.0:
                 ds = _fmax(d, 1e-9)
                 gx = dx / (Lx2 * ds)
                 gy = dy / (Ly2 * ds)
                 r[t, k] = 1.0 - d
-                J[t, k, 0] = -gx
+                J[t, k, 0] = -gx + (gy * dsi if framed[k] else 0.0)
                 J[t, k, 1] = -gy
-                J[t, k, 2] = gx
+                J[t, k, 2] = gx - (gy * dsj if framed[k] else 0.0)
                 J[t, k, 3] = gy
     return r, J
 

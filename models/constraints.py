@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .costs import set_lateral_frame, shift_at
+
 INACTIVE = -1e3  # value of g [m or m/s] at steps where a constraint does not apply
 _NO_SLACK = np.zeros((1, 1))
 _NO_SLACK.setflags(write=False)  # typed as a slack is (read-only): one compiled specialization
@@ -76,6 +78,9 @@ class Spacing:
     eps: float = 0.5
     slack: np.ndarray | None = None
     lateral_push: bool = True
+    shift_x: np.ndarray | None = None  # the lateral frame of ``framed`` pairs (``models.costs.Proximity``)
+    shift_y: np.ndarray | None = None
+    framed: tuple = ()
 
     def __post_init__(self):
         leaders = tuple(int(j) for j in self.leaders)
@@ -99,6 +104,7 @@ class Spacing:
                 and self.s0 >= 0):
             raise ValueError("spacing: decel, lateral_gate, eps must be > 0; s0, time_headway >= 0")
         object.__setattr__(self, "_l", np.array(leaders))
+        set_lateral_frame(self, "spacing", K)
         cols = np.array([(self.f, self.f + 1, self.f + 2, j, j + 1, j + 2) for j in leaders])
         cols.setflags(write=False)
         object.__setattr__(self, "_cols", cols)
@@ -140,7 +146,7 @@ class Spacing:
             np.ascontiguousarray(X, dtype=np.float64), int(self.f), self._l, float(self.len_f), self.len_l,
             float(self.wid_f), self.wid_l, float(self.s0), float(self.time_headway), float(self.decel),
             float(self.lateral_gate), float(self.eps), slack if has_slack else _NO_SLACK, has_slack,
-            bool(self.lateral_push), INACTIVE)
+            bool(self.lateral_push), INACTIVE, self._sx, self._sy, self._framed)
 
     def evaluate_reference(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``evaluate`` in numpy (the reference of the compiled kernel)."""
@@ -152,10 +158,14 @@ class Spacing:
         h = req - gap
         if self.slack is not None:
             h = h - self.slack
-        gam, dgam = self.gate(yf - yl)
+        sf, dsf = shift_at(self._sx, self._sy, xf)
+        sl, dsl = shift_at(self._sx, self._sy, xl)
+        fr = self._framed[None, :]
+        gam, dgam = self.gate(np.where(fr, (yf - sf) - (yl - sl), yf - yl))
         g = gam * h
         lat = dgam * h if self.lateral_push else np.zeros_like(h)
-        J = np.stack([gam, lat, gam * dreq_vf, -gam, -lat, gam * dreq_vl], axis=-1)
+        J = np.stack([gam - np.where(fr, lat * dsf, 0.0), lat, gam * dreq_vf, -gam + np.where(fr, lat * dsl, 0.0), -lat,
+                      gam * dreq_vl], axis=-1)
         on = xf <= xl
         on[0] = False
         return np.where(on, g, INACTIVE), np.where(on[..., None], J, 0.0)

@@ -150,14 +150,15 @@ def polyline(xs: np.ndarray, ys: np.ndarray, px: np.ndarray) -> tuple[np.ndarray
 
 @dataclass(frozen=True)
 class Path(SquaredResidual):
-    """``w (p_y - f(p_x))^2`` of the agent whose p_x is x[px] (p_y at px + 1); f the polyline
-    through (path_x, path_y) [m], x increasing."""
+    """``w (p_y - f(p_x))^2`` of the agent whose p_x is x[px] (p_y at px + 1) while p_x <
+    ``until_x`` (0 from there on); f the polyline through (path_x, path_y) [m], x increasing."""
 
     n: int
     px: int
     path_x: np.ndarray
     path_y: np.ndarray
     weight: float
+    until_x: float = math.inf
 
     def __post_init__(self):
         xs = np.array(self.path_x, dtype=float).ravel()
@@ -178,6 +179,87 @@ class Path(SquaredResidual):
     def residual(self, X):
         f, slope = polyline(self.path_x, self.path_y, X[:, self.px])
         r = X[:, self.px + 1] - f
+        J = np.stack([-slope, np.ones_like(slope)], axis=-1)
+        if self.until_x < math.inf:
+            on = X[:, self.px] < self.until_x
+            r, J = np.where(on, r, 0.0), np.where(on[:, None], J, 0.0)
+        return r, J
+
+
+@dataclass(frozen=True)
+class PathBand(SquaredResidual):
+    """``w max(0, |p_y - f(p_x)| - half_width)^2`` while p_x < ``until_x`` (0 from there on): the
+    agent (p_x at x[px], p_y at px + 1) kept within ``half_width`` [m] of the polyline f through
+    (path_x, path_y) [m], x increasing (a lane's edges along its curved centre line, less half
+    the car's width)."""
+
+    n: int
+    px: int
+    path_x: np.ndarray
+    path_y: np.ndarray
+    half_width: float
+    weight: float
+    until_x: float = math.inf
+
+    def __post_init__(self):
+        xs = np.array(self.path_x, dtype=float).ravel()
+        ys = np.array(self.path_y, dtype=float).ravel()
+        if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
+            raise ValueError("path band: polyline x must increase and match y")
+        if not (self.half_width >= 0 and math.isfinite(self.half_width)):
+            raise ValueError("path band: half_width must be a non-negative finite number")
+        _check_cols("path band", self.n, (self.px, self.px + 1))
+        xs.setflags(write=False)
+        ys.setflags(write=False)
+        object.__setattr__(self, "path_x", xs)
+        object.__setattr__(self, "path_y", ys)
+        object.__setattr__(self, "weight", _nonneg("path band", self.weight))
+
+    @property
+    def cols(self) -> tuple[int, ...]:
+        return (self.px, self.px + 1)
+
+    def residual(self, X):
+        f, slope = polyline(self.path_x, self.path_y, X[:, self.px])
+        e = X[:, self.px + 1] - f
+        on = (np.abs(e) > self.half_width) & (X[:, self.px] < self.until_x)
+        sg = np.where(on, np.sign(e), 0.0)
+        return np.where(on, np.abs(e) - self.half_width, 0.0), np.stack([-sg * slope, sg], axis=-1)
+
+
+@dataclass(frozen=True)
+class PathHeading(SquaredResidual):
+    """``w (v_y - v_x f'(p_x))^2``: the agent's velocity along the polyline f through (path_x,
+    path_y) [m] at its position (p_x at x[px], then p_y, v_x, v_y), f' 0 beyond its ends. A
+    tracked lateral speed (``Tracking`` of v_y) would hold one slope over the horizon and one
+    speed: past a bend, or braking, it pulls the car off the path sideways. The Jacobian leaves
+    out f'' (0 inside each segment)."""
+
+    n: int
+    px: int
+    path_x: np.ndarray
+    path_y: np.ndarray
+    weight: float
+
+    def __post_init__(self):
+        xs = np.array(self.path_x, dtype=float).ravel()
+        ys = np.array(self.path_y, dtype=float).ravel()
+        if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
+            raise ValueError("path heading: polyline x must increase and match y")
+        _check_cols("path heading", self.n, (self.px, self.px + 3))
+        xs.setflags(write=False)
+        ys.setflags(write=False)
+        object.__setattr__(self, "path_x", xs)
+        object.__setattr__(self, "path_y", ys)
+        object.__setattr__(self, "weight", _nonneg("path heading", self.weight))
+
+    @property
+    def cols(self) -> tuple[int, ...]:
+        return (self.px + 2, self.px + 3)
+
+    def residual(self, X):
+        _, slope = polyline(self.path_x, self.path_y, X[:, self.px])
+        r = X[:, self.px + 3] - X[:, self.px + 2] * slope
         return r, np.stack([-slope, np.ones_like(slope)], axis=-1)
 
 
@@ -229,7 +311,10 @@ class Hinge(SquaredResidual):
 class Proximity(SquaredResidual):
     """``w sum_j max(0, 1 - d_j)^2``, ``d_j = sqrt((dx/Lx)^2 + (dy/Ly)^2)`` between the agent at
     x[pi] (p_x, p_y at pi, pi + 1) and each other agent at x[j], j in ``pj`` (an index or a
-    tuple); Lx, Ly [m] the ellipse half-axes."""
+    tuple); Lx, Ly [m] the ellipse half-axes. ``framed`` (one bool per other, default none):
+    for those pairs dy is measured across a lateral frame, ``dy = (y_i - s(x_i)) - (y_j - s(x_j))``
+    with s the shift through (shift_x, shift_y) [m] (``models.road.RoadModel.ramp_shift``: the
+    on-ramp laid straight)."""
 
     n: int
     pi: int
@@ -237,6 +322,9 @@ class Proximity(SquaredResidual):
     weight: float
     Lx: float = 6.0
     Ly: float = 1.6
+    shift_x: np.ndarray | None = None
+    shift_y: np.ndarray | None = None
+    framed: tuple = ()
 
     def __post_init__(self):
         pj = tuple(int(j) for j in (self.pj if isinstance(self.pj, (tuple, list)) else (self.pj,)))
@@ -247,6 +335,7 @@ class Proximity(SquaredResidual):
             raise ValueError("proximity: half-axes must be positive")
         object.__setattr__(self, "weight", _nonneg("proximity", self.weight))
         object.__setattr__(self, "_j", np.array(pj, dtype=np.int64))
+        set_lateral_frame(self, "proximity", len(pj))
 
     @property
     def cols(self) -> np.ndarray:
@@ -258,18 +347,59 @@ class Proximity(SquaredResidual):
         from . import _cost_kernels
 
         return _cost_kernels.proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
-                                                self._j, float(self.Lx), float(self.Ly))
+                                                self._j, float(self.Lx), float(self.Ly), self._sx, self._sy,
+                                                self._framed)
 
     def residual_reference(self, X):
         dx = X[:, self.pi, None] - X[:, self._j]
         dy = X[:, self.pi + 1, None] - X[:, self._j + 1]
+        si, dsi = shift_at(self._sx, self._sy, X[:, self.pi, None])
+        sj, dsj = shift_at(self._sx, self._sy, X[:, self._j])
+        fr = self._framed[None, :]
+        dy = np.where(fr, dy - si + sj, dy)
         d = np.sqrt((dx / self.Lx) ** 2 + (dy / self.Ly) ** 2)
         active = d < 1.0
         ds = np.maximum(d, 1e-9)
-        # dr/d(pix, piy, pjx, pjy) = -(gx, gy, -gx, -gy), g = (dx/Lx^2, dy/Ly^2) / d
+        # dr/d(pix, piy, pjx, pjy) = -(gx - gy s'_i, gy, -gx + gy s'_j, -gy), g = (dx/Lx^2, dy/Ly^2) / d
         gx = np.where(active, dx / (self.Lx ** 2 * ds), 0.0)
         gy = np.where(active, dy / (self.Ly ** 2 * ds), 0.0)
-        return np.where(active, 1.0 - d, 0.0), np.stack([-gx, -gy, gx, gy], axis=-1)
+        return np.where(active, 1.0 - d, 0.0), np.stack([-gx + np.where(fr, gy * dsi, 0.0), -gy,
+                                                         gx - np.where(fr, gy * dsj, 0.0), gy], axis=-1)
+
+
+_NO_SHIFT = np.zeros(0)
+_NO_SHIFT.setflags(write=False)
+
+
+def shift_at(sx: np.ndarray, sy: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(s(x), s'(x)) of the piecewise-linear lateral shift through (sx, sy) [P], constant beyond
+    its ends; 0 without one (P = 0). The compiled ``_cost_kernels.lateral_shift`` is the same."""
+    if sx.size == 0:
+        return np.zeros_like(x), np.zeros_like(x)
+    s, slope = polyline(sx, sy, x)
+    return s, np.where((x > sx[0]) & (x < sx[-1]), slope, 0.0)
+
+
+def set_lateral_frame(term, name: str, K: int) -> None:
+    """Validate and store a pair term's lateral frame (``shift_x``, ``shift_y``, ``framed``)."""
+    framed = tuple(bool(f) for f in term.framed) if term.framed else (False,) * K
+    if len(framed) != K:
+        raise ValueError(f"{name}: framed needs one entry per other agent")
+    if term.shift_x is None:
+        if any(framed):
+            raise ValueError(f"{name}: framed pairs need shift_x and shift_y")
+        sx = sy = _NO_SHIFT
+    else:
+        sx = np.array(term.shift_x, dtype=float).ravel()
+        sy = np.array(term.shift_y, dtype=float).ravel()
+        if sx.size < 2 or sx.shape != sy.shape or np.any(np.diff(sx) <= 0) or not np.all(np.isfinite(sy)):
+            raise ValueError(f"{name}: the shift's x must increase, match its y and have two points")
+        sx.setflags(write=False)
+        sy.setflags(write=False)
+    object.__setattr__(term, "framed", framed)
+    object.__setattr__(term, "_framed", np.array(framed, dtype=np.bool_))
+    object.__setattr__(term, "_sx", sx)
+    object.__setattr__(term, "_sy", sy)
 
 
 @dataclass(frozen=True)

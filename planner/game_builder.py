@@ -11,6 +11,11 @@ Costs (``models.costs``), per agent:
   the ramp ends, then lane 0's edge), proximity to every human;
 * human: its current speed (a human is assumed to want to keep it), its current lane's centre,
   lateral speed to 0, road edges, proximity to the ego and to the other humans;
+* on the ramp proper (before the acceleration lane), every player: its centre line as a car
+  drives it (``RoadModel.ramp_path``: SUMO's polyline with its corners rounded to arcs it can take
+  at the ramp's limit within ``a_lat_comfort``) instead of a lane centre, its velocity along the
+  ramp's direction where it is (``PathHeading``) instead of a lateral speed of 0, and the ramp
+  lane's edges along its curve (``PathBand``); the ego keeps to that line with ``ramp_lane``;
 * effort ``w_ax a_x^2 + w_ay a_y^2``.
 
 Constraints (``models.constraints``), every player: for each other agent, the speed-dependent
@@ -40,7 +45,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from riskgame.models.constraints import Bound, Spacing
-from riskgame.models.costs import Hinge, Path, PlayerCost, Proximity, Tracking
+from riskgame.models.costs import Hinge, Path, PathBand, PathHeading, PlayerCost, Proximity, Tracking
 from riskgame.models.dynamics import NU, NX, PX, PY, VX, VY, joint_matrices, velocity_noise
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import VehicleState, WorldState
@@ -54,8 +59,11 @@ class GameWeights:
     """Cost weights (per step, squared residual units)."""
 
     speed: float = 1.0  # (v_x - v_ref)^2 [1/(m/s)^2]
-    lateral_speed: float = 1.0  # v_y^2
+    lateral_speed: float = 1.0  # v_y^2 (on the ramp proper (v_y - v_x f'(p_x))^2, f its centre line)
     lane: float = 2.0  # ego: (p_y - target lane centre)^2 [1/m^2]
+    ramp_lane: float = 50.0  # ego on the ramp proper: (p_y - f(p_x))^2 [1/m^2], one lane to keep
+    #   (the effort on a_y makes the car cut a corner: at 10, braking through the merge network's
+    #   0.148 rad corner, its box went 0.18 m over the lane's inner edge; at 50, 0.04 m)
     human_lane: float = 10.0  # human: (p_y - its lane centre)^2 (SUMO humans keep their lane)
     edge: float = 50.0  # hinge past a road edge (less half a car width)
     proximity: float = 400.0  # w max(0, 1 - d)^2 between two agents (d: elliptic distance)
@@ -189,42 +197,57 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     half_w = 0.5 * max(ego.width, 1.0)
     costs = []
     big = 1e6  # [m] an inactive bound
+    ramp_x, ramp_yy = road.ramp_path((vehicle or VehicleProfile()).a_lat_comfort)  # the corners rounded
+    ramp_x = ramp_x - x_off
+    lane_x = np.array([x for x, _ in road.ramp_shape]) - x_off  # the ramp lane's own centre line
+    lane_y = np.array([y for _, y in road.ramp_shape])
+    # pairs of players both on the ramp side measure their lateral distance across the ramp laid
+    # straight (in y a car behind on the ramp's slope is lower by the slope times the gap)
+    shift_x, shift_y = road.ramp_shift()
+    frame = {"shift_x": shift_x - x_off, "shift_y": shift_y} if shift_x.size else {}
+    ramp_side = [road.on_ramp_side(v.y) for v in agents]
     for k, v in enumerate(agents):
         o = NX * k
-        on_ramp = road.on_ramp_side(v.y)
-        vy_ref = 0.0
+        on_ramp = ramp_side[k]
+        on_ramp_proper = on_ramp and road.acc_start_x is not None and v.x < road.acc_start_x
         if k == 0:
-            on_ramp_proper = on_ramp and road.acc_start_x is not None and v.x < road.acc_start_x
             vr = road.speed_limit if v_ref is None else v_ref
             if on_ramp_proper and road.ramp_speed_limit is not None and v_ref is None:
                 vr = road.ramp_speed_limit
             target_y = road.lane_y[target_lane] if target_lane is not None else _lane_centre(road, ego.y)
-            px, py = _ego_path(road, v, target_y, target_lane is not None, merge_len_m) if on_ramp \
-                else (np.array([0.0]), np.array([target_y]))
-            if on_ramp_proper:  # follow the ramp's direction, not a lateral speed of 0
-                i = int(np.clip(np.searchsorted(px, v.x) - 1, 0, max(px.size - 2, 0)))
-                slope = (py[i + 1] - py[i]) / (px[i + 1] - px[i]) if px.size > 1 else 0.0
-                vy_ref = vr * slope
+            px, py = _ego_path(road, v, target_y, target_lane is not None, merge_len_m,
+                               (ramp_x + x_off, ramp_yy)) if on_ramp else (np.array([0.0]), np.array([target_y]))
+            px = px - x_off
             w_lane = w.lane
         else:
             vr = max(v.speed, 0.0)
-            px, py = np.array([0.0]), np.array([_lane_centre(road, v.y)])
+            # a human on the ramp proper follows it (its nearest lane centre is the acceleration lane's)
+            px, py = (ramp_x, ramp_yy) if on_ramp_proper else (np.array([0.0]), np.array([_lane_centre(road, v.y)]))
             w_lane = w.human_lane
-        terms = [Tracking(n, o + VX, vr, w.speed), Tracking(n, o + VY, vy_ref, w.lateral_speed),
-                 Path(n, o + PX, px - x_off, py, w_lane)]
+        # on the ramp proper: the velocity along the ramp's direction where the car is (flat past
+        # its end), not one lateral speed for the whole horizon
+        heading = PathHeading(n, o + PX, ramp_x, ramp_yy, w.lateral_speed) if on_ramp_proper \
+            else Tracking(n, o + VY, 0.0, w.lateral_speed)
+        terms = [Tracking(n, o + VX, vr, w.speed), heading, Path(n, o + PX, px, py, w_lane)]
+        if k == 0 and on_ramp_proper and w.ramp_lane > w.lane:
+            terms.append(Path(n, o + PX, ramp_x, ramp_yy, w.ramp_lane - w.lane, road.acc_start_x - x_off))
+        if on_ramp_proper:  # the ramp lane's edges along its centre line (the road's edges above are in y)
+            terms.append(PathBand(n, o + PX, lane_x, lane_y, max(0.5 * road.lane_width - 0.5 * v.width, 0.0), w.edge,
+                                  road.acc_start_x - x_off))
         top = road.y_max - half_w
         terms.append(Hinge(n, o + PY, 1.0, top, top, o + PX, math.inf, w.edge))
         if on_ramp and road.acc_start_x is not None:
-            # on the ramp: no lower edge (the path keeps it on the ramp); on the acceleration
-            # lane: its edge; past the ramp's end: lane 0's edge
+            # on the ramp proper: no lower edge in y (its edges follow the ramp's curve, PathBand
+            # above); on the acceleration lane: its edge; past the ramp's end: lane 0's edge
             terms.append(Hinge(n, o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX,
                                road.acc_start_x - x_off, w.edge))
             terms.append(Hinge(n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off, w.edge))
         else:
             terms.append(Hinge(n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf, w.edge))
         if K > 1:
-            terms.append(Proximity(n, o + PX, tuple(NX * j + PX for j in range(K) if j != k), w.proximity,
-                                   w.prox_Lx, w.prox_Ly))
+            others_k = [j for j in range(K) if j != k]
+            terms.append(Proximity(n, o + PX, tuple(NX * j + PX for j in others_k), w.proximity, w.prox_Lx, w.prox_Ly,
+                                   **_framed(frame, [ramp_side[k] and ramp_side[j] for j in others_k])))
         costs.append(PlayerCost(n, tuple(terms)))
     R = np.zeros((K, M, M))
     for k in range(K):
@@ -243,15 +266,16 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                         len_l=tuple(u.length for _, u in others), wid_f=v.width,
                         wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
                         decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
-                        lateral_push=spacing.lateral_push)
-            mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time,
+                        lateral_push=spacing.lateral_push,
+                        **_framed(frame, [ramp_side[k] and ramp_side[j] for j, _ in others]))
+            mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time, road,
                                        (vehicle or VehicleProfile()).jerk_comfort if comfort_jerk else (vehicle or VehicleProfile()).jerk_max))
         if vehicle is not None:
             mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
                               (("v_max", v.id), ("v_min", v.id))))
         # the road's edges as hard bounds (the edge hinges above only price them): the left edge
         # always; the right one of lane 0, or on the ramp side that of the acceleration lane
-        # (none on the on-ramp proper, whose path keeps the car on it)
+        # (none on the on-ramp proper, whose curved edges only the PathBand cost prices)
         hw = 0.5 * v.width
         if not road.on_ramp_side(v.y):
             right = road.y_min + hw
@@ -272,8 +296,13 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
 
 
+def _framed(frame: dict, framed: list[bool]) -> dict:
+    """A pair term's lateral-frame arguments: ``frame`` for the pairs ``framed``, none if none is."""
+    return {**frame, "framed": tuple(framed)} if frame and any(framed) else {}
+
+
 def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[VehicleState], T: int,
-                   dt: float, recovery_time: float, jerk: float) -> Spacing:
+                   dt: float, recovery_time: float, road: RoadModel, jerk: float) -> Spacing:
     """The constraint with a slack for each leader that the follower is behind, within the
     lateral gate at the start (boxes overlapping or closer than ``lateral_gate`` across: a car
     cutting in counts before it overlaps) and the spacing short by h_0 > 0 (the deficit exists;
@@ -290,7 +319,8 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
     vf0 = max(float(x0[c.f + 2]), 0.0)
     xs = vs = None
     for k, (l, j) in enumerate(zip(leaders, c.leaders)):
-        if f.x > l.x or lateral_clearance(f.y, l.y, f.width, l.width) >= c.lateral_gate:
+        y_f, y_l = (float(road.across_ramp(u.x, u.y)) if c.framed[k] else u.y for u in (f, l))
+        if f.x > l.x or lateral_clearance(y_f, y_l, f.width, l.width) >= c.lateral_gate:
             continue
         gap0 = (x0[j] - x0[c.f]) - 0.5 * (c.len_f + c.len_l[k])
         vl = max(float(x0[j + 2]), 0.0)
@@ -344,10 +374,11 @@ def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: d
 
 
 def _ego_path(road: RoadModel, ego: VehicleState, target_y: float, merge: bool,
-              merge_len_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The ego's centre line from the ramp side: along the ramp, then (merging) over
-    ``merge_len_m`` into the target lane once on the acceleration lane."""
-    pts = list(road.ramp_shape)
+              merge_len_m: float, ramp: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The ego's centre line from the ramp side: along the ramp (``ramp``: its driven centre line,
+    x [P], y [P]), then (merging) over ``merge_len_m`` into the target lane once on the
+    acceleration lane."""
+    pts = list(zip(*ramp))
     if not pts:
         pts = [(ego.x, road.ramp_y)]
     start = max(road.acc_start_x or ego.x, ego.x)

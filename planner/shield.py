@@ -6,7 +6,11 @@ Responsibility-Sensitive Safety (Shalev-Shwartz, Shammah, Shashua 2017, *On a Fo
 Safe and Scalable Self-driving Cars*, arXiv:1708.06374; "the paper" below), written as small
 formulas of named parameters in the style of intel/ad-rss-lib's ``RssFormulas.cpp``. The road is
 straight along +x (``models/road.py``): longitudinal is x, lateral is y (+y is left, lane 0 the
-rightmost). Units SI: [m], [s], [m/s], [m/s2]. All formulas broadcast over numpy arrays.
+rightmost), except on the on-ramp, which bends toward the road: two cars both on the ramp side
+are apart laterally across the ramp laid straight (``RoadModel.across_ramp``; in y a follower 25 m
+behind on the ramp's 0.19 slope is 4.7 m lower, as if a lane and a half away), and lateral speeds
+are taken relative to the lane's direction. Units SI: [m], [s], [m/s], [m/s2]. All formulas
+broadcast over numpy arrays.
 
 Formulas
 --------
@@ -45,9 +49,12 @@ The check and the response
 --------------------------
 The ego's path is the current state (step 0) plus the planned points within ``check_horizon_s``;
 every other vehicle within ``radius_m`` is predicted to keep its heading and speed (a lane change
-ending at the next lane centre, ``_lane_change_ends``), or to keep
+ending at the next lane centre, ``_lane_change_ends``; a car on the ramp proper along the ramp's
+centre line, ``_along_ramp``), or to keep
 braking at its observed deceleration until it stops (a braking leader is extrapolated, an
-accelerating one is not). At every step and for every vehicle the RSS margins are computed with
+accelerating one is not). A car behind the ego in its lane that is not changing lanes stays the
+rear car at every step: it cannot get ahead of the ego, even where a constant-speed prediction of a
+faster follower passes through it (it must brake; the ego does not answer it). At every step and for every vehicle the RSS margins are computed with
 the ego's *planned* speed and lateral velocity (the worst case of the others is in the formulas).
 A dangerous pair that the ego must answer - a vehicle ahead of it, or one it moves laterally
 into - makes the shield intervene:
@@ -83,7 +90,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from riskgame.models.road import RoadModel
@@ -112,6 +119,7 @@ RULE_LONGITUDINAL = "longitudinal"
 RULE_LANE_CHANGE_ABORT = "lane_change_abort"
 RULES = (RULE_LONGITUDINAL, RULE_LANE_CHANGE_ABORT)
 ABORT_NEAR_SHARE = 0.25  # a lane centre this share of a lane width from the ego is the lane it is in
+LANE_KEEP_VY = 0.3  # [m/s] a car moving across its lane slower than this is keeping its lane
 RAMP_END_ID = ":ramp-end"  # ``against`` when the shield braked for the end of the acceleration lane
 
 
@@ -346,6 +354,11 @@ class _Others:
     width: np.ndarray  # [N]
     b_front: np.ndarray  # [N] braking assumed when ahead of the ego: max(b_max, observed)
     a_lat: np.ndarray  # [N] lateral drift acceleration (0 for a static obstacle)
+    on_ramp: np.ndarray  # [K, N] on the ramp side: the ramp or its acceleration lane
+    y_ramp: np.ndarray  # [K, N] y across the ramp laid straight (``RoadModel.across_ramp``)
+    behind: np.ndarray  # [N] in the ego's lane behind it now, not changing lanes: it cannot get ahead
+    #   of the ego (a constant-speed prediction of a faster follower passes through it), so it is
+    #   the rear car at every step, never one the ego must answer
 
 
 def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldConfig,
@@ -365,7 +378,8 @@ def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldC
     n = len(rows)
     if n == 0:
         z = np.zeros((t.size, 0))
-        return _Others((), z, z, z, z, z, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+        return _Others((), z, z, z, z, z, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), z.astype(bool), z,
+                       np.zeros(0, dtype=bool))
     cols = list(zip(*rows))
     ids = tuple(cols[0])
     x0, y0, sp, hd, ac, ln, wd, alat = (np.array(c, dtype=float) for c in cols[1:])
@@ -379,7 +393,13 @@ def _others(state: WorldState, ego, t: np.ndarray, p: RssParams, config: ShieldC
     c, sn = np.cos(hd), np.sin(hd)
     x, y, vx, vy = x0 + s * c, y0 + s * sn, v * c, v * sn
     y, vy = _lane_change_ends(road, y0, sn, y, vy)
-    return _Others(ids, x, y, vx, vy, _lane_vy(road, x, y, vx, vy), ln, wd, np.maximum(p.b_max_other, b_obs), alat)
+    x, y, vx, vy = _along_ramp(road, x0, y0, s, v, x, y, vx, vy)
+    on, yr = _ramp_frame(road, x, y)
+    vyl = _lane_vy(road, x, y, vx, vy)
+    e_on, e_yr = _ramp_frame(road, ego.x, ego.y)
+    dy0 = np.where(on[0] & e_on, yr[0] - e_yr, y[0] - ego.y)
+    behind = (x0 < ego.x) & (np.abs(dy0) < 0.5 * (ego.width + wd)) & (np.abs(vyl[0]) < LANE_KEEP_VY)
+    return _Others(ids, x, y, vx, vy, vyl, ln, wd, np.maximum(p.b_max_other, b_obs), alat, on, yr, behind)
 
 
 def _lane_change_ends(road: RoadModel | None, y0: np.ndarray, sn: np.ndarray, y: np.ndarray, vy: np.ndarray):
@@ -405,6 +425,30 @@ def _lane_change_ends(road: RoadModel | None, y0: np.ndarray, sn: np.ndarray, y:
     tg = np.where(has, target, 0.0)[None, :]
     past = has[None, :] & np.where(up, y >= tg, y <= tg)
     return np.where(past, tg, y), np.where(past, 0.0, vy)
+
+
+def _along_ramp(road: RoadModel | None, x0, y0, s, v, x, y, vx, vy):
+    """Cars on the on-ramp before its acceleration lane (x0, y0 [N]) are predicted along the
+    ramp's centre line, their offset from it kept, onto the acceleration lane: distance s [K, N]
+    and speed v [K, N] along it; the others keep x, y, vx, vy [K, N]. (Extrapolated at its heading,
+    a car on the ramp's slope left the ramp at its corner in the prediction, crossing the ego's
+    lane and leaving it again.)"""
+    if road is None or road.ramp_y is None or len(road.ramp_shape) < 2:
+        return x, y, vx, vy
+    xs, ys = (np.array(c) for c in zip(*road.ramp_shape))
+    on = (y0 < road.y_min) & (x0 < xs[-1])
+    if not on.any():
+        return x, y, vx, vy
+    xs, ys = np.r_[xs, xs[-1] + 1e5], np.r_[ys, road.ramp_y]  # on along the acceleration lane
+    arc = np.r_[0.0, np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))]
+    off = y0 - np.interp(x0, xs, ys)
+    sa = np.interp(x0, xs, arc)[None, :] + s
+    xa = np.interp(sa, arc, xs)
+    seg = np.clip(np.searchsorted(arc, sa, side="right") - 1, 0, xs.size - 2)
+    h = np.arctan2(ys[seg + 1] - ys[seg], xs[seg + 1] - xs[seg])
+    keep = ~on[None, :]
+    return (np.where(keep, x, xa), np.where(keep, y, np.interp(xa, xs, ys) + off[None, :]),
+            np.where(keep, vx, v * np.cos(h)), np.where(keep, vy, v * np.sin(h)))
 
 
 def _lane_vy(road: RoadModel | None, x, y, vx, vy):
@@ -447,9 +491,23 @@ class ShieldCheck:
         return np.where(self.lat_margin < 0, self.lon_margin, np.maximum(self.lon_margin, self.lat_margin))
 
 
-def _lat_margin(ye, vye, ego_w, o: _Others, p: RssParams):
-    """[K, N] lateral RSS margins; ``vye`` the ego's lane-relative lateral speed [K]."""
-    dy = o.y - ye[:, None]
+def _ramp_frame(road: RoadModel | None, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """(on the ramp side: the ramp or its acceleration lane, y across the ramp laid straight:
+    ``RoadModel.across_ramp``) at (x, y); without a ramp: (False, y)."""
+    y = np.asarray(y, dtype=float)
+    if road is None or road.ramp_y is None:
+        return np.zeros(y.shape, dtype=bool), y
+    return y < road.y_min, road.across_ramp(x, y)
+
+
+def _lat_margin(path: "_Path", ego_w, o: _Others, p: RssParams):
+    """[K, N] lateral RSS margins of the ego's ``path`` (K points; its lane-relative lateral
+    speed). Two cars both on the ramp side (the ramp or its acceleration lane) are apart across
+    the ramp laid straight (``RoadModel.across_ramp``): in y a car behind on the ramp's slope sits
+    lower by the slope times the gap, and a follower 20 m behind would look a lane away."""
+    both = path.on_ramp[:, None] & o.on_ramp
+    dy = np.where(both, o.y_ramp - path.y_ramp[:, None], o.y - path.y[:, None])
+    vye = path.vy_lane
     toward = np.sign(dy)
     clearance = np.abs(dy) - 0.5 * (ego_w + o.width)
     d_lat = safe_lateral_distance(vye[:, None] * toward, -o.vy_lane * toward, p.rho_ego, p.rho_other,
@@ -459,8 +517,8 @@ def _lat_margin(ye, vye, ego_w, o: _Others, p: RssParams):
 
 def _lon_margin(xe, vxe, ego_len, o: _Others, p: RssParams):
     dx = o.x - xe[:, None]
-    ahead = dx >= 0
-    gap = np.abs(dx) - 0.5 * (ego_len + o.length)
+    ahead = (dx >= 0) & ~o.behind
+    gap = np.where(ahead, dx, -dx) - 0.5 * (ego_len + o.length)  # one passed through the ego: overlap
     ve = np.maximum(vxe, 0.0)
     vo = np.maximum(o.vx, 0.0)
     # safe_longitudinal_distance, each car's part computed once: the ego behind [K], the others behind [K, N]
@@ -481,10 +539,15 @@ class _Path:
     vx: np.ndarray
     vy: np.ndarray
     vy_lane: np.ndarray  # lateral speed relative to the lane's direction (:func:`_lane_vy`)
+    on_ramp: np.ndarray  # on the ramp side: the ramp or its acceleration lane
+    y_ramp: np.ndarray  # y across the ramp laid straight (:func:`_ramp_frame`)
+
+    def cut(self, sl: slice) -> "_Path":
+        return _Path(*(getattr(self, f.name)[sl] for f in fields(self)))
 
 
 def _path(t, x, y, vx, vy, road: RoadModel | None) -> _Path:
-    return _Path(t, x, y, vx, vy, _lane_vy(road, x, y, vx, vy))
+    return _Path(t, x, y, vx, vy, _lane_vy(road, x, y, vx, vy), *_ramp_frame(road, x, y))
 
 
 def _ego_path(state: WorldState, ego, trajectory, road: RoadModel | None) -> _Path:
@@ -502,12 +565,13 @@ def _ego_path(state: WorldState, ego, trajectory, road: RoadModel | None) -> _Pa
 def _check(path: _Path, o: _Others, ego, p: RssParams, k: int | None = None) -> ShieldCheck:
     sl = slice(None, k)
     lon, ahead, gap = _lon_margin(path.x[sl], path.vx[sl], ego.length, _cut(o, sl), p)
-    lat = _lat_margin(path.y[sl], path.vy_lane[sl], ego.width, _cut(o, sl), p)
+    lat = _lat_margin(path.cut(sl), ego.width, _cut(o, sl), p)
     return ShieldCheck(path.t[sl], o.ids, lon, lat, ahead, gap)
 
 
 def _cut(o: _Others, sl: slice) -> _Others:
-    return _Others(o.ids, o.x[sl], o.y[sl], o.vx[sl], o.vy[sl], o.vy_lane[sl], o.length, o.width, o.b_front, o.a_lat)
+    return _Others(o.ids, o.x[sl], o.y[sl], o.vx[sl], o.vy[sl], o.vy_lane[sl], o.length, o.width, o.b_front, o.a_lat,
+                   o.on_ramp[sl], o.y_ramp[sl], o.behind)
 
 
 def _n_check(path: _Path, config: ShieldConfig) -> int:
@@ -538,18 +602,19 @@ def _lane_centres(road: RoadModel | None, x0: float) -> list[float]:
     return cs
 
 
-def _abort_target(path: _Path, road: RoadModel | None) -> tuple[np.ndarray, np.ndarray]:
+def _abort_target(path: _Path, road: RoadModel | None, a_lat: float) -> tuple[np.ndarray, np.ndarray]:
     """Where an aborted lane change steers to, along the path: y* [K], its rate vy* [K].
 
     The centre of the lane the ego is leaving: the nearest centre not farther in the direction
     the plan moves (or within ``ABORT_NEAR_SHARE`` of a lane width of the ego: the lane it is in); on the on-ramp (right of the carriageway, before the acceleration lane ends)
-    the ramp's centre line, curve included. Without a road: the ego's own y (its lateral motion
+    the ramp's centre line as the game drives it (``RoadModel.ramp_path`` within ``a_lat``: its
+    corners rounded), curve included. Without a road: the ego's own y (its lateral motion
     is braked to a stop)."""
     K = path.t.size
     y0, x0 = float(path.y[0]), float(path.x[0])
     if road is not None and road.on_ramp_side(y0) and road.ramp_end_x is not None and x0 < road.ramp_end_x:
         if len(road.ramp_shape) >= 2:
-            xs, ys = np.array(road.ramp_shape).T
+            xs, ys = road.ramp_path(a_lat)
             xs, ys = np.r_[xs, max(road.ramp_end_x, xs[-1] + 1.0)], np.r_[ys, road.ramp_y]
             y_star = np.interp(path.x, xs, ys)
             seg = np.clip(np.searchsorted(xs, path.x, side="right") - 1, 0, xs.size - 2)
@@ -619,7 +684,8 @@ def _plan_prefix(path: _Path, a_now: float, lat_unsafe: np.ndarray, o: _Others, 
     n = int(bad[0]) if bad.size else K - 1  # steps 0..n-1 are within the profile
     if rel.size:
         sub = _Others(tuple(o.ids[i] for i in rel), o.x[:, rel], o.y[:, rel], o.vx[:, rel], o.vy[:, rel],
-                      o.vy_lane[:, rel], o.length[rel], o.width[rel], o.b_front[rel], o.a_lat[rel])
+                      o.vy_lane[:, rel], o.length[rel], o.width[rel], o.b_front[rel], o.a_lat[rel],
+                      o.on_ramp[:, rel], o.y_ramp[:, rel], o.behind[rel])
         lon, ahead, _ = _lon_margin(path.x, path.vx, ego.length, sub, p)
         hit = np.flatnonzero((ahead & lat_unsafe & (lon < 0)).any(axis=1)[:K - 1])
         if hit.size:
@@ -645,7 +711,7 @@ def _longitudinal_response(path: _Path, o: _Others, lat_unsafe: np.ndarray, ego,
     far = (o.x - x_hi[:, None] - 0.5 * (ego.length + o.length)
            - (rear_travel(v_hi, p.rho_ego, p.a_accel_ego, p.b_min_ego, p.v_cap_ego)[:, None]
               - stopping_distance(np.maximum(o.vx, 0.0), o.b_front)) - p.s0) >= 0
-    rel = np.flatnonzero((lat_unsafe & ~far & (o.x >= x0)).any(axis=0))
+    rel = np.flatnonzero((lat_unsafe & ~far & (o.x >= x0) & ~o.behind).any(axis=0))
     ovx_all = np.maximum(o.vx[:, rel], 0.0)
     front = stopping_distance(ovx_all, o.b_front[rel]).tolist()  # [K][R] the vehicles' part of d_lon
     ox, lu = o.x[:, rel].tolist(), lat_unsafe[:, rel].tolist()
@@ -809,11 +875,11 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         return _with(plan, ShieldReport(intervened=False, min_margin_m=_min_margin(chk, chk.ahead)))
     lat_caused = np.zeros_like(chk.ahead)
     abort_path = None
-    ya, vya = _lateral_return(path, *_abort_target(path, road), config.abort_omega, ego_profile.a_lat_comfort,
-                              RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
+    ya, vya = _lateral_return(path, *_abort_target(path, road, ego_profile.a_lat_comfort), config.abort_omega,
+                              ego_profile.a_lat_comfort, RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
     if np.max(np.abs(ya - path.y)) > 0.1:  # the plan leaves its lane: would staying in it be safe?
         abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
-        lat_abort = _lat_margin(ya[:K], abort_path.vy_lane[:K], ego.width, _cut(o, slice(None, K)), p)
+        lat_abort = _lat_margin(abort_path.cut(slice(None, K)), ego.width, _cut(o, slice(None, K)), p)
         lat_caused = (chk.lat_margin < 0) & (lat_abort >= 0)
     answer = chk.ahead | lat_caused
     danger = chk.dangerous & answer
@@ -829,7 +895,7 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         cand = np.flatnonzero(abort[k])
         j = int(cand[np.argmin(chk.margin[k, cand])])
         rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
-    lat_unsafe = _lat_margin(lateral.y, lateral.vy_lane, ego.width, o, p) < 0
+    lat_unsafe = _lat_margin(lateral, ego.width, o, p) < 0
     x, vx, braked_for, brake, ok = _longitudinal_response(lateral, o, lat_unsafe, ego, ego.accel, p, ego_profile,
                                                           config)
     if against is None:

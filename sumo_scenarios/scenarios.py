@@ -247,6 +247,7 @@ def merge(
     ego_ids: Sequence[str] = ("ego",),
     lane_ego: str | None = None,
     ramp_humans: int = 0,
+    ramp_leaders: int = 0,
     out_dir: Path | None = None,
 ) -> Scenario:
     """The paper's scene: the ego merges from an on-ramp into a lane where a human drives.
@@ -281,6 +282,11 @@ def merge(
         SUMO humans that start on the ramp, in the ramp slots behind the ramp egos (at most two
         ramp vehicles in all), at the ramp's speed limit; ids ``h<humans>``, ``h<humans+1>``; their
         aggressiveness follows the others' (a sequence gives ``humans + ramp_humans`` values).
+    ramp_leaders
+        SUMO humans (0-2) that start on the ramp ahead of its first vehicle, ``MERGE_EGO_SPACING``
+        apart, at their own top speed (a cautious driver's is below the limit, so the ego behind
+        must keep its distance on the ramp's slope); ids after the ramp humans', aggressiveness
+        as theirs (a sequence gives ``humans + ramp_humans + ramp_leaders`` values).
     out_dir
         Run directory for the generated files (default: a fresh temporary directory).
     """
@@ -293,6 +299,8 @@ def merge(
         raise ValueError(f"merge takes one or two ramp egos (none only with lane_ego), got {len(egos)}")
     if isinstance(ramp_humans, bool) or not isinstance(ramp_humans, int) or ramp_humans < 0:
         raise ValueError(f"ramp_humans must be a whole number >= 0, got {ramp_humans!r}")
+    if isinstance(ramp_leaders, bool) or not isinstance(ramp_leaders, int) or not 0 <= ramp_leaders <= 2:
+        raise ValueError(f"ramp_leaders must be 0, 1 or 2, got {ramp_leaders!r}")
     if len(egos) + ramp_humans > 2:
         raise ValueError(f"the ramp has room for two vehicles at the start, got {len(egos)} egos and "
                          f"ramp_humans={ramp_humans}")
@@ -303,7 +311,7 @@ def merge(
     net = _merge_net()
     geom = merge_geometry(net, MERGE_MAIN_ROUTE, "ramp", "hw_acc")
     rng_a, rng_x = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    agg = _human_aggressiveness(aggressiveness, humans + ramp_humans, rng_a)
+    agg = _human_aggressiveness(aggressiveness, humans + ramp_humans + ramp_leaders, rng_a)
 
     vehicles: list[VehicleSpec] = []
     for i, e in enumerate(egos):
@@ -312,6 +320,10 @@ def merge(
         vehicles.append(VehicleSpec(f"h{humans + j}", ROLE_HUMAN, MERGE_RAMP_ROUTE, 0,
                                     MERGE_EGO_DEPART_POS - (len(egos) + j) * MERGE_EGO_SPACING,
                                     "max", agg[humans + j]))  # a cautious driver's top speed is below the limit
+    for j in range(ramp_leaders):
+        i = humans + ramp_humans + j
+        vehicles.append(VehicleSpec(f"h{i}", ROLE_HUMAN, MERGE_RAMP_ROUTE, 0,
+                                    MERGE_EGO_DEPART_POS + (j + 1) * MERGE_EGO_SPACING, "max", agg[i]))
 
     # time for the ego to reach MERGE_MEET_X at the ramp speed along the ramp (+ the junction)
     ramp = geom.ramp
@@ -355,6 +367,7 @@ def merge(
         "ego_ids": list(egos),
         "lane_ego": lane_ego,
         "ramp_humans": ramp_humans,
+        "ramp_leaders": ramp_leaders,
     }
     return Scenario("merge", seed, params, geom, tuple(vehicles), files, float(duration_s))
 

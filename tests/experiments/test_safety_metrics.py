@@ -216,15 +216,15 @@ def test_analysis_says_plainly_what_holds(tmp_path):
 
 
 def test_the_merge_grid_is_the_full_grids_merge_half():
-    """``--grid merge``: the full grid's 15 merge, 15 merged-into and 15 ramp-follower
-    conditions, no highway; ``--runs`` seeds each, planner and reference."""
+    """``--grid merge``: the full grid's 15 merge, 15 merged-into, 15 ramp-follower and 15
+    ramp-leader conditions, no highway; ``--runs`` seeds each, planner and reference."""
     from riskgame.experiments.exp_safety import cells
     from riskgame.models.risk_map import default_risk_map
 
     rm = default_risk_map()
     merge = cells("merge", 2, rm)
     full = [c for c in cells("full", 2, rm) if c.params["scenario"] == "merge"]
-    assert len(merge) == 3 * 15 * 2 * 2 and all(c.params["scenario"] == "merge" for c in merge)
+    assert len(merge) == 4 * 15 * 2 * 2 and all(c.params["scenario"] == "merge" for c in merge)
     assert [c.key for c in merge] == [c.key for c in full]
 
 
@@ -234,16 +234,20 @@ def test_the_full_grid_has_the_merge_the_other_way_round(tmp_path):
     keep their keys; the analysis reports it as a scene of its own and counts no merge for it."""
     cells = exp_safety.cells("full", None, default_risk_map())
     mi = [c for c in cells if c.params.get("scene") == "merged-into"]
-    assert len(mi) == 3 * 5 * 14 * 2 and len(cells) == 1692
+    assert len(mi) == 3 * 5 * 14 * 2 and len(cells) == 2112
     sp = mi[0].params["scenario_params"]
     assert sp["lane_ego"] == "ego" and sp["ego_ids"] == [] and sp["ramp_humans"] == 1
     assert mi[0].params["pair"] == f"h{sp['humans']}" and mi[0].params["target_lane"] == 0
-    assert all("scene" not in c.params for c in cells if c.params.get("scene") not in ("merged-into", "ramp-follower"))
+    assert all("scene" not in c.params for c in cells
+               if c.params.get("scene") not in ("merged-into", "ramp-follower", "ramp-leader"))
     rf = [c for c in cells if c.params.get("scene") == "ramp-follower"]
     assert len(rf) == 3 * 5 * 14 * 2 and rf[0].params["scenario_params"]["ramp_humans"] == 1
     assert "lane_ego" not in rf[0].params["scenario_params"] and rf[0].params["pair"] == "h0"
+    rl = [c for c in cells if c.params.get("scene") == "ramp-leader"]
+    assert len(rl) == 3 * 5 * 14 * 2 and rl[0].params["scenario_params"]["ramp_leaders"] == 1
     sample = exp_safety.cells("sample", None, default_risk_map())
     results = [_result() for _ in sample]
     s = exp_safety.analyse(sample, results, tmp_path, {"command": "test"})
-    assert s["planner"]["merges"] == sum(c.params["tag"].startswith(("merge/", "ramp-follower/")) for c in sample) // 2
+    assert s["planner"]["merges"] == sum(c.params["tag"].startswith(("merge/", "ramp-follower/", "ramp-leader/"))
+                                         for c in sample) // 2
     assert "| merged-into | planner |" in (tmp_path / "report.md").read_text()

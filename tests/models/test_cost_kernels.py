@@ -24,15 +24,19 @@ def path(rng, spread=1.0):
     return X
 
 
+SHIFT_X, SHIFT_Y = np.array([-50.0, 20.0, 60.0, 90.0]), np.array([-8.0, -3.0, -0.5, 0.0])  # a ramp's lateral frame
+
+
 def spacings(rng):
     out = []
     for f in range(N_AGENTS):
         leaders = tuple(4 * j for j in range(N_AGENTS) if j != f)
         for push in (True, False):
             for slack in (None, rng.uniform(0.0, 3.0, (T1, len(leaders)))):
-                out.append(Spacing(n, 4 * f, leaders, tuple(("gap", f, j, push) for j in leaders),
-                                   len_l=tuple(rng.uniform(4.0, 12.0, len(leaders))), wid_l=1.9,
-                                   lateral_push=push, slack=slack))
+                for frame in ({}, {"shift_x": SHIFT_X, "shift_y": SHIFT_Y, "framed": tuple(rng.random(3) < 0.6)}):
+                    out.append(Spacing(n, 4 * f, leaders, tuple(("gap", f, j, push) for j in leaders),
+                                       len_l=tuple(rng.uniform(4.0, 12.0, len(leaders))), wid_l=1.9,
+                                       lateral_push=push, slack=slack, **frame))
     return out
 
 
@@ -56,6 +60,8 @@ def player_cost(rng, f: int) -> PlayerCost:
         Path(n, 4 * f, np.array([0.0, 100.0, 200.0]), np.array([0.0, 0.0, 3.2]), 5.0),
         Hinge(n, 4 * f + 1, 1.0, 2.0, 0.5, 4 * f, 30.0, 50.0), Hinge(n, 4 * f + 1, -1.0, -2.0, -2.0, 4 * f, 1e9, 50.0),
         Proximity(n, 4 * f, others, 40.0, Lx=9.0, Ly=2.6),
+        Proximity(n, 4 * f, others, 40.0, Lx=9.0, Ly=2.6, shift_x=SHIFT_X, shift_y=SHIFT_Y,
+                  framed=tuple(rng.random(len(others)) < 0.6)),
         Penalty(sp, rng.uniform(0.0, 5.0, (T1, len(others))), 20.0),
         Penalty(bound, rng.uniform(0.0, 1.0, (T1, 2)), 80.0)))
 

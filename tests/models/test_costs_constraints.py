@@ -35,8 +35,10 @@ def spacing(**kw):
     return Spacing(N, 0, (4, 8), (("gap", "a", "b"), ("gap", "a", "c")), len_f=4.5, len_l=(5.0, 4.0), **kw)
 
 
-def test_spacing_jacobian_by_central_differences(X):
-    c = spacing()
+@pytest.mark.parametrize("frame", [{}, {"shift_x": np.array([-10.0, 12.0, 40.0]), "shift_y": np.array([-2.0, -0.8, 0.0]),
+                                         "framed": (True, False)}], ids=["y", "ramp frame"])
+def test_spacing_jacobian_by_central_differences(X, frame):
+    c = spacing(**frame)
     g, J = c.evaluate(X)
     J_fd = central_diff(lambda Z: c.evaluate(Z)[0], X)  # [T+1, K, n]
     for k, cols in enumerate(c.cols):
@@ -82,6 +84,20 @@ def test_penalty_terms_by_central_differences(X, lam_scale):
         assert np.any(term.value(X) > 0)
         check_gradient(term, X, atol=1e-5, rtol=1e-6)
         check_gauss_newton(term, X, atol=1e-5, rtol=1e-6)
+
+
+def test_spacing_across_a_lateral_frame_gates_the_pair_by_its_offset_from_the_frame():
+    """Two cars on a sloped ramp, 20 m apart along it: in y they are 4 m apart and the pair is off;
+    across the ramp laid straight (the shift is the ramp's centre line) they are aligned: on."""
+    X = np.zeros((3, N))
+    X[:, 0], X[:, 4], X[:, 8] = 0.0, 20.0, 200.0
+    X[:, 1], X[:, 5] = 0.0, 4.0  # both on the centre line y = 0.2 x
+    X[:, 2], X[:, 6] = 25.0, 10.0
+    frame = {"shift_x": np.array([-100.0, 100.0]), "shift_y": np.array([-20.0, 20.0])}
+    off = spacing()
+    on = spacing(framed=(True, True), **frame)
+    assert np.all(off.evaluate(X)[0][1:, 0] == 0.0)  # gated off in y (gate 0 times h)
+    assert np.all(on.evaluate(X)[0][1:, 0] > 0.0)  # closing fast, aligned across the ramp: violated
 
 
 def test_bad_constraints_are_rejected():

@@ -214,3 +214,63 @@ def test_a_plan_the_shield_changed_is_the_next_plan_s_previous_control():
     assert not free.plan.shield.intervened
     assert free.warm.applied["ego"][1] == pytest.approx(float(free.result.U[0, 1]), abs=1e-12)
     assert executed_lat_accel(free.plan, scene((100.0, -1.6, 25.0))) == pytest.approx(float(free.result.U[0, 1]), abs=1e-6)
+
+
+RAMP_ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=596.0, speed_limit=25.0,
+                      ramp_shape=((200.0, -36.8), (360.0, -6.4), (398.48, -4.86), (401.48, -4.8)), ramp_speed_limit=20.0)
+
+
+def _on_ramp(vid, role, x, v):
+    xs, ys = np.array(RAMP_ROAD.ramp_shape).T
+    i = int(np.searchsorted(xs, x)) - 1
+    return VehicleState(vid, role, x, float(np.interp(x, xs, ys)), v,
+                        math.atan2(ys[i + 1] - ys[i], xs[i + 1] - xs[i]))
+
+
+def test_the_ego_keeps_its_lane_through_the_ramp_s_bend_braking_with_a_follower_behind():
+    """Receding horizon through the merge scenario's ramp corner (0.148 rad at x = 360), the ego
+    braking toward 8 m/s, a human 25 m behind on the ramp at up to 17 m/s: the executed path stays on
+    the ramp's rounded centre line and the car's box inside its lane. (Before the ramp's frame,
+    path heading and rounded corners: 1.4 m out on the outside, the ramp-follower scene's
+    rear-ends.)"""
+    cfg = replace(CFG, target_lane=None, v_ref=8.0)
+    ego, h1 = _on_ramp("ego", "ego", 335.0, 19.5), _on_ramp("h1", "human", 310.0, 17.0)
+    xs, ys = RAMP_ROAD.ramp_path(cfg.vehicle.a_lat_comfort)
+    px, py = np.array(RAMP_ROAD.ramp_shape).T
+    warm, worst_path, worst_lane, speeds = None, 0.0, 0.0, []
+    for step in range(50):
+        state = WorldState("default", step, step * 0.1, 0.1, (ego, h1))
+        out = plan_step(state, "ego", RAMP_ROAD, cfg, {}, warm)
+        assert out.plan.shield is None or not out.plan.shield.intervened, out.plan.shield
+        p = out.plan.trajectory[0]
+        if p.x < RAMP_ROAD.acc_start_x:
+            worst_path = max(worst_path, abs(p.y - float(np.interp(p.x, xs, ys))))
+            worst_lane = max(worst_lane, abs(p.y - float(np.interp(p.x, px, py))))
+        ego = VehicleState("ego", "ego", p.x, p.y, p.speed, p.heading, accel=(p.speed - ego.speed) / 0.1)
+        v_h = min(17.0, max(0.0, (ego.x - h1.x - 5.0 - 5.0) / 1.0))  # keeps 1 s, 5 m behind the ego
+        h1 = _on_ramp("h1", "human", h1.x + v_h * 0.1, v_h)
+        warm = out.warm
+        speeds.append(p.speed)
+    assert ego.x > 380.0 and speeds[-1] < 12.0  # through the corner, braking
+    # within 0.3 m of the rounded centre line (which passes 0.55 m inside the corner), its box at
+    # most 0.1 m over the 3.2 m lane's edge (0.7 m each side of a 1.8 m car): measured 0.28 m and
+    # 0.74 m; the effort on a_y makes it cut the corner a little more than the rounded line does
+    assert worst_path < 0.3
+    assert worst_lane + 0.5 * 1.8 < 0.5 * 3.2 + 0.1
+
+
+def test_behind_a_slower_car_on_the_ramp_s_slope_the_game_keeps_the_spacing(monkeypatch):
+    """A leader 55 m ahead on the ramp's 0.19 slope is 10 m higher in y, far outside the spacing
+    constraint's lateral gate as y goes; across the ramp (the pair's lateral frame) it is in the
+    ego's lane, and the game's plan keeps the spacing behind it (within the smoothing's 0.25 m)."""
+    cfg = replace(CFG, target_lane=None, v_ref=20.0)
+    state = WorldState("default", 0, 0.0, 0.1, (_on_ramp("ego", "ego", 255.0, 16.0), _on_ramp("h1", "human", 310.0, 10.0)))
+
+    def worst_deficit(out):
+        X, sp = out.result.X, cfg.spacing
+        need = required_gap(X[1:, 2], X[1:, 6], sp.s0, sp.time_headway, sp.decel)
+        return float(np.max(need - bumper_gap(X[1:, 4], X[1:, 0], 5.0, 5.0)))
+
+    assert worst_deficit(plan_step(state, "ego", RAMP_ROAD, cfg, {})) < 0.25
+    monkeypatch.setattr(RoadModel, "ramp_shift", lambda self: (np.zeros(0), np.zeros(0)))  # pairs in y
+    assert worst_deficit(plan_step(state, "ego", RAMP_ROAD, cfg, {})) > 5.0

@@ -419,7 +419,10 @@ def test_a_merge_that_cuts_the_ramp_s_corner_into_a_car_alongside_is_aborted_ont
     out = shield_plan(plan_of(pts), state, road)
     assert out.shield.intervened and out.shield.rule == "lane_change_abort" and out.shield.against == "h1"
     ys = np.array([p.y for p in out.trajectory])
-    assert ys.max() < -4.8 + 0.3  # it follows the ramp into the acceleration lane and stays there
+    # it follows the ramp into the acceleration lane and stays in it (its box below the lane's left
+    # edge, -3.2 m; the return aims at the ramp's rounded centre line, whose lateral speed just past
+    # the corner is the arc's: it overshoots the lane's centre by 0.33 m)
+    assert ys.max() + 0.5 * 1.8 < -4.8 + 0.5 * 3.2 - 0.3
     assert out.shield.min_margin_m >= 0
 
 
@@ -624,3 +627,52 @@ def test_another_car_s_lane_change_is_predicted_to_end_at_the_next_lane_centre()
     assert np.all(o.vy[reached:, i] == 0.0) and np.all(o.vy[:reached, i] < 0)
     np.testing.assert_allclose(o.y[:, k], 1.6)
     np.testing.assert_allclose(o.y[:, r], -6.0 + 20.0 * t * math.sin(0.2))  # the ramp: at its heading
+
+
+RAMP_ROAD = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=596.0, speed_limit=25.0,
+                      ramp_shape=((200.0, -36.8), (360.0, -6.4), (398.48, -4.86), (401.48, -4.8)), ramp_speed_limit=20.0)
+
+
+def along(xs, ys, x0, v, n=30):
+    """A plan at speed v along the polyline (xs, ys) from its point at x0: TrajectoryPoints."""
+    s = np.r_[0.0, np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))]
+    s0 = float(np.interp(x0, xs, s))
+    pts = []
+    for k in range(1, n + 1):
+        sk = s0 + v * k * DT
+        x, y = float(np.interp(sk, s, xs)), float(np.interp(sk, s, ys))
+        i = min(int(np.searchsorted(s, sk)) - 1, xs.size - 2)
+        pts.append(TrajectoryPoint(t=k * DT, x=x, y=y, speed=v, heading=math.atan2(ys[i + 1] - ys[i], xs[i + 1] - xs[i])))
+    return tuple(pts)
+
+
+def on_ramp(vid, x, v, role="human"):
+    xs, ys = np.array(RAMP_ROAD.ramp_shape).T
+    i = int(np.searchsorted(xs, x)) - 1
+    return car(vid, x, float(np.interp(x, xs, ys)), v, heading=math.atan2(ys[i + 1] - ys[i], xs[i + 1] - xs[i]), role=role)
+
+
+def test_a_follower_on_the_ramp_s_slope_is_in_the_ego_s_lane():
+    """25 m behind on the ramp's 0.19 slope a follower is 4.7 m lower in y, a lane and a half away
+    as y goes, but in the ego's lane: across the ramp the two are laterally unsafe."""
+    state = world(on_ramp("ego", 340.0, 18.0, role="ego"), on_ramp("h1", 315.0, 20.0))
+    xs, ys = np.array(RAMP_ROAD.ramp_shape).T
+    plan = along(xs, ys, 340.0, 18.0)
+    chk = check_plan(state, "ego", plan, road=RAMP_ROAD)
+    assert np.all(chk.lat_margin[:, chk.ids.index("h1")] < 0)
+    ego, h1 = state.by_id()["ego"], state.by_id()["h1"]
+    assert (ego.y - h1.y) - 0.5 * (ego.width + h1.width) > 2.8  # the clearance as y goes
+
+
+def test_following_the_ramp_s_bend_ahead_of_a_follower_is_not_a_lane_change_to_abort():
+    """The ego drives the ramp's rounded bend (the path the game plans on) with a faster follower
+    12 m behind on the ramp: the ego is the front car and changes no lane, so the shield leaves the
+    plan as it is. (Measured before the ramp frame: it aborted "the lane change" step after step,
+    the car went on straight through the bend, 1.4 m out of its lane, and SUMO put it on the main
+    road, where the follower lost it and then rear-ended it: ramp-follower scene, 3 in 210 runs.)"""
+    xs, ys = RAMP_ROAD.ramp_path(CAR.a_lat_comfort)
+    for x0 in (330.0, 345.0, 355.0, 365.0):
+        state = world(on_ramp("ego", x0, 18.0, role="ego"), on_ramp("h1", x0 - 12.0, 20.0))
+        plan = plan_of(along(xs, ys, x0, 18.0))
+        out = shield_plan(plan, state, RAMP_ROAD)
+        assert not out.shield.intervened, (x0, out.shield)

@@ -162,3 +162,8 @@ def test_merge_with_a_human_on_the_ramp_and_the_ego_in_lane_0():
         make_scenario("merge", 0, ego_ids=[])
     with pytest.raises(ValueError, match="ramp_humans"):
         make_scenario("merge", 0, ramp_humans=-1)
+    ahead = make_scenario("merge", 3, ramp_leaders=1, humans=2, aggressiveness=[0.1, 0.2, 0.0])
+    on_ramp = {v.id: (v.depart_pos, v.aggressiveness) for v in ahead.vehicles if v.route[0] == "ramp"}
+    assert on_ramp == {"ego": (30.0, None), "h2": (55.0, 0.0)} and ahead.params["ramp_leaders"] == 1
+    with pytest.raises(ValueError, match="ramp_leaders"):
+        make_scenario("merge", 0, ramp_leaders=3)
