@@ -148,6 +148,21 @@ def polyline(xs: np.ndarray, ys: np.ndarray, px: np.ndarray) -> tuple[np.ndarray
     return f, slope
 
 
+def _set_polyline(term, name: str, cols: tuple[int, ...]) -> None:
+    """Validate and freeze a path term's polyline (``path_x`` increasing, ``path_y`` matching)
+    and its columns and weight."""
+    xs = np.array(term.path_x, dtype=float).ravel()
+    ys = np.array(term.path_y, dtype=float).ravel()
+    if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
+        raise ValueError(f"{name}: polyline x must increase and match y")
+    _check_cols(name, term.n, cols)
+    xs.setflags(write=False)
+    ys.setflags(write=False)
+    object.__setattr__(term, "path_x", xs)
+    object.__setattr__(term, "path_y", ys)
+    object.__setattr__(term, "weight", _nonneg(name, term.weight))
+
+
 @dataclass(frozen=True)
 class Path(SquaredResidual):
     """``w (p_y - f(p_x))^2`` of the agent whose p_x is x[px] (p_y at px + 1) while p_x <
@@ -161,16 +176,7 @@ class Path(SquaredResidual):
     until_x: float = math.inf
 
     def __post_init__(self):
-        xs = np.array(self.path_x, dtype=float).ravel()
-        ys = np.array(self.path_y, dtype=float).ravel()
-        if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
-            raise ValueError("path: polyline x must increase and match y")
-        _check_cols("path", self.n, (self.px, self.px + 1))
-        xs.setflags(write=False)
-        ys.setflags(write=False)
-        object.__setattr__(self, "path_x", xs)
-        object.__setattr__(self, "path_y", ys)
-        object.__setattr__(self, "weight", _nonneg("path", self.weight))
+        _set_polyline(self, "path", (self.px, self.px + 1))
 
     @property
     def cols(self) -> tuple[int, ...]:
@@ -202,18 +208,9 @@ class PathBand(SquaredResidual):
     until_x: float = math.inf
 
     def __post_init__(self):
-        xs = np.array(self.path_x, dtype=float).ravel()
-        ys = np.array(self.path_y, dtype=float).ravel()
-        if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
-            raise ValueError("path band: polyline x must increase and match y")
         if not (self.half_width >= 0 and math.isfinite(self.half_width)):
             raise ValueError("path band: half_width must be a non-negative finite number")
-        _check_cols("path band", self.n, (self.px, self.px + 1))
-        xs.setflags(write=False)
-        ys.setflags(write=False)
-        object.__setattr__(self, "path_x", xs)
-        object.__setattr__(self, "path_y", ys)
-        object.__setattr__(self, "weight", _nonneg("path band", self.weight))
+        _set_polyline(self, "path band", (self.px, self.px + 1))
 
     @property
     def cols(self) -> tuple[int, ...]:
@@ -242,16 +239,7 @@ class PathHeading(SquaredResidual):
     weight: float
 
     def __post_init__(self):
-        xs = np.array(self.path_x, dtype=float).ravel()
-        ys = np.array(self.path_y, dtype=float).ravel()
-        if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
-            raise ValueError("path heading: polyline x must increase and match y")
-        _check_cols("path heading", self.n, (self.px, self.px + 3))
-        xs.setflags(write=False)
-        ys.setflags(write=False)
-        object.__setattr__(self, "path_x", xs)
-        object.__setattr__(self, "path_y", ys)
-        object.__setattr__(self, "weight", _nonneg("path heading", self.weight))
+        _set_polyline(self, "path heading", (self.px, self.px + 3))
 
     @property
     def cols(self) -> tuple[int, ...]:

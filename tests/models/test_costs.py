@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from riskgame.models.costs import (CostTerm, Hinge, Path, PathHeading, PlayerCost, Proximity, Tracking, quadratize,
-                                   state_cost)
+from riskgame.models.costs import (CostTerm, Hinge, Path, PathBand, PathHeading, PlayerCost, Proximity, Tracking,
+                                   quadratize, state_cost)
 
 from cost_checks import assert_close, check_gauss_newton, check_gradient
 
@@ -30,6 +30,7 @@ def terms():
         Path(N, 0, np.array([-5.0, 3.0, 20.0]), np.array([-4.8, -4.0, -1.6]), 2.0),
         Path(N, 0, np.array([-5.0, 3.0, 20.0]), np.array([-4.8, -4.0, -1.6]), 2.0, until_x=6.05),
         PathHeading(N, 0, np.array([-5.0, 3.0, 20.0]), np.array([-4.8, -4.0, -1.6]), 1.0),
+        PathBand(N, 0, np.array([-5.0, 3.0, 20.0]), np.array([-4.8, -4.0, -1.6]), 0.7, 50.0, until_x=9.05),
         Hinge(N, 1, 1.0, 0.2, 0.2, 0, np.inf, 50.0),
         Hinge(N, 1, -1.0, -0.3, 0.1, 0, 6.05, 50.0),
         Proximity(N, 0, 4, 400.0, 9.0, 2.6),
@@ -63,7 +64,7 @@ def test_player_cost_is_the_sum_of_its_terms(X):
     assert_close(Q, sum(p[0] for p in parts), what="Q")
     assert_close(l, sum(p[1] for p in parts), what="l")
     assert_close(state_cost(cost, X), sum(t.value(X) for t in cost.terms), what="value")
-    assert len(cost.without(Proximity).terms) == 6
+    assert len(cost.without(Proximity).terms) == 7
 
 
 def test_path_heading_is_zero_along_the_path_and_path_stops_at_until_x():
@@ -94,5 +95,9 @@ def test_bad_terms_are_rejected():
         Path(N, 0, np.array([1.0, 0.0]), np.array([0.0, 0.0]), 1.0)
     with pytest.raises(ValueError, match="increase"):
         PathHeading(N, 0, np.array([1.0, 0.0]), np.array([0.0, 0.0]), 1.0)
+    with pytest.raises(ValueError, match="half_width"):
+        PathBand(N, 0, np.array([0.0, 1.0]), np.array([0.0, 0.0]), -0.1, 1.0)
+    with pytest.raises(ValueError, match="framed"):
+        Proximity(N, 0, (4, 8), 1.0, framed=(True, False))  # a frame needs its shift
     with pytest.raises(ValueError, match="not a cost term"):
         PlayerCost(4, (Tracking(N, 0, 0.0, 1.0),))
