@@ -78,11 +78,11 @@ class RoadModel:
         meets its acceleration lane). Two cars on the ramp's slope are this far apart across it;
         in y they are also apart by the slope times their distance. Arrays broadcast."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        if self.ramp_y is None or len(self.ramp_shape) < 2:
+        xs, shift = self.ramp_shift()
+        if xs.size == 0:
             return y + 0.0 * x
-        xs, ys = zip(*self.ramp_shape)
         proper = (y < self.y_min) & (x < xs[-1])
-        return np.where(proper, y - np.interp(x, xs, ys) + self.ramp_y, y)
+        return np.where(proper, y - np.interp(x, xs, shift), y)
 
     def ramp_shift(self) -> tuple[np.ndarray, np.ndarray]:
         """The lateral shift that lays the on-ramp straight along its acceleration lane: (x [P],
