@@ -537,17 +537,34 @@ def rollout_kernel(A, B, P, alpha, x0):
 # contraction. Not "nnan"/"ninf": the breakdown and pivot tests rely on comparisons with NaN.
 # Measured effect on the results: ~1e-15 relative (tests/solvers/test_structured.py, 1e-10).
 #
-# Where the time goes (8 players x 4 states, T = 50, ``riccati_gains``, ~3.0 ms best on the shared
-# 2-core machine; sections timed with clock_gettime in an instrumented copy of the kernel): per
-# player and step, G'Z and H = G'ZG 0.30 ms, the Cholesky of I - theta H 0.27, V = L^-1 G'Z 0.31,
-# V'V (BLAS) 0.23, Zt and zt 0.15, Phi'Zt 0.22, its transpose 0.17, Phi'Zt Phi 0.26; per step,
-# the coupled system 0.18, GP and E 0.26, P'E and E'P (BLAS) 0.19-0.37, the Z and zeta updates
-# 0.36. No part dominates. Measured slower (kept out): sums over the nonzeros of G and Phi as
-# scalar gathers instead of the transpose and BLAS (x1.5), E'P alone with its transpose read in
-# the Z update (x1.1), 2-D indexing instead of row views, a shared inlined or called row-combine
-# helper (x1.3-1.5), fused while-loops over pairs of nonzeros (x1.3-1.7), one BLAS call for the
-# H of all players, an up-looking Cholesky; neutral: error_model="numpy", blocked transposes,
-# one-pass rows for columns with two nonzeros (<= 5 %, within the machine's noise).
+# Work per player and step (n states, M controls, r noise columns; nnz(.) nonzeros of a matrix):
+# G'Z O(nnz(G) n); H = G'ZG O(n r^2) (BLAS); the Cholesky of I - theta H O(r^3); Vt = L^-1 G'Z
+# O(r^2 n); Vt'Vt O(n^2 r) (BLAS); Zt = Z + theta Vt'Vt O(n^2); Phi'Zt, its transpose and
+# Phi'Zt Phi O(nnz(Phi) n + n (n + M)); per step, for all players: the coupled system O(M^3 +
+# M^2 n), GP O(N M^2 n) and Y2 = P'[E^i]_i O(N n^2 M) (BLAS), Z^i and zeta^i O(N (n^2 + n M)).
+# No product with A, B or G is cubic in n; what is cubic is the dense part of the recursion (the
+# risk step's r-dimensional terms and the products with the dense gains P).
+#
+# Where the time goes (8 players x 4 states: n = 32, M = 16, r = 16, T = 50; 2.7-2.8 ms best on
+# the shared 2-core machine, an rdtsc-instrumented copy of the kernel): G'Z and H 0.32 ms, the
+# risk step (Cholesky 0.24, Vt 0.27, Vt'Vt 0.23, Zt 0.10) 0.83, Phi'Zt 0.22, its transpose and
+# Phi'zt 0.29, Phi'Zt Phi 0.20; per step, the coupled system 0.17, GP 0.17, E 0.06, Y2 0.18, the
+# Z^i rows 0.35 (of which ~0.1 streaming Q from memory), zeta^i 0.11. No part dominates.
+# Measured slower or no faster (kept out; old / new in one process, interleaved): H from the
+# nonzeros of G by gathers (x1.25 for G'Z and H) or by row operations on the needed columns of
+# G'Z (x1.0); the Cholesky and the forward substitution as one right-looking elimination of
+# [S | G'Z | G'z] (x1.2 for the two); the forward substitution four rows at a time, the Cholesky
+# with reciprocal pivots (x1.0); Phi'Zt Phi by gathers from padded columns (x1.9 for the three
+# sandwich pieces), Zt Phi by a BLAS product with dense Phi (x1.5), Zt Phi written by columns or
+# transposed in 8 x 8 tiles (x1.5-1.6); Q^i + A'Zt A written straight into Z^i (x1.1 overall);
+# software prefetch of Q^i_t, R^i_t (x1.0); all players in one pass with the players innermost
+# (every matrix [a, b*N + i], so that each scalar operation is one vector over the players:
+# x1.75 even with N fixed at 8, as numba leaves the short per-player loops unvectorised);
+# earlier: sums over the nonzeros of G and Phi as scalar gathers instead of the transpose and
+# BLAS (x1.5), 2-D indexing instead of row views, a shared inlined or called row-combine helper
+# (x1.3-1.5), fused while-loops over pairs of nonzeros (x1.3-1.7), one BLAS call for the H of
+# all players, an up-looking Cholesky; neutral: error_model="numpy", one-pass rows for columns
+# with two nonzeros (<= 5 %, within the machine's noise).
 
 _FM = {"reassoc", "contract"}
 
@@ -639,14 +656,20 @@ def _lu_solve_rows(S, X, rtol):
 
 @njit(cache=True, fastmath=_FM)
 def _noise_quadratic(Z, Gd, gp, gi, gv, Ut, H):
-    """Ut = G'Z [r, n] (Z symmetric; row c from the nonzero rows of column c of G) and
-    H = G'ZG = Ut G [r, r] (BLAS), exactly symmetric. Gd [n, r] dense G; gp, gi, gv its
-    compressed columns."""
-    r = Ut.shape[0]
+    """Ut = G'Z [r, n] (Z symmetric; row c from the nonzero rows of column c of G, O(nnz(G) n))
+    and H = G'ZG = Ut G [r, r] (BLAS, O(n r^2)), exactly symmetric. Gd [n, r] dense G; gp, gi,
+    gv its compressed columns."""
+    r, n = Ut.shape
     for c in range(r):
         row = Ut[c]
-        row[:] = 0.0
-        for q in range(gp[c], gp[c + 1]):
+        q0, q1 = gp[c], gp[c + 1]
+        if q0 == q1:
+            row[:] = 0.0
+            continue
+        v, src = gv[q0], Z[gi[q0]]
+        for b in range(n):
+            row[b] = v * src[b]
+        for q in range(q0 + 1, q1):
             _axpy(gv[q], Z[gi[q]], row)
     np.dot(Ut, Gd, H)
     for c in range(r):
@@ -657,32 +680,30 @@ def _noise_quadratic(Z, Gd, gp, gi, gv, Ut, H):
 
 
 @njit(cache=True, fastmath=_FM)
-def _risk_structured(Z, z, gp, gi, gv, theta, H, Ut, Zt, zt, L, Vt, VV, h):
-    """``_risk_adjust`` from H = G'ZG and Ut = G'Z (``_noise_quadratic``), the same identity
-    (contracts/lq_game.md; Wang et al. 2020, Lemma 4.1): S = I - theta H = L L',
-    Vt = L^-1 G'Z (forward substitution by rows), Zt = Z + theta Vt'Vt, zt = z + theta Vt' h
-    with h = L^-1 G'z, c = (theta/2) |h|^2 - sum_a log L_aa / theta  (1/2 tr H at theta = 0).
+def _risk_structured(Z, z, gp, gi, gv, theta, H, S, L, Vt, h, VV):
+    """``_risk_adjust`` in place, from H = G'ZG and Vt = G'Z (``_noise_quadratic``): the same
+    identity (contracts/lq_game.md; Wang et al. 2020, Lemma 4.1), S = I - theta H = L L',
+    Vt <- L^-1 G'Z (forward substitution by rows), h = L^-1 G'z, Z <- Zt = Z + theta Vt'Vt,
+    z <- zt = z + theta Vt'h, c = (theta/2) |h|^2 - sum_a log L_aa / theta (1/2 tr H, and Z, z
+    unchanged, at theta = 0). O(r^3) for L, O(r^2 n) for Vt, O(n^2 r) for Vt'Vt (BLAS).
 
-    Writes Zt [n,n], zt [n]; H is overwritten by S; L [r,r], Vt [r,n], VV [n,n], h [r] are work
-    buffers. Returns (c, ok); ok is False when S is not positive definite (breakdown).
+    S, L [r, r], h [r], VV [n, n] are work buffers; H is read only. Returns (c, ok); ok is False
+    when S is not positive definite (breakdown; Z, z are then unchanged).
     """
-    r, n = Ut.shape
+    r, n = Vt.shape
     if theta == 0.0 or r == 0:
-        Zt[:, :] = Z
-        zt[:] = z
         c0 = 0.0
         for a in range(r):
             c0 += 0.5 * H[a, a]
         return c0, True
     for a in range(r):
         for b in range(r):
-            H[a, b] = -theta * H[a, b]
-        H[a, a] += 1.0
-    if not _cholesky_rows(H, L):
+            S[a, b] = -theta * H[a, b]
+        S[a, a] += 1.0
+    if not _cholesky_rows(S, L):
         return 0.0, False
-    for c in range(r):  # Vt = L^-1 Ut, h = L^-1 G'z
+    for c in range(r):
         vc = Vt[c]
-        vc[:] = Ut[c]
         s = 0.0
         for q in range(gp[c], gp[c + 1]):
             s += gv[q] * z[gi[q]]
@@ -695,14 +716,13 @@ def _risk_structured(Z, z, gp, gi, gv, theta, H, Ut, Zt, zt, L, Vt, VV, h):
         h[c] = s * inv
     np.dot(Vt.T, Vt, VV)  # Z G S^-1 G'Z
     for a in range(n):
-        za, va, zta = Z[a], VV[a], Zt[a]
+        za, va = Z[a], VV[a]
         for b in range(n):
-            zta[b] = za[b] + theta * va[b]  # symmetric up to rounding; the uses need no more
-    zt[:] = z
+            za[b] += theta * va[b]  # symmetric up to rounding; the uses need no more
     quad = 0.0
     logdet = 0.0
     for c in range(r):
-        _axpy(theta * h[c], Vt[c], zt)
+        _axpy(theta * h[c], Vt[c], z)
         quad += h[c] * h[c]
         logdet += np.log(L[c, c])
     return 0.5 * theta * quad - logdet / theta, True
@@ -813,9 +833,10 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
         zeta^i = l^i + A'zt - C^i'alpha + P'((D^i + R^i) alpha - B'zt)
         const^i += 1/2 alpha'(D^i + R^i) alpha - bz^i'alpha
 
-    with D = B'Zt B, C = B'Zt A, bz = B'zt; the products with P are three BLAS calls over all
-    players (GP = [D^i + R^i]_i P, Y2 = P'[E^i]_i and its transpose blocks E^i'P, so that every
-    update of Z^i runs along contiguous rows). One call is the whole T-step pass, every buffer
+    with D = B'Zt B, C = B'Zt A, bz = B'zt; the products with P are two BLAS calls over all
+    players (GP = [D^i + R^i]_i P, Y2 = P'[E^i]_i; E^i'P is the transpose of block i of Y2, read
+    down its columns in the update of Z^i). The risk step works in place (Z^i becomes Zt^i: Z^i
+    is not read again before its update). One call is the whole T-step pass, every buffer
     allocated once before the loop.
     ``bound``: also theta_max [N], theta_min [N] (``_bounds_from``) from the matrices
     G'Z^i_{t+1}G the pass forms anyway. Returns (P [T,M,n], alpha [T,M], J [N], status, player,
@@ -838,18 +859,17 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
         Z[i] = Q[i, T]
         zeta[i] = l[i, T]
     Hs = np.empty((N, T, r, r)) if bound else np.empty((N, 0, r, r))
-    Ut = np.empty((r, n))  # G'Z
-    Vt = np.empty((r, n))  # L^-1 G'Z
+    Ut = np.empty((r, n))  # G'Z, then L^-1 G'Z (Vt, in place)
+    Vt = Ut
     H = np.empty((r, r))
     Sr = np.empty((r, r))
     Lr = np.zeros((r, r))
     Sb = np.empty((r, r))
     h = np.empty(r)
-    VV = np.empty((n, n))
-    Zt = np.empty((n, n))
-    zt = np.empty(n)
     PZ = np.empty((nf, n))  # Phi'Zt
-    ZP = np.empty((n, nf))  # Zt Phi = PZ'
+    ZPf = np.empty(n * nf)
+    ZP = ZPf.reshape((n, nf))  # Zt Phi = PZ'
+    VV = ZPf[:n * n].reshape((n, n))  # Vt'Vt, in the buffer of ZP (free by then)
     HH = np.empty((N, nf, nf))  # Phi'Zt^i Phi (all but the A'Zt B block)
     pz = np.empty((N, nf))  # Phi'zt^i
     S = np.empty((M, M))
@@ -858,7 +878,6 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
     GP = np.empty((N * M, n))
     E2 = np.empty((M, N * n))  # E^i side by side
     Y2 = np.empty((n, N * n))  # P'E^i side by side
-    Y2T = np.empty((N * n, n))  # E^i'P stacked
     Pc = np.empty((M, n))
     ga = np.empty(M)
     done = 0  # steps whose G'ZG are stored
@@ -871,75 +890,14 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             Zi = Z[i]
             zi = zeta[i]
             th = theta[i]
-            # Ut = G'Z by rows (Z symmetric), H = G'ZG = Ut G (BLAS), exactly symmetric
-            for c in range(r):
-                row = Ut[c]
-                q0, q1 = gp[c], gp[c + 1]
-                if q0 == q1:
-                    row[:] = 0.0
-                    continue
-                v, src = gvt[q0], Zi[gi[q0]]
-                for b in range(n):
-                    row[b] = v * src[b]
-                for q in range(q0 + 1, q1):
-                    v, src = gvt[q], Zi[gi[q]]
-                    for b in range(n):
-                        row[b] += v * src[b]
-            np.dot(Ut, Gt, H)
-            for c in range(r):
-                for d in range(c + 1, r):
-                    v = 0.5 * (H[c, d] + H[d, c])
-                    H[c, d] = v
-                    H[d, c] = v
+            _noise_quadratic(Zi, Gt, gp, gi, gvt, Ut, H)  # Ut = G'Z, H = G'ZG
             if bound:
                 Hs[i, T - 1 - t] = H
-            # the risk step (``_risk_structured``, written out here): S = I - theta H = L L',
-            # Vt = L^-1 G'Z, h = L^-1 G'z, Zt = Z + theta Vt'Vt, zt = z + theta Vt'h
-            if th == 0.0 or r == 0:
-                c0 = 0.0
-                for a in range(r):
-                    c0 += 0.5 * H[a, a]
-                Zr = Zi
-                zr = zi
-            else:
-                for a in range(r):
-                    for b in range(r):
-                        Sr[a, b] = -th * H[a, b]
-                    Sr[a, a] += 1.0
-                if not _cholesky_rows(Sr, Lr):
-                    status, bad_player, bad_step = BREAKDOWN, i, t
-                    break
-                for c in range(r):
-                    vc = Vt[c]
-                    uc = Ut[c]
-                    for b in range(n):
-                        vc[b] = uc[b]
-                    s = 0.0
-                    for q in range(gp[c], gp[c + 1]):
-                        s += gvt[q] * zi[gi[q]]
-                    for k in range(c):
-                        _axpy(-Lr[c, k], Vt[k], vc)
-                        s -= Lr[c, k] * h[k]
-                    inv = 1.0 / Lr[c, c]
-                    for b in range(n):
-                        vc[b] *= inv
-                    h[c] = s * inv
-                np.dot(Vt.T, Vt, VV)
-                for a in range(n):
-                    za, va, zta = Zi[a], VV[a], Zt[a]
-                    for b in range(n):
-                        zta[b] = za[b] + th * va[b]  # symmetric up to rounding; the uses need no more
-                for a in range(n):
-                    zt[a] = zi[a]
-                quad = 0.0
-                logdet = 0.0
-                for c in range(r):
-                    _axpy(th * h[c], Vt[c], zt)
-                    quad += h[c] * h[c]
-                    logdet += np.log(Lr[c, c])
-                c0 = 0.5 * th * quad - logdet / th
-                Zr = Zt
-                zr = zt
+            # the risk step, in place: Zi, zi <- Zt, zt
+            c0, ok = _risk_structured(Zi, zi, gp, gi, gvt, th, H, Sr, Lr, Vt, h, VV)
+            if not ok:
+                status, bad_player, bad_step = BREAKDOWN, i, t
+                break
             const[i] += c0
             # Phi'Zt Phi and Phi'zt by row operations: PZ = Phi'Zt, ZP = PZ' = Zt Phi, then row a
             # of Phi'Zt Phi = sum over the nonzeros of column a of Phi of rows of ZP
@@ -948,7 +906,7 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
                 for b in range(n):
                     row[b] = 0.0
                 for q in range(cp[a], cp[a + 1]):
-                    v, src = cvt[q], Zr[ci[q]]
+                    v, src = cvt[q], Zi[ci[q]]
                     for b in range(n):
                         row[b] += v * src[b]
             for a in range(n):
@@ -958,7 +916,7 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             for b in range(nf):
                 s = 0.0
                 for q in range(cp[b], cp[b + 1]):
-                    s += cvt[q] * zr[ci[q]]
+                    s += cvt[q] * zi[ci[q]]
                 pzi[b] = s
             Hi = HH[i]
             for a in range(nf):
@@ -1020,7 +978,6 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
                 for b in range(n):
                     ea[o + b] = 0.5 * gpa[b] - ha[b]
         np.dot(Pc.T, E2, Y2)
-        np.dot(E2.T, Pc, Y2T)
         for i in range(N):
             cst = 0.0
             for a in range(M):
@@ -1035,11 +992,12 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             Qi = Q[i, t]
             Hi = HH[i]
             o = i * n
-            # Z^i = Q^i + A'Zt A + P'E^i + E^i'P, row by row
+            # Z^i = Q^i + A'Zt A + P'E^i + E^i'P, row by row; E^i'P is the transpose of block i
+            # of Y2, read down its columns (a second product for it costs more)
             for a in range(n):
-                za, qa, ha, ya, yta = Zi[a], Qi[a], Hi[a], Y2[a], Y2T[o + a]
+                za, qa, ha, ya = Zi[a], Qi[a], Hi[a], Y2[a]
                 for b in range(n):
-                    za[b] = qa[b] + ha[b] + ya[o + b] + yta[b]
+                    za[b] = qa[b] + ha[b] + ya[o + b] + Y2[b, o + a]
             zi = zeta[i]
             for a in range(n):
                 zi[a] = l[i, t, a] + pz[i, a]
@@ -1056,17 +1014,15 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             for k in range(n):
                 gi0[c * n + k] = k
                 gv0[c * n + k] = L0c[k, c]
-        Ut0, Vt0 = np.empty((r0, n)), np.empty((r0, n))
-        L00, h0 = np.zeros((r0, r0)), np.empty(r0)
+        Vt0, S0, L00, h0 = np.empty((r0, n)), np.empty((r0, r0)), np.zeros((r0, r0)), np.empty(r0)
         for i in range(N):
-            _noise_quadratic(Z[i], L0c, gp0, gi0, gv0, Ut0, H0[i])
-            H0i = H0[i].copy()
-            c, ok = _risk_structured(Z[i], zeta[i], gp0, gi0, gv0, theta[i], H0i, Ut0, Zt, zt,
-                                     L00, Vt0, VV, h0)
+            _noise_quadratic(Z[i], L0c, gp0, gi0, gv0, Vt0, H0[i])
+            c, ok = _risk_structured(Z[i], zeta[i], gp0, gi0, gv0, theta[i], H0[i], S0, L00, Vt0, h0,
+                                     VV)
             if not ok:
                 status, bad_player, bad_step = BREAKDOWN, i, -1
                 break
-            J[i] = 0.5 * _dot(x0, _mv(Zt, x0)) + _dot(zt, x0) + c + const[i]
+            J[i] = 0.5 * _dot(x0, _mv(Z[i], x0)) + _dot(zeta[i], x0) + c + const[i]
     if bound:
         S0, L0w = np.empty((r0, r0)), np.zeros((r0, r0))
         for i in range(N):

@@ -79,6 +79,74 @@ def test_row_cholesky_equals_numpy_and_rejects_indefinite_and_nan(rng):
     assert not K._cholesky_rows(S, np.zeros((3, 3)))
 
 
+def _compressed(G):
+    """(ptr, rows, values) of the columns of G [n, r] (the layout of ``GameStructure``)."""
+    cols, rows = np.nonzero(G.T)
+    ptr = np.zeros(G.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=G.shape[1]), out=ptr[1:])
+    return ptr, rows.astype(np.int64), np.ascontiguousarray(G[rows, cols])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_structured_risk_step_in_place_equals_the_dense_risk_step(seed):
+    """``_noise_quadratic`` + ``_risk_structured`` (in place on Z, z) against ``_risk_adjust``
+    (the dense kernel's one-step identity, its own buffers) on block-sparse noise factors with
+    empty columns, for risk-averse, risk-seeking and neutral theta; 1e-12 relative."""
+    rng = np.random.default_rng(1300 + seed)
+    n, r = 4 * (2 + seed % 3), 2 * (2 + seed % 3)
+    G = np.zeros((n, r))
+    for c in range(r):  # two nonzero rows per column inside one agent's block, as the planner's
+        k = 4 * (c // 2)
+        G[k + 2:k + 4, c] = rng.standard_normal(2)
+    if seed % 2:
+        G[:, r - 1] = 0.0  # an empty column
+    gp, gi, gv = _compressed(G)
+    X = rng.standard_normal((n, n))
+    Z = X @ X.T / n + 0.1 * np.eye(n)
+    z = rng.standard_normal(n)
+    lam = np.linalg.eigvalsh(G.T @ Z @ G).max()
+    for theta in (0.5 / lam, -2.0 / lam, 0.0):
+        Zt, zt = np.empty((n, n)), np.empty(n)
+        c_ref, ok_ref = K._risk_adjust(Z, z, G, theta, Zt, zt, np.empty((n, r)), np.empty((r, r)),
+                                       np.zeros((r, r)), np.empty((r, n + 1)), np.empty(r))
+        Zs, zs = Z.copy(), z.copy()
+        Ut, H = np.empty((r, n)), np.empty((r, r))
+        K._noise_quadratic(Zs, G, gp, gi, gv, Ut, H)
+        np.testing.assert_allclose(H, G.T @ Z @ G, rtol=1e-13, atol=1e-13)
+        assert np.array_equal(H, H.T)
+        np.testing.assert_allclose(Ut, G.T @ Z, rtol=1e-13, atol=1e-13)
+        c, ok = K._risk_structured(Zs, zs, gp, gi, gv, theta, H, np.empty((r, r)), np.zeros((r, r)), Ut,
+                                   np.empty(r), np.empty((n, n)))
+        assert ok and ok_ref
+        assert rel(Zs, Zt) < 1e-12 and rel(zs, zt) < 1e-12 and abs(c - c_ref) <= 1e-12 * max(1.0, abs(c_ref))
+        np.testing.assert_allclose(H, G.T @ Z @ G, rtol=1e-13, atol=1e-13)  # H is read only
+        if theta == 0.0:
+            assert np.array_equal(Zs, Z) and np.array_equal(zs, z)  # neutral: Zt = Z exactly
+
+
+def test_structured_risk_step_reports_breakdown_and_leaves_the_value_alone(rng):
+    n, r = 8, 4
+    G = np.zeros((n, r))
+    G[2:4, 0:2] = rng.standard_normal((2, 2))
+    G[6:8, 2:4] = rng.standard_normal((2, 2))
+    gp, gi, gv = _compressed(G)
+    X = rng.standard_normal((n, n))
+    Z = X @ X.T / n + 0.1 * np.eye(n)
+    z = rng.standard_normal(n)
+    lam = np.linalg.eigvalsh(G.T @ Z @ G)
+    for theta in (1.001 / lam.max(), np.nan):  # just past the bound; NaN
+        Zs, zs = Z.copy(), z.copy()
+        Ut, H = np.empty((r, n)), np.empty((r, r))
+        K._noise_quadratic(Zs, G, gp, gi, gv, Ut, H)
+        c, ok = K._risk_structured(Zs, zs, gp, gi, gv, theta, H, np.empty((r, r)), np.zeros((r, r)), Ut,
+                                   np.empty(r), np.empty((n, n)))
+        assert not ok
+        assert np.array_equal(Zs, Z) and np.array_equal(zs, z)
+    c, ok = K._risk_structured(Z.copy(), z.copy(), gp, gi, gv, 0.999 / lam.max(), G.T @ Z @ G, np.empty((r, r)),
+                               np.zeros((r, r)), G.T @ Z, np.empty(r), np.empty((n, n)))
+    assert ok  # just inside
+
+
 def test_constant_in_time(rng):
     X = np.tile(rng.standard_normal((5, 5)), (7, 1, 1))
     assert K.constant_in_time(X) and K.constant_in_time(X[:1])
