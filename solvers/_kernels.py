@@ -890,14 +890,67 @@ def riccati_structured_kernel(cp, ci, cv, Gd, gp, gi, gv, Q, l, R, theta, offset
             Zi = Z[i]
             zi = zeta[i]
             th = theta[i]
-            _noise_quadratic(Zi, Gt, gp, gi, gvt, Ut, H)  # Ut = G'Z, H = G'ZG
+            # ``_noise_quadratic`` and ``_risk_structured`` written out (as calls they cost ~10 % at
+            # 2 players): Ut = G'Z by rows (Z symmetric), H = G'ZG = Ut G (BLAS), exactly symmetric
+            for c in range(r):
+                row = Ut[c]
+                q0, q1 = gp[c], gp[c + 1]
+                if q0 == q1:
+                    row[:] = 0.0
+                    continue
+                v, src = gvt[q0], Zi[gi[q0]]
+                for b in range(n):
+                    row[b] = v * src[b]
+                for q in range(q0 + 1, q1):
+                    v, src = gvt[q], Zi[gi[q]]
+                    for b in range(n):
+                        row[b] += v * src[b]
+            np.dot(Ut, Gt, H)
+            for c in range(r):
+                for d in range(c + 1, r):
+                    v = 0.5 * (H[c, d] + H[d, c])
+                    H[c, d] = v
+                    H[d, c] = v
             if bound:
                 Hs[i, T - 1 - t] = H
-            # the risk step, in place: Zi, zi <- Zt, zt
-            c0, ok = _risk_structured(Zi, zi, gp, gi, gvt, th, H, Sr, Lr, Vt, h, VV)
-            if not ok:
-                status, bad_player, bad_step = BREAKDOWN, i, t
-                break
+            # the risk step, in place (Zi, zi <- Zt, zt): S = I - theta H = L L', Vt = L^-1 G'Z
+            # (over Ut), h = L^-1 G'z, Zt = Z + theta Vt'Vt, zt = z + theta Vt'h
+            if th == 0.0 or r == 0:
+                c0 = 0.0
+                for a in range(r):
+                    c0 += 0.5 * H[a, a]
+            else:
+                for a in range(r):
+                    for b in range(r):
+                        Sr[a, b] = -th * H[a, b]
+                    Sr[a, a] += 1.0
+                if not _cholesky_rows(Sr, Lr):
+                    status, bad_player, bad_step = BREAKDOWN, i, t
+                    break
+                for c in range(r):
+                    vc = Vt[c]
+                    s = 0.0
+                    for q in range(gp[c], gp[c + 1]):
+                        s += gvt[q] * zi[gi[q]]
+                    for k in range(c):
+                        _axpy(-Lr[c, k], Vt[k], vc)
+                        s -= Lr[c, k] * h[k]
+                    inv = 1.0 / Lr[c, c]
+                    for b in range(n):
+                        vc[b] *= inv
+                    h[c] = s * inv
+                np.dot(Vt.T, Vt, VV)
+                for a in range(n):  # in place: Z^i is not needed again this step
+                    za, va = Zi[a], VV[a]
+                    for b in range(n):
+                        za[b] += th * va[b]  # symmetric up to rounding; the uses need no more
+                quad = 0.0
+                logdet = 0.0
+                for c in range(r):
+                    _axpy(th * h[c], Vt[c], zi)
+                    quad += h[c] * h[c]
+                    logdet += np.log(Lr[c, c])
+                c0 = 0.5 * th * quad - logdet / th
             const[i] += c0
             # Phi'Zt Phi and Phi'zt by row operations: PZ = Phi'Zt, ZP = PZ' = Zt Phi, then row a
             # of Phi'Zt Phi = sum over the nonzeros of column a of Phi of rows of ZP
