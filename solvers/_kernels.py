@@ -549,7 +549,8 @@ def rollout_kernel(A, B, P, alpha, x0):
 # the shared 2-core machine, an rdtsc-instrumented copy of the kernel): G'Z and H 0.32 ms, the
 # risk step (Cholesky 0.24, Vt 0.27, Vt'Vt 0.23, Zt 0.10) 0.83, Phi'Zt 0.22, its transpose and
 # Phi'zt 0.29, Phi'Zt Phi 0.20; per step, the coupled system 0.17, GP 0.17, E 0.06, Y2 0.18, the
-# Z^i rows 0.35 (of which ~0.1 streaming Q from memory), zeta^i 0.11. No part dominates.
+# Z^i rows 0.35 (of which ~0.1 streaming Q from memory), zeta^i 0.11. No part dominates. E^i'P
+# read down the columns of Y2 instead of a second BLAS product: 0.94-0.99 of the time, same bits.
 # Measured slower or no faster (kept out; old / new in one process, interleaved): H from the
 # nonzeros of G by gathers (x1.25 for G'Z and H) or by row operations on the needed columns of
 # G'Z (x1.0); the Cholesky and the forward substitution as one right-looking elimination of
