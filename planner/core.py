@@ -363,6 +363,17 @@ def merge_decision(state: WorldState, ego_id: str, road: RoadModel, config: Plan
     return gate
 
 
+def _merge_hold(state, ego_id, road, config, gate: GapChoice | None) -> float | None:
+    """[s] how much of a merge's lane change is left (its share of ``merge_gap.lateral_time_s``, by
+    the ego's lateral position between the ramp's centre and the target lane's); None when the ego
+    is not merging at an accepted gap."""
+    if gate is None or not gate.go:
+        return None
+    y_to, y_from, y = road.lane_y[config.target_lane], road.ramp_y, state.by_id()[ego_id].y
+    left = float(np.clip((y_to - y) / (y_to - y_from), 0.0, 1.0)) if y_to != y_from else 0.0
+    return config.merge_gap.lateral_time_s * left
+
+
 def _game_targets(state, ego_id, road, config, gate: GapChoice | None) -> tuple:
     """(target lane, v_ref) the game is played with: the config's, or the gap choice's (holding:
     no target lane; the speed that reaches the gap, within the config's and the ramp's limits)."""
@@ -392,7 +403,8 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
                       lat_accel_std=config.lat_accel_std, human_accel_std=config.human_accel_std,
                       human_lat_accel_std=config.human_lat_accel_std, weights=config.weights, spacing=config.spacing,
                       vehicle=config.vehicle, comfort_jerk=config.comfort_jerk, comfort_lateral=config.comfort_lateral,
-                      prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()})
+                      prev_lat_accel={k: float(u[1]) for k, u in (warm.applied if warm else {}).items()},
+                      merge_hold_s=_merge_hold(state, ego_id, road, config, gate))
     al = config.al if warm is None else replace(config.al, max_outer=config.al.warm_max_outer,
                                                 inner_max_iter=config.al.warm_inner_max_iter)
     warm = refresh_bounds(warm, config.risk_scale)  # if the adapter did not, after the last plan

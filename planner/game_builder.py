@@ -169,7 +169,8 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                weights: GameWeights = GameWeights(), merge_len_m: float = 60.0,
                spacing: SpacingSettings | None = SpacingSettings(), vehicle: VehicleProfile | None = VehicleProfile(),
                prev_lat_accel: dict | None = None, comfort_jerk: bool = True, comfort_lateral: bool = True,
-               human_accel_std: float | None = None, human_lat_accel_std: float | None = None) -> GameSpec:
+               human_accel_std: float | None = None, human_lat_accel_std: float | None = None,
+               merge_hold_s: float | None = None) -> GameSpec:
     """The game for ``ego_id`` in ``state``. ``thetas`` maps human id -> theta (missing: 0).
 
     ``spacing`` None: no spacing constraints; ``vehicle`` None: no bounds (and no speed
@@ -178,7 +179,10 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     ``comfort_jerk``: every player plans within ``jerk_comfort`` (False: within ``jerk_max``);
     ``comfort_lateral``: within ``a_lat_comfort`` across its path (False: ``a_lat_max``). ``human_accel_std``,
     ``human_lat_accel_std`` [m/s2]: the humans' noise (None: the ego's), the planner's uncertainty
-    about what they will do.
+    about what they will do. ``merge_hold_s`` [s]: the ego is merging into ``target_lane`` at a gap
+    the gap choice accepted (``planner/merge_gap.py``), with this much of its lane change left: a
+    spacing deficit to a car ahead in that lane is the merge's, held that long and then closed
+    (``_with_recovery``); None: not merging.
     """
     vehicles = state.by_id()
     ego = vehicles[ego_id]
@@ -268,8 +272,12 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
                         decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
                         lateral_push=spacing.lateral_push,
                         **_framed(frame, [ramp_side[k] and ramp_side[j] for j, _ in others]))
+            merge = k == 0 and merge_hold_s is not None and target_lane is not None
+            accepted = frozenset(u.id for _, u in others if merge and u.x > v.x
+                                 and road.nearest_lane(u.y) == target_lane)
+            jerk = (vehicle or VehicleProfile()).jerk_comfort if comfort_jerk else (vehicle or VehicleProfile()).jerk_max
             mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time, road,
-                                       (vehicle or VehicleProfile()).jerk_comfort if comfort_jerk else (vehicle or VehicleProfile()).jerk_max))
+                                       jerk, accepted, merge_hold_s or 0.0))
         if vehicle is not None:
             mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
                               (("v_max", v.id), ("v_min", v.id))))
@@ -302,13 +310,19 @@ def _framed(frame: dict, framed: list[bool]) -> dict:
 
 
 def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[VehicleState], T: int,
-                   dt: float, recovery_time: float, road: RoadModel, jerk: float) -> Spacing:
+                   dt: float, recovery_time: float, road: RoadModel, jerk: float,
+                   accepted: frozenset = frozenset(), hold_s: float = 0.0) -> Spacing:
     """The constraint with a slack for each leader that the follower is behind, within the
     lateral gate at the start (boxes overlapping or closer than ``lateral_gate`` across: a car
     cutting in counts before it overlaps) and the spacing short by h_0 > 0 (the deficit exists;
     the game did not create it):
 
         sigma_t = max(h_0 max(0, 1 - t dt / t_rec),  h_ref_t)
+
+    A leader in ``accepted`` (ids: the cars ahead in the lane a merging ego goes into, at the gap
+    its gap choice accepted with a shorter time gap than the game's) counts wherever it is
+    across, and its deficit is held for ``hold_s`` [s] (the rest of the lane change) before it
+    closes: t dt becomes max(0, t dt - hold_s) in the first term.
 
     h_ref_t the deficit along the follower's comfort response: its acceleration goes from its
     current value to -decel at ``jerk`` [m/s3], the leader keeps its speed. The first term closes
@@ -320,7 +334,8 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
     xs = vs = None
     for k, (l, j) in enumerate(zip(leaders, c.leaders)):
         y_f, y_l = (float(road.across_ramp(u.x, u.y)) if c.framed[k] else u.y for u in (f, l))
-        if f.x > l.x or lateral_clearance(y_f, y_l, f.width, l.width) >= c.lateral_gate:
+        merge = l.id in accepted
+        if f.x > l.x or (not merge and lateral_clearance(y_f, y_l, f.width, l.width) >= c.lateral_gate):
             continue
         gap0 = (x0[j] - x0[c.f]) - 0.5 * (c.len_f + c.len_l[k])
         vl = max(float(x0[j + 2]), 0.0)
@@ -339,7 +354,8 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
                 vs.append(v)
             xs, vs = np.array(xs), np.array(vs)
         h_ref = c.required(vs, vl)[0] - (gap0 + vl * t - xs)
-        slack[:, k] = np.maximum(np.maximum(h0 * np.maximum(0.0, 1.0 - t / recovery_time), h_ref), 0.0)
+        t_close = np.maximum(0.0, t - hold_s) if merge else t
+        slack[:, k] = np.maximum(np.maximum(h0 * np.maximum(0.0, 1.0 - t_close / recovery_time), h_ref), 0.0)
     return c if not np.any(slack) else replace(c, slack=slack)
 
 

@@ -17,16 +17,23 @@ The gaps are the spaces between consecutive cars of the target lane (by ``RoadMo
 within ``radius_m``, plus the space behind the last and ahead of the first. Every other car is
 predicted at constant speed. The ego's candidate motions are "change speed to ``v_c`` at ``a_max``
 (faster) or ``b_comfort`` (slower), then hold it", for ``v_c`` on a grid from 0 to the road's speed
-limit. A candidate *fits* gap (F, L) at time t when, with the ego at ``x_e(t)``, ``v_e(t)`` and
+limit, and the same with a switch to the target lane's speed (the median of its cars seen) at a
+multiple of ``switch_step_s``: a gap behind a car beside the ego is reached by dropping back and
+then matching the lane's speed, which no single speed does. A candidate *fits* gap (F, L) at time t when, with the ego at ``x_e(t)``, ``v_e(t)`` and
 the same at ``t + lateral_time_s`` (the lane change itself; the speeds are constant by then or
 the check is repeated at both ends):
 
     bumper gap to F >= s0 + d_lon(v_F -> v_e; rho_other, a_accel_other, b_min_other, b_max_ego)
     bumper gap to L >= s0 + d_lon(v_e -> v_L; rho_ego,   a_accel_ego,   b_min_ego,   b_max_other)
 
-(RSS Def. 1, ``shield.safe_longitudinal_distance``, the shield's ``RssParams``), and the lane
+(RSS Def. 1, ``shield.safe_longitudinal_distance``, the shield's ``RssParams``), and the game's
+spacing (``SpacingSettings``) with the follower keeping a human's time gap behind the ego and the
+ego accepting ``time_headway`` (1 s, a human's) to its new leader: a driver merges at a short
+gap and then drops back to its own; the game does the same (``game_builder``'s merge recovery:
+the deficit to the game's 1.5 s is held through the lane change and then closed). And the lane
 change ends before the acceleration lane does: ``x_e(t + lateral_time_s) <= ramp_end_x - L/2``.
-The choice is the (gap, v_c) that fits earliest, ties to the smallest speed change; the gap chosen
+The choice is the (gap, v_c) that fits earliest, ties to the one keeping the most room at the lane
+change's tightest instant (up to ``margin_m``), then to the smallest speed change; the gap chosen
 at the previous step is kept while it still fits within ``keep_s`` of the best (no dithering
 between two gaps). If the chosen motion fits at t = 0 the ego *goes*: the game is played with the
 target lane (and the speed ``v_c``). Otherwise it *holds*: the game keeps it in its own lane
@@ -66,11 +73,23 @@ class MergeGapSettings:
     look_ahead_s: float = 12.0  # [s] how far ahead a fit is searched
     step_s: float = 0.1  # [s] time resolution of the search
     speeds: int = 41  # candidate target speeds from 0 to the speed limit
+    speed_response_s: float = 1.5  # [s] the game's speed response: it closes a speed difference dv at
+    #   about dv / tau (GameWeights' speed and accel weights: tau = 1.05 s for a lone car; 1.5-2 s
+    #   measured in the closed loop); the motions assume no faster, so that the fits are reached
+    switch_step_s: float = 1.5  # [s] the candidates that match the traffic's speed after holding v_c
+    #   switch at multiples of this (besides holding v_c throughout)
+    margin_m: float = 5.0  # [m] among the motions that fit first, the one keeping the most room over
+    #   the need at the lane change's tightest instant, counted up to this (then the speed closest to
+    #   the gap's flow): a fit at the margin is lost to the first disturbance
     keep_s: float = 1.0  # [s] the previous gap is kept while it fits at most this much later than the best
     radius_m: float = 200.0  # [m] target-lane cars farther along x are not considered
+    time_headway: float = 1.0  # [s] the time gap to its new leader the ego accepts as it merges (a
+    #   human's, SpacingSettings.human_time_headway); the game then reopens its own time_headway
+    #   (game_builder.merge_recovery) once the lane change is done
 
     def __post_init__(self):
-        for name in ("lateral_time_s", "look_ahead_s", "step_s", "radius_m"):
+        for name in ("lateral_time_s", "look_ahead_s", "step_s", "radius_m", "time_headway", "switch_step_s",
+                     "speed_response_s", "margin_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"merge gap: {name} must be a positive finite number, got {v!r}")
@@ -100,11 +119,15 @@ def merging(road: RoadModel, ego: VehicleState, target_lane: int | None) -> bool
 
 
 def _ego_motion(ego: VehicleState, v_c: np.ndarray, n: int, dt: float, vehicle: VehicleProfile,
-                road: RoadModel) -> tuple[np.ndarray, np.ndarray]:
+                road: RoadModel, k_switch: np.ndarray | None = None,
+                v_after: float = 0.0, tau: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """x [C, n+1] and speed [C, n+1] of the ego changing its speed to each v_c [C], exact per step
-    of dt: its acceleration moves from the current one toward what reaches v_c within ``a_max``
-    (faster) or ``b_comfort`` (slower), at most ``jerk_comfort`` per second (as the game plans),
-    the speed capped at the ramp's limit before the acceleration lane."""
+    of dt: its acceleration moves from the current one toward what reaches the goal speed within
+    ``a_max`` (faster) or ``b_comfort`` (slower) without overshoot and no faster than a first-order
+    response of time constant ``tau`` [s] (dv / tau; None: no such limit), at most ``jerk_comfort`` per second (as the
+    game plans), the speed capped at the ramp's limit before the acceleration lane. ``k_switch`` [C]:
+    from that step on the goal is ``v_after`` (drop back or catch up at v_c, then match the
+    traffic's speed); None: v_c throughout."""
     C = v_c.size
     x = np.empty((C, n + 1))
     v = np.empty((C, n + 1))
@@ -114,10 +137,15 @@ def _ego_motion(ego: VehicleState, v_c: np.ndarray, n: int, dt: float, vehicle: 
     cap_ramp = road.ramp_speed_limit if road.ramp_speed_limit is not None and road.acc_start_x is not None else None
     dj = vehicle.jerk_comfort * dt
     for k in range(n):
-        goal = v_c if cap_ramp is None else np.where(x[:, k] < road.acc_start_x, np.minimum(v_c, cap_ramp), v_c)
+        goal = v_c if k_switch is None else np.where(k >= k_switch, v_after, v_c)
+        if cap_ramp is not None:
+            goal = np.where(x[:, k] < road.acc_start_x, np.minimum(goal, cap_ramp), goal)
         # the acceleration that reaches the goal speed without overshoot given the jerk bound
         dv = goal - v[:, k]
-        want = np.sign(dv) * np.sqrt(2.0 * vehicle.jerk_comfort * np.abs(dv))
+        want = np.sqrt(2.0 * vehicle.jerk_comfort * np.abs(dv))
+        if tau is not None:
+            want = np.minimum(want, np.abs(dv) / tau)
+        want = np.sign(dv) * want
         want = np.clip(want, -vehicle.b_comfort, vehicle.a_max)
         a = np.clip(want, a - dj, a + dj)
         v[:, k + 1] = np.maximum(v[:, k] + a * dt, 0.0)
@@ -138,7 +166,7 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
                previous: tuple[str | None, str | None] | None = None,
                spacing: SpacingSettings | None = None) -> GapChoice:
     """The gap and the speed to merge with (module docstring); ``spacing``: the game's spacing
-    constraints, which the gap must meet too (the ego as follower with ``time_headway``, the
+    constraints, which the gap must meet too (the ego as follower with ``settings.time_headway``, the
     gap's follower with ``human_time_headway``). Pure; about 1 ms."""
     ego = state.by_id()[ego_id]
     v0 = max(float(ego.speed), 0.0) if math.isfinite(ego.speed) else 0.0
@@ -158,8 +186,19 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
     left = float(np.clip((y_to - ego.y) / (y_to - y_from), 0.1, 1.0)) if y_to != y_from else 1.0
     k_lat = int(round(settings.lateral_time_s * left / dt))
     v_lim = min(max([road.speed_limit] + [u.speed for u in lane[1:]]), vehicle.v_max)  # match the traffic's speed
-    v_c = np.unique(np.append(np.linspace(0.0, v_lim, settings.speeds), min(v0, v_lim)))
-    xs, vs = _ego_motion(ego, v_c, K - 1 + k_lat, dt, vehicle, road)  # [C, K + k_lat]
+    seen = [max(u.speed, 0.0) for u in lane[1:]]
+    v_flow = float(min(np.median(seen), v_lim)) if seen else min(road.speed_limit, v_lim)
+    v_one = np.unique(np.append(np.linspace(0.0, v_lim, settings.speeds), [min(v0, v_lim), v_flow]))
+    # candidates: hold v_c throughout, or hold it until a switch time and then match the flow
+    # (a gap behind a car is reached by dropping back, then speeding up to the lane's speed)
+    k_sw = [np.iinfo(np.int64).max] + [int(round(s / dt)) for s in
+                                        np.arange(settings.switch_step_s, settings.look_ahead_s, settings.switch_step_s)]
+    v_two = np.linspace(0.0, v_lim, (settings.speeds + 1) // 2)  # a coarser grid for the first phase
+    v_two = v_two[np.abs(v_two - v_flow) > 0.5]
+    v_c = np.concatenate([v_one] + [v_two] * (len(k_sw) - 1))
+    k_switch = np.concatenate([np.full(v_one.size, k_sw[0])] + [np.full(v_two.size, k) for k in k_sw[1:]])
+    xs, vs = _ego_motion(ego, v_c, K - 1 + k_lat, dt, vehicle, road, k_switch, v_flow,
+                         settings.speed_response_s)  # [C, K + k_lat]
     te = np.arange(K + k_lat) * dt
     x_e = xs[:, :K]
     k_clear = int(round(CLEAR_SHARE * k_lat))
@@ -172,44 +211,53 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
         # as the shield checks it (the end is a stopped car there: RSS Def. 1 with v_front = 0)
         stop = rear_travel(v_clr, p.rho_ego, p.a_accel_ego, p.b_min_ego, p.v_cap_ego)
         ok_end &= x_clr + 0.5 * ego.length + p.s0 + stop <= road.ramp_end_x
-    best = None  # (t_fit, |dv|, gap index, candidate)
+    # the lane change itself is driven toward one speed (the game tracks one v_ref over its
+    # horizon): a candidate's switch to the lane's speed does not fall inside it
+    ks = np.arange(K)[None, :]
+    steady = (k_switch[:, None] <= ks) | (k_switch[:, None] >= ks + k_lat)
+    best = None  # (t_fit, -room kept, |dv|, gap index, candidate)
     fits = []
     for g, (f, l) in enumerate(gaps):
-        safe = np.ones_like(xs, dtype=bool)  # [C, K + k_lat] RSS-safe against the gap's ends at each instant
+        room = np.full(xs.shape, np.inf)  # [C, K + k_lat] bumper gap less the need at each end, the smaller
         if f is not None:
             gap_r = xs - (f.x + max(f.speed, 0.0) * te) - 0.5 * (ego.length + f.length)
             rss = p.s0 + safe_longitudinal_distance(max(f.speed, 0.0), vs, p.rho_other, p.a_accel_other,
                                                     p.b_min_other, p.b_max_ego, p.v_cap_other)
             hw = spacing.human_time_headway if spacing is not None else 0.0
-            safe &= gap_r >= np.maximum(rss, _spacing_need(f.speed, vs, spacing, hw))
+            room = np.minimum(room, gap_r - np.maximum(rss, _spacing_need(f.speed, vs, spacing, hw)))
         if l is not None:
             gap_f = (l.x + max(l.speed, 0.0) * te) - xs - 0.5 * (ego.length + l.length)
             rss = p.s0 + safe_longitudinal_distance(vs, max(l.speed, 0.0), p.rho_ego, p.a_accel_ego,
                                                     p.b_min_ego, p.b_max_other, p.v_cap_ego)
-            hw = spacing.time_headway if spacing is not None else 0.0
-            safe &= gap_f >= np.maximum(rss, _spacing_need(vs, l.speed, spacing, hw))
+            hw = min(settings.time_headway, spacing.time_headway) if spacing is not None else 0.0
+            room = np.minimum(room, gap_f - np.maximum(rss, _spacing_need(vs, l.speed, spacing, hw)))
+        safe = room >= 0.0  # RSS-safe against the gap's ends at each instant
         # a lane change starting at step k fits when every instant of it is safe
         unsafe = np.concatenate([np.zeros((xs.shape[0], 1)), np.cumsum(~safe, axis=1)], axis=1)
-        ok = ok_end & (unsafe[:, k_lat + 1:k_lat + 1 + K] - unsafe[:, :K] == 0)
+        ok = ok_end & steady & (unsafe[:, k_lat + 1:k_lat + 1 + K] - unsafe[:, :K] == 0)
         if not ok.any():
             continue
-        first = np.where(ok.any(axis=1), ok.argmax(axis=1), t.size)  # [C] first fitting time index
+        fit = ok.any(axis=1)
+        first = np.where(fit, ok.argmax(axis=1), 0)  # [C] first fitting time index
+        # the room the lane change keeps at its tightest instant, counted up to margin_m
+        window = first[:, None] + np.arange(k_lat + 1)
+        spare = np.minimum(np.take_along_axis(room, window, axis=1).min(axis=1), settings.margin_m)
         flow = np.mean([max(u.speed, 0.0) for u in (f, l) if u is not None and u.id != _UNSEEN] or [v_lim])
-        key = [(t[k], abs(v_c[c] - flow), c) for c, k in enumerate(first) if k < t.size]
-        t_fit, dv, c = min(key)
-        fits.append((t_fit, dv, g, c))
-        if best is None or (t_fit, dv) < best[:2]:
-            best = (t_fit, dv, g, c)
+        key = [(t[first[c]], -spare[c], abs(v_c[c] - flow), c) for c in np.flatnonzero(fit)]
+        t_fit, neg_spare, dv, c = min(key)
+        fits.append((t_fit, neg_spare, dv, g, c))
+        if best is None or (t_fit, neg_spare, dv) < best[:3]:
+            best = (t_fit, neg_spare, dv, g, c)
     if best is None:
         slow = [max(u.speed, 0.0) for u in lane if abs(u.x - ego.x) <= 50.0]
         return GapChoice(go=False, v_ref=float(min([v0] + slow)), gap=(None, None), fit_in_s=math.inf)
     if previous is not None:
         ids = [(_id(f), _id(l)) for f, l in gaps]
-        for t_fit, dv, g, c in fits:
-            if ids[g] == tuple(previous) and t_fit <= best[0] + settings.keep_s:
-                best = (t_fit, dv, g, c)
+        for fit in fits:
+            if ids[fit[3]] == tuple(previous) and fit[0] <= best[0] + settings.keep_s:
+                best = fit
                 break
-    t_fit, _, g, c = best
+    t_fit, _, _, g, c = best
     f, l = gaps[g]
     return GapChoice(go=bool(t_fit == 0.0), v_ref=float(v_c[c]), gap=(_id(f), _id(l)), fit_in_s=float(t_fit))
 

@@ -10,6 +10,7 @@ from riskgame.models.road import RoadModel
 from riskgame.models.scene import TrajectoryPoint, VehicleState, WorldState
 from riskgame.models.vehicle import VehicleProfile
 from riskgame.planner.core import PlannerConfig, merge_decision, plan_step
+from riskgame.planner.game_builder import SpacingSettings, build_game
 from riskgame.planner.merge_gap import GapChoice, MergeGapSettings, _ego_motion, choose_gap, merging
 from riskgame.planner.shield import ShieldConfig, check_plan, rss_params
 
@@ -32,7 +33,7 @@ def _lane_change(state, v_ref, lateral_time=3.0, T=30, dt=0.1):
     """The ego's lane change to lane 0 (a smooth cosine in y) at the speed profile the gap choice
     assumes toward ``v_ref``."""
     e = state.by_id()["ego"]
-    xs, vs = _ego_motion(e, np.array([v_ref]), T, dt, CAR, ROAD)
+    xs, vs = _ego_motion(e, np.array([v_ref]), T, dt, CAR, ROAD, tau=MergeGapSettings().speed_response_s)
     pts = []
     for k in range(1, T + 1):
         s = min(k * dt / lateral_time, 1.0)
@@ -111,6 +112,35 @@ def test_a_gap_ahead_is_reached_by_speeding_up_and_one_behind_by_slowing():
         assert ahead.v_ref < 20.0
 
 
+def test_a_gap_behind_a_car_beside_the_ego_is_reached_by_dropping_back_then_matching_the_lane_speed():
+    """Car a beside the ego, car c just ahead of it, car b 80 m behind a, all at the ego's speed:
+    the gap (b, a) has room only for the ego at the lane's speed (75 m of bumper space against
+    5 m + RSS 38.6 m behind + the accepted 1 s, 24 m, ahead). Holding one slower speed never
+    gets it there at that speed; dropping back and then matching does."""
+    st = _state(300.0, 22.0, [_v("a", 300.0, -1.6, 22.0), _v("b", 220.0, -1.6, 22.0), _v("c", 322.0, -1.6, 22.0)])
+    g = choose_gap(st, "ego", ROAD, 0, P, CAR, spacing=SpacingSettings())
+    assert g.gap == ("b", "a") and not g.go and math.isfinite(g.fit_in_s)
+    assert g.v_ref < 22.0 - 3.0  # it drops back first
+    one_speed = choose_gap(st, "ego", ROAD, 0, P, CAR, MergeGapSettings(switch_step_s=12.0), spacing=SpacingSettings())
+    assert one_speed.gap == (None, None) and math.isinf(one_speed.fit_in_s)
+    # the game's own 1.5 s ahead does not fit in the same gap (the merge accepts a human's 1 s)
+    strict = choose_gap(st, "ego", ROAD, 0, P, CAR, MergeGapSettings(time_headway=1.5), spacing=SpacingSettings())
+    assert strict.gap == (None, None)
+
+
+@pytest.mark.parametrize("dv", [1.0, -1.0, 5.0])
+def test_the_motions_close_a_speed_difference_no_faster_than_the_game_s_response(dv):
+    """With the response limit the speed difference shrinks at most by dt / tau per step:
+    |dv_k| >= |dv_0| (1 - dt / tau)^k; without it the last m/s goes much faster."""
+    ego = _v("ego", 300.0, -4.8, 20.0, "ego")
+    tau, dt = 1.5, 0.1
+    _, v = _ego_motion(ego, np.array([20.0 + dv]), 40, dt, CAR, ROAD, tau=tau)
+    left = np.abs(20.0 + dv - v[0])
+    assert np.all(left >= abs(dv) * (1.0 - dt / tau) ** np.arange(41) - 1e-12)
+    _, v_fast = _ego_motion(ego, np.array([20.0 + dv]), 40, dt, CAR, ROAD)
+    assert np.abs(20.0 + dv - v_fast[0, -1]) < left[-1]
+
+
 def test_the_previous_gap_is_kept_while_it_fits_nearly_as_early():
     st = _state(300.0, 20.0, [_v("a", 302.0, -1.6, 20.0), _v("b", 200.0, -1.6, 20.0), _v("c", 420.0, -1.6, 20.0)])
     best = choose_gap(st, "ego", ROAD, 0, P, CAR)
@@ -125,6 +155,10 @@ def test_settings_are_validated():
         MergeGapSettings(lateral_time_s=0.0)
     with pytest.raises(ValueError, match="speeds"):
         MergeGapSettings(speeds=1)
+    with pytest.raises(ValueError, match="time_headway"):
+        MergeGapSettings(time_headway=-1.0)
+    with pytest.raises(ValueError, match="switch_step_s"):
+        MergeGapSettings(switch_step_s=0.0)
 
 
 def test_the_core_holds_the_ego_in_its_lane_until_the_gap_fits():
@@ -139,3 +173,27 @@ def test_the_core_holds_the_ego_in_its_lane_until_the_gap_fits():
     assert held.warm is not None and held.warm.merge_gap == g.gap
     assert merge_decision(st, "ego", ROAD, PlannerConfig(target_lane=0, merge_gap=MergeGapSettings(enabled=False)),
                           None) is None
+
+
+def _merge_game(hold):
+    """The ego on the acceleration lane at 22 m/s, a car 20 m ahead in lane 0 at 22 m/s (the
+    game's 1.5 s wants 35 m + lengths: a deficit of about 20 m)."""
+    st = _state(300.0, 22.0, [_v("a", 320.0, -1.6, 22.0)])
+    return build_game(st, "ego", ROAD, {}, 0.0, horizon=60, dt=0.1, radius_m=100.0, max_humans=2, target_lane=0,
+                      v_ref=22.0, accel_std=0.3, lat_accel_std=0.1, merge_hold_s=hold)
+
+
+def test_a_merge_s_accepted_deficit_is_held_through_the_lane_change_then_closed():
+    sp = SpacingSettings()
+    spec = _merge_game(2.0)
+    ego_spacing = spec.constraints[0][0]
+    assert ego_spacing.slack is not None
+    sigma = ego_spacing.slack[:, ego_spacing.keys.index(("gap", "ego", "a"))]
+    h0 = float(ego_spacing.required(22.0, 22.0)[0]) - (20.0 - 5.0)  # s0 + 1.5 s * 22 m/s (+ the smoothing)
+    assert h0 == pytest.approx(sp.s0 + sp.time_headway * 22.0 - 15.0, abs=0.5 * sp.eps)
+    t = np.arange(61) * 0.1
+    np.testing.assert_allclose(sigma[t <= 2.0 + 1e-9], h0, rtol=1e-9)  # held through the lane change
+    closing = (t > 2.0) & (t < 2.0 + sp.recovery_time)
+    np.testing.assert_allclose(sigma[closing], h0 * (1.0 - (t[closing] - 2.0) / sp.recovery_time), atol=1e-9)
+    # not merging: the car a lane away is not the ego's leader yet, so no deficit is accepted
+    assert _merge_game(None).constraints[0][0].slack is None
