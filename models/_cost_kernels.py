@@ -131,6 +131,21 @@ def spacing_evaluate(X, f, L, len_f, len_l, wid_f, wid_l, s0, time_headway, dece
 
 
 @njit(cache=True)
+def bound_evaluate(X, index, sign, bound, inactive):
+    """``models.constraints.Bound.evaluate``'s g [T1, K] along X [T1, n]: sign_k (x[index_k] -
+    bound_k), ``inactive`` at step 0."""
+    T1 = X.shape[0]
+    K = index.shape[0]
+    g = np.empty((T1, K))
+    for k in range(K if T1 > 0 else 0):
+        g[0, k] = inactive
+    for t in range(1, T1):
+        for k in range(K):
+            g[t, k] = sign[k] * (X[t, index[k]] - bound[k])
+    return g
+
+
+@njit(cache=True)
 def proximity_residual(X, pi, J_idx, Lx, Ly, sx, sy, framed):
     """``models.costs.Proximity.residual`` along X [T1, n] for the agent at x[pi] and the others
     at x[J_idx[k]]: (r [T1, K], dr/d(pix, piy, pjx, pjy) [T1, K, 4]); the formulas are that method's."""
@@ -178,6 +193,53 @@ def penalty_residual(g, J, lam, mu):
                 for e in range(c):
                     Jm[t, k, e] = J[t, k, e]
     return r, Jm
+
+
+@njit(cache=True)
+def polyline_at(xs, ys, x):
+    """(f(x), f'(x)) of ``models.costs.polyline``: the piecewise-linear y(x) through (xs, ys) [P],
+    xs increasing, constant beyond its ends; f as ``np.interp`` computes it, f' of the segment
+    left of x at a vertex (``np.searchsorted``), 0 outside [xs[0], xs[-1]] and for P = 1."""
+    P = xs.shape[0]
+    if x < xs[0]:
+        return ys[0], 0.0
+    if x > xs[P - 1]:
+        return ys[P - 1], 0.0
+    if P == 1:
+        return ys[0], 0.0
+    seg = min(max(np.searchsorted(xs, x) - 1, 0), P - 2)
+    slope = (ys[seg + 1] - ys[seg]) / (xs[seg + 1] - xs[seg])
+    if x == xs[P - 1]:
+        return ys[P - 1], slope
+    j = np.searchsorted(xs, x, side="right") - 1  # xs[j] <= x < xs[j + 1] (np.interp's segment)
+    if xs[j] == x:
+        return ys[j], slope
+    return (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j]) * (x - xs[j]) + ys[j], slope
+
+
+@njit(cache=True)
+def path_residual(X, px, xs, ys, until_x):
+    """``models.costs.Path.residual`` along X [T1, n]: (r [T1], dr/d(p_x, p_y) [T1, 2]), r = p_y -
+    f(p_x) while p_x < until_x (0 from there on; until_x = inf: always)."""
+    T1 = X.shape[0]
+    r = np.zeros(T1)
+    J = np.zeros((T1, 2))
+    gated = until_x < np.inf
+    for t in range(T1):
+        x = X[t, px]
+        if x != x:  # NaN: as numpy's where (gated) or its arithmetic
+            if not gated:
+                r[t] = np.nan
+                J[t, 0] = np.nan
+                J[t, 1] = 1.0
+            continue
+        if gated and not x < until_x:
+            continue
+        f, slope = polyline_at(xs, ys, x)
+        r[t] = X[t, px + 1] - f
+        J[t, 0] = -slope
+        J[t, 1] = 1.0
+    return r, J
 
 
 @njit(cache=True)

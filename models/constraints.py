@@ -191,7 +191,7 @@ class Bound:
             raise ValueError("bound: one sign, bound and key per index")
         if any(s not in (1.0, -1.0) for s in self.sign) or any(not 0 <= i < self.n for i in self.index):
             raise ValueError("bound: sign must be +1 or -1 and the index inside the state")
-        object.__setattr__(self, "_i", np.array(self.index))
+        object.__setattr__(self, "_i", np.array(self.index, dtype=np.int64))
         object.__setattr__(self, "_s", np.array(self.sign, dtype=float))
         object.__setattr__(self, "_b", np.array(self.bound, dtype=float))
         object.__setattr__(self, "_cols", np.array(self.index)[:, None])
@@ -201,9 +201,19 @@ class Bound:
         return self._cols
 
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(g [T+1, K], dg/dx[cols] [T+1, K, 1], read-only and shared) along X [T+1, n]; g
+        compiled (``models._cost_kernels.bound_evaluate``; ``evaluate_reference`` is the same in
+        numpy)."""
+        from . import _cost_kernels
+
+        g = _cost_kernels.bound_evaluate(np.ascontiguousarray(X, dtype=np.float64), self._i, self._s, self._b,
+                                         INACTIVE)
+        return g, self._jacobian(X.shape[0])
+
+    def evaluate_reference(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         g = self._s * (X[:, self._i] - self._b)
         g[0] = INACTIVE
-        return g, self._jacobian(X.shape[0])  # read-only, shared
+        return g, self._jacobian(X.shape[0])
 
     def _jacobian(self, T1: int) -> np.ndarray:
         """dg/dx[cols] [T1, K, 1]: sign_k at steps 1..T, 0 at step 0 (built once per T1)."""

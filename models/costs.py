@@ -183,6 +183,14 @@ class Path(SquaredResidual):
         return (self.px, self.px + 1)
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.path_residual``); ``residual_reference`` is the same in
+        numpy."""
+        from . import _cost_kernels
+
+        return _cost_kernels.path_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.px), self.path_x,
+                                           self.path_y, float(self.until_x))
+
+    def residual_reference(self, X):
         f, slope = polyline(self.path_x, self.path_y, X[:, self.px])
         r = X[:, self.px + 1] - f
         J = np.stack([-slope, np.ones_like(slope)], axis=-1)
@@ -469,16 +477,20 @@ class PlayerCost:
         object.__setattr__(self, "terms", terms)
         # the stacked squared residuals' Jacobian entries, residual by residual: residual k's
         # entries e in ptr[k]..ptr[k+1] at state coordinate col[e] (``_cost_kernels``)
-        cols_all, sizes = [], []
+        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e] (``_cost_kernels``), its
+        # square-root weight sw[k]
+        cols_all, sizes, sw = [], [], []
         for t in terms:
             if isinstance(t, SquaredResidual):
                 flat, K, c = _layout(t)
                 cols_all.append(flat)
                 sizes += [c] * K
+                sw += [math.sqrt(t.weight)] * K
         col = np.concatenate(cols_all) if cols_all else np.zeros(0, dtype=np.int64)
         ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         object.__setattr__(self, "_col", col)
         object.__setattr__(self, "_ptr", ptr)
+        object.__setattr__(self, "_sw", np.array(sw, dtype=np.float64))
         object.__setattr__(self, "_rows", len(sizes))
         object.__setattr__(self, "_all_residuals", all(isinstance(t, SquaredResidual) for t in terms))
 
@@ -494,6 +506,7 @@ class PlayerCost:
         for name, value in (("n", self.n), ("terms", self.terms + more.terms),
                             ("_col", np.concatenate([self._col, more._col])),
                             ("_ptr", np.concatenate([self._ptr, self._ptr[-1] + more._ptr[1:]])),
+                            ("_sw", np.concatenate([self._sw, more._sw])),
                             ("_rows", self._rows + more._rows),
                             ("_all_residuals", self._all_residuals and more._all_residuals)):
             object.__setattr__(out, name, value)
@@ -512,21 +525,20 @@ def quadratize(cost: PlayerCost, X: np.ndarray, out: tuple | None = None) -> tup
         Q, l = out
         Q[...] = 0.0
         l[...] = 0.0
-    rs, Js, sw = [], [], []  # every squared residual at once: one pass for all of them
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    rs, Js = [], []  # every squared residual at once: one pass for all of them
     for term in cost.terms:
         if isinstance(term, SquaredResidual):
             r, J = term.residual(X)
             rs.append(r.reshape(T1, -1))
             Js.append(J.reshape(T1, -1))
-            sw += [math.sqrt(term.weight)] * rs[-1].shape[1]
         else:
             term.add_gauss_newton(X, Q, l)
     if rs:
         from . import _cost_kernels
 
         _cost_kernels.gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
-                                              cost._col, np.array(sw), np.ascontiguousarray(X, dtype=np.float64),
-                                              Q, l)
+                                              cost._col, cost._sw, X, Q, l)
     if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
         Q[...] = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l

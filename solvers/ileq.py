@@ -270,6 +270,34 @@ def _check_effort(R: np.ndarray, m: tuple[int, ...]) -> None:
     _EFFORT_OK[key] = True
 
 
+#: the path-independent part of the LQ approximations, keyed by T, m and the bytes of A, B, W, R
+#: and R_push (``_template``): every plan of a scene with the same players shares it
+_TEMPLATES: dict[tuple, LQGame] = {}
+
+
+def _template(game: "NonlinearGame") -> LQGame:
+    """An LQ game with the game's A [T, n, n], B [T, n, M], W [T, n, n] (factored), effort weights R
+    [N, T, M, M] (``effort_weights``) and x0_cov = 0 validated once (cached), its Q, l, theta and
+    x0 zeros to be replaced (``LQGame.with_``, which trusts the arrays it keeps)."""
+    T, n, N = game.T, game.x0.size, len(game.costs)
+    push = None if game.R_push is None else np.ascontiguousarray(game.R_push, dtype=np.float64).tobytes()
+    key = (T, tuple(game.m), *(np.ascontiguousarray(a, dtype=np.float64).tobytes() for a in (game.A, game.B, game.W,
+                                                                                           game.R)), push)
+    lq = _TEMPLATES.get(key)
+    if lq is None:
+        A, B, W, R, x0_cov = (_frozen(a) for a in (
+            np.broadcast_to(game.A, (T, n, n)), np.broadcast_to(game.B, (T,) + game.B.shape),
+            np.broadcast_to(game.W, (T, n, n)), game.effort_weights(), np.zeros((n, n))))
+        lq = LQGame(A=A, B=B, W=W, Q=np.zeros((N, T + 1, n, n)), l=np.zeros((N, T + 1, n)), R=R, theta=np.zeros(N),
+                    x0=np.zeros(n), x0_cov=x0_cov, m=game.m,
+                    check=False,  # Gauss-Newton Q are PSD by construction; R checked in NonlinearGame
+                    factors=_noise_factors(game.W, T))
+        if len(_TEMPLATES) >= 8:
+            _TEMPLATES.pop(next(iter(_TEMPLATES), None), None)  # threads may race here: never a KeyError
+        _TEMPLATES[key] = lq
+    return lq
+
+
 @dataclass(frozen=True)
 class NonlinearGame:
     """A K-player game with linear dynamics and non-quadratic costs.
@@ -313,13 +341,7 @@ class NonlinearGame:
         first = self.__dict__.get("_lq_first")
         if first is not None:  # the path-independent parts (and W's factor) from the first one
             return first.with_(Q=Q, l=l, theta=theta)
-        T, n = self.T, self.x0.size
-        A, B, W, R, x0, x0_cov = (_frozen(a) for a in (
-            np.broadcast_to(self.A, (T, n, n)), np.broadcast_to(self.B, (T,) + self.B.shape),
-            np.broadcast_to(self.W, (T, n, n)), self.effort_weights(), self.x0, np.zeros((n, n))))
-        lq = LQGame(A=A, B=B, W=W, Q=Q, l=l, R=R, theta=theta, x0=x0, x0_cov=x0_cov, m=self.m, names=self.names,
-                    dt=self.dt, check=False,  # Gauss-Newton Q are PSD by construction; R checked in __post_init__
-                    factors=_noise_factors(self.W, T))
+        lq = _template(self).with_(Q=Q, l=l, theta=theta, x0=_frozen(self.x0), names=self.names, dt=self.dt)
         self.__dict__["_lq_first"] = lq
         return lq
 

@@ -96,14 +96,43 @@ def test_compiled_proximity_hinge_and_penalty_residuals_equal_their_numpy_refere
     for f in range(N_AGENTS):
         cost = player_cost(rng, f)
         for term in cost.terms:
-            if isinstance(term, (Proximity, Penalty, Hinge)):
+            if isinstance(term, (Proximity, Penalty, Hinge, Path)):
                 r, J = term.residual(X)
                 rr, Jr = term.residual_reference(X)
                 np.testing.assert_allclose(r, rr, rtol=1e-12, atol=1e-12)
                 np.testing.assert_allclose(J, Jr, rtol=1e-12, atol=1e-12)
                 if np.any(r > 0):
                     active.add(type(getattr(term, "constraint", term)).__name__)
-    assert active == {"Proximity", "Spacing", "Bound", "Hinge"}  # every kind was active somewhere
+    assert active == {"Proximity", "Spacing", "Bound", "Hinge", "Path"}  # every kind was active somewhere
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_path_residual_equals_its_numpy_reference(seed):
+    """Polylines of 1 to 5 points, p_x before, on (at the vertices exactly) and past them, with
+    and without an end (``until_x``): the same residual and Jacobian as ``polyline`` gives."""
+    rng = np.random.default_rng(300 + seed)
+    X = path(rng, spread=0.5)
+    for size in range(1, 6):
+        xs = np.sort(rng.choice(np.arange(-20.0, 120.0, 2.0), size, replace=False))
+        ys = rng.uniform(-4.0, 4.0, size)
+        X[:size, 0] = xs  # exactly at the vertices
+        X[size:2 * size, 0] = xs + 1e-9
+        for until in (np.inf, float(rng.uniform(0.0, 60.0)), float(xs[-1])):
+            term = Path(n, 0, xs, ys, 3.0, until)
+            r, J = term.residual(X)
+            rr, Jr = term.residual_reference(X)
+            np.testing.assert_allclose(r, rr, rtol=1e-15, atol=1e-15)
+            np.testing.assert_allclose(J, Jr, rtol=1e-15, atol=1e-15)
+
+
+def test_compiled_bound_equals_its_numpy_reference():
+    rng = np.random.default_rng(400)
+    X = path(rng)
+    c = Bound(n, (2, 2, 5, 1), (1.0, -1.0, 1.0, -1.0), (16.0, 0.0, 12.5, -3.0), tuple((k,) for k in "abcd"))
+    g, J = c.evaluate(X)
+    gr, Jr = c.evaluate_reference(X)
+    assert np.array_equal(g, gr) and np.array_equal(J, Jr)
+    assert np.any(g[1:] > 0) and np.any(g[1:] < 0)
 
 
 def test_plus_lays_out_like_a_cost_built_in_one_go():
