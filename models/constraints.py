@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .costs import set_lateral_frame, shift_at
+from .costs import _kernels, set_lateral_frame, shift_at
 
 INACTIVE = -1e3  # value of g [m or m/s] at steps where a constraint does not apply
 _NO_SLACK = np.zeros((1, 1))
@@ -136,13 +136,11 @@ class Spacing:
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(g [T+1, K], dg/dx[cols] [T+1, K, 6]) along X [T+1, n], compiled
         (``models._cost_kernels.spacing_evaluate``; ``evaluate_reference`` is the same in numpy)."""
-        from . import _cost_kernels
-
         has_slack = self.slack is not None
         slack = self.slack if has_slack and self.slack.shape[0] == X.shape[0] else None
         if has_slack and slack is None:  # a slack of another horizon: numpy's broadcasting error
             return self.evaluate_reference(X)
-        return _cost_kernels.spacing_evaluate(
+        return _kernels().spacing_evaluate(
             np.ascontiguousarray(X, dtype=np.float64), int(self.f), self._l, float(self.len_f), self.len_l,
             float(self.wid_f), self.wid_l, float(self.s0), float(self.time_headway), float(self.decel),
             float(self.lateral_gate), float(self.eps), slack if has_slack else _NO_SLACK, has_slack,
@@ -204,9 +202,7 @@ class Bound:
         """(g [T+1, K], dg/dx[cols] [T+1, K, 1], read-only and shared) along X [T+1, n]; g
         compiled (``models._cost_kernels.bound_evaluate``; ``evaluate_reference`` is the same in
         numpy)."""
-        from . import _cost_kernels
-
-        g = _cost_kernels.bound_evaluate(np.ascontiguousarray(X, dtype=np.float64), self._i, self._s, self._b,
+        g = _kernels().bound_evaluate(np.ascontiguousarray(X, dtype=np.float64), self._i, self._s, self._b,
                                          INACTIVE)
         return g, self._jacobian(X.shape[0])
 

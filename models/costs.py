@@ -54,6 +54,18 @@ class CostTerm(Protocol):
         """Add the model about X into Q [T+1, n, n] and l [T+1, n] in place."""
 
 
+_cost_kernels = None  # the module models._cost_kernels once loaded (``_kernels``)
+
+
+def _kernels():
+    """``models._cost_kernels``, imported on first use (importing the models does not load numba),
+    then kept: the solver loop calls a kernel per term and iteration."""
+    global _cost_kernels
+    if _cost_kernels is None:
+        from . import _cost_kernels
+    return _cost_kernels
+
+
 def _check_cols(name: str, n: int, cols: tuple[int, ...]) -> None:
     if any(c < 0 or c >= n for c in cols) or len(set(cols)) != len(cols):
         raise ValueError(f"{name}: state index out of range or repeated ({cols}, n={n})")
@@ -185,9 +197,7 @@ class Path(SquaredResidual):
     def residual(self, X):
         """Compiled (``models._cost_kernels.path_residual``); ``residual_reference`` is the same in
         numpy."""
-        from . import _cost_kernels
-
-        return _cost_kernels.path_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.px), self.path_x,
+        return _kernels().path_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.px), self.path_x,
                                            self.path_y, float(self.until_x))
 
     def residual_reference(self, X):
@@ -291,9 +301,7 @@ class Hinge(SquaredResidual):
     def residual(self, X):
         """Compiled (``models._cost_kernels.hinge_residual``); ``residual_reference`` is the same
         in numpy."""
-        from . import _cost_kernels
-
-        return _cost_kernels.hinge_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.index),
+        return _kernels().hinge_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.index),
                                             float(self.sign), float(self.b0), float(self.b1), int(self.at_index),
                                             float(self.at_value))
 
@@ -340,9 +348,7 @@ class Proximity(SquaredResidual):
     def residual(self, X):
         """Compiled (``models._cost_kernels.proximity_residual``); ``residual_reference`` is the
         same in numpy."""
-        from . import _cost_kernels
-
-        return _cost_kernels.proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
+        return _kernels().proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
                                                 self._j, float(self.Lx), float(self.Ly), self._sx, self._sy,
                                                 self._framed)
 
@@ -434,12 +440,10 @@ class Penalty(SquaredResidual):
     def residual(self, X):
         """Compiled (``models._cost_kernels.penalty_residual``); ``residual_reference`` is the same
         in numpy."""
-        from . import _cost_kernels
-
         g, J = self.constraint.evaluate(X)
         if self.lam.shape != g.shape:  # numpy's broadcasting (or its error)
             return self.residual_reference(X)
-        return _cost_kernels.penalty_residual(np.ascontiguousarray(g, dtype=np.float64),
+        return _kernels().penalty_residual(np.ascontiguousarray(g, dtype=np.float64),
                                               np.ascontiguousarray(J, dtype=np.float64), self._lam_c, float(self.mu))
 
     def residual_reference(self, X):
@@ -449,14 +453,20 @@ class Penalty(SquaredResidual):
         return np.where(active, z, 0.0), np.where(active[..., None], J, 0.0)
 
 
-def _layout(term: SquaredResidual) -> tuple[np.ndarray, int, int]:
-    """(cols raveled [K c] int64, K, c) of a squared residual's ``cols``, kept on the term (its
-    cols never change: the terms are frozen)."""
-    store = getattr(term, "__dict__", {})
+def _layout(term: SquaredResidual) -> tuple[list, int, int]:
+    """(cols raveled [K c] as ints, K, c) of a squared residual's ``cols`` (a tuple of c indices
+    for one residual, [K, c] for K), kept on the term (its cols never change: the terms are
+    frozen); a penalty's on its constraint (the same cols), which the constrained loop wraps in a
+    new penalty every outer iteration."""
+    store = getattr(term.constraint if isinstance(term, Penalty) else term, "__dict__", {})
     lay = store.get("_layout")
     if lay is None:
-        cols = np.atleast_2d(np.asarray(term.cols))
-        lay = (cols.ravel().astype(np.int64), cols.shape[0], cols.shape[1])
+        cols = term.cols
+        if isinstance(cols, tuple) and cols and all(isinstance(c, int) for c in cols):
+            lay = (list(cols), 1, len(cols))
+        else:
+            cols = np.atleast_2d(np.asarray(cols))
+            lay = (cols.ravel().astype(np.int64).tolist(), cols.shape[0], cols.shape[1])
         store["_layout"] = lay
     return lay
 
@@ -476,22 +486,19 @@ class PlayerCost:
                 raise ValueError(f"player cost: {type(t).__name__} is not a cost term over n={self.n}")
         object.__setattr__(self, "terms", terms)
         # the stacked squared residuals' Jacobian entries, residual by residual: residual k's
-        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e] (``_cost_kernels``)
-        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e] (``_cost_kernels``), its
-        # square-root weight sw[k]
-        cols_all, sizes, sw = [], [], []
+        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e], its square-root weight sw[k]
+        # (``_cost_kernels``)
+        col, ptr, sw = [], [0], []
         for t in terms:
             if isinstance(t, SquaredResidual):
                 flat, K, c = _layout(t)
-                cols_all.append(flat)
-                sizes += [c] * K
+                col += flat
+                ptr += range(ptr[-1] + c, ptr[-1] + c * K + 1, c)
                 sw += [math.sqrt(t.weight)] * K
-        col = np.concatenate(cols_all) if cols_all else np.zeros(0, dtype=np.int64)
-        ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        object.__setattr__(self, "_col", col)
-        object.__setattr__(self, "_ptr", ptr)
+        object.__setattr__(self, "_col", np.array(col, dtype=np.int64))
+        object.__setattr__(self, "_ptr", np.array(ptr, dtype=np.int64))
         object.__setattr__(self, "_sw", np.array(sw, dtype=np.float64))
-        object.__setattr__(self, "_rows", len(sizes))
+        object.__setattr__(self, "_rows", len(sw))
         object.__setattr__(self, "_all_residuals", all(isinstance(t, SquaredResidual) for t in terms))
 
     def without(self, *kinds: type) -> "PlayerCost":
@@ -535,9 +542,7 @@ def quadratize(cost: PlayerCost, X: np.ndarray, out: tuple | None = None) -> tup
         else:
             term.add_gauss_newton(X, Q, l)
     if rs:
-        from . import _cost_kernels
-
-        _cost_kernels.gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
+        _kernels().gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
                                               cost._col, cost._sw, X, Q, l)
     if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
         Q[...] = 0.5 * (Q + Q.transpose(0, 2, 1))

@@ -39,6 +39,7 @@ lane and in each adjacent lane, then the nearest others, up to ``max_humans``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -189,10 +190,9 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     n, M = NX * K, NU * K
     x_off = ego.x
     x0 = np.concatenate([_agent_state(v, x_off) for v in agents])
-    A, B = joint_matrices(K, dt)
     hx = accel_std if human_accel_std is None else human_accel_std
     hy = lat_accel_std if human_lat_accel_std is None else human_lat_accel_std
-    W = velocity_noise(K, dt, [accel_std] + [hx] * (K - 1), [lat_accel_std] + [hy] * (K - 1))
+    A, B, W = _dynamics(K, dt, (accel_std,) + (hx,) * (K - 1), (lat_accel_std,) + (hy,) * (K - 1))
     w = weights
     half_w = 0.5 * max(ego.width, 1.0)
     costs = []
@@ -294,6 +294,18 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
                          m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
+
+
+@functools.lru_cache(maxsize=64)
+def _dynamics(K: int, dt: float, accel_std: tuple, lat_accel_std: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A [4K, 4K], B [4K, 2K], W [4K, 4K]) of K agents, step dt [s], noise stds [m/s2] per agent
+    (``models.dynamics.joint_matrices``, ``velocity_noise``), read-only: the plans of a scene share
+    them."""
+    A, B = joint_matrices(K, dt)
+    W = velocity_noise(K, dt, list(accel_std), list(lat_accel_std))
+    for a in (A, B, W):
+        a.setflags(write=False)
+    return A, B, W
 
 
 def _framed(frame: dict, framed: list[bool]) -> dict:

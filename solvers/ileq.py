@@ -50,6 +50,7 @@ import numpy as np
 from riskgame.models.costs import PlayerCost, quadratize
 from riskgame.models.vehicle import RELEASE_MARGIN, release_decel
 
+from . import _kernels
 from .lq_game import BreakdownError, LQGame, NonUniqueEquilibriumError, psd_factor
 from .riccati import riccati_gains
 
@@ -512,8 +513,6 @@ _NO_BOUNDS = (False,) + tuple(np.zeros(1) for _ in range(4)) + (np.zeros(1, np.i
 def _clamped_rollout(game: NonlinearGame, X, U, P, d, eps: float) -> tuple[np.ndarray, np.ndarray]:
     """The compiled rollout (``_kernels.clamped_rollout_kernel``): with X None open loop under U,
     else the feedback pass of ``_rollout_feedback``."""
-    from . import _kernels
-
     A, B = _dense_dynamics(game)
     feedback = X is not None
     if not feedback:
