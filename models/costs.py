@@ -165,7 +165,7 @@ def _set_polyline(term, name: str, cols: tuple[int, ...]) -> None:
     and its columns and weight."""
     xs = np.array(term.path_x, dtype=float).ravel()
     ys = np.array(term.path_y, dtype=float).ravel()
-    if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
+    if xs.size < 1 or xs.shape != ys.shape or (xs.size > 1 and np.any(np.diff(xs) <= 0)):
         raise ValueError(f"{name}: polyline x must increase and match y")
     _check_cols(name, term.n, cols)
     xs.setflags(write=False)
@@ -333,8 +333,10 @@ class Proximity(SquaredResidual):
     def __post_init__(self):
         pj = tuple(int(j) for j in (self.pj if isinstance(self.pj, (tuple, list)) else (self.pj,)))
         object.__setattr__(self, "pj", pj)
-        for row in self.cols:
-            _check_cols("proximity", self.n, tuple(int(c) for c in row))
+        pi, n = int(self.pi), self.n
+        for j in pj:  # each row (p_x, p_y of i, p_x, p_y of j) in range, no index twice
+            if not (min(pi, j) >= 0 and max(pi, j) + 1 < n and abs(pi - j) >= 2):
+                _check_cols("proximity", n, (pi, pi + 1, j, j + 1))
         if not (self.Lx > 0 and self.Ly > 0):
             raise ValueError("proximity: half-axes must be positive")
         object.__setattr__(self, "weight", _nonneg("proximity", self.weight))

@@ -156,7 +156,8 @@ def select_humans(state: WorldState, ego: VehicleState, radius_m: float, k: int,
                 v = min(group, key=lambda e: (e[0], e[1]))[2]
                 if v not in picked:
                     picked.append(v)
-    rest = [v for _, _, v in near if v not in picked]
+    chosen = {v.id for v in picked}  # ids are unique: a dataclass comparison field by field is slow
+    rest = [v for _, _, v in near if v.id not in chosen]
     return (picked + rest)[:k]
 
 
@@ -326,13 +327,14 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
     current value to -decel at ``jerk`` [m/s3], the leader keeps its speed. The first term closes
     the deficit linearly over t_rec; the second keeps the constraint feasible where even that
     response cannot (the first steps after a cut-in, while the gap still shrinks)."""
-    t = np.arange(T + 1) * dt
-    slack = np.zeros((T + 1, len(leaders)))
+    slack = None  # [T+1, K] once a leader needs one
     vf0 = max(float(x0[c.f + 2]), 0.0)
     xs = vs = None
     for k, (l, j) in enumerate(zip(leaders, c.leaders)):
-        y_f, y_l = (float(road.across_ramp(u.x, u.y)) if c.framed[k] else u.y for u in (f, l))
-        if f.x > l.x or lateral_clearance(y_f, y_l, f.width, l.width) >= c.lateral_gate:
+        if f.x > l.x:
+            continue
+        y_f, y_l = (float(road.across_ramp(f.x, f.y)), float(road.across_ramp(l.x, l.y))) if c.framed[k] else (f.y, l.y)
+        if lateral_clearance(y_f, y_l, f.width, l.width) >= c.lateral_gate:
             continue
         gap0 = (x0[j] - x0[c.f]) - 0.5 * (c.len_f + c.len_l[k])
         vl = max(float(x0[j + 2]), 0.0)
@@ -350,9 +352,12 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
                 xs.append(x)
                 vs.append(v)
             xs, vs = np.array(xs), np.array(vs)
+        t = np.arange(T + 1) * dt
         h_ref = c.required(vs, vl)[0] - (gap0 + vl * t - xs)
+        if slack is None:
+            slack = np.zeros((T + 1, len(leaders)))
         slack[:, k] = np.maximum(np.maximum(h0 * np.maximum(0.0, 1.0 - t / recovery_time), h_ref), 0.0)
-    return c if not np.any(slack) else replace(c, slack=slack)
+    return c if slack is None or not np.any(slack) else replace(c, slack=slack)
 
 
 def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict,
