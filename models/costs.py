@@ -421,7 +421,8 @@ class Penalty(SquaredResidual):
     def __post_init__(self):
         K = len(self.constraint.keys)
         lam = np.array(self.lam, dtype=float).reshape(-1, K)
-        if np.any(lam < 0) or not np.all(np.isfinite(lam)) or not self.mu > 0:
+        # min >= 0 fails for a NaN too (numpy's min propagates it), max < inf for +inf
+        if lam.size and not (lam.min() >= 0 and lam.max() < math.inf) or not self.mu > 0:
             raise ValueError("penalty: multipliers must be >= 0 and finite, mu > 0")
         lam.setflags(write=False)
         object.__setattr__(self, "lam", lam)

@@ -98,6 +98,11 @@ def _violations(constraints, X: np.ndarray, checked) -> tuple[dict, float, tuple
     return gs, worst, worst_key
 
 
+def _clip(L: np.ndarray, hi: float) -> np.ndarray:
+    """L clipped to [0, hi] (``np.clip``'s values, a fraction of its call overhead)."""
+    return np.minimum(np.maximum(L, 0.0), hi)
+
+
 def _clamped(game: NonlinearGame, U: np.ndarray) -> np.ndarray:
     """[T, M] True where a control sits on its box or rises in magnitude at the rate bound."""
     b = game.bounds
@@ -137,7 +142,7 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
                 l0 = None if multipliers is None else multipliers.get(key)
                 if l0 is not None and np.shape(l0) == (T1,):
                     L[:, k] = l0
-            lam[i, j] = np.clip(L, 0.0, settings.lambda_max)
+            lam[i, j] = _clip(L, settings.lambda_max)
     mu = settings.mu0
     push = np.zeros((game.T, sum(game.m)))
     U = U0
@@ -163,7 +168,7 @@ def solve_constrained(game: NonlinearGame, constraints: tuple[tuple, ...], U0: n
         U = res.U
         gs, violation, worst = _violations(constraints, res.X, checked)
         for ij, g in gs.items():  # lambda <- max(0, lambda + mu g), the checked players' only
-            lam[ij] = np.clip(lam[ij] + mu * g, 0.0, settings.lambda_max)
+            lam[ij] = _clip(lam[ij] + mu * g, settings.lambda_max)
         if violation <= settings.tol or res.reason not in (None, "iteration limit"):
             break
         clamped = _clamped(game, res.U)

@@ -523,13 +523,19 @@ def _clamped_rollout(game: NonlinearGame, X, U, P, d, eps: float) -> tuple[np.nd
 
 
 def _dense_dynamics(game: NonlinearGame) -> tuple[np.ndarray, np.ndarray]:
-    """A, B as C-contiguous, writable float64 (the kernel's one compiled signature)."""
-    out = []
-    for M in (game.A, game.B):
-        if not (M.flags.c_contiguous and M.flags.writeable and M.dtype == np.float64):
-            M = np.array(M, dtype=np.float64, order="C")
-        out.append(M)
-    return out[0], out[1]
+    """A, B as C-contiguous, writable float64 (the kernel's one compiled signature; the copies of a
+    read-only A and B that own their data are kept on the game for its further rollouts)."""
+    out = game.__dict__.get("_dense")
+    if out is None:
+        out = []
+        for M in (game.A, game.B):
+            if not (M.flags.c_contiguous and M.flags.writeable and M.dtype == np.float64):
+                M = np.array(M, dtype=np.float64, order="C")
+            out.append(M)
+        out = (out[0], out[1])
+        if all(not M.flags.writeable and M.flags.owndata for M in (game.A, game.B)):  # they cannot change
+            game.__dict__["_dense"] = out
+    return out
 
 
 def warm_up_loop() -> None:
