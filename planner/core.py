@@ -172,7 +172,10 @@ def _shift(result: IleqResult, spec: GameSpec, step: int, multipliers: dict | No
         u = result.U[:, NU * k:NU * k + NU]
         controls[vid] = np.vstack([u[1:], u[-1:]])
         applied[vid] = u[0].copy()
-    lam = {key: np.concatenate([v[1:], v[-1:]]) for key, v in (multipliers or {}).items()}
+    lam = {}
+    if multipliers:  # every key's lambda [T+1] shifted at once (rows of one array)
+        L = np.array(list(multipliers.values()), dtype=float)
+        lam = dict(zip(multipliers, np.concatenate([L[:, 1:], L[:, -1:]], axis=1)))
     carried = {} if bounds is None or np.isnan(bounds).all() else dict(zip(spec.ids, bounds.tolist()))
     return WarmStart(step=step, controls=controls, applied=applied, multipliers=lam, bounds=carried,
                      bounds_age=bounds_age + 1, merge_gap=None if gate is None else gate.gap,
@@ -232,7 +235,23 @@ def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0)
     return replace(game, theta=game_theta(game.theta, b, scale)), b, age
 
 
+_new = object.__new__
+
+
+def _point(t: float, x: float, y: float, speed: float, heading: float, accel: float) -> TrajectoryPoint:
+    """``TrajectoryPoint(t, x, y, speed, heading, accel)`` of Python floats with its fields set
+    directly: a frozen dataclass's ``__init__`` sets each through ``object.__setattr__``, most of
+    the plan's assembly time (the codec's decoder, msgspec, builds them without it too)."""
+    p = _new(TrajectoryPoint)
+    d = p.__dict__
+    d["t"], d["x"], d["y"], d["speed"], d["heading"], d["accel"] = t, x, y, speed, heading, accel
+    return p
+
+
 def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: float) -> tuple:
+    """Agent k's samples 1..T of the path X [T+1, n], U [T, M] (game frame: x + x_off is the
+    network's x [m]) from time t0 [s] at steps of dt [s]: speed, heading and the acceleration
+    along the velocity (the last control for the last sample)."""
     o, c = NX * k, NU * k
     # the columns as Python floats first (the same arithmetic, without a numpy scalar per access)
     px, py, vxs, vys = (X[:, o + j].tolist() for j in (PX, PY, VX, VY))
@@ -245,8 +264,7 @@ def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: f
         heading = math.atan2(vy, vx) if speed > 1e-3 else 0.0
         a = min(s, last)
         along = (ax[a] * vx + ay[a] * vy) / speed if speed > 1e-3 else ax[a]
-        pts.append(TrajectoryPoint(t=t0 + s * dt, x=float(px[s] + x_off), y=py[s], speed=speed, heading=heading,
-                                   accel=along))
+        pts.append(_point(t0 + s * dt, px[s] + x_off, py[s], speed, heading, along))
     return tuple(pts)
 
 
@@ -279,7 +297,8 @@ def plan_step(state: WorldState, ego_id: str, road: RoadModel, config: PlannerCo
     theta 0. Never raises for numerical trouble and never returns NaN: a failed solve gives a
     braking profile flagged ``fallback`` with the reason.
     """
-    thetas = {h: float(np.clip(e.theta, config.theta_min, config.theta_max)) for h, e in estimates.items()}
+    # min(max()): np.clip's value, NaN included, without its call overhead per human
+    thetas = {h: min(max(float(e.theta), config.theta_min), config.theta_max) for h, e in estimates.items()}
     try:
         out = _plan(state, ego_id, road, config, estimates, thetas, warm)
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
