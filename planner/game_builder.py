@@ -236,18 +236,18 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             terms.append(PathBand(n, o + PX, lane_x, lane_y, max(0.5 * road.lane_width - 0.5 * v.width, 0.0), w.edge,
                                   road.acc_start_x - x_off))
         top = road.y_max - half_w
-        terms.append(Hinge(n, o + PY, 1.0, top, top, o + PX, math.inf, w.edge))
+        terms.append(_term(Hinge, n, o + PY, 1.0, top, top, o + PX, math.inf, w.edge))
         if on_ramp and road.acc_start_x is not None:
             # on the ramp proper: no lower edge in y (its edges follow the ramp's curve, PathBand
             # above); on the acceleration lane: its edge; past the ramp's end: lane 0's edge
-            terms.append(Hinge(n, o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX,
+            terms.append(_term(Hinge, n, o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX,
                                road.acc_start_x - x_off, w.edge))
-            terms.append(Hinge(n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off, w.edge))
+            terms.append(_term(Hinge, n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off, w.edge))
         else:
-            terms.append(Hinge(n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf, w.edge))
+            terms.append(_term(Hinge, n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf, w.edge))
         if K > 1:
             others_k = [j for j in range(K) if j != k]
-            terms.append(Proximity(n, o + PX, tuple(NX * j + PX for j in others_k), w.proximity, w.prox_Lx, w.prox_Ly,
+            terms.append(_term(Proximity, n, o + PX, tuple(NX * j + PX for j in others_k), w.proximity, w.prox_Lx, w.prox_Ly,
                                    **_framed(frame, [ramp_side[k] and ramp_side[j] for j in others_k])))
         costs.append(PlayerCost(n, tuple(terms)))
     R = np.zeros((K, M, M))
@@ -262,7 +262,7 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
         others = [(j, u) for j, u in enumerate(agents) if j != k]
         if spacing is not None and others:
             th = spacing.time_headway if k == 0 else spacing.human_time_headway
-            c = Spacing(n, NX * k + PX, tuple(NX * j + PX for j, _ in others),
+            c = _term(Spacing, n, NX * k + PX, tuple(NX * j + PX for j, _ in others),
                         tuple(("gap", v.id, u.id) for _, u in others), len_f=v.length,
                         len_l=tuple(u.length for _, u in others), wid_f=v.width,
                         wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
@@ -272,7 +272,7 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time, road,
                                        (vehicle or VehicleProfile()).jerk_comfort if comfort_jerk else (vehicle or VehicleProfile()).jerk_max))
         if vehicle is not None:
-            mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
+            mine.append(_term(Bound, n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
                               (("v_max", v.id), ("v_min", v.id))))
         # the road's edges as hard bounds (the edge hinges above only price them): the left edge
         # always; the right one of lane 0, or on the ramp side that of the acceleration lane
@@ -285,9 +285,9 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
         else:
             right = None
         if right is None:
-            mine.append(Bound(n, (NX * k + PY,), (1.0,), (max(road.y_max - hw, v.y),), (("road_left", v.id),)))
+            mine.append(_term(Bound, n, (NX * k + PY,), (1.0,), (max(road.y_max - hw, v.y),), (("road_left", v.id),)))
         else:
-            mine.append(Bound(n, (NX * k + PY,) * 2, (1.0, -1.0), (max(road.y_max - hw, v.y), min(right, v.y)),
+            mine.append(_term(Bound, n, (NX * k + PY,) * 2, (1.0, -1.0), (max(road.y_max - hw, v.y), min(right, v.y)),
                               (("road_left", v.id), ("road_right", v.id))))
         cons.append(tuple(mine))
     bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {}, [not comfort_jerk] * K,
@@ -295,6 +295,24 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
                          m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
+
+
+@functools.lru_cache(maxsize=1024)
+def _shared(kind: type, *args, **kwargs):
+    """``kind(*args, **kwargs)``, one object for equal (hashable) arguments: the terms and
+    constraints are frozen, and a scene's players come back plan after plan with the same road
+    edges, proximity and spacing pairs and speed bounds (built and validated once)."""
+    return kind(*args, **kwargs)
+
+
+def _term(kind: type, *args, **kwargs):
+    """``kind(*args, **kwargs)``: shared across plans (``_shared``) when every argument is
+    hashable, built anew otherwise (a lateral frame's arrays)."""
+    try:
+        hash((args, tuple(kwargs.values())))
+    except TypeError:
+        return kind(*args, **kwargs)
+    return _shared(kind, *args, **kwargs)
 
 
 @functools.lru_cache(maxsize=64)
