@@ -116,7 +116,7 @@ def test_the_approximations_share_the_first_ones_parts_bit_for_bit():
     X2 = X + 0.3
     a = game.lq_approximation(X, np.array([0.5, -0.5]))
     b = game.lq_approximation(X2, np.array([0.2, -0.1]))
-    fresh = replace(game).lq_approximation(X2, np.array([0.2, -0.1]))  # a new game: built on its own
+    fresh = replace(game).lq_approximation(X2, np.array([0.2, -0.1]))  # a new game of the same scene
     own = LQGame(A=fresh.A, B=fresh.B, W=np.array(fresh.W), Q=fresh.Q, l=fresh.l, R=fresh.R, theta=fresh.theta,
                  x0=fresh.x0, x0_cov=fresh.x0_cov, m=fresh.m)  # its own factorization of W, fully checked
     for key in ("A", "B", "W", "Q", "l", "R", "theta", "x0", "x0_cov", "noise_factor", "x0_factor"):
@@ -124,6 +124,28 @@ def test_the_approximations_share_the_first_ones_parts_bit_for_bit():
         np.testing.assert_array_equal(getattr(b, key), getattr(own, key))
     assert b.A is a.A and b.R is a.R and b.noise_factor is a.noise_factor  # shared, not copied
     np.testing.assert_array_equal(b.noise_factor, psd_factor(np.broadcast_to(game.W, (T,) + game.W.shape)))
+
+
+def test_the_games_of_one_scene_share_the_path_independent_part():
+    """Two games of one scene (another initial state, the next plan's): their first approximations
+    share A, B, W, R and W's factor (``ileq._template``), each with its own x0; effort weights with
+    a push (``R_push``) are another game's part, with the push on the owner's diagonal."""
+    game = two_cars(gap=10.0, prox=200.0)
+    X, _ = game.rollout(np.zeros((T, 2 * NU)))
+    a = replace(game).lq_approximation(X, game.theta)
+    nxt = replace(game, x0=game.x0 + 1.0)
+    b = nxt.lq_approximation(X, game.theta)
+    assert b.A is a.A and b.B is a.B and b.W is a.W and b.R is a.R and b.noise_factor is a.noise_factor
+    np.testing.assert_array_equal(b.x0, nxt.x0)
+    np.testing.assert_array_equal(a.x0, game.x0)
+    push = np.zeros((T, 2 * NU))
+    push[:, 0] = 3.0  # player 0's a_x
+    c = replace(game, R_push=push).lq_approximation(X, game.theta)
+    assert c.R is not a.R
+    np.testing.assert_array_equal(c.R[0][:, 0, 0], a.R[0][:, 0, 0] + 3.0)
+    other = c.R.copy()
+    other[0][:, 0, 0] -= 3.0
+    np.testing.assert_array_equal(other, a.R)
 
 
 def test_a_copy_still_checks_what_it_changes():
