@@ -140,9 +140,10 @@ def select_humans(state: WorldState, ego: VehicleState, radius_m: float, k: int,
     adjacent.sort(key=lambda j: abs((road.ramp_y if j == -1 else road.lane_y[j]) - ego.y))
     lanes += [j for j in adjacent if j not in lanes]
     picked: list[VehicleState] = []
+    lane_of = {v.id: _lane_of(road, v) for _, _, v in near}  # each car's lane, once
 
     def in_lane(v: VehicleState, lane: int) -> bool:
-        if _lane_of(road, v) == lane:
+        if lane_of[v.id] == lane:
             return True
         return lane == own and lateral_clearance(v.y, ego.y, v.width, ego.width) < lateral_gate
 
