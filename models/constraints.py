@@ -203,7 +203,7 @@ class Bound:
         compiled (``models._cost_kernels.bound_evaluate``; ``evaluate_reference`` is the same in
         numpy)."""
         g = _kernels().bound_evaluate(np.ascontiguousarray(X, dtype=np.float64), self._i, self._s, self._b,
-                                         INACTIVE)
+                                      INACTIVE)
         return g, self._jacobian(X.shape[0])
 
     def evaluate_reference(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

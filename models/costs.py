@@ -198,7 +198,7 @@ class Path(SquaredResidual):
         """Compiled (``models._cost_kernels.path_residual``); ``residual_reference`` is the same in
         numpy."""
         return _kernels().path_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.px), self.path_x,
-                                           self.path_y, float(self.until_x))
+                                        self.path_y, float(self.until_x))
 
     def residual_reference(self, X):
         f, slope = polyline(self.path_x, self.path_y, X[:, self.px])
@@ -302,8 +302,8 @@ class Hinge(SquaredResidual):
         """Compiled (``models._cost_kernels.hinge_residual``); ``residual_reference`` is the same
         in numpy."""
         return _kernels().hinge_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.index),
-                                            float(self.sign), float(self.b0), float(self.b1), int(self.at_index),
-                                            float(self.at_value))
+                                         float(self.sign), float(self.b0), float(self.b1), int(self.at_index),
+                                         float(self.at_value))
 
     def residual_reference(self, X):
         z = self.sign * (X[:, self.index] - self.bound(X))
@@ -351,8 +351,8 @@ class Proximity(SquaredResidual):
         """Compiled (``models._cost_kernels.proximity_residual``); ``residual_reference`` is the
         same in numpy."""
         return _kernels().proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
-                                                self._j, float(self.Lx), float(self.Ly), self._sx, self._sy,
-                                                self._framed)
+                                             self._j, float(self.Lx), float(self.Ly), self._sx, self._sy,
+                                             self._framed)
 
     def residual_reference(self, X):
         dx = X[:, self.pi, None] - X[:, self._j]
@@ -447,7 +447,7 @@ class Penalty(SquaredResidual):
         if self.lam.shape != g.shape:  # numpy's broadcasting (or its error)
             return self.residual_reference(X)
         return _kernels().penalty_residual(np.ascontiguousarray(g, dtype=np.float64),
-                                              np.ascontiguousarray(J, dtype=np.float64), self._lam_c, float(self.mu))
+                                           np.ascontiguousarray(J, dtype=np.float64), self._lam_c, float(self.mu))
 
     def residual_reference(self, X):
         g, J = self.constraint.evaluate(X)
@@ -546,7 +546,7 @@ def quadratize(cost: PlayerCost, X: np.ndarray, out: tuple | None = None) -> tup
             term.add_gauss_newton(X, Q, l)
     if rs:
         _kernels().gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
-                                              cost._col, cost._sw, X, Q, l)
+                                           cost._col, cost._sw, X, Q, l)
     if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
         Q[...] = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l
