@@ -243,13 +243,15 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             # above); on the acceleration lane: its edge; past the ramp's end: lane 0's edge
             terms.append(_term(Hinge, n, o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX,
                                road.acc_start_x - x_off, w.edge))
-            terms.append(_term(Hinge, n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off, w.edge))
+            terms.append(_term(Hinge, n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off,
+                               w.edge))
         else:
-            terms.append(_term(Hinge, n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf, w.edge))
+            terms.append(_term(Hinge, n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf,
+                               w.edge))
         if K > 1:
             others_k = [j for j in range(K) if j != k]
-            terms.append(_term(Proximity, n, o + PX, tuple(NX * j + PX for j in others_k), w.proximity, w.prox_Lx, w.prox_Ly,
-                                   **_framed(frame, [ramp_side[k] and ramp_side[j] for j in others_k])))
+            terms.append(_term(Proximity, n, o + PX, tuple(NX * j + PX for j in others_k), w.proximity, w.prox_Lx,
+                               w.prox_Ly, **_framed(frame, [ramp_side[k] and ramp_side[j] for j in others_k])))
         costs.append(PlayerCost(n, tuple(terms)))
     R = np.zeros((K, M, M))
     for k in range(K):
@@ -264,12 +266,12 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
         if spacing is not None and others:
             th = spacing.time_headway if k == 0 else spacing.human_time_headway
             c = _term(Spacing, n, NX * k + PX, tuple(NX * j + PX for j, _ in others),
-                        tuple(("gap", v.id, u.id) for _, u in others), len_f=v.length,
-                        len_l=tuple(u.length for _, u in others), wid_f=v.width,
-                        wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
-                        decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
-                        lateral_push=spacing.lateral_push,
-                        **_framed(frame, [ramp_side[k] and ramp_side[j] for j, _ in others]))
+                      tuple(("gap", v.id, u.id) for _, u in others), len_f=v.length,
+                      len_l=tuple(u.length for _, u in others), wid_f=v.width,
+                      wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
+                      decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
+                      lateral_push=spacing.lateral_push,
+                      **_framed(frame, [ramp_side[k] and ramp_side[j] for j, _ in others]))
             mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time, road,
                                        (vehicle or VehicleProfile()).jerk_comfort if comfort_jerk else (vehicle or VehicleProfile()).jerk_max))
         if vehicle is not None:

@@ -18,8 +18,9 @@ CFG = PlannerConfig(max_humans=3, radius_m=150.0)
 
 def state(step: int, dx: float = 0.0) -> WorldState:
     """The ego and three humans at 25 m/s, every gap long enough (no recovery slack)."""
-    vs = (VehicleState("ego", "ego", 100.0 + dx, -1.6, 25.0, 0.0), VehicleState("a", "human", 170.0 + dx, -1.6, 25.0, 0.0),
-          VehicleState("b", "human", 60.0 + dx, 1.6, 25.0, 0.0), VehicleState("c", "human", 150.0 + dx, 1.6, 25.0, 0.0))
+    cars = (("ego", "ego", 100.0, -1.6), ("a", "human", 170.0, -1.6), ("b", "human", 60.0, 1.6),
+            ("c", "human", 150.0, 1.6))
+    vs = tuple(VehicleState(vid, role, x + dx, y, 25.0, 0.0) for vid, role, x, y in cars)
     return WorldState("w", step, step * 0.1, 0.1, vs)
 
 
@@ -58,8 +59,8 @@ def test_a_part_with_an_array_is_built_anew():
     xs, ys = np.array([0.0, 50.0]), np.array([0.0, 1.0])
     p1, p2 = game_builder._term(Path, n, 0, xs, ys, 1.0), game_builder._term(Path, n, 0, xs, ys, 1.0)
     assert p1 is not p2 and np.array_equal(p1.path_x, p2.path_x)
-    h1, h2 = game_builder._term(Hinge, n, 1, 1.0, 2.0, 2.0, 0, np.inf, 5.0), game_builder._term(Hinge, n, 1, 1.0, 2.0,
-                                                                                                   2.0, 0, np.inf, 5.0)
+    h1 = game_builder._term(Hinge, n, 1, 1.0, 2.0, 2.0, 0, np.inf, 5.0)
+    h2 = game_builder._term(Hinge, n, 1, 1.0, 2.0, 2.0, 0, np.inf, 5.0)
     assert h1 is h2
     assert game_builder._term(Hinge, n, 1, 1.0, 2.5, 2.5, 0, np.inf, 5.0) is not h1
 
