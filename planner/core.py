@@ -264,7 +264,7 @@ def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: f
         heading = math.atan2(vy, vx) if speed > 1e-3 else 0.0
         a = min(s, last)
         along = (ax[a] * vx + ay[a] * vy) / speed if speed > 1e-3 else ax[a]
-        pts.append(_point(t0 + s * dt, px[s] + x_off, py[s], speed, heading, along))
+        pts.append(_point(t0 + s * dt, float(px[s] + x_off), py[s], speed, heading, along))
     return tuple(pts)
 
 
