@@ -235,19 +235,6 @@ def _scaled_game(game, ids: tuple, warm: WarmStart | None, scale: RiskScale, U0)
     return replace(game, theta=game_theta(game.theta, b, scale)), b, age
 
 
-_new = object.__new__
-
-
-def _point(t: float, x: float, y: float, speed: float, heading: float, accel: float) -> TrajectoryPoint:
-    """``TrajectoryPoint(t, x, y, speed, heading, accel)`` of Python floats with its fields set
-    directly: a frozen dataclass's ``__init__`` sets each through ``object.__setattr__``, most of
-    the plan's assembly time (the codec's decoder, msgspec, builds them without it too)."""
-    p = _new(TrajectoryPoint)
-    d = p.__dict__
-    d["t"], d["x"], d["y"], d["speed"], d["heading"], d["accel"] = t, x, y, speed, heading, accel
-    return p
-
-
 def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: float) -> tuple:
     """Agent k's samples 1..T of the path X [T+1, n], U [T, M] (game frame: x + x_off is the
     network's x [m]) from time t0 [s] at steps of dt [s]: speed, heading and the acceleration
@@ -264,7 +251,8 @@ def _points(X: np.ndarray, U: np.ndarray, k: int, t0: float, dt: float, x_off: f
         heading = math.atan2(vy, vx) if speed > 1e-3 else 0.0
         a = min(s, last)
         along = (ax[a] * vx + ay[a] * vy) / speed if speed > 1e-3 else ax[a]
-        pts.append(_point(t0 + s * dt, float(px[s] + x_off), py[s], speed, heading, along))
+        # positional (t, x, y, speed, heading, accel): a frozen dataclass's __init__ by keyword costs a third more
+        pts.append(TrajectoryPoint(t0 + s * dt, float(px[s] + x_off), py[s], speed, heading, along))
     return tuple(pts)
 
 

@@ -1,16 +1,15 @@
 """The game build's shared parts (``planner/game_builder.py``): frozen terms and constraints built
 from equal hashable arguments are one object across plans, anything with an array is built anew,
-and the games built either way are the same; the plan's trajectory points (``core._point``) are
-the dataclass's own."""
+and the games built either way are the same."""
 
 import numpy as np
 
 from riskgame.models.constraints import Bound, Spacing
 from riskgame.models.costs import Hinge, Path, Proximity
 from riskgame.models.road import RoadModel
-from riskgame.models.scene import TrajectoryPoint, VehicleState, WorldState
+from riskgame.models.scene import VehicleState, WorldState
 from riskgame.planner import game_builder
-from riskgame.planner.core import PlannerConfig, _point
+from riskgame.planner.core import PlannerConfig
 
 ROAD = RoadModel(lane_y=(-1.6, 1.6, 4.8), lane_width=3.2, speed_limit=30.0)
 CFG = PlannerConfig(max_humans=3, radius_m=150.0)
@@ -63,9 +62,3 @@ def test_a_part_with_an_array_is_built_anew():
     h2 = game_builder._term(Hinge, n, 1, 1.0, 2.0, 2.0, 0, np.inf, 5.0)
     assert h1 is h2
     assert game_builder._term(Hinge, n, 1, 1.0, 2.5, 2.5, 0, np.inf, 5.0) is not h1
-
-
-def test_a_trajectory_point_built_directly_is_the_dataclasss_own():
-    p, q = _point(1.5, 2.0, -3.0, 4.0, 0.1, -0.2), TrajectoryPoint(1.5, 2.0, -3.0, 4.0, 0.1, -0.2)
-    assert p == q and hash(p) == hash(q) and repr(p) == repr(q) and type(p) is TrajectoryPoint
-    assert _point(1.5, 2.0, -3.0, 4.0, 0.1, 0.0) != q
