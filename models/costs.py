@@ -54,6 +54,18 @@ class CostTerm(Protocol):
         """Add the model about X into Q [T+1, n, n] and l [T+1, n] in place."""
 
 
+_cost_kernels = None  # the module models._cost_kernels once loaded (``_kernels``)
+
+
+def _kernels():
+    """``models._cost_kernels``, imported on first use (importing the models does not load numba),
+    then kept: the solver loop calls a kernel per term and iteration."""
+    global _cost_kernels
+    if _cost_kernels is None:
+        from . import _cost_kernels
+    return _cost_kernels
+
+
 def _check_cols(name: str, n: int, cols: tuple[int, ...]) -> None:
     if any(c < 0 or c >= n for c in cols) or len(set(cols)) != len(cols):
         raise ValueError(f"{name}: state index out of range or repeated ({cols}, n={n})")
@@ -153,7 +165,7 @@ def _set_polyline(term, name: str, cols: tuple[int, ...]) -> None:
     and its columns and weight."""
     xs = np.array(term.path_x, dtype=float).ravel()
     ys = np.array(term.path_y, dtype=float).ravel()
-    if xs.size < 1 or xs.shape != ys.shape or np.any(np.diff(xs) <= 0):
+    if xs.size < 1 or xs.shape != ys.shape or (xs.size > 1 and np.any(np.diff(xs) <= 0)):
         raise ValueError(f"{name}: polyline x must increase and match y")
     _check_cols(name, term.n, cols)
     xs.setflags(write=False)
@@ -183,6 +195,12 @@ class Path(SquaredResidual):
         return (self.px, self.px + 1)
 
     def residual(self, X):
+        """Compiled (``models._cost_kernels.path_residual``); ``residual_reference`` is the same in
+        numpy."""
+        return _kernels().path_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.px), self.path_x,
+                                        self.path_y, float(self.until_x))
+
+    def residual_reference(self, X):
         f, slope = polyline(self.path_x, self.path_y, X[:, self.px])
         r = X[:, self.px + 1] - f
         J = np.stack([-slope, np.ones_like(slope)], axis=-1)
@@ -283,11 +301,9 @@ class Hinge(SquaredResidual):
     def residual(self, X):
         """Compiled (``models._cost_kernels.hinge_residual``); ``residual_reference`` is the same
         in numpy."""
-        from . import _cost_kernels
-
-        return _cost_kernels.hinge_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.index),
-                                            float(self.sign), float(self.b0), float(self.b1), int(self.at_index),
-                                            float(self.at_value))
+        return _kernels().hinge_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.index),
+                                         float(self.sign), float(self.b0), float(self.b1), int(self.at_index),
+                                         float(self.at_value))
 
     def residual_reference(self, X):
         z = self.sign * (X[:, self.index] - self.bound(X))
@@ -317,8 +333,10 @@ class Proximity(SquaredResidual):
     def __post_init__(self):
         pj = tuple(int(j) for j in (self.pj if isinstance(self.pj, (tuple, list)) else (self.pj,)))
         object.__setattr__(self, "pj", pj)
-        for row in self.cols:
-            _check_cols("proximity", self.n, tuple(int(c) for c in row))
+        pi, n = int(self.pi), self.n
+        for j in pj:  # each row (p_x, p_y of i, p_x, p_y of j) in range, no index twice
+            if not (min(pi, j) >= 0 and max(pi, j) + 1 < n and abs(pi - j) >= 2):
+                _check_cols("proximity", n, (pi, pi + 1, j, j + 1))
         if not (self.Lx > 0 and self.Ly > 0):
             raise ValueError("proximity: half-axes must be positive")
         object.__setattr__(self, "weight", _nonneg("proximity", self.weight))
@@ -332,11 +350,9 @@ class Proximity(SquaredResidual):
     def residual(self, X):
         """Compiled (``models._cost_kernels.proximity_residual``); ``residual_reference`` is the
         same in numpy."""
-        from . import _cost_kernels
-
-        return _cost_kernels.proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
-                                                self._j, float(self.Lx), float(self.Ly), self._sx, self._sy,
-                                                self._framed)
+        return _kernels().proximity_residual(np.ascontiguousarray(X, dtype=np.float64), int(self.pi),
+                                             self._j, float(self.Lx), float(self.Ly), self._sx, self._sy,
+                                             self._framed)
 
     def residual_reference(self, X):
         dx = X[:, self.pi, None] - X[:, self._j]
@@ -405,7 +421,8 @@ class Penalty(SquaredResidual):
     def __post_init__(self):
         K = len(self.constraint.keys)
         lam = np.array(self.lam, dtype=float).reshape(-1, K)
-        if np.any(lam < 0) or not np.all(np.isfinite(lam)) or not self.mu > 0:
+        # min >= 0 fails for a NaN too (numpy's min propagates it), max < inf for +inf
+        if lam.size and not (lam.min() >= 0 and lam.max() < math.inf) or not self.mu > 0:
             raise ValueError("penalty: multipliers must be >= 0 and finite, mu > 0")
         lam.setflags(write=False)
         object.__setattr__(self, "lam", lam)
@@ -426,13 +443,11 @@ class Penalty(SquaredResidual):
     def residual(self, X):
         """Compiled (``models._cost_kernels.penalty_residual``); ``residual_reference`` is the same
         in numpy."""
-        from . import _cost_kernels
-
         g, J = self.constraint.evaluate(X)
         if self.lam.shape != g.shape:  # numpy's broadcasting (or its error)
             return self.residual_reference(X)
-        return _cost_kernels.penalty_residual(np.ascontiguousarray(g, dtype=np.float64),
-                                              np.ascontiguousarray(J, dtype=np.float64), self._lam_c, float(self.mu))
+        return _kernels().penalty_residual(np.ascontiguousarray(g, dtype=np.float64),
+                                           np.ascontiguousarray(J, dtype=np.float64), self._lam_c, float(self.mu))
 
     def residual_reference(self, X):
         g, J = self.constraint.evaluate(X)
@@ -441,14 +456,20 @@ class Penalty(SquaredResidual):
         return np.where(active, z, 0.0), np.where(active[..., None], J, 0.0)
 
 
-def _layout(term: SquaredResidual) -> tuple[np.ndarray, int, int]:
-    """(cols raveled [K c] int64, K, c) of a squared residual's ``cols``, kept on the term (its
-    cols never change: the terms are frozen)."""
-    store = getattr(term, "__dict__", {})
+def _layout(term: SquaredResidual) -> tuple[list, int, int]:
+    """(cols raveled [K c] as ints, K, c) of a squared residual's ``cols`` (a tuple of c indices
+    for one residual, [K, c] for K), kept on the term (its cols never change: the terms are
+    frozen); a penalty's on its constraint (the same cols), which the constrained loop wraps in a
+    new penalty every outer iteration."""
+    store = getattr(term.constraint if isinstance(term, Penalty) else term, "__dict__", {})
     lay = store.get("_layout")
     if lay is None:
-        cols = np.atleast_2d(np.asarray(term.cols))
-        lay = (cols.ravel().astype(np.int64), cols.shape[0], cols.shape[1])
+        cols = term.cols
+        if isinstance(cols, tuple) and cols and all(isinstance(c, int) for c in cols):
+            lay = (list(cols), 1, len(cols))
+        else:
+            cols = np.atleast_2d(np.asarray(cols))
+            lay = (cols.ravel().astype(np.int64).tolist(), cols.shape[0], cols.shape[1])
         store["_layout"] = lay
     return lay
 
@@ -468,18 +489,19 @@ class PlayerCost:
                 raise ValueError(f"player cost: {type(t).__name__} is not a cost term over n={self.n}")
         object.__setattr__(self, "terms", terms)
         # the stacked squared residuals' Jacobian entries, residual by residual: residual k's
-        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e] (``_cost_kernels``)
-        cols_all, sizes = [], []
+        # entries e in ptr[k]..ptr[k+1] at state coordinate col[e], its square-root weight sw[k]
+        # (``_cost_kernels``)
+        col, ptr, sw = [], [0], []
         for t in terms:
             if isinstance(t, SquaredResidual):
                 flat, K, c = _layout(t)
-                cols_all.append(flat)
-                sizes += [c] * K
-        col = np.concatenate(cols_all) if cols_all else np.zeros(0, dtype=np.int64)
-        ptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        object.__setattr__(self, "_col", col)
-        object.__setattr__(self, "_ptr", ptr)
-        object.__setattr__(self, "_rows", len(sizes))
+                col += flat
+                ptr += range(ptr[-1] + c, ptr[-1] + c * K + 1, c)
+                sw += [math.sqrt(t.weight)] * K
+        object.__setattr__(self, "_col", np.array(col, dtype=np.int64))
+        object.__setattr__(self, "_ptr", np.array(ptr, dtype=np.int64))
+        object.__setattr__(self, "_sw", np.array(sw, dtype=np.float64))
+        object.__setattr__(self, "_rows", len(sw))
         object.__setattr__(self, "_all_residuals", all(isinstance(t, SquaredResidual) for t in terms))
 
     def without(self, *kinds: type) -> "PlayerCost":
@@ -494,6 +516,7 @@ class PlayerCost:
         for name, value in (("n", self.n), ("terms", self.terms + more.terms),
                             ("_col", np.concatenate([self._col, more._col])),
                             ("_ptr", np.concatenate([self._ptr, self._ptr[-1] + more._ptr[1:]])),
+                            ("_sw", np.concatenate([self._sw, more._sw])),
                             ("_rows", self._rows + more._rows),
                             ("_all_residuals", self._all_residuals and more._all_residuals)):
             object.__setattr__(out, name, value)
@@ -512,21 +535,18 @@ def quadratize(cost: PlayerCost, X: np.ndarray, out: tuple | None = None) -> tup
         Q, l = out
         Q[...] = 0.0
         l[...] = 0.0
-    rs, Js, sw = [], [], []  # every squared residual at once: one pass for all of them
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    rs, Js = [], []  # every squared residual at once: one pass for all of them
     for term in cost.terms:
         if isinstance(term, SquaredResidual):
             r, J = term.residual(X)
             rs.append(r.reshape(T1, -1))
             Js.append(J.reshape(T1, -1))
-            sw += [math.sqrt(term.weight)] * rs[-1].shape[1]
         else:
             term.add_gauss_newton(X, Q, l)
     if rs:
-        from . import _cost_kernels
-
-        _cost_kernels.gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
-                                              cost._col, np.array(sw), np.ascontiguousarray(X, dtype=np.float64),
-                                              Q, l)
+        _kernels().gauss_newton_accumulate(np.concatenate(rs, axis=1), np.concatenate(Js, axis=1), cost._ptr,
+                                           cost._col, cost._sw, X, Q, l)
     if not cost._all_residuals:  # the squared residuals' model is exactly symmetric already
         Q[...] = 0.5 * (Q + Q.transpose(0, 2, 1))
     return Q, l

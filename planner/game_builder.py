@@ -39,6 +39,7 @@ lane and in each adjacent lane, then the nearest others, up to ``max_humans``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -139,9 +140,10 @@ def select_humans(state: WorldState, ego: VehicleState, radius_m: float, k: int,
     adjacent.sort(key=lambda j: abs((road.ramp_y if j == -1 else road.lane_y[j]) - ego.y))
     lanes += [j for j in adjacent if j not in lanes]
     picked: list[VehicleState] = []
+    lane_of = {v.id: _lane_of(road, v) for _, _, v in near}  # each car's lane, once
 
     def in_lane(v: VehicleState, lane: int) -> bool:
-        if _lane_of(road, v) == lane:
+        if lane_of[v.id] == lane:
             return True
         return lane == own and lateral_clearance(v.y, ego.y, v.width, ego.width) < lateral_gate
 
@@ -155,7 +157,8 @@ def select_humans(state: WorldState, ego: VehicleState, radius_m: float, k: int,
                 v = min(group, key=lambda e: (e[0], e[1]))[2]
                 if v not in picked:
                     picked.append(v)
-    rest = [v for _, _, v in near if v not in picked]
+    chosen = {v.id for v in picked}  # ids are unique: a dataclass comparison field by field is slow
+    rest = [v for _, _, v in near if v.id not in chosen]
     return (picked + rest)[:k]
 
 
@@ -193,10 +196,9 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     n, M = NX * K, NU * K
     x_off = ego.x
     x0 = np.concatenate([_agent_state(v, x_off) for v in agents])
-    A, B = joint_matrices(K, dt)
     hx = accel_std if human_accel_std is None else human_accel_std
     hy = lat_accel_std if human_lat_accel_std is None else human_lat_accel_std
-    W = velocity_noise(K, dt, [accel_std] + [hx] * (K - 1), [lat_accel_std] + [hy] * (K - 1))
+    A, B, W = _dynamics(K, dt, (accel_std,) + (hx,) * (K - 1), (lat_accel_std,) + (hy,) * (K - 1))
     w = weights
     half_w = 0.5 * max(ego.width, 1.0)
     costs = []
@@ -239,19 +241,21 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             terms.append(PathBand(n, o + PX, lane_x, lane_y, max(0.5 * road.lane_width - 0.5 * v.width, 0.0), w.edge,
                                   road.acc_start_x - x_off))
         top = road.y_max - half_w
-        terms.append(Hinge(n, o + PY, 1.0, top, top, o + PX, math.inf, w.edge))
+        terms.append(_term(Hinge, n, o + PY, 1.0, top, top, o + PX, math.inf, w.edge))
         if on_ramp and road.acc_start_x is not None:
             # on the ramp proper: no lower edge in y (its edges follow the ramp's curve, PathBand
             # above); on the acceleration lane: its edge; past the ramp's end: lane 0's edge
-            terms.append(Hinge(n, o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX,
+            terms.append(_term(Hinge, n, o + PY, -1.0, -big, road.ramp_y_min + half_w, o + PX,
                                road.acc_start_x - x_off, w.edge))
-            terms.append(Hinge(n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off, w.edge))
+            terms.append(_term(Hinge, n, o + PY, -1.0, -big, road.y_min + half_w, o + PX, road.ramp_end_x - x_off,
+                               w.edge))
         else:
-            terms.append(Hinge(n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf, w.edge))
+            terms.append(_term(Hinge, n, o + PY, -1.0, road.y_min + half_w, road.y_min + half_w, o + PX, math.inf,
+                               w.edge))
         if K > 1:
             others_k = [j for j in range(K) if j != k]
-            terms.append(Proximity(n, o + PX, tuple(NX * j + PX for j in others_k), w.proximity, w.prox_Lx, w.prox_Ly,
-                                   **_framed(frame, [ramp_side[k] and ramp_side[j] for j in others_k])))
+            terms.append(_term(Proximity, n, o + PX, tuple(NX * j + PX for j in others_k), w.proximity, w.prox_Lx,
+                               w.prox_Ly, **_framed(frame, [ramp_side[k] and ramp_side[j] for j in others_k])))
         costs.append(PlayerCost(n, tuple(terms)))
     R = np.zeros((K, M, M))
     for k in range(K):
@@ -265,13 +269,13 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
         others = [(j, u) for j, u in enumerate(agents) if j != k]
         if spacing is not None and others:
             th = spacing.time_headway if k == 0 else spacing.human_time_headway
-            c = Spacing(n, NX * k + PX, tuple(NX * j + PX for j, _ in others),
-                        tuple(("gap", v.id, u.id) for _, u in others), len_f=v.length,
-                        len_l=tuple(u.length for _, u in others), wid_f=v.width,
-                        wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
-                        decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
-                        lateral_push=spacing.lateral_push,
-                        **_framed(frame, [ramp_side[k] and ramp_side[j] for j, _ in others]))
+            c = _term(Spacing, n, NX * k + PX, tuple(NX * j + PX for j, _ in others),
+                      tuple(("gap", v.id, u.id) for _, u in others), len_f=v.length,
+                      len_l=tuple(u.length for _, u in others), wid_f=v.width,
+                      wid_l=tuple(u.width for _, u in others), s0=spacing.s0, time_headway=th,
+                      decel=spacing.decel, lateral_gate=spacing.lateral_gate, eps=spacing.eps,
+                      lateral_push=spacing.lateral_push,
+                      **_framed(frame, [ramp_side[k] and ramp_side[j] for j, _ in others]))
             merge = k == 0 and merge_hold_s is not None and target_lane is not None
             accepted = frozenset(u.id for _, u in others if merge and u.x > v.x
                                  and road.nearest_lane(u.y) == target_lane)
@@ -279,7 +283,7 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
             mine.append(_with_recovery(c, x0, v, [u for _, u in others], horizon, dt, spacing.recovery_time, road,
                                        jerk, accepted, merge_hold_s or 0.0))
         if vehicle is not None:
-            mine.append(Bound(n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
+            mine.append(_term(Bound, n, (NX * k + VX,) * 2, (1.0, -1.0), (vehicle.v_max, 0.0),
                               (("v_max", v.id), ("v_min", v.id))))
         # the road's edges as hard bounds (the edge hinges above only price them): the left edge
         # always; the right one of lane 0, or on the ramp side that of the acceleration lane
@@ -292,9 +296,9 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
         else:
             right = None
         if right is None:
-            mine.append(Bound(n, (NX * k + PY,), (1.0,), (max(road.y_max - hw, v.y),), (("road_left", v.id),)))
+            mine.append(_term(Bound, n, (NX * k + PY,), (1.0,), (max(road.y_max - hw, v.y),), (("road_left", v.id),)))
         else:
-            mine.append(Bound(n, (NX * k + PY,) * 2, (1.0, -1.0), (max(road.y_max - hw, v.y), min(right, v.y)),
+            mine.append(_term(Bound, n, (NX * k + PY,) * 2, (1.0, -1.0), (max(road.y_max - hw, v.y), min(right, v.y)),
                               (("road_left", v.id), ("road_right", v.id))))
         cons.append(tuple(mine))
     bounds = None if vehicle is None else _bounds(agents, vehicle, dt, prev_lat_accel or {}, [not comfort_jerk] * K,
@@ -302,6 +306,36 @@ def build_game(state: WorldState, ego_id: str, road: RoadModel, thetas: dict[str
     game = NonlinearGame(A=A, B=B, W=W, costs=tuple(costs), R=R, theta=theta, x0=x0,
                          m=(NU,) * K, T=horizon, dt=dt, names=ids, bounds=bounds)
     return GameSpec(ids=ids, game=game, x_offset=x_off, constraints=tuple(cons))
+
+
+@functools.lru_cache(maxsize=1024)
+def _shared(kind: type, *args, **kwargs):
+    """``kind(*args, **kwargs)``, one object for equal (hashable) arguments: the terms and
+    constraints are frozen, and a scene's players come back plan after plan with the same road
+    edges, proximity and spacing pairs and speed bounds (built and validated once)."""
+    return kind(*args, **kwargs)
+
+
+def _term(kind: type, *args, **kwargs):
+    """``kind(*args, **kwargs)``: shared across plans (``_shared``) when every argument is
+    hashable, built anew otherwise (a lateral frame's arrays)."""
+    try:
+        hash((args, tuple(kwargs.values())))
+    except TypeError:
+        return kind(*args, **kwargs)
+    return _shared(kind, *args, **kwargs)
+
+
+@functools.lru_cache(maxsize=64)
+def _dynamics(K: int, dt: float, accel_std: tuple, lat_accel_std: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A [4K, 4K], B [4K, 2K], W [4K, 4K]) of K agents, step dt [s], noise stds [m/s2] per agent
+    (``models.dynamics.joint_matrices``, ``velocity_noise``), read-only: the plans of a scene share
+    them."""
+    A, B = joint_matrices(K, dt)
+    W = velocity_noise(K, dt, list(accel_std), list(lat_accel_std))
+    for a in (A, B, W):
+        a.setflags(write=False)
+    return A, B, W
 
 
 def _framed(frame: dict, framed: list[bool]) -> dict:
@@ -328,14 +362,15 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
     current value to -decel at ``jerk`` [m/s3], the leader keeps its speed. The first term closes
     the deficit linearly over t_rec; the second keeps the constraint feasible where even that
     response cannot (the first steps after a cut-in, while the gap still shrinks)."""
-    t = np.arange(T + 1) * dt
-    slack = np.zeros((T + 1, len(leaders)))
+    slack = None  # [T+1, K] once a leader needs one
     vf0 = max(float(x0[c.f + 2]), 0.0)
     xs = vs = None
     for k, (l, j) in enumerate(zip(leaders, c.leaders)):
-        y_f, y_l = (float(road.across_ramp(u.x, u.y)) if c.framed[k] else u.y for u in (f, l))
+        if f.x > l.x:
+            continue
         merge = l.id in accepted
-        if f.x > l.x or (not merge and lateral_clearance(y_f, y_l, f.width, l.width) >= c.lateral_gate):
+        y_f, y_l = (float(road.across_ramp(f.x, f.y)), float(road.across_ramp(l.x, l.y))) if c.framed[k] else (f.y, l.y)
+        if not merge and lateral_clearance(y_f, y_l, f.width, l.width) >= c.lateral_gate:
             continue
         gap0 = (x0[j] - x0[c.f]) - 0.5 * (c.len_f + c.len_l[k])
         vl = max(float(x0[j + 2]), 0.0)
@@ -353,10 +388,13 @@ def _with_recovery(c: Spacing, x0: np.ndarray, f: VehicleState, leaders: list[Ve
                 xs.append(x)
                 vs.append(v)
             xs, vs = np.array(xs), np.array(vs)
+        t = np.arange(T + 1) * dt
         h_ref = c.required(vs, vl)[0] - (gap0 + vl * t - xs)
+        if slack is None:
+            slack = np.zeros((T + 1, len(leaders)))
         t_close = np.maximum(0.0, t - hold_s) if merge else t
         slack[:, k] = np.maximum(np.maximum(h0 * np.maximum(0.0, 1.0 - t_close / recovery_time), h_ref), 0.0)
-    return c if not np.any(slack) else replace(c, slack=slack)
+    return c if slack is None or not np.any(slack) else replace(c, slack=slack)
 
 
 def _bounds(agents: list[VehicleState], p: VehicleProfile, dt: float, prev_ay: dict,
