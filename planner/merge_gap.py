@@ -167,7 +167,7 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
                spacing: SpacingSettings | None = None) -> GapChoice:
     """The gap and the speed to merge with (module docstring); ``spacing``: the game's spacing
     constraints, which the gap must meet too (the ego as follower with ``settings.time_headway``, the
-    gap's follower with ``human_time_headway``). Pure; about 1 ms."""
+    gap's follower with ``human_time_headway``). Pure; a few ms (about 500 candidate motions)."""
     ego = state.by_id()[ego_id]
     v0 = max(float(ego.speed), 0.0) if math.isfinite(ego.speed) else 0.0
     lane = [v for v in state.vehicles if v.id != ego_id and abs(v.x - ego.x) <= settings.radius_m
