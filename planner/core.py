@@ -24,7 +24,7 @@ from riskgame.solvers.ileq import IleqResult, IleqSettings
 from riskgame.solvers.lq_game import LQGame
 
 from .game_builder import GameSpec, GameWeights, SpacingSettings, build_game
-from .merge_gap import GapChoice, MergeGapSettings, choose_gap, merging
+from .merge_gap import GapChoice, MergeGapSettings, choose_gap, lane_change_left, merging
 from .risk_scale import RiskScale, direction, game_theta, neutral_margin, scene_bound, user_theta
 from .shield import ShieldConfig, rss_params, shield_plan
 
@@ -376,9 +376,7 @@ def _merge_hold(state, ego_id, road, config, gate: GapChoice | None) -> float | 
     is not merging at an accepted gap."""
     if gate is None or not gate.go:
         return None
-    y_to, y_from, y = road.lane_y[config.target_lane], road.ramp_y, state.by_id()[ego_id].y
-    left = float(np.clip((y_to - y) / (y_to - y_from), 0.0, 1.0)) if y_to != y_from else 0.0
-    return config.merge_gap.lateral_time_s * left
+    return config.merge_gap.lateral_time_s * lane_change_left(road, config.target_lane, state.by_id()[ego_id].y)
 
 
 def _game_targets(state, ego_id, road, config, gate: GapChoice | None) -> tuple:

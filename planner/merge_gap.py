@@ -58,7 +58,7 @@ from riskgame.models.vehicle import VehicleProfile
 from .game_builder import SpacingSettings
 from .shield import RssParams, rear_travel, safe_longitudinal_distance
 
-__all__ = ["GapChoice", "MergeGapSettings", "choose_gap", "merging"]
+__all__ = ["GapChoice", "MergeGapSettings", "choose_gap", "lane_change_left", "merging"]
 
 _UNSEEN = ":unseen"  # id of the assumed car at the radius' edge behind the ego
 CLEAR_SHARE = 0.8  # share of the lane change after which the ego is laterally clear of the lane it leaves
@@ -116,6 +116,13 @@ class GapChoice:
 def merging(road: RoadModel, ego: VehicleState, target_lane: int | None) -> bool:
     """Is the ego on the ramp side with a target lane to merge into (the case this module decides)?"""
     return target_lane is not None and road.ramp_y is not None and road.on_ramp_side(ego.y)
+
+
+def lane_change_left(road: RoadModel, target_lane: int, y: float) -> float:
+    """Share in [0, 1] of a merge's lane change still to do at lateral position y [m]: 1 on the
+    ramp's centre, 0 on the target lane's (0 when the two coincide)."""
+    y_to, y_from = road.lane_y[target_lane], road.ramp_y
+    return float(np.clip((y_to - y) / (y_to - y_from), 0.0, 1.0)) if y_to != y_from else 0.0
 
 
 def _ego_motion(ego: VehicleState, v_c: np.ndarray, n: int, dt: float, vehicle: VehicleProfile,
@@ -183,7 +190,7 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
     t = np.arange(K) * dt
     # the lane change still to do: all of it from the ramp's centre, less once under way
     y_to, y_from = road.lane_y[target_lane], road.ramp_y
-    left = float(np.clip((y_to - ego.y) / (y_to - y_from), 0.1, 1.0)) if y_to != y_from else 1.0
+    left = max(lane_change_left(road, target_lane, ego.y), 0.1) if y_to != y_from else 1.0
     k_lat = int(round(settings.lateral_time_s * left / dt))
     v_lim = min(max([road.speed_limit] + [u.speed for u in lane[1:]]), vehicle.v_max)  # match the traffic's speed
     seen = [max(u.speed, 0.0) for u in lane[1:]]
