@@ -60,7 +60,9 @@ A dangerous pair that the ego must answer - a vehicle ahead of it, or one it mov
 into - makes the shield intervene:
 
 1. ``lane_change_abort``: the danger comes from the ego's lateral motion (the pair is laterally
-   safe on the abort path, not on the plan) and the vehicle is behind the ego or alongside it
+   safe on the abort path, not on the plan; against a vehicle that itself moves across toward the
+   ego, as in a two-sided merge into one lane, the abort path has more lateral room than the plan:
+   both must brake their lateral motion) and the vehicle is behind the ego or alongside it
    (bumper gap below ``s0``; behind a vehicle clearly ahead braking answers it): the lateral plan
    is replaced by a critically damped return to the centre of the lane the ego is leaving (on the
    on-ramp: its centre line), lateral acceleration within ``a_lat_comfort``, lateral jerk within
@@ -515,6 +517,13 @@ def _lat_margin(path: "_Path", ego_w, o: _Others, p: RssParams):
     return clearance - d_lat
 
 
+def _converging(path: "_Path", o: _Others) -> np.ndarray:
+    """[N] the vehicle moves across its lane toward the ego now (faster than ``LANE_KEEP_VY``)."""
+    both = path.on_ramp[0] & o.on_ramp[0]
+    dy = np.where(both, o.y_ramp[0] - path.y_ramp[0], o.y[0] - path.y[0])
+    return np.sign(dy) * o.vy_lane[0] < -LANE_KEEP_VY
+
+
 def _lon_margin(xe, vxe, ego_len, o: _Others, p: RssParams):
     dx = o.x - xe[:, None]
     ahead = (dx >= 0) & ~o.behind
@@ -789,7 +798,8 @@ def _along_path_limited(t: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndar
                         a_now: float, profile: VehicleProfile, b_max: float):
     """(x, y, vx, vy) [K] whose speed along the path keeps the profile (module docstring: braking
     at most ``b_max``, change of acceleration within ``jerk_max``, the brake release of
-    ``release_decel`` at ``jerk_max``), the velocity scaled where it did not; positions integrated
+    ``release_decel`` at ``jerk_max``; v_x itself falls by at most ``b_max`` too, which a path
+    turning while braking at the limit would exceed), the velocity scaled where it did not; positions integrated
     again from the start (trapezoid, as the response's) where anything changed."""
     K = t.size
     if K < 2:
@@ -808,14 +818,18 @@ def _along_path_limited(t: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndar
         s_lo = min(max(s + lo * dt, 0.0), s_hi)
         s1 = math.hypot(vx_l[k + 1], vy_l[k + 1])
         target = min(max(s1, s_lo), s_hi)
+        if s1 > 1e-9:
+            dx, dy = vx_l[k + 1], vy_l[k + 1]
+        elif s > 1e-9:
+            dx, dy = vx_l[k], vy_l[k]
+        else:
+            dx, dy = 1.0, 0.0
+        f = target / math.hypot(dx, dy)
+        floor_x = vx_l[k] - b_max * dt  # braking at b_max along a turning path takes v_x down faster
+        if dx > 1e-9 and f * dx < floor_x and floor_x * math.hypot(dx, dy) / dx <= s_hi:
+            f = floor_x / dx
+            target = f * math.hypot(dx, dy)
         if target != s1:
-            if s1 > 1e-9:
-                dx, dy = vx_l[k + 1], vy_l[k + 1]
-            elif s > 1e-9:
-                dx, dy = vx_l[k], vy_l[k]
-            else:
-                dx, dy = 1.0, 0.0
-            f = target / math.hypot(dx, dy)
             vx_l[k + 1], vy_l[k + 1] = f * dx, f * dy
             changed = True
         a_prev = (target - s) / dt
@@ -880,7 +894,11 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
     if np.max(np.abs(ya - path.y)) > 0.1:  # the plan leaves its lane: would staying in it be safe?
         abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
         lat_abort = _lat_margin(abort_path.cut(slice(None, K)), ego.width, _cut(o, slice(None, K)), p)
-        lat_caused = (chk.lat_margin < 0) & (lat_abort >= 0)
+        # the plan's lateral motion causes the danger when the abort is laterally safe; against a
+        # car that itself moves across toward the ego (a two-sided merge into the same lane) both
+        # must brake their lateral motion, so the abort is taken wherever it has more lateral room
+        converging = _converging(path, o)[None, :] & (lat_abort > chk.lat_margin)
+        lat_caused = (chk.lat_margin < 0) & ((lat_abort >= 0) | converging)
     answer = chk.ahead | lat_caused
     danger = chk.dangerous & answer
     if not danger.any():

@@ -676,3 +676,76 @@ def test_following_the_ramp_s_bend_ahead_of_a_follower_is_not_a_lane_change_to_a
         plan = plan_of(along(xs, ys, x0, 18.0))
         out = shield_plan(plan, state, RAMP_ROAD)
         assert not out.shield.intervened, (x0, out.shield)
+
+
+# --------------------------------------------------------------- a two-sided merge into one lane
+def continue_across(x, y0, vy0, y1, v, n=30):
+    """A plan that goes on across from (y0, lateral speed vy0 > 0) into the lane centre y1 (cubic
+    Hermite, the lateral speed brought to 0 there) at speed v along x."""
+    d = 2.0 * (y1 - y0) / vy0
+    pts = []
+    for k in range(1, n + 1):
+        s = min(k * DT, d) / d
+        y = (2 * s ** 3 - 3 * s ** 2 + 1) * y0 + (s ** 3 - 2 * s ** 2 + s) * d * vy0 + (3 * s ** 2 - 2 * s ** 3) * y1
+        vy = 6 * (s - s * s) * (y1 - y0) / d + (3 * s * s - 4 * s + 1) * vy0 if s < 1 else 0.0
+        pts.append(TrajectoryPoint(t=k * DT, x=x + v * k * DT, y=y, speed=math.hypot(v, vy), heading=math.atan2(vy, v)))
+    return tuple(pts)
+
+
+MERGE_LONG = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=400.0, speed_limit=30.0)
+
+
+def test_a_car_cutting_into_the_target_lane_from_the_far_side_aborts_the_merge():
+    """The ego is merging from the acceleration lane into lane 0 (y -3.6, 1 m/s across); a faster
+    car 8 m behind in lane 1 changes into lane 0 at 1.5 m/s. Neither the plan nor the abort is
+    laterally safe against it, but the abort has more room: the ego must brake its lateral motion
+    (both must), not go on across and only brake (ramp-leader, dense background, seed 9: that
+    contact, with a ramp speed floor since reverted)."""
+    vy = 1.0
+    ego = car("ego", 100.0, -3.6, math.hypot(15.0, vy), heading=math.atan2(vy, 15.0), role="ego")
+    h2 = car("h2", 92.0, 1.6, math.hypot(22.0, 1.5), heading=-math.atan2(1.5, 22.0))
+    plan = plan_of(continue_across(100.0, -3.6, vy, -1.6, 15.0))
+    out = shield_plan(plan, world(ego, h2), MERGE_LONG)
+    assert out.shield.intervened and out.shield.rule == "lane_change_abort" and out.shield.against == "h2"
+    ys = np.array([p.y for p in out.trajectory])
+    assert ys.max() < -3.6 + 0.4 and ys[-1] < -4.3  # braked across within 0.4 m, then back onto the lane
+    # the same car keeping lane 1 is no reason to abort
+    keeping = shield_plan(plan, world(ego, car("h2", 92.0, 1.6, 22.0)), MERGE_LONG)
+    assert not keeping.shield.intervened
+
+
+def _two_sided_merge(y0: float, dx: float, vy_other: float, steps: int = 40) -> float:
+    """The ego merges from y0 (1 m/s across, 15 m/s) and replans every step, each plan going on
+    into lane 0 and passed through the shield, the car following the plan's first step; h2, 22 m/s,
+    ``dx`` along x from the ego in lane 1, changes into lane 0 at ``vy_other`` (< 0) and keeps it.
+    Returns the least side-to-side clearance [m] of the two boxes while they overlap along x."""
+    from riskgame.planner.core import executed_lat_accel
+
+    ego = car("ego", 100.0, y0, math.hypot(15.0, 1.0), heading=math.atan2(1.0, 15.0), role="ego")
+    hx, hy, ay, least = 100.0 + dx, 1.6, 0.0, np.inf
+    for k in range(steps):
+        t = k * DT
+        hvy = vy_other if hy > -1.6 else 0.0
+        state = world(ego, car("h2", hx, hy, math.hypot(22.0, hvy), heading=math.atan2(hvy, 22.0)), time=t)
+        vx, vy = ego.speed * math.cos(ego.heading), ego.speed * math.sin(ego.heading)
+        pts = continue_across(ego.x, ego.y, max(vy, 0.3), -1.6, vx) if ego.y < -1.7 else cruise(ego.x, ego.y, vx)
+        plan = Plan(world="w", ego="ego", step=k, time=t, dt=DT, trajectory=tuple(
+            TrajectoryPoint(t=t + p.t, x=p.x, y=p.y, speed=p.speed, heading=p.heading) for p in pts))
+        out = shield_plan(plan, state, MERGE_LONG, a_lat_now=ay)
+        ay = executed_lat_accel(out, state)
+        p0 = out.trajectory[0]
+        ego = car("ego", p0.x, p0.y, p0.speed, heading=p0.heading, accel=(p0.speed - ego.speed) / DT, role="ego")
+        hx, hy = hx + 22.0 * DT, max(-1.6, hy + hvy * DT)
+        if abs(hx - ego.x) < 0.5 * (ego.length + 5.0):
+            least = min(least, abs(hy - ego.y) - 0.5 * (ego.width + 1.8))
+    return least
+
+
+@pytest.mark.parametrize("y0", [-3.6, -3.2, -2.8])
+@pytest.mark.parametrize("dx", [-10.0, -8.0, -6.0, -4.0, -2.0, 0.0])
+@pytest.mark.parametrize("vy_other", [-1.0, -1.5])
+def test_a_two_sided_merge_replanned_every_step_keeps_the_boxes_apart(y0, dx, vy_other):
+    """Closed loop over the shield alone: whatever the plan wants, the two never touch while
+    alongside (SUMO's default lateral speed of a lane change is 1 m/s; 1.5 for a margin). Before
+    the abort took the converging case, 11 of these 36 cases touched (down to -1.2 m)."""
+    assert _two_sided_merge(y0, dx, vy_other) > 0.0
