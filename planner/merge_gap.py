@@ -40,6 +40,11 @@ target lane (and the speed ``v_c``). Otherwise it *holds*: the game keeps it in 
 (the acceleration lane's centre) and tracks ``v_c``, which brings it to the gap. If no gap fits
 before the end, it holds at the speed of the target lane's slowest car nearby (or its own) and
 the shield's ramp-end check stops it at the end, where the check keeps running every step.
+On the ramp proper (before the acceleration lane) every speed it tracks, chosen or held, is at
+least ``ramp_floor_share`` of the ramp's limit, in the candidate motions too: there the ego cannot
+merge and a car behind it on the ramp cannot pass, so the drop back to a gap happens on the
+acceleration lane (crawling on the ramp, the ego brought ramp followers to a time to collision of
+2-2.7 s: safety grid, ramp-follower).
 
 Units SI ([m], [s], [m/s], [m/s2]); x along the road (``models/road.py``).
 """
@@ -58,7 +63,7 @@ from riskgame.models.vehicle import VehicleProfile
 from .game_builder import SpacingSettings
 from .shield import RssParams, rear_travel, safe_longitudinal_distance
 
-__all__ = ["GapChoice", "MergeGapSettings", "choose_gap", "lane_change_left", "merging"]
+__all__ = ["GapChoice", "MergeGapSettings", "choose_gap", "lane_change_left", "merging", "ramp_goal"]
 
 _UNSEEN = ":unseen"  # id of the assumed car at the radius' edge behind the ego
 CLEAR_SHARE = 0.8  # share of the lane change after which the ego is laterally clear of the lane it leaves
@@ -83,6 +88,9 @@ class MergeGapSettings:
     #   the gap's flow): a fit at the margin is lost to the first disturbance
     keep_s: float = 1.0  # [s] the previous gap is kept while it fits at most this much later than the best
     radius_m: float = 200.0  # [m] target-lane cars farther along x are not considered
+    ramp_floor_share: float = 0.5  # share of the ramp's speed limit the ego keeps at least on the
+    #   ramp proper (before the acceleration lane, where it cannot merge and a car behind it on the
+    #   ramp has nowhere to go): the drop back to a gap is done on the acceleration lane
     time_headway: float = 1.0  # [s] the time gap to its new leader the ego accepts as it merges (a
     #   human's, SpacingSettings.human_time_headway); the game then reopens its own time_headway
     #   (game_builder.merge_recovery) once the lane change is done
@@ -95,6 +103,8 @@ class MergeGapSettings:
                 raise ValueError(f"merge gap: {name} must be a positive finite number, got {v!r}")
         if not (isinstance(self.speeds, int) and self.speeds >= 2):
             raise ValueError(f"merge gap: speeds must be an integer >= 2, got {self.speeds!r}")
+        if not (math.isfinite(self.ramp_floor_share) and 0.0 <= self.ramp_floor_share <= 1.0):
+            raise ValueError(f"merge gap: ramp_floor_share must be in [0, 1], got {self.ramp_floor_share!r}")
         if not (math.isfinite(self.keep_s) and self.keep_s >= 0):
             raise ValueError(f"merge gap: keep_s must be non-negative, got {self.keep_s!r}")
 
@@ -127,12 +137,14 @@ def lane_change_left(road: RoadModel, target_lane: int, y: float) -> float:
 
 def _ego_motion(ego: VehicleState, v_c: np.ndarray, n: int, dt: float, vehicle: VehicleProfile,
                 road: RoadModel, k_switch: np.ndarray | None = None,
-                v_after: float = 0.0, tau: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                v_after: float = 0.0, tau: float | None = None,
+                floor_share: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """x [C, n+1] and speed [C, n+1] of the ego changing its speed to each v_c [C], exact per step
     of dt: its acceleration moves from the current one toward what reaches the goal speed within
     ``a_max`` (faster) or ``b_comfort`` (slower) without overshoot and no faster than a first-order
     response of time constant ``tau`` [s] (dv / tau; None: no such limit), at most ``jerk_comfort`` per second (as the
-    game plans), the speed capped at the ramp's limit before the acceleration lane. ``k_switch`` [C]:
+    game plans), the goal speed before the acceleration lane within [``floor_share``, 1] times the
+    ramp's limit. ``k_switch`` [C]:
     from that step on the goal is ``v_after`` (drop back or catch up at v_c, then match the
     traffic's speed); None: v_c throughout."""
     C = v_c.size
@@ -141,12 +153,12 @@ def _ego_motion(ego: VehicleState, v_c: np.ndarray, n: int, dt: float, vehicle: 
     x[:, 0] = ego.x
     v[:, 0] = max(float(ego.speed), 0.0) if math.isfinite(ego.speed) else 0.0
     a = np.full(C, float(ego.accel) if math.isfinite(ego.accel) else 0.0)
-    cap_ramp = road.ramp_speed_limit if road.ramp_speed_limit is not None and road.acc_start_x is not None else None
+    cap_ramp = _ramp_cap(road)
     dj = vehicle.jerk_comfort * dt
     for k in range(n):
         goal = v_c if k_switch is None else np.where(k >= k_switch, v_after, v_c)
         if cap_ramp is not None:
-            goal = np.where(x[:, k] < road.acc_start_x, np.minimum(goal, cap_ramp), goal)
+            goal = np.where(x[:, k] < road.acc_start_x, np.clip(goal, floor_share * cap_ramp, cap_ramp), goal)
         # the acceleration that reaches the goal speed without overshoot given the jerk bound
         dv = goal - v[:, k]
         want = np.sqrt(2.0 * vehicle.jerk_comfort * np.abs(dv))
@@ -158,6 +170,20 @@ def _ego_motion(ego: VehicleState, v_c: np.ndarray, n: int, dt: float, vehicle: 
         v[:, k + 1] = np.maximum(v[:, k] + a * dt, 0.0)
         x[:, k + 1] = x[:, k] + 0.5 * (v[:, k] + v[:, k + 1]) * dt
     return x, v
+
+
+def _ramp_cap(road: RoadModel) -> float | None:
+    """The ramp's speed limit [m/s] when the road has a ramp proper before its acceleration lane."""
+    return road.ramp_speed_limit if road.ramp_speed_limit is not None and road.acc_start_x is not None else None
+
+
+def ramp_goal(road: RoadModel, x: float, v_goal: float, floor_share: float) -> float:
+    """The speed [m/s] to track at x [m] for a goal of v_goal: before the acceleration lane at
+    least floor_share times the ramp's speed limit, elsewhere v_goal (the game keeps the limit)."""
+    cap = _ramp_cap(road)
+    if cap is None or x >= road.acc_start_x:
+        return v_goal
+    return max(v_goal, floor_share * cap)
 
 
 def _spacing_need(v_f, v_l, sp: SpacingSettings | None, time_headway: float):
@@ -205,7 +231,7 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
     v_c = np.concatenate([v_one] + [v_two] * (len(k_sw) - 1))
     k_switch = np.concatenate([np.full(v_one.size, k_sw[0])] + [np.full(v_two.size, k) for k in k_sw[1:]])
     xs, vs = _ego_motion(ego, v_c, K - 1 + k_lat, dt, vehicle, road, k_switch, v_flow,
-                         settings.speed_response_s)  # [C, K + k_lat]
+                         settings.speed_response_s, settings.ramp_floor_share)  # [C, K + k_lat]
     te = np.arange(K + k_lat) * dt
     x_e = xs[:, :K]
     k_clear = int(round(CLEAR_SHARE * k_lat))
@@ -257,7 +283,8 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
             best = (t_fit, neg_spare, dv, g, c)
     if best is None:
         slow = [max(u.speed, 0.0) for u in lane if abs(u.x - ego.x) <= 50.0]
-        return GapChoice(go=False, v_ref=float(min([v0] + slow)), gap=(None, None), fit_in_s=math.inf)
+        v_hold = ramp_goal(road, ego.x, float(min([v0] + slow)), settings.ramp_floor_share)
+        return GapChoice(go=False, v_ref=v_hold, gap=(None, None), fit_in_s=math.inf)
     if previous is not None:
         ids = [(_id(f), _id(l)) for f, l in gaps]
         for fit in fits:
@@ -266,7 +293,8 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
                 break
     t_fit, _, _, g, c = best
     f, l = gaps[g]
-    return GapChoice(go=bool(t_fit == 0.0), v_ref=float(v_c[c]), gap=(_id(f), _id(l)), fit_in_s=float(t_fit))
+    v_ref = ramp_goal(road, ego.x, float(v_c[c]), settings.ramp_floor_share)
+    return GapChoice(go=bool(t_fit == 0.0), v_ref=v_ref, gap=(_id(f), _id(l)), fit_in_s=float(t_fit))
 
 
 def _id(v: VehicleState | None) -> str | None:

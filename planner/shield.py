@@ -62,7 +62,8 @@ into - makes the shield intervene:
 1. ``lane_change_abort``: the danger comes from the ego's lateral motion (the pair is laterally
    safe on the abort path, not on the plan; against a vehicle that itself moves across toward the
    ego, as in a two-sided merge into one lane, the abort path has more lateral room than the plan:
-   both must brake their lateral motion) and the vehicle is behind the ego or alongside it
+   both must brake their lateral motion; where the comfort abort would still touch it as
+   predicted, the abort uses ``a_lat_max``) and the vehicle is behind the ego or alongside it
    (bumper gap below ``s0``; behind a vehicle clearly ahead braking answers it): the lateral plan
    is replaced by a critically damped return to the centre of the lane the ego is leaving (on the
    on-ramp: its centre line), lateral acceleration within ``a_lat_comfort``, lateral jerk within
@@ -524,6 +525,14 @@ def _converging(path: "_Path", o: _Others) -> np.ndarray:
     return np.sign(dy) * o.vy_lane[0] < -LANE_KEEP_VY
 
 
+def _touches(path: "_Path", o: _Others, j: int, ego, mu: float) -> bool:
+    """Do the ego's box on ``path`` and vehicle j's as predicted come within ``mu`` [m] side to
+    side at a step where they overlap along x (headings ignored)?"""
+    along = np.abs(o.x[:, j] - path.x) < 0.5 * (ego.length + o.length[j])
+    side = np.abs(o.y[:, j] - path.y) - 0.5 * (ego.width + o.width[j])
+    return bool(np.any(along & (side < mu)))
+
+
 def _lon_margin(xe, vxe, ego_len, o: _Others, p: RssParams):
     dx = o.x - xe[:, None]
     ahead = (dx >= 0) & ~o.behind
@@ -889,16 +898,18 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         return _with(plan, ShieldReport(intervened=False, min_margin_m=_min_margin(chk, chk.ahead)))
     lat_caused = np.zeros_like(chk.ahead)
     abort_path = None
-    ya, vya = _lateral_return(path, *_abort_target(path, road, ego_profile.a_lat_comfort), config.abort_omega,
-                              ego_profile.a_lat_comfort, RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
+    target = _abort_target(path, road, ego_profile.a_lat_comfort)
+    ya, vya = _lateral_return(path, *target, config.abort_omega, ego_profile.a_lat_comfort,
+                              RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
+    converging = _converging(path, o)
     if np.max(np.abs(ya - path.y)) > 0.1:  # the plan leaves its lane: would staying in it be safe?
         abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
         lat_abort = _lat_margin(abort_path.cut(slice(None, K)), ego.width, _cut(o, slice(None, K)), p)
         # the plan's lateral motion causes the danger when the abort is laterally safe; against a
         # car that itself moves across toward the ego (a two-sided merge into the same lane) both
         # must brake their lateral motion, so the abort is taken wherever it has more lateral room
-        converging = _converging(path, o)[None, :] & (lat_abort > chk.lat_margin)
-        lat_caused = (chk.lat_margin < 0) & ((lat_abort >= 0) | converging)
+        more_room = converging[None, :] & (lat_abort > chk.lat_margin)
+        lat_caused = (chk.lat_margin < 0) & ((lat_abort >= 0) | more_room)
     answer = chk.ahead | lat_caused
     danger = chk.dangerous & answer
     if not danger.any():
@@ -913,6 +924,12 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         cand = np.flatnonzero(abort[k])
         j = int(cand[np.argmin(chk.margin[k, cand])])
         rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
+        if converging[j] and _touches(abort_path.cut(slice(None, K)), _cut(o, slice(None, K)), j, ego, p.mu):
+            # the comfort abort would still touch a car cutting across (boxes as predicted, within
+            # mu): brake the lateral motion with all the profile has (a_lat_max)
+            ya, vya = _lateral_return(path, *target, config.abort_omega, ego_profile.a_lat_max,
+                                      RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
+            lateral = _path(path.t, path.x, ya, path.vx, vya, road)
     lat_unsafe = _lat_margin(lateral, ego.width, o, p) < 0
     x, vx, braked_for, brake, ok = _longitudinal_response(lateral, o, lat_unsafe, ego, ego.accel, p, ego_profile,
                                                           config)

@@ -197,3 +197,23 @@ def test_a_merge_s_accepted_deficit_is_held_through_the_lane_change_then_closed(
     np.testing.assert_allclose(sigma[closing], h0 * (1.0 - (t[closing] - 2.0) / sp.recovery_time), atol=1e-9)
     # not merging: the car a lane away is not the ego's leader yet, so no deficit is accepted
     assert _merge_game(None).constraints[0][0].slack is None
+
+
+def test_on_the_ramp_proper_the_ego_keeps_a_share_of_the_ramp_s_limit():
+    """A slow target lane (5 m/s, a car every 12 m) would have the ego crawl at 5 m/s already on the
+    ramp, where it cannot merge and a car behind it cannot pass; it keeps half the ramp's limit
+    there, and drops to the lane's speed on the acceleration lane."""
+    road = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=400.0, speed_limit=25.0,
+                     ramp_shape=((100.0, -20.0), (200.0, -4.8)), ramp_speed_limit=20.0)
+    assert road.acc_start_x == pytest.approx(200.0)
+    queue = [_v(f"h{i}", 130.0 + 12.0 * i, -1.6, 5.0) for i in range(45)]
+    on_ramp = _state(150.0, 16.0, queue, ego_y=-12.4)
+    crawl = choose_gap(on_ramp, "ego", road, 0, P, CAR, MergeGapSettings(ramp_floor_share=0.0))
+    kept = choose_gap(on_ramp, "ego", road, 0, P, CAR)
+    assert not kept.go and crawl.v_ref < 10.0 <= kept.v_ref
+    on_lane = _state(300.0, 16.0, [_v(f"h{i}", 130.0 + 12.0 * i, -1.6, 5.0) for i in range(45)])
+    assert choose_gap(on_lane, "ego", road, 0, P, CAR).v_ref < 10.0  # on the acceleration lane: no floor
+    # the candidate motions keep the floor until the acceleration lane, then go for their goal
+    e = on_ramp.by_id()["ego"]
+    xs, vs = _ego_motion(e, np.array([0.0]), 120, 0.1, CAR, road, tau=1.5, floor_share=0.5)
+    assert vs[0, xs[0] < 200.0].min() >= 10.0 - 1e-9 and vs[0, -1] < 5.0

@@ -743,9 +743,30 @@ def _two_sided_merge(y0: float, dx: float, vy_other: float, steps: int = 40) -> 
 
 @pytest.mark.parametrize("y0", [-3.6, -3.2, -2.8])
 @pytest.mark.parametrize("dx", [-10.0, -8.0, -6.0, -4.0, -2.0, 0.0])
-@pytest.mark.parametrize("vy_other", [-1.0, -1.5])
+@pytest.mark.parametrize("vy_other", [-1.0, -1.5, -2.0])
 def test_a_two_sided_merge_replanned_every_step_keeps_the_boxes_apart(y0, dx, vy_other):
     """Closed loop over the shield alone: whatever the plan wants, the two never touch while
-    alongside (SUMO's default lateral speed of a lane change is 1 m/s; 1.5 for a margin). Before
-    the abort took the converging case, 11 of these 36 cases touched (down to -1.2 m)."""
+    alongside (SUMO's default lateral speed of a lane change is 1 m/s; up to twice that here).
+    Before the abort took the converging case, 9 of the 36 cases at 1 and 1.5 m/s touched; at
+    2 m/s the comfort abort alone left 3 of 18 touching (the emergency abort at a_lat_max mends
+    them)."""
     assert _two_sided_merge(y0, dx, vy_other) > 0.0
+
+
+def test_an_abort_against_a_car_cutting_across_fast_brakes_laterally_within_the_profile():
+    """2 m from the ramp's centre, a car 6 m behind crossing at 2 m/s: the comfort abort would
+    still touch it as predicted, so the abort brakes harder than a_lat_comfort, within a_lat_max
+    and the lateral jerk bound; against 1 m/s the comfort abort keeps clear and is used."""
+    vy = 1.0
+    ego = car("ego", 100.0, -2.8, math.hypot(15.0, vy), heading=math.atan2(vy, 15.0), role="ego")
+    plan = plan_of(continue_across(100.0, -2.8, vy, -1.6, 15.0))
+    peaks = {}
+    for cross in (1.0, 2.0):
+        state = world(ego, car("h2", 94.0, 1.6, math.hypot(22.0, cross), heading=-math.atan2(cross, 22.0)))
+        out = shield_plan(plan, state, MERGE_LONG)
+        assert out.shield.rule == "lane_change_abort" and out.shield.against == "h2"
+        _, _, _, ay = kinematics(state, out)
+        assert np.max(np.abs(ay)) <= CAR.a_lat_max + 1e-9
+        assert np.max(np.abs(np.diff(ay))) / DT <= RELEASE_MARGIN * CAR.jerk_max + 1e-6
+        peaks[cross] = np.max(np.abs(ay))
+    assert peaks[1.0] <= CAR.a_lat_comfort + 1e-9 < peaks[2.0]
