@@ -40,11 +40,14 @@ target lane (and the speed ``v_c``). Otherwise it *holds*: the game keeps it in 
 (the acceleration lane's centre) and tracks ``v_c``, which brings it to the gap. If no gap fits
 before the end, it holds at the speed of the target lane's slowest car nearby (or its own) and
 the shield's ramp-end check stops it at the end, where the check keeps running every step.
-On the ramp proper (before the acceleration lane) every speed it tracks, chosen or held, is at
-least ``ramp_floor_share`` of the ramp's limit, in the candidate motions too: there the ego cannot
-merge and a car behind it on the ramp cannot pass, so the drop back to a gap happens on the
-acceleration lane (crawling on the ramp, the ego brought ramp followers to a time to collision of
-2-2.7 s: safety grid, ramp-follower).
+With a car behind it on the ramp side (within ``radius_m``), every speed the ego tracks on the
+ramp proper (before the acceleration lane), chosen or held, is at least ``ramp_floor_share`` of
+the ramp's limit, in the candidate motions too: there the ego cannot merge and the car behind it
+cannot pass, so the drop back to a gap happens on the acceleration lane (crawling on the ramp,
+the ego brought ramp followers to a time to collision of 2-2.7 s: safety grid, ramp-follower).
+Without one the ego may slow on the ramp itself, which lets a fast lane's cars pass sooner
+(measured: the floor for every merge cost the merge scene's fast-aggressive runs up to 3 m/s of
+mean speed).
 
 Units SI ([m], [s], [m/s], [m/s2]); x along the road (``models/road.py``).
 """
@@ -89,8 +92,9 @@ class MergeGapSettings:
     keep_s: float = 1.0  # [s] the previous gap is kept while it fits at most this much later than the best
     radius_m: float = 200.0  # [m] target-lane cars farther along x are not considered
     ramp_floor_share: float = 0.5  # share of the ramp's speed limit the ego keeps at least on the
-    #   ramp proper (before the acceleration lane, where it cannot merge and a car behind it on the
-    #   ramp has nowhere to go): the drop back to a gap is done on the acceleration lane
+    #   ramp proper while a car follows it on the ramp side within radius_m (before the acceleration
+    #   lane the ego cannot merge and that car cannot pass): the drop back to a gap is then done on
+    #   the acceleration lane
     time_headway: float = 1.0  # [s] the time gap to its new leader the ego accepts as it merges (a
     #   human's, SpacingSettings.human_time_headway); the game then reopens its own time_headway
     #   (game_builder.merge_recovery) once the lane change is done
@@ -186,6 +190,13 @@ def ramp_goal(road: RoadModel, x: float, v_goal: float, floor_share: float) -> f
     return max(v_goal, floor_share * cap)
 
 
+def _followed_on_ramp(state: WorldState, ego: VehicleState, road: RoadModel, radius_m: float) -> bool:
+    """Is a vehicle behind the ego on the ramp side (the ramp or its acceleration lane) within
+    ``radius_m`` along x?"""
+    return any(v.id != ego.id and math.isfinite(v.x) and math.isfinite(v.y) and road.on_ramp_side(v.y)
+               and 0.0 < ego.x - v.x <= radius_m for v in state.vehicles)
+
+
 def _spacing_need(v_f, v_l, sp: SpacingSettings | None, time_headway: float):
     """The game's spacing ``s0 + T_h v_f + max(0, (v_f^2 - v_l^2) / (2 b))`` [m] (0 without one)."""
     if sp is None:
@@ -230,8 +241,9 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
     v_two = v_two[np.abs(v_two - v_flow) > 0.5]
     v_c = np.concatenate([v_one] + [v_two] * (len(k_sw) - 1))
     k_switch = np.concatenate([np.full(v_one.size, k_sw[0])] + [np.full(v_two.size, k) for k in k_sw[1:]])
+    floor = settings.ramp_floor_share if _followed_on_ramp(state, ego, road, settings.radius_m) else 0.0
     xs, vs = _ego_motion(ego, v_c, K - 1 + k_lat, dt, vehicle, road, k_switch, v_flow,
-                         settings.speed_response_s, settings.ramp_floor_share)  # [C, K + k_lat]
+                         settings.speed_response_s, floor)  # [C, K + k_lat]
     te = np.arange(K + k_lat) * dt
     x_e = xs[:, :K]
     k_clear = int(round(CLEAR_SHARE * k_lat))
@@ -283,7 +295,7 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
             best = (t_fit, neg_spare, dv, g, c)
     if best is None:
         slow = [max(u.speed, 0.0) for u in lane if abs(u.x - ego.x) <= 50.0]
-        v_hold = ramp_goal(road, ego.x, float(min([v0] + slow)), settings.ramp_floor_share)
+        v_hold = ramp_goal(road, ego.x, float(min([v0] + slow)), floor)
         return GapChoice(go=False, v_ref=v_hold, gap=(None, None), fit_in_s=math.inf)
     if previous is not None:
         ids = [(_id(f), _id(l)) for f, l in gaps]
@@ -293,7 +305,7 @@ def choose_gap(state: WorldState, ego_id: str, road: RoadModel, target_lane: int
                 break
     t_fit, _, _, g, c = best
     f, l = gaps[g]
-    v_ref = ramp_goal(road, ego.x, float(v_c[c]), settings.ramp_floor_share)
+    v_ref = ramp_goal(road, ego.x, float(v_c[c]), floor)
     return GapChoice(go=bool(t_fit == 0.0), v_ref=v_ref, gap=(_id(f), _id(l)), fit_in_s=float(t_fit))
 
 

@@ -201,16 +201,20 @@ def test_a_merge_s_accepted_deficit_is_held_through_the_lane_change_then_closed(
 
 def test_on_the_ramp_proper_the_ego_keeps_a_share_of_the_ramp_s_limit():
     """A slow target lane (5 m/s, a car every 12 m) would have the ego crawl at 5 m/s already on the
-    ramp, where it cannot merge and a car behind it cannot pass; it keeps half the ramp's limit
-    there, and drops to the lane's speed on the acceleration lane."""
+    ramp, where it cannot merge and the car behind it on the ramp cannot pass; it keeps half the
+    ramp's limit there, and drops to the lane's speed on the acceleration lane. Without a car
+    behind it on the ramp it may slow there."""
     road = RoadModel(lane_y=(-1.6, 1.6), lane_width=3.2, ramp_y=-4.8, ramp_end_x=400.0, speed_limit=25.0,
                      ramp_shape=((100.0, -20.0), (200.0, -4.8)), ramp_speed_limit=20.0)
     assert road.acc_start_x == pytest.approx(200.0)
     queue = [_v(f"h{i}", 130.0 + 12.0 * i, -1.6, 5.0) for i in range(45)]
-    on_ramp = _state(150.0, 16.0, queue, ego_y=-12.4)
+    follower = _v("f", 120.0, -16.0, 16.0)  # on the ramp, 30 m behind
+    on_ramp = _state(150.0, 16.0, queue + [follower], ego_y=-12.4)
     crawl = choose_gap(on_ramp, "ego", road, 0, P, CAR, MergeGapSettings(ramp_floor_share=0.0))
     kept = choose_gap(on_ramp, "ego", road, 0, P, CAR)
     assert not kept.go and crawl.v_ref < 10.0 <= kept.v_ref
+    alone = choose_gap(_state(150.0, 16.0, queue, ego_y=-12.4), "ego", road, 0, P, CAR)
+    assert alone.v_ref < 10.0
     on_lane = _state(300.0, 16.0, [_v(f"h{i}", 130.0 + 12.0 * i, -1.6, 5.0) for i in range(45)])
     assert choose_gap(on_lane, "ego", road, 0, P, CAR).v_ref < 10.0  # on the acceleration lane: no floor
     # the candidate motions keep the floor until the acceleration lane, then go for their goal
