@@ -60,8 +60,9 @@ A dangerous pair that the ego must answer - a vehicle ahead of it, or one it mov
 into - makes the shield intervene:
 
 1. ``lane_change_abort``: the danger comes from the ego's lateral motion (the pair is laterally
-   safe on the abort path, not on the plan; against a vehicle that itself moves across toward the
-   ego, as in a two-sided merge into one lane, the abort path has more lateral room than the plan:
+   safe on the abort path, not on the plan; against a vehicle alongside (bumper gap below ``s0``)
+   that itself moves across toward the ego, as in a two-sided merge into one lane, the abort path
+   has more lateral room than the plan:
    both must brake their lateral motion; where the comfort abort would still touch it as
    predicted, the abort uses ``a_lat_max``) and the vehicle is behind the ego or alongside it
    (bumper gap below ``s0``; behind a vehicle clearly ahead braking answers it): the lateral plan
@@ -906,9 +907,10 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
         lat_abort = _lat_margin(abort_path.cut(slice(None, K)), ego.width, _cut(o, slice(None, K)), p)
         # the plan's lateral motion causes the danger when the abort is laterally safe; against a
-        # car that itself moves across toward the ego (a two-sided merge into the same lane) both
-        # must brake their lateral motion, so the abort is taken wherever it has more lateral room
-        more_room = converging[None, :] & (lat_abort > chk.lat_margin)
+        # car alongside that itself moves across toward the ego (a two-sided merge into the same
+        # space) both must brake their lateral motion, so the abort is taken wherever it has more
+        # lateral room (a car that will follow the ego in the lane is the rear car's to answer)
+        more_room = converging[None, :] & (chk.gap < p.s0) & (lat_abort > chk.lat_margin)
         lat_caused = (chk.lat_margin < 0) & ((lat_abort >= 0) | more_room)
     answer = chk.ahead | lat_caused
     danger = chk.dangerous & answer

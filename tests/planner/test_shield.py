@@ -770,3 +770,4 @@ def test_an_abort_against_a_car_cutting_across_fast_brakes_laterally_within_the_
         assert np.max(np.abs(np.diff(ay))) / DT <= RELEASE_MARGIN * CAR.jerk_max + 1e-6
         peaks[cross] = np.max(np.abs(ay))
     assert peaks[1.0] <= CAR.a_lat_comfort + 1e-9 < peaks[2.0]
+
