@@ -8,8 +8,7 @@ the merge gap choice, the comfort jerk and the shield changes but before the spe
 reproduced them to 1e-6; then once more by the exact along-path speed clamp of
 ``ControlBounds.clamp``, a behaviour change; then once more by the bounds along and across the
 path: the along-path rate, the brake release at jerk_max, the normal acceleration, the shield's
-along-path limit and the merge hold's stop speed, a behaviour change; then once more by the
-merge gap choice's speed floor on the ramp proper, a behaviour change of 2 merge plans) to within 1e-6 (m, m/s, rad,
+along-path limit and the merge hold's stop speed, a behaviour change) to within 1e-6 (m, m/s, rad,
 m/s2), with the same iteration
 counts, breakdown shrinks and shield decisions."""
 
