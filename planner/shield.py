@@ -63,8 +63,9 @@ into - makes the shield intervene:
    safe on the abort path, not on the plan; against a vehicle alongside (bumper gap below ``s0``)
    that itself moves across toward the ego, as in a two-sided merge into one lane, the abort path
    has more lateral room than the plan:
-   both must brake their lateral motion; where the comfort abort would still touch it as
-   predicted, the abort uses ``a_lat_max``) and the vehicle is behind the ego or alongside it
+   both must brake their lateral motion, unless the abort loses lateral room to another car
+   alongside; where the comfort abort would still touch it as predicted, the abort uses
+   ``a_lat_max`` instead of the ``a_lat_comfort`` below) and the vehicle is behind the ego or alongside it
    (bumper gap below ``s0``; behind a vehicle clearly ahead braking answers it): the lateral plan
    is replaced by a critically damped return to the centre of the lane the ego is leaving (on the
    on-ramp: its centre line), lateral acceleration within ``a_lat_comfort``, lateral jerk within
@@ -526,6 +527,14 @@ def _converging(path: "_Path", o: _Others) -> np.ndarray:
     return np.sign(dy) * o.vy_lane[0] < -LANE_KEEP_VY
 
 
+def _loses_room(chk: "ShieldCheck", lat_new: np.ndarray, s0: float, than: np.ndarray | None = None) -> bool:
+    """Is a lateral path, margins ``lat_new`` [K, N], laterally unsafe against a vehicle alongside
+    (bumper gap below ``s0``) at a step where the compared path (``than``, default the plan's) is
+    safer against it?"""
+    ref = chk.lat_margin if than is None else than
+    return bool(np.any((chk.gap < s0) & (lat_new < 0) & (lat_new < ref)))
+
+
 def _touches(path: "_Path", o: _Others, j: int, ego, mu: float) -> bool:
     """Do the ego's box on ``path`` and vehicle j's as predicted come within ``mu`` [m] side to
     side at a step where they overlap along x (headings ignored)?"""
@@ -808,8 +817,9 @@ def _along_path_limited(t: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndar
                         a_now: float, profile: VehicleProfile, b_max: float):
     """(x, y, vx, vy) [K] whose speed along the path keeps the profile (module docstring: braking
     at most ``b_max``, change of acceleration within ``jerk_max``, the brake release of
-    ``release_decel`` at ``jerk_max``; v_x itself falls by at most ``b_max`` too, which a path
-    turning while braking at the limit would exceed), the velocity scaled where it did not; positions integrated
+    ``release_decel`` at ``jerk_max``; v_x itself falls by at most ``b_max`` too where the speed
+    bound allows, which a path turning while braking at the limit would exceed), the velocity
+    scaled where it did not; positions integrated
     again from the start (trapezoid, as the response's) where anything changed."""
     K = t.size
     if K < 2:
@@ -910,7 +920,11 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         # car alongside that itself moves across toward the ego (a two-sided merge into the same
         # space) both must brake their lateral motion, so the abort is taken wherever it has more
         # lateral room (a car that will follow the ego in the lane is the rear car's to answer)
+        # (not when the abort would lose lateral room to a car alongside that the plan keeps clear
+        # of, e.g. one changing into the lane the ego leaves: then the plan and braking stand)
         more_room = converging[None, :] & (chk.gap < p.s0) & (lat_abort > chk.lat_margin)
+        if more_room.any() and _loses_room(chk, lat_abort, p.s0):
+            more_room[:] = False
         lat_caused = (chk.lat_margin < 0) & ((lat_abort >= 0) | more_room)
     answer = chk.ahead | lat_caused
     danger = chk.dangerous & answer
@@ -928,10 +942,14 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
         if converging[j] and _touches(abort_path.cut(slice(None, K)), _cut(o, slice(None, K)), j, ego, p.mu):
             # the comfort abort would still touch a car cutting across (boxes as predicted, within
-            # mu): brake the lateral motion with all the profile has (a_lat_max)
-            ya, vya = _lateral_return(path, *target, config.abort_omega, ego_profile.a_lat_max,
+            # mu): brake the lateral motion with all the profile has (a_lat_max), unless that
+            # loses lateral room to another car alongside
+            yh, vyh = _lateral_return(path, *target, config.abort_omega, ego_profile.a_lat_max,
                                       RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
-            lateral = _path(path.t, path.x, ya, path.vx, vya, road)
+            hard = _path(path.t, path.x, yh, path.vx, vyh, road)
+            lat_hard = _lat_margin(hard.cut(slice(None, K)), ego.width, _cut(o, slice(None, K)), p)
+            if not _loses_room(chk, lat_hard, p.s0, than=lat_abort):
+                lateral = hard
     lat_unsafe = _lat_margin(lateral, ego.width, o, p) < 0
     x, vx, braked_for, brake, ok = _longitudinal_response(lateral, o, lat_unsafe, ego, ego.accel, p, ego_profile,
                                                           config)

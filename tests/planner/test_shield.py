@@ -700,7 +700,7 @@ def test_a_car_cutting_into_the_target_lane_from_the_far_side_aborts_the_merge()
     car 8 m behind in lane 1 changes into lane 0 at 1.5 m/s. Neither the plan nor the abort is
     laterally safe against it, but the abort has more room: the ego must brake its lateral motion
     (both must), not go on across and only brake (ramp-leader, dense background, seed 9: that
-    contact, with a ramp speed floor since reverted)."""
+    contact, with an earlier ramp speed floor for every merge)."""
     vy = 1.0
     ego = car("ego", 100.0, -3.6, math.hypot(15.0, vy), heading=math.atan2(vy, 15.0), role="ego")
     h2 = car("h2", 92.0, 1.6, math.hypot(22.0, 1.5), heading=-math.atan2(1.5, 22.0))
@@ -771,3 +771,18 @@ def test_an_abort_against_a_car_cutting_across_fast_brakes_laterally_within_the_
         peaks[cross] = np.max(np.abs(ay))
     assert peaks[1.0] <= CAR.a_lat_comfort + 1e-9 < peaks[2.0]
 
+
+
+def test_the_two_sided_abort_does_not_steer_into_a_car_changing_into_the_lane_the_ego_leaves():
+    """Four lanes: the ego changes from lane 1 to lane 2 while A crosses from lane 3 into lane 2
+    beside it and B from lane 0 into lane 1 beside it. Aborting for A would steer the ego back into
+    B's way (the boxes 0.07 m apart, found in review): the plan stands and the ego brakes."""
+    road = RoadModel(lane_y=(-1.6, 1.6, 4.8, 8.0), lane_width=3.2, speed_limit=30.0)
+    ego = car("ego", 100.0, 2.4, math.hypot(15.0, 1.0), heading=math.atan2(1.0, 15.0), role="ego")
+    a = car("A", 98.0, 6.4, math.hypot(22.0, 1.0), heading=-math.atan2(1.0, 22.0))
+    b = car("B", 99.0, -1.6, math.hypot(15.0, 1.0), heading=math.atan2(1.0, 15.0))
+    plan = plan_of(continue_across(100.0, 2.4, 1.0, 4.8, 15.0))
+    out = shield_plan(plan, world(ego, a, b), road)
+    assert out.shield.rule != "lane_change_abort"
+    # without B the abort for A is taken
+    assert shield_plan(plan, world(ego, a), road).shield.rule == "lane_change_abort"
