@@ -40,9 +40,10 @@ target lane (and the speed ``v_c``). Otherwise it *holds*: the game keeps it in 
 (the acceleration lane's centre) and tracks ``v_c``, which brings it to the gap. If no gap fits
 before the end, it holds at the speed of the target lane's slowest car nearby (or its own) and
 the shield's ramp-end check stops it at the end, where the check keeps running every step.
-With a car behind it on the ramp side (within ``radius_m``), every speed the ego tracks on the
+With a car behind it on the ramp side (within ``radius_m``), every speed the choice gives on the
 ramp proper (before the acceleration lane), chosen or held, is at least ``ramp_floor_share`` of
-the ramp's limit, in the candidate motions too: there the ego cannot merge and the car behind it
+the ramp's limit, in the candidate motions too (the core's own limits, such as a stop before the
+lane's end, still apply): there the ego cannot merge and the car behind it
 cannot pass, so the drop back to a gap happens on the acceleration lane (crawling on the ramp,
 the ego brought ramp followers to a time to collision of 2-2.7 s: safety grid, ramp-follower).
 Without one the ego may slow on the ramp itself, which lets a fast lane's cars pass sooner
