@@ -530,9 +530,11 @@ def _converging(path: "_Path", o: _Others) -> np.ndarray:
 def _loses_room(chk: "ShieldCheck", lat_new: np.ndarray, s0: float, than: np.ndarray | None = None) -> bool:
     """Is a lateral path, margins ``lat_new`` [K, N], laterally unsafe against a vehicle alongside
     (bumper gap below ``s0``) at a step where the compared path (``than``, default the plan's) is
-    safer against it?"""
+    safer against it? The end of the acceleration lane is not such a vehicle: the ego brakes for
+    it (the longitudinal response)."""
     ref = chk.lat_margin if than is None else than
-    return bool(np.any((chk.gap < s0) & (lat_new < 0) & (lat_new < ref)))
+    car = np.array([i != RAMP_END_ID for i in chk.ids], dtype=bool)[None, :]
+    return bool(np.any(car & (chk.gap < s0) & (lat_new < 0) & (lat_new < ref)))
 
 
 def _touches(path: "_Path", o: _Others, j: int, ego, mu: float) -> bool:
