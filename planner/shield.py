@@ -60,12 +60,11 @@ A dangerous pair that the ego must answer - a vehicle ahead of it, or one it mov
 into - makes the shield intervene:
 
 1. ``lane_change_abort``: the danger comes from the ego's lateral motion (the pair is laterally
-   safe on the abort path, not on the plan; against a vehicle alongside (bumper gap below ``s0``)
-   that itself moves across toward the ego, as in a two-sided merge into one lane, the abort path
-   has more lateral room than the plan:
-   both must brake their lateral motion, unless the abort loses lateral room to another car
-   alongside; where the comfort abort would still touch it as predicted, the abort uses
-   ``a_lat_max`` instead of the ``a_lat_comfort`` below) and the vehicle is behind the ego or alongside it
+   safe on the abort path, not on the plan; or, against a vehicle alongside (bumper gap below
+   ``s0``) that itself moves across toward the ego, as in a two-sided merge, the abort path has
+   more lateral room than the plan and loses none to another car alongside: both must brake their
+   lateral motion, with ``a_lat_max`` instead of the ``a_lat_comfort`` below where the comfort
+   abort would still touch it as predicted) and the vehicle is behind the ego or alongside it
    (bumper gap below ``s0``; behind a vehicle clearly ahead braking answers it): the lateral plan
    is replaced by a critically damped return to the centre of the lane the ego is leaving (on the
    on-ramp: its centre line), lateral acceleration within ``a_lat_comfort``, lateral jerk within
@@ -916,14 +915,15 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
                               RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
     converging = _converging(path, o)
     if np.max(np.abs(ya - path.y)) > 0.1:  # the plan leaves its lane: would staying in it be safe?
+        o_k = _cut(o, slice(None, K))  # the others over the checked steps
         abort_path = _path(path.t, path.x, ya, path.vx, vya, road)
-        lat_abort = _lat_margin(abort_path.cut(slice(None, K)), ego.width, _cut(o, slice(None, K)), p)
-        # the plan's lateral motion causes the danger when the abort is laterally safe; against a
+        lat_abort = _lat_margin(abort_path.cut(slice(None, K)), ego.width, o_k, p)
+        # the plan's lateral motion causes the danger when the abort is laterally safe. Against a
         # car alongside that itself moves across toward the ego (a two-sided merge into the same
-        # space) both must brake their lateral motion, so the abort is taken wherever it has more
-        # lateral room (a car that will follow the ego in the lane is the rear car's to answer)
-        # (not when the abort would lose lateral room to a car alongside that the plan keeps clear
-        # of, e.g. one changing into the lane the ego leaves: then the plan and braking stand)
+        # space) both must brake their lateral motion: the abort is taken wherever it has more
+        # lateral room, unless it loses room to another car alongside that the plan keeps clear of
+        # (one changing into the lane the ego leaves: then the plan and braking stand). A car that
+        # will follow the ego in the lane is the rear car's to answer.
         more_room = converging[None, :] & (chk.gap < p.s0) & (lat_abort > chk.lat_margin)
         if more_room.any() and _loses_room(chk, lat_abort, p.s0):
             more_room[:] = False
@@ -942,14 +942,14 @@ def shield_plan(plan: Plan, state: WorldState, road: RoadModel | None = None,
         cand = np.flatnonzero(abort[k])
         j = int(cand[np.argmin(chk.margin[k, cand])])
         rule, against, lateral = RULE_LANE_CHANGE_ABORT, o.ids[j], abort_path
-        if converging[j] and _touches(abort_path.cut(slice(None, K)), _cut(o, slice(None, K)), j, ego, p.mu):
+        if converging[j] and _touches(abort_path.cut(slice(None, K)), o_k, j, ego, p.mu):
             # the comfort abort would still touch a car cutting across (boxes as predicted, within
             # mu): brake the lateral motion with all the profile has (a_lat_max), unless that
             # loses lateral room to another car alongside
             yh, vyh = _lateral_return(path, *target, config.abort_omega, ego_profile.a_lat_max,
                                       RELEASE_MARGIN * ego_profile.jerk_max, a_lat_now)
             hard = _path(path.t, path.x, yh, path.vx, vyh, road)
-            lat_hard = _lat_margin(hard.cut(slice(None, K)), ego.width, _cut(o, slice(None, K)), p)
+            lat_hard = _lat_margin(hard.cut(slice(None, K)), ego.width, o_k, p)
             if not _loses_room(chk, lat_hard, p.s0, than=lat_abort):
                 lateral = hard
     lat_unsafe = _lat_margin(lateral, ego.width, o, p) < 0
