@@ -349,6 +349,7 @@ def main(argv=None) -> dict:
           f"(1 min, {os.cpu_count()} cores)")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(args.keep_states or tmp)
+        folder.mkdir(parents=True, exist_ok=True)
         for k in HUMANS:
             f = folder / f"states-{k}.pkl"
             if not f.exists():
