@@ -49,6 +49,8 @@ class PlannerConfig:
     brake_decel: float = 3.0  # [m/s2] of the fallback braking profile
     weights: GameWeights = GameWeights()
     ileq: IleqSettings = IleqSettings()
+    converge_on_ego: bool = True  # the iteration stops once the paths the ego's plan depends on have
+    #   converged (``IleqSettings.focus`` = the ego: its interaction component); false: every player's
     spacing: SpacingSettings | None = SpacingSettings()  # spacing constraints (None: none)
     vehicle: VehicleProfile | None = VehicleProfile()  # every player's bounds (None: unbounded)
     al: ALSettings = ALSettings()  # augmented-Lagrangian outer loop of the constrained game
@@ -416,7 +418,8 @@ def _plan(state, ego_id, road, config, estimates, thetas, warm) -> PlanOutcome:
     U0 = _warm_controls(warm, spec, config.horizon)
     game, bounds, age = _scaled_game(spec.game, spec.ids, warm, config.risk_scale, U0)
     rebound = _Rebound(np.asarray(spec.game.theta, float), bounds, np.asarray(game.theta, float), config.risk_scale)
-    cres = solve_constrained(game, spec.constraints, U0, warm.multipliers if warm else None, al, config.ileq,
+    ileq = replace(config.ileq, focus=0 if config.converge_on_ego else None)
+    cres = solve_constrained(game, spec.constraints, U0, warm.multipliers if warm else None, al, ileq,
                              checked=(0,),  # the ego's constraints decide; the humans' model them
                              rebound=None if config.risk_scale.mode == "raw" else rebound)
     result = cres.inner

@@ -11,7 +11,8 @@ iteration:
 3. roll forward ``u_t = U_t - P_t (x_t - X_t) - eps d_t`` with ``d_t = a_t + P_t X_t + U_t``
    (the strategy's offset written in deviations), halving eps until the new path stays inside a
    trust region around the old one;
-4. stop when the path moves less than ``tol``.
+4. stop when the path moves less than ``tol`` (with ``IleqSettings.focus`` = k: the paths of the
+   players in k's interaction component, ``interacting``; the others' do not enter k's strategy).
 
 An iteration whose approximation is the LQ game just solved (bit-identical Q, the same thetas,
 l equal up to rounding: every active cost term affine between the two paths, e.g. tracking and
@@ -69,6 +70,8 @@ class IleqSettings:
     max_rebounds: int = 2  # breakdown with a ``rebound``: map the thetas again this often, then halve
     reuse_same_model: bool = True  # an approximation that is the LQ game just solved (``_same_model``)
     #   after its full step ends the iteration converged without another Riccati pass (its step is 0)
+    focus: int | None = None  # None: ``tol`` applies to every player's path; k: to the paths of the
+    #   players that player k's equilibrium depends on (``interacting``; the planner's ego)
 
 
 @dataclass(frozen=True)
@@ -418,6 +421,8 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
     """
     t_start = time.perf_counter()
     T, M = game.T, sum(game.m)
+    if settings.focus is not None and not 0 <= settings.focus < len(game.m):
+        raise ValueError(f"focus: player {settings.focus} of {len(game.m)}")
     X, U = game.rollout(np.zeros((T, M)) if U0 is None else U0)
     theta = np.array(game.theta, dtype=float)
     halvings = np.zeros(theta.size, dtype=int)
@@ -462,19 +467,16 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
         it += 1
         solved = lq
         d = a + np.einsum("tmn,tn->tm", P, X[:-1]) + U  # offset in deviation coordinates
-        eps, accepted = 1.0, False
-        for _ in range(settings.max_halvings + 1):
-            Xn, Un = _rollout_feedback(game, X, U, P, d, eps)
-            move = float(np.max(np.abs(Xn - X)))
-            if np.isfinite(move) and move <= settings.trust:
-                accepted = True
-                break
-            eps *= 0.5
+        groups = np.zeros(len(game.m), dtype=int) if settings.focus is None else components(lq)
+        Xn, Un, full_step, accepted = _line_search(game, X, U, P, d, groups, settings)
         if not accepted:
             reason = "step size control failed"
             break
+        dev = np.abs(Xn - X)
+        if settings.focus is not None:
+            dev = dev[:, _state_groups(groups, X.shape[1]) == groups[settings.focus]]
+        move = float(dev.max())
         X, U = Xn, Un
-        full_step = eps == 1.0
         moves.append(move)
         if move < settings.tol:
             converged = True
@@ -560,6 +562,83 @@ def warm_up_loop() -> None:
     X, U = game.rollout(np.zeros((T, 4)))
     _rollout_feedback(game, X, U, np.zeros((T, 4, n)), np.zeros((T, 4)), 1.0)
     game.lq_approximation(X, game.theta)
+
+
+def components(lq: LQGame) -> np.ndarray:
+    """[N] int: the interaction component of each player in ``lq`` (labels 0, 1, ...; the
+    component of player 0 is 0).
+
+    The state is read as one block of ``n / N`` states per player (the planner's agents). Players
+    i and j are linked when, at some step, a player's quadratic cost couples their blocks (a
+    nonzero block (i, j) of some Q^p_t), or A or W does, or player j's controls drive block i
+    (B). A component is a connected set of that graph. No cost, dynamics or noise of its players
+    involves another block, so the coupled Riccati recursion (cost-to-go, gain system, risk step)
+    splits exactly into independent games, one per component: the rest of the game cannot move a
+    component's strategies. A game without such blocks (n not a multiple of N) is one component.
+    """
+    N, n = len(lq.m), lq.n
+    if n % N:
+        return np.zeros(N, dtype=int)
+    s = n // N
+
+    def pattern(X, cols):  # [..., n, cols] -> [n, cols]: where some step has a nonzero (or a NaN)
+        return (np.reshape(X, (-1, n * cols)) != 0.0).any(axis=0).reshape(n, cols)
+
+    def blocks(X):  # [..., n, n] -> [N, N]: block (i, j) has a nonzero
+        return pattern(X, n).reshape(N, s, N, s).any(axis=(1, 3))
+
+    owner = np.repeat(np.arange(N), lq.m)  # the player of each control
+    drives = pattern(lq.B, owner.size).reshape(N, s, owner.size).any(axis=1)  # [N, M]
+    linked = blocks(lq.Q) | blocks(lq.A) | blocks(lq.W)
+    for p in range(N):
+        linked[:, p] |= drives[:, owner == p].any(axis=1)
+    linked |= linked.T
+    label = np.full(N, -1)
+    for k in range(N):
+        if label[k] >= 0:
+            continue
+        member = np.zeros(N, dtype=bool)
+        member[k] = True
+        while True:
+            grown = member | linked[member].any(axis=0)
+            if (grown == member).all():
+                break
+            member = grown
+        label[member] = label.max() + 1
+    return label
+
+
+def interacting(lq: LQGame, k: int) -> np.ndarray:
+    """[N] bool: the players whose paths player ``k``'s equilibrium strategy in ``lq`` depends on,
+    its interaction component (``components``)."""
+    c = components(lq)
+    return c == c[k]
+
+
+def _state_groups(groups: np.ndarray, n: int) -> np.ndarray:
+    """[n] the group of each state: blocks of n / N states per player (all in group 0 for a single group)."""
+    return np.repeat(groups, n // groups.size) if groups.any() else np.zeros(n, dtype=int)
+
+
+def _line_search(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray, d: np.ndarray,
+                 groups: np.ndarray, settings: IleqSettings) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """Step 3: ``(Xn, Un, full step, accepted)``. Each group of players (``groups`` [N] labels:
+    independent components, or one group) has its own step size eps, halved while that group's
+    path would move by more than ``trust`` (or not finite), at most ``max_halvings`` times. The
+    groups' dynamics are independent, so one group's step does not change another's path. One
+    group is the single step size of Alg. 1 (eps d scaled by powers of 2: the same bits)."""
+    per_control = np.repeat(groups, game.m)
+    rows = _state_groups(groups, X.shape[1])
+    eps = np.ones(int(groups.max()) + 1)
+    for _ in range(settings.max_halvings + 1):
+        Xn, Un = _rollout_feedback(game, X, U, P, d * eps[per_control][None, :], 1.0)
+        worst = np.zeros(eps.size)
+        np.maximum.at(worst, rows, np.abs(Xn - X).max(axis=0))  # NaN propagates: not accepted
+        bad = ~(worst <= settings.trust)
+        if not bad.any():
+            return Xn, Un, bool(np.all(eps == 1.0)), True
+        eps[bad] *= 0.5
+    return Xn, Un, False, False
 
 
 def _rollout_feedback(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,

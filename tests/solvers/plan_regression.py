@@ -23,11 +23,11 @@ SEGMENTS = (("highway", 3, 0, 15), ("highway", 6, 0, 15), ("highway", 6, 100, 15
             ("merge", 3, 60, 15))
 
 
-def make_loop(humans: int, scenario: str = "highway"):
+def make_loop(humans: int, scenario: str = "highway", **config_changes):
     """The loop ``riskgame serve --scenario highway --lanes 3 --max-humans k --radius 150
     --theta-human 0.5`` runs (``scenario="merge"``: ``riskgame serve --scenario merge --max-humans k
     --theta-human 0.5``, the ego merging into lane 0), with the iteration caps binding instead of
-    the clock."""
+    the clock; ``config_changes``: PlannerConfig fields set over that."""
     from riskgame.planner.core import PlannerConfig
     from riskgame.planner.estimates import FixedTheta
     from riskgame.planner.loop import PlannerLoop
@@ -37,7 +37,7 @@ def make_loop(humans: int, scenario: str = "highway"):
         cfg, road = PlannerConfig(max_humans=humans, target_lane=0), road_for_scenario("merge")
     else:
         cfg, road = PlannerConfig(max_humans=humans, radius_m=150.0), road_for_scenario("highway", 3)
-    cfg = replace(cfg, ileq=replace(cfg.ileq, time_budget_s=3600.0))
+    cfg = replace(cfg, ileq=replace(cfg.ileq, time_budget_s=3600.0), **config_changes)
     return PlannerLoop("ego", road, cfg, FixedTheta(0.5), history_s=5.0)
 
 
@@ -95,8 +95,9 @@ def plan_summary(plan) -> dict:
             "theta_game": s.theta_game, "shield_rule": sh.rule if sh and sh.intervened else None}
 
 
-def replan(case: dict) -> list[dict]:
-    loop = make_loop(case["humans"], case.get("scenario", "highway"))
+def replan(case: dict, **config_changes) -> list[dict]:
+    """The plans of ``case``'s states, warm starts chained (``make_loop``'s ``config_changes``)."""
+    loop = make_loop(case["humans"], case.get("scenario", "highway"), **config_changes)
     return [plan_summary(loop.step(state_from(d)).plan) for d in case["states"]]
 
 
@@ -107,7 +108,7 @@ def write_fixture(states_by_case: dict, path: Path = FIXTURE) -> None:
     for scenario, humans, first, count in SEGMENTS:
         states = [s for s in states_by_case[(scenario, humans)] if first <= s.step < first + count]
         case = {"scenario": scenario, "humans": humans, "states": [_state_dict(s) for s in states]}
-        case["plans"] = json.loads(json.dumps(replan(case)), parse_float=lambda x: round(float(x), 9))
+        case["plans"] = json.loads(json.dumps(replan(case, converge_on_ego=False)), parse_float=lambda x: round(float(x), 9))
         cases.append(case)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"cases": cases}, separators=(",", ":")) + "\n")

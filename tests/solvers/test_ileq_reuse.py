@@ -187,3 +187,87 @@ def test_the_outer_loop_evaluates_and_updates_the_checked_players_constraints_on
     g1 = cons[1][0].evaluate(every.inner.X)[0][:, 0]
     np.testing.assert_array_equal(every.multipliers[("gap", "l", "f")],
                                   np.clip(given[("gap", "l", "f")] + al.mu0 * g1, 0.0, al.lambda_max))
+
+
+# -- the focused stop: only the paths the focus player's strategy depends on must converge ----------
+
+def two_pairs(gap_between: float) -> NonlinearGame:
+    """Four cars in one lane: the ego (0) 8 m behind car 1, both at 15 m/s and wanting it, and
+    cars 2 and 3, 6 m apart, starting ``gap_between`` m ahead of car 1, car 2 wanting 25 m/s behind
+    car 3 at 15 (a contest that takes the loop many iterations); every car has a proximity term to
+    every other (elliptic, 12 m x 2 m) and tracks its own speed."""
+    K = 4
+    n = NX * K
+    A, B = joint_matrices(K, DT)
+    v_ref = (15.0, 15.0, 25.0, 15.0)
+    costs = []
+    for k in range(K):
+        o = NX * k
+        others = tuple(NX * j + PX for j in range(K) if j != k)
+        costs.append(PlayerCost(n, (Tracking(n, o + VX, v_ref[k], 10.0), Path(n, o + PX, np.array([0.0]), np.array([0.0]), 5.0),
+                                    Proximity(n, o + PX, others, 200.0, 12.0, 2.0))))
+    R = np.zeros((K, NU * K, NU * K))
+    for k in range(K):
+        R[k, NU * k, NU * k] = R[k, NU * k + 1, NU * k + 1] = 1.0
+    x1 = 8.0
+    x0 = np.array([0.0, 0.3, 15.0, 0.0, x1, -0.2, 15.0, 0.0,
+                   x1 + gap_between, 0.1, 18.0, 0.0, x1 + gap_between + 6.0, -0.1, 15.0, 0.0])
+    return NonlinearGame(A=A, B=B, W=velocity_noise(K, DT, 0.5), costs=tuple(costs), R=R,
+                         theta=np.array([0.5, -0.5, 0.3, 0.0]), x0=x0, m=(NU,) * K, T=T, dt=DT)
+
+
+def test_the_interaction_component_is_the_players_the_costs_link():
+    """Far apart (300 m), the pairs are two components; within reach (car 2 10 m ahead of car 1)
+    one. A game without a block per player (states not a multiple of the players) links all."""
+    for gap, expected in ((300.0, [True, True, False, False]), (10.0, [True] * 4)):
+        game = two_pairs(gap)
+        X, _ = game.rollout(np.zeros((T, 4 * NU)))
+        lq = game.lq_approximation(X, game.theta)
+        assert ileq.interacting(lq, 0).tolist() == expected
+        assert ileq.interacting(lq, 2).tolist() == (expected if gap < 100 else [False, False, True, True])
+    odd = LQGame(A=np.tile(np.eye(3), (2, 1, 1)), B=np.tile(np.eye(3)[:, :2], (2, 1, 1)), W=np.zeros((2, 3, 3)),
+                 Q=np.tile(np.eye(3), (2, 3, 1, 1)), l=np.zeros((2, 3, 3)), R=np.tile(np.eye(2), (2, 2, 1, 1)),
+                 theta=np.zeros(2), x0=np.zeros(3), x0_cov=np.zeros((3, 3)), m=(1, 1))
+    assert ileq.interacting(odd, 0).tolist() == [True, True]
+
+
+def test_the_rest_of_the_game_does_not_move_the_component_s_strategy():
+    """The claim ``interacting`` rests on: in the LQ game of the two far pairs, changing the far
+    pair's costs (their Q, l, thetas) leaves the near pair's gains and offsets bit-for-bit
+    unchanged, and those gains do not read the far pair's states."""
+    from riskgame.solvers.riccati import riccati_gains
+
+    game = two_pairs(300.0)
+    X, _ = game.rollout(np.zeros((T, 4 * NU)))
+    lq = game.lq_approximation(X, game.theta)
+    rng = np.random.default_rng(3)
+    Q, l = np.array(lq.Q), np.array(lq.l)
+    far = slice(2 * NX, 4 * NX)
+    for p in (2, 3):
+        q = rng.standard_normal((2 * NX, 2 * NX))
+        Q[p][:, far, far] += q @ q.T
+        l[p][:, far] += rng.standard_normal((T + 1, 2 * NX))
+    other = lq.with_(Q=Q, l=l, theta=np.array([0.5, -0.5, -1.0, 0.4]))
+    P1, a1, _ = riccati_gains(lq)
+    P2, a2, _ = riccati_gains(other)
+    near_u = slice(0, 2 * NU)
+    np.testing.assert_array_equal(P1[:, near_u], P2[:, near_u])
+    np.testing.assert_array_equal(a1[:, near_u], a2[:, near_u])
+    assert not np.any(P1[:, near_u, far])
+
+
+def test_a_focused_stop_keeps_the_focus_player_s_path_in_fewer_iterations():
+    """The far pair still settling its own interaction: with ``focus=0`` the loop stops when the
+    near pair has converged, the ego's path is that of the loop that converges every path
+    (within its tolerance), in fewer iterations; a focus that is no player is an error."""
+    game = two_pairs(300.0)
+    full = solve_ileq(game, None, SETTINGS)
+    focused = solve_ileq(game, None, replace(SETTINGS, focus=0))
+    assert full.converged and focused.converged
+    assert focused.iterations < full.iterations
+    ego = slice(0, NX)
+    assert np.max(np.abs(focused.X[:, ego] - full.X[:, ego])) < SETTINGS.tol
+    near = solve_ileq(two_pairs(10.0), None, replace(SETTINGS, focus=0))
+    assert near.iterations == solve_ileq(two_pairs(10.0), None, SETTINGS).iterations  # one component: as before
+    with pytest.raises(ValueError, match="focus"):
+        solve_ileq(game, None, replace(SETTINGS, focus=4))

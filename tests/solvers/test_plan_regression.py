@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from plan_regression import FIXTURE, largest_difference, replan
@@ -27,7 +28,8 @@ CASES = json.loads(FIXTURE.read_text())["cases"]
 @pytest.mark.parametrize("case", CASES, ids=[f"{c.get('scenario', 'highway')}-{c['humans']}humans-step"
                                              f"{c['states'][0]['step']}" for c in CASES])
 def test_plans_are_those_recorded_before_the_speed_work(case):
-    new = replan(case)
+    """Every player's path converged (``converge_on_ego=False``), as the plans were recorded."""
+    new = replan(case, converge_on_ego=False)
     assert len(new) == len(case["plans"])
     worst = [(k, largest_difference(ref, got)) for k, (ref, got) in enumerate(zip(case["plans"], new))]
     bad = [(k, d) for k, d in worst if not d <= TOL]
@@ -53,3 +55,21 @@ def test_skipping_the_pass_of_the_model_just_solved_changes_the_plans_by_roundin
     fast = _replan_with(case)
     worst = max(largest_difference(a, b) for a, b in zip(full, fast))
     assert worst <= 1e-9
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"{c.get('scenario', 'highway')}-{c['humans']}humans-step"
+                                             f"{c['states'][0]['step']}" for c in CASES])
+def test_converging_on_the_ego_s_interactions_keeps_its_plans(case):
+    """The planner's default stop (``PlannerConfig.converge_on_ego``: the paths of the ego's
+    interaction component, ``solvers.ileq.interacting``) against every path converged, warm starts
+    chained: the ego's trajectory within the iteration's tolerance, the same shield decisions,
+    fallbacks and shrinks, never more iterations, and fewer over the case when any human is
+    outside the ego's component."""
+    full = replan(case, converge_on_ego=False)
+    ego = replan(case)
+    for a, b in zip(full, ego):
+        assert (a["shield_rule"], a["fallback"], a["shrunk"]) == (b["shield_rule"], b["fallback"], b["shrunk"])
+        assert b["iterations"] <= a["iterations"]
+        assert b["converged"] or not a["converged"]
+        d = np.max(np.abs(np.asarray(a["trajectory"]) - np.asarray(b["trajectory"])))
+        assert d <= 0.02, d
