@@ -14,7 +14,8 @@ state through the service's own path: ``decode_state`` (codec) -> ``PlannerLoop.
 * ``risk_bound``: the breakdown bound theta* and the scaled game (``planner.core._scaled_game``),
 * inside ``solve_constrained`` (the augmented-Lagrangian loop): ``quadratize`` (every player's
   Gauss-Newton model, penalties included), ``lq_game`` (building the LQ game), ``riccati``
-  (the Riccati pass), ``rollout`` (the line search's forward passes), ``violations`` (the
+  (the Riccati pass of an iteration, ``solvers.ileq._gains``: one per interaction component
+  where the tree solves them apart, counted as one pass), ``rollout`` (the line search's forward passes), ``violations`` (the
   constraints along each outer iterate), the rest of the AL/iLEQ loop as ``solve_other``,
 * ``next_bounds``: the bound carried to the next plan (``planner.core._next_bounds``),
 * ``shield``: the RSS shield (``planner.shield.shield_plan``),
@@ -142,7 +143,8 @@ class PhaseTimers:
         self._patch(core, "solve_constrained", "solve_other")
         self._patch(constrained, "_violations", "violations")
         self._patch(ileq, "quadratize", "quadratize")
-        self._patch(ileq, "riccati_gains", "riccati")
+        # step 2 of an iteration (per interaction component where the tree solves them apart)
+        self._patch(ileq, "_gains" if hasattr(ileq, "_gains") else "riccati_gains", "riccati")
         self._patch(ileq, "_rollout_feedback", "rollout")
         self._patch(LQGame, "__post_init__", "lq_game")  # every LQ game built (``with_`` copies too)
         self._saved.append((ileq.NonlinearGame, "lq_approximation", ileq.NonlinearGame.lq_approximation))

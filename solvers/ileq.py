@@ -444,8 +444,9 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
             moves.append(0.0)
             converged = True
             break
+        groups = np.zeros(len(game.m), dtype=int) if settings.focus is None else components(lq)
         try:
-            P, a, _ = riccati_gains(lq)
+            P, a = _gains(lq, groups)
         except BreakdownError as exc:
             new = rebound(lq, exc.player) if rebound is not None and rebounds < settings.max_rebounds else None
             if new is not None:
@@ -467,7 +468,6 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
         it += 1
         solved = lq
         d = a + np.einsum("tmn,tn->tm", P, X[:-1]) + U  # offset in deviation coordinates
-        groups = np.zeros(len(game.m), dtype=int) if settings.focus is None else components(lq)
         Xn, Un, full_step, accepted = _line_search(game, X, U, P, d, groups, settings)
         if not accepted:
             reason = "step size control failed"
@@ -618,6 +618,45 @@ def interacting(lq: LQGame, k: int) -> np.ndarray:
 def _state_groups(groups: np.ndarray, n: int) -> np.ndarray:
     """[n] the group of each state: blocks of n / N states per player (all in group 0 for a single group)."""
     return np.repeat(groups, n // groups.size) if groups.any() else np.zeros(n, dtype=int)
+
+
+def _gains(lq: LQGame, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Step 2, the feedback gains (P [T, M, n], alpha [T, M]) of ``lq``, solved as one game per
+    group of players (``groups`` [N] labels of independent components, ``components``): the coupled
+    recursion splits exactly, so the sub-games' gains are the joint game's, to rounding, at
+    sum_c n_c^3 instead of n^3 per step; the gains across groups are 0. A breakdown names the
+    player of ``lq``. One group: ``riccati_gains`` of ``lq`` itself."""
+    if not groups.any():
+        return riccati_gains(lq)[:2]
+    T, n, M = lq.T, lq.n, lq.M
+    P, alpha = np.zeros((T, M, n)), np.zeros((T, M))
+    rows, cols, off = _state_groups(groups, n), np.repeat(groups, lq.m), lq.offsets
+    w_const = lq.W.strides[0] == 0 or bool(_kernels.constant_in_time(lq.W))
+    for g in range(int(groups.max()) + 1):
+        players = np.flatnonzero(groups == g)
+        first, last = int(players[0]), int(players[-1])
+        if last - first == players.size - 1:  # consecutive players: their blocks are slices (views)
+            who, r, u = slice(first, last + 1), slice(n // groups.size * first, n // groups.size * (last + 1)), \
+                slice(off[first], off[last + 1])
+            rr, ru, uu, ur = (r, r), (r, u), (u, u), (u, r)
+        else:  # gathers
+            who, r, u = players, np.flatnonzero(rows == g), np.flatnonzero(cols == g)
+            rr, ru, uu, ur = (r[:, None], r), (r[:, None], u), (u[:, None], u), (u[:, None], r)
+        part = {"A": lq.A[:, rr[0], rr[1]], "B": lq.B[:, ru[0], ru[1]], "W": lq.W[:, rr[0], rr[1]],
+                "Q": lq.Q[who][:, :, rr[0], rr[1]], "l": lq.l[who][:, :, r], "R": lq.R[who][:, :, uu[0], uu[1]],
+                "theta": lq.theta[who], "x0": lq.x0[r], "x0_cov": lq.x0_cov[rr[0], rr[1]]}
+        for a in part.values():
+            a.setflags(write=False)  # parts of a validated game: trusted (only their shapes are checked)
+        factors = _noise_factors(part["W"][0], T) if w_const and not np.any(part["x0_cov"]) else None
+        sub = LQGame(**part, m=tuple(lq.m[k] for k in players), check=False, factors=factors,
+                     trusted=frozenset(part))
+        try:
+            Pg, ag, _ = riccati_gains(sub)
+        except BreakdownError as exc:
+            raise BreakdownError(int(players[exc.player]), exc.step) from None
+        P[:, ur[0], ur[1]] = Pg
+        alpha[:, u] = ag
+    return P, alpha
 
 
 def _line_search(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray, d: np.ndarray,

@@ -271,3 +271,45 @@ def test_a_focused_stop_keeps_the_focus_player_s_path_in_fewer_iterations():
     assert near.iterations == solve_ileq(two_pairs(10.0), None, SETTINGS).iterations  # one component: as before
     with pytest.raises(ValueError, match="focus"):
         solve_ileq(game, None, replace(SETTINGS, focus=4))
+
+
+def test_the_game_solved_per_component_has_the_joint_game_s_gains():
+    """``ileq._gains`` with the components of the two far pairs: the gains and offsets of the joint
+    Riccati pass to rounding (1e-12 relative), 0 across the components, with the pairs' players
+    consecutive (blocks sliced) and interleaved (gathered); a breakdown inside a component names
+    the player of the joint game, as the joint pass does."""
+    from riskgame.solvers.lq_game import BreakdownError
+    from riskgame.solvers.riccati import riccati_gains
+
+    game = two_pairs(300.0)
+    X, _ = game.rollout(np.zeros((T, 4 * NU)))
+    lq = game.lq_approximation(X, game.theta)
+    groups = ileq.components(lq)
+    assert groups.tolist() == [0, 0, 1, 1]
+    P, a, _ = riccati_gains(lq)
+    Pc, ac = ileq._gains(lq, groups)
+    scale = np.abs(P).max()
+    np.testing.assert_allclose(Pc, P, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(ac, a, rtol=0, atol=1e-12 * np.abs(a).max())
+    assert not np.any(Pc[:, :2 * NU, 2 * NX:]) and not np.any(Pc[:, 2 * NU:, :2 * NX])
+    # the players interleaved (0, 2, 1, 3): components {0, 2} and {1, 3}, solved by gathers
+    order = [0, 2, 1, 3]
+    xs = np.concatenate([np.arange(NX * k, NX * k + NX) for k in order])
+    us = np.concatenate([np.arange(NU * k, NU * k + NU) for k in order])
+    mixed = LQGame(A=lq.A[:, xs][:, :, xs], B=lq.B[:, xs][:, :, us], W=lq.W[:, xs][:, :, xs],
+                   Q=lq.Q[order][:, :, xs][:, :, :, xs], l=lq.l[order][:, :, xs], R=lq.R[order][:, :, us][:, :, :, us],
+                   theta=lq.theta[order], x0=lq.x0[xs], x0_cov=lq.x0_cov[np.ix_(xs, xs)], m=lq.m)
+    mixed_groups = ileq.components(mixed)
+    assert mixed_groups.tolist() == [0, 1, 0, 1]
+    Pm, am, _ = riccati_gains(mixed)
+    Pmc, amc = ileq._gains(mixed, mixed_groups)
+    np.testing.assert_allclose(Pmc, Pm, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(amc, am, rtol=0, atol=1e-12 * np.abs(am).max())
+    back_u, back_x = np.argsort(us), np.argsort(xs)  # the same game, its players in the first order again
+    np.testing.assert_allclose(Pmc[:, back_u][:, :, back_x], Pc, rtol=0, atol=1e-12 * scale)
+    hot = lq.with_(theta=np.array([0.5, -0.5, 0.3, 1e6]))
+    with pytest.raises(BreakdownError) as joint:
+        riccati_gains(hot)
+    with pytest.raises(BreakdownError) as split:
+        ileq._gains(hot, groups)
+    assert split.value.player == joint.value.player == 3
