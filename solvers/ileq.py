@@ -71,7 +71,8 @@ class IleqSettings:
     reuse_same_model: bool = True  # an approximation that is the LQ game just solved (``_same_model``)
     #   after its full step ends the iteration converged without another Riccati pass (its step is 0)
     focus: int | None = None  # None: ``tol`` applies to every player's path; k: to the paths of the
-    #   players that player k's equilibrium depends on (``interacting``; the planner's ego)
+    #   players that player k's equilibrium depends on (``interacting``); the planner sets it from
+    #   ``PlannerConfig.converge_on_ego``, whatever is given here
 
 
 @dataclass(frozen=True)
