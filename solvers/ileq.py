@@ -70,9 +70,8 @@ class IleqSettings:
     max_rebounds: int = 2  # breakdown with a ``rebound``: map the thetas again this often, then halve
     reuse_same_model: bool = True  # an approximation that is the LQ game just solved (``_same_model``)
     #   after its full step ends the iteration converged without another Riccati pass (its step is 0)
-    focus: int | None = None  # None: ``tol`` applies to every player's path; k: to the paths of the
-    #   players that player k's equilibrium depends on (``interacting``); the planner sets it from
-    #   ``PlannerConfig.converge_on_ego``, whatever is given here
+    focus: int | None = None  # set by the planner from converge_on_ego; None: ``tol`` on every path, k:
+    #   on the paths of the players that player k's equilibrium depends on (``interacting``)
 
 
 @dataclass(frozen=True)
