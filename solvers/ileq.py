@@ -468,13 +468,12 @@ def solve_ileq(game: NonlinearGame, U0: np.ndarray | None = None,
         it += 1
         solved = lq
         d = a + np.einsum("tmn,tn->tm", P, X[:-1]) + U  # offset in deviation coordinates
-        Xn, Un, full_step, accepted = _line_search(game, X, U, P, d, groups, settings)
+        Xn, Un, dev, full_step, accepted = _line_search(game, X, U, P, d, groups, settings)
         if not accepted:
             reason = "step size control failed"
             break
-        dev = np.abs(Xn - X)
         if settings.focus is not None:
-            dev = dev[:, _state_groups(groups, X.shape[1]) == groups[settings.focus]]
+            dev = dev[_state_groups(groups, X.shape[1]) == groups[settings.focus]]
         move = float(dev.max())
         X, U = Xn, Un
         moves.append(move)
@@ -630,14 +629,13 @@ def _gains(lq: LQGame, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return riccati_gains(lq)[:2]
     T, n, M = lq.T, lq.n, lq.M
     P, alpha = np.zeros((T, M, n)), np.zeros((T, M))
-    rows, cols, off = _state_groups(groups, n), np.repeat(groups, lq.m), lq.offsets
+    rows, cols, off, s = _state_groups(groups, n), np.repeat(groups, lq.m), lq.offsets, n // groups.size
     w_const = lq.W.strides[0] == 0 or bool(_kernels.constant_in_time(lq.W))
     for g in range(int(groups.max()) + 1):
         players = np.flatnonzero(groups == g)
         first, last = int(players[0]), int(players[-1])
         if last - first == players.size - 1:  # consecutive players: their blocks are slices (views)
-            who, r, u = slice(first, last + 1), slice(n // groups.size * first, n // groups.size * (last + 1)), \
-                slice(off[first], off[last + 1])
+            who, r, u = slice(first, last + 1), slice(s * first, s * (last + 1)), slice(off[first], off[last + 1])
             rr, ru, uu, ur = (r, r), (r, u), (u, u), (u, r)
         else:  # gathers
             who, r, u = players, np.flatnonzero(rows == g), np.flatnonzero(cols == g)
@@ -660,8 +658,8 @@ def _gains(lq: LQGame, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _line_search(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray, d: np.ndarray,
-                 groups: np.ndarray, settings: IleqSettings) -> tuple[np.ndarray, np.ndarray, bool, bool]:
-    """Step 3: ``(Xn, Un, full step, accepted)``. Each group of players (``groups`` [N] labels:
+                 groups: np.ndarray, settings: IleqSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
+    """Step 3: ``(Xn, Un, dev, full step, accepted)``, dev [n] the largest move of each state. Each group of players (``groups`` [N] labels:
     independent components, or one group) has its own step size eps, halved while that group's
     path would move by more than ``trust`` (or not finite), at most ``max_halvings`` times. The
     groups' dynamics are independent, so one group's step does not change another's path. One
@@ -671,13 +669,14 @@ def _line_search(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarra
     eps = np.ones(int(groups.max()) + 1)
     for _ in range(settings.max_halvings + 1):
         Xn, Un = _rollout_feedback(game, X, U, P, d * eps[per_control][None, :], 1.0)
+        dev = np.abs(Xn - X).max(axis=0)
         worst = np.zeros(eps.size)
-        np.maximum.at(worst, rows, np.abs(Xn - X).max(axis=0))  # NaN propagates: not accepted
+        np.maximum.at(worst, rows, dev)  # NaN propagates: not accepted
         bad = ~(worst <= settings.trust)
         if not bad.any():
-            return Xn, Un, bool(np.all(eps == 1.0)), True
+            return Xn, Un, dev, bool(np.all(eps == 1.0)), True
         eps[bad] *= 0.5
-    return Xn, Un, False, False
+    return Xn, Un, dev, False, False
 
 
 def _rollout_feedback(game: NonlinearGame, X: np.ndarray, U: np.ndarray, P: np.ndarray,
