@@ -30,7 +30,11 @@ Before SUMO steps from ``k`` to ``k + 1`` the bridge takes the plan's point at t
 ``t_{k+1} = (k + 1) dt`` (linear interpolation between trajectory points, so ``plan.dt`` need not
 equal the step; before the first point, from the ego's observed state at step ``p``) and calls ``moveToXY(ego, "", -1, x_front, y_front, angle, keepRoute=2)`` and
 ``setSpeed(ego, speed)`` with speed mode 0 and lane-change mode 0 (SUMO's checks off: the plan
-is the driver). After the step the ego is at the planned point.
+is the driver). After the step the ego is at the planned point, if the car can get there: a point
+out of its reach (metres from its motion, or a speed change beyond its vType's ``accel`` and
+``emergencyDecel``; a plan answering an older state, in real time) is not jumped to; the car
+follows the plan's path within those limits instead (``tracking``, ``BridgeConfig.track_plans``),
+counted in ``plan_points_out_of_reach`` and ``plan_jump_max_m``.
 
 Without a usable plan - none yet, stale, no point for ``t_{k+1}``, or ``moveToXY`` failed - the
 ego falls back to SUMO's own safe driving (speed mode 31, lane-change mode 1621,
@@ -85,6 +89,7 @@ from riskgame.models.scene import Plan, TrajectoryPoint, VehicleState, WorldStat
 from .binaries import find_sumo
 from .runlog import RunLogWriter
 from .scenarios import ROLE_EGO, ROLE_HUMAN, Scenario, make_scenario
+from .tracking import TrackingLimits, track_step
 
 log = logging.getLogger(__name__)
 
@@ -166,6 +171,9 @@ class BridgeConfig:
     fcd_output: str | None = None  # path of SUMO's FCD output (--fcd-output), None: none
     gui: bool = False  # run sumo-gui through traci instead of libsumo (needs a display)
     traci: bool = False  # run SUMO through traci (a separate process) instead of libsumo; implied by gui
+    track_plans: bool = True  # a plan point out of the car's reach is followed along the plan's path
+    #                           within the ego's vType limits (``tracking``); False: placed there anyway
+    plan_reach_tol_m: float = 0.2  # [m] a plan point this close to the kinematic continuation is within reach
 
     def __post_init__(self):
         if self.ego_driver not in EGO_DRIVERS:
@@ -180,6 +188,8 @@ class BridgeConfig:
             raise ValueError(f"step_length must be > 0 s, got {self.step_length}")
         if self.staleness_limit_steps < 0:
             raise ValueError(f"staleness_limit_steps must be >= 0, got {self.staleness_limit_steps}")
+        if not (math.isfinite(self.plan_reach_tol_m) and self.plan_reach_tol_m > 0):
+            raise ValueError(f"plan_reach_tol_m must be > 0 m, got {self.plan_reach_tol_m}")
 
 
 @dataclass(frozen=True)
@@ -201,6 +211,8 @@ class BridgeCounters:
     collisions_into_ego: int = 0  # a non-ego (human) is the collider, an ego the victim
     collisions_other: int = 0  # neither
     plans_ignored: int = 0  # plans offered while SUMO drives the egos (ego_driver="sumo")
+    plan_points_out_of_reach: int = 0  # ego-steps whose plan point the car could not reach (tracked instead)
+    plan_jump_max_m: float = 0.0  # [m] the farthest such point from the car's kinematic continuation
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"fallback_steps_by_ego": dict(self.fallback_steps_by_ego)}
@@ -422,7 +434,10 @@ class CoSimulation:
         self._unknown_plan_ids: set[str] = set()
         self._n = dict(plans_received=0, plans_rejected=0, plans_applied=0, fallback_steps=0,
                        collisions=0, teleports=0, departures=0, arrivals=0, collisions_ego_caused=0,
-                       collisions_into_ego=0, collisions_other=0, plans_ignored=0)  # fmt: skip
+                       collisions_into_ego=0, collisions_other=0, plans_ignored=0,
+                       plan_points_out_of_reach=0, plan_jump_max_m=0.0)  # fmt: skip
+        self._limits: dict[str, TrackingLimits] = {}  # ego -> its plan-following limits (vType)
+        self._tracking: set[str] = set()  # egos in a streak of plan points out of reach
         self.ego_driver = config.ego_driver
         self._fallback_by_ego = {e: 0 for e in self._egos}
         self._world = WorldState(config.world, 0, 0.0, self.dt, ())
@@ -566,14 +581,14 @@ class CoSimulation:
 
     # -- driving -------------------------------------------------------------------------------
 
-    def _target(self, ego: str, t_next: float) -> tuple[TrajectoryPoint | None, str]:
+    def _target(self, ego: str, t_next: float) -> tuple[TrajectoryPoint | None, str, tuple]:
         k = self.step_index
         with self._plans_lock:
             plan = self._plans.get(ego)
         if plan is None:
-            return None, f"no plan for step {k}"
+            return None, f"no plan for step {k}", ()
         if k - plan.step > self.config.staleness_limit_steps:
-            return None, f"plan from step {plan.step} is stale at step {k}, limit {self.config.staleness_limit_steps} steps"
+            return None, f"plan from step {plan.step} is stale at step {k}, limit {self.config.staleness_limit_steps} steps", ()
         traj = plan.trajectory
         if t_next < traj[0].t:
             # plan.dt longer than the step: the first point lies beyond t_next; start from the
@@ -584,12 +599,14 @@ class CoSimulation:
         pt = point_at(traj, t_next)
         if pt is None:
             span = f"{plan.trajectory[0].t:.2f}..{plan.trajectory[-1].t:.2f} s"
-            return None, f"plan from step {plan.step} covers {span}, not t={t_next:.2f} s"
-        return pt, ""
+            return None, f"plan from step {plan.step} covers {span}, not t={t_next:.2f} s", ()
+        return pt, "", traj
 
     def _control(self, ego: str, t_next: float) -> None:
         ls = self._ls
-        pt, reason = self._target(ego, t_next)
+        pt, reason, path = self._target(ego, t_next)
+        if pt is not None and self.config.track_plans:
+            pt = self._reachable(ego, pt, path)
         if pt is not None:
             try:
                 if self._mode.get(ego) != "plan":
@@ -621,6 +638,31 @@ class CoSimulation:
             (log.warning if was_planned else log.info)("%s: %s", ego, msg)
             self._event("fallback", ego, msg)
             self._hand_back_to_sumo(ego, was_planned)
+
+    def _reachable(self, ego: str, pt: TrajectoryPoint, path: tuple) -> TrajectoryPoint:
+        """``pt``, or where the car gets to following its plan's path when ``pt`` is out of its
+        reach (``tracking.track_step``; counted, one log line per streak)."""
+        limits = self._limits.get(ego)
+        if limits is None:
+            ls = self._ls
+            limits = self._limits[ego] = TrackingLimits(accel=float(ls.vehicle.getAccel(ego)),
+                                                        decel=float(ls.vehicle.getEmergencyDecel(ego)),
+                                                        tol_m=self.config.plan_reach_tol_m)
+        now = self._last[ego]
+        out, err = track_step(now.x, now.y, now.speed, now.heading, now.accel, pt, path, self.dt, limits)
+        if out is pt:
+            self._tracking.discard(ego)
+            return pt
+        self._n["plan_points_out_of_reach"] += 1
+        self._n["plan_jump_max_m"] = max(self._n["plan_jump_max_m"], err)
+        if ego not in self._tracking:
+            self._tracking.add(ego)
+            with self._plans_lock:
+                plan = self._plans.get(ego)
+            log.info("%s: the plan's point for step %d (plan from step %s) is %.2f m from the car's reach; "
+                     "following the plan's path within the car's limits", ego, self.step_index + 1,
+                     getattr(plan, "step", "?"), err)
+        return out
 
     def _hand_back_to_sumo(self, ego: str, was_planned: bool) -> None:
         """SUMO's safe driving: default modes, own speed, original route, back on the road."""

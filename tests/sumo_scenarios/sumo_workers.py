@@ -26,13 +26,14 @@ HORIZON = 30  # points per plan
 
 
 class StraightPlanner:
-    """Plans ``ego`` along +x at constant ``speed`` on the line ``y`` (default: its current y).
+    """Plans ``ego`` along +x at constant ``speed`` on the line ``y`` (default: its current y);
+    ``speed=None``: the ego's speed at the first plan (a plan within the car's reach from the start).
 
     ``active(step)`` decides whether a plan is sent; ``dt_plan`` may differ from the sim step.
     Every plan is kept (``plans[step]``) so the test can compare.
     """
 
-    def __init__(self, speed: float, y: float | None = None, dt_plan: float | None = None, send_steps: tuple[int, int] | None = None, ego: str = "ego"):
+    def __init__(self, speed: float | None, y: float | None = None, dt_plan: float | None = None, send_steps: tuple[int, int] | None = None, ego: str = "ego"):
         self.speed, self.y, self.dt_plan, self.send_steps, self.ego = speed, y, dt_plan, send_steps, ego
         self.plans: dict[int, tuple[TrajectoryPoint, ...]] = {}
 
@@ -43,6 +44,8 @@ class StraightPlanner:
         if self.send_steps is not None and not (self.send_steps[0] <= ws.step < self.send_steps[1]):
             return {}
         dt = self.dt_plan or ws.dt
+        if self.speed is None:  # the ego's speed when first planned: a plan the car can drive
+            self.speed = ego.speed
         y = ego.y if self.y is None else self.y
         pts = tuple(
             TrajectoryPoint(t=ws.time + (i + 1) * dt, x=ego.x + self.speed * (i + 1) * dt, y=y, speed=self.speed, heading=0.0)
@@ -54,9 +57,10 @@ class StraightPlanner:
 
 class LaneChangePlanner:
     """From its first plan on, moves the ego from ``y0`` to ``y1`` over ``duration`` s (cosine
-    profile) while driving at constant ``speed``; one open-loop reference, re-sent every step."""
+    profile) while driving at constant ``speed`` (None: the ego's at the first plan); one open-loop
+    reference, re-sent every step."""
 
-    def __init__(self, speed: float, y1: float, duration: float = 3.0, ego: str = "ego"):
+    def __init__(self, speed: float | None, y1: float, duration: float = 3.0, ego: str = "ego"):
         self.speed, self.y1, self.duration, self.ego = speed, y1, duration, ego
         self.ref = None  # (t0, x0, y0)
         self.plans: dict[int, tuple[TrajectoryPoint, ...]] = {}
@@ -74,6 +78,8 @@ class LaneChangePlanner:
             return {}
         if self.ref is None:
             self.ref = (ws.time, ego.x, ego.y)
+            if self.speed is None:  # the ego's speed when first planned
+                self.speed = ego.speed
         pts = []
         for i in range(HORIZON):
             t = ws.time + (i + 1) * ws.dt
@@ -111,6 +117,10 @@ class AcceleratingLaneChangePlanner(LaneChangePlanner):
             v = self.v0 + self.accel * (t - t0)
             x = x0 + self.v0 * (t - t0) + 0.5 * self.accel * (t - t0) ** 2
             pts.append(TrajectoryPoint(t=t, x=x, y=y, speed=v, heading=0.0, accel=self.accel))
+        # the heading of the motion (the car's velocity points along it), from the points' differences
+        prev = [(ego.x, ego.y)] + [(p.x, p.y) for p in pts[:-1]]
+        pts = [TrajectoryPoint(p.t, p.x, p.y, p.speed, math.atan2(p.y - qy, p.x - qx), p.accel)
+               for (qx, qy), p in zip(prev, pts)]
         self.plans[ws.step] = tuple(pts)
         return {self.ego: Plan(ws.world, self.ego, ws.step, ws.time, ws.dt, tuple(pts))}
 
@@ -164,6 +174,24 @@ class RamPlanner:
         return {self.ego: Plan(ws.world, self.ego, ws.step, ws.time, ws.dt, pts)}
 
 
+class AheadPlanner:
+    """Straight plans at the ego's speed, except for steps [start, stop): plans ``ahead`` m farther
+    on and ``faster`` m/s faster than the ego is (what a plan answering an older state can say)."""
+
+    def __init__(self, start: int, stop: int, ahead: float = 8.0, faster: float = 5.0, ego: str = "ego"):
+        self.start, self.stop, self.ahead, self.faster, self.ego = start, stop, ahead, faster, ego
+
+    def __call__(self, ws):
+        e = ws.by_id().get(self.ego)
+        if e is None:
+            return {}
+        off, dv = (self.ahead, self.faster) if self.start <= ws.step < self.stop else (0.0, 0.0)
+        v = e.speed + dv
+        pts = tuple(TrajectoryPoint(t=ws.time + (i + 1) * ws.dt, x=e.x + off + v * (i + 1) * ws.dt, y=e.y, speed=v)
+                    for i in range(HORIZON))
+        return {self.ego: Plan(ws.world, self.ego, ws.step, ws.time, ws.dt, pts)}
+
+
 class RaisingController:
     def __call__(self, ws):
         raise RuntimeError("controller bug")
@@ -178,9 +206,13 @@ def _table_dict(log_dir: Path, ids=None) -> dict:
     return out
 
 
-def run_job(name: str, steps: int, seed: int, log_dir: str, controller=None, scenario_params=None) -> dict:
-    """run_headless + everything a test may check, as plain data."""
-    r = run_headless(name, steps, seed, log_dir, controller, scenario_params=scenario_params)
+def run_job(name: str, steps: int, seed: int, log_dir: str, controller=None, scenario_params=None,
+            config: dict | None = None) -> dict:
+    """run_headless (with BridgeConfig(**config)) + everything a test may check, as plain data."""
+    from riskgame.sumo_scenarios import BridgeConfig
+
+    r = run_headless(name, steps, seed, log_dir, controller, scenario_params=scenario_params,
+                     config=BridgeConfig(**(config or {})))
     result = {
         "counters": r.counters.to_dict(),
         "egos": list(r.scenario.ego_ids),
@@ -257,7 +289,9 @@ def plan_order_job(tmp: str) -> dict:
 
     sc = make_scenario("highway", 0, ego_in_highway=True, lanes=2, out_dir=Path(tmp))
     planner = StraightPlanner(25.0)
-    with CoSimulation(sc, Path(tmp)) as sim:
+    from riskgame.sumo_scenarios import BridgeConfig
+
+    with CoSimulation(sc, Path(tmp), BridgeConfig(track_plans=False)) as sim:  # the newest plan's point, exactly
         sim.step()
         sim.step()
         ws = sim.observe()

@@ -13,6 +13,9 @@ from riskgame.sumo_scenarios import SCENARIOS
 from riskgame.sumo_scenarios.bridge import heading_from_sumo, plan_problem, point_at, sumo_angle
 
 PLAN_TOLERANCE_M = 0.01  # [m] moveToXY places the ego exactly; allow for the CSV's mm rounding
+# the bridge's mechanics tested by placing the ego where no car can get in a step (a ram, off the
+# road): the plan's point is taken as it is, not followed within the car's reach (tracking)
+TELEPORT = {"track_plans": False}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -103,21 +106,23 @@ def test_same_seed_same_bytes(sumo, tmp_path):
 
 @pytest.mark.parametrize("dt_plan", [None, 0.2], ids=["plan-dt=step", "plan-dt=0.2"])
 def test_straight_plan_is_followed(sumo, tmp_path, dt_plan):
-    """Constant-speed straight plans in the highway: the ego is where the plan says."""
-    ctl = w.StraightPlanner(speed=26.0, dt_plan=dt_plan)
+    """Constant-speed straight plans in the highway (at the ego's speed: within its reach): the
+    ego is where the plan says."""
+    ctl = w.StraightPlanner(speed=None, dt_plan=dt_plan)
     r = sumo.run(w.run_job, "highway", 150, 1, str(tmp_path), ctl, {"ego_in_highway": True, "lanes": 3})
     ego = r["log"]["ego"]
     errors = []
     for step, x, y in zip(ego["step"], ego["x"], ego["y"]):
         plan = r["plans"].get(step - 1)  # the plan answering the previous state drove this step
         if plan is not None:
-            t, px, py = plan[0] if dt_plan is None else (plan[0][0] - 0.1, plan[0][1] - 2.6, plan[0][2])
+            t, px, py = plan[0] if dt_plan is None else (plan[0][0] - 0.1, plan[0][1] - 0.1 * ego["speed"][0], plan[0][2])
             errors.append(math.hypot(x - px, y - py))
     assert len(errors) == 149
     assert max(errors) < PLAN_TOLERANCE_M
     if dt_plan is None:
-        assert np.allclose(ego["speed"][1:], 26.0)
+        assert np.allclose(ego["speed"], ego["speed"][0])  # the speed it departed at, planned throughout
     assert r["counters"]["plans_applied"] == 149 and r["counters"]["fallback_steps"] == 0
+    assert r["counters"]["plan_points_out_of_reach"] == 0
 
 
 def test_a_planned_egos_acceleration_is_its_executed_one(sumo, tmp_path):
@@ -141,7 +146,7 @@ def test_merge_lane_change_plan(sumo, tmp_path):
     """SUMO merges the ego by itself; a planned move from the acceleration lane into the target
     lane is followed, and SUMO maps the ego onto the highway's right lane afterwards."""
     fb = sumo.submit(w.run_job, "merge", 240, 0, str(tmp_path / "sumo"), None, {})
-    ctl = w.MergeLaneChangePlanner(speed=23.0, y1=-1.6, duration=3.0)
+    ctl = w.MergeLaneChangePlanner(speed=None, y1=-1.6, duration=3.0)  # on at the ego's speed: within its reach
     r = sumo.run(w.run_job, "merge", 220, 0, str(tmp_path / "planned"), ctl, {})
 
     ego = fb.result(timeout=120)["log"]["ego"]
@@ -152,8 +157,46 @@ def test_merge_lane_change_plan(sumo, tmp_path):
     assert min(plans) > 50  # SUMO drove it up the ramp first
     errs = [math.hypot(x - plans[s - 1][0][1], y - plans[s - 1][0][2]) for s, x, y in zip(ego["step"], ego["x"], ego["y"]) if s - 1 in plans]
     assert len(errs) == 220 - min(plans) and max(errs) < PLAN_TOLERANCE_M
+    assert r["counters"]["plan_points_out_of_reach"] == 0
     assert ego["y"][-1] == pytest.approx(-1.6, abs=0.01)
     assert (ego["edge"][-1], ego["lane_index"][-1]) in {("hw_acc", 1), ("hw_out", 0)}
+
+
+def _jumps(ego: dict, dt: float = 0.1) -> list[float]:
+    """Per step: the distance of the ego's logged position from its own motion's continuation."""
+    out = []
+    for k in range(1, len(ego["step"])):
+        v0, v1 = ego["speed"][k - 1], ego["speed"][k]
+        h0, h1 = ego["heading"][k - 1], ego["heading"][k]
+        xh = ego["x"][k - 1] + 0.5 * dt * (v0 * math.cos(h0) + v1 * math.cos(h1))
+        yh = ego["y"][k - 1] + 0.5 * dt * (v0 * math.sin(h0) + v1 * math.sin(h1))
+        out.append(math.hypot(ego["x"][k] - xh, ego["y"][k] - yh))
+    return out
+
+
+def test_a_plan_point_out_of_the_car_s_reach_is_followed_within_its_limits_not_jumped_to(sumo, tmp_path):
+    """Plans that put the ego 8 m farther on and 5 m/s faster than it is, for 2 s (a late plan in
+    real time): the ego is not moved there; it follows the plans' path, speeding up within its
+    vType's accel (2.6 m/s2) and the jerk bound; counted. Placing it anyway (track_plans=False,
+    the behaviour before) jumps it 8 m at every step of the 2 s."""
+    jobs = {track: sumo.submit(w.run_job, "highway", 80, 1, str(tmp_path / str(track)), w.AheadPlanner(30, 50),
+                               {"ego_in_highway": True, "lanes": 3}, {"track_plans": track})
+            for track in (True, False)}
+    tracked, placed = jobs[True].result(timeout=120), jobs[False].result(timeout=120)
+    ego = tracked["log"]["ego"]
+    assert max(_jumps(ego)) < 0.05  # the logged mm rounding and the lateral correction at most
+    a = np.diff(ego["speed"]) / 0.1  # a[k]: over step k -> k + 1 (speeds logged to 1 mm/s)
+    assert a.max() <= 2.6 + 0.02 and a.min() >= -9.0 - 0.02
+    steps = np.asarray(ego["step"][1:])
+    window = (steps >= 31) & (steps <= 50)  # driven by the plans out of reach
+    assert a[window].max() == pytest.approx(2.6, abs=0.02)  # speeding up towards the plans' speed, at most at accel
+    assert np.abs(np.diff(a[window])).max() <= 10.0 * 0.1 + 0.03  # the jerk bound, 10 m/s3
+    c = tracked["counters"]
+    assert c["plan_points_out_of_reach"] >= 20 and 7.0 < c["plan_jump_max_m"] < 9.5
+    assert tracked["run_json"]["counts"]["plan_points_out_of_reach"] == c["plan_points_out_of_reach"]
+    p = placed["counters"]
+    assert p["plan_points_out_of_reach"] == 0  # not tested, not counted
+    assert sum(j > 5.0 for j in _jumps(placed["log"]["ego"])) >= 19
 
 
 def test_no_plan_falls_back_and_resumes(sumo, tmp_path):
@@ -183,8 +226,8 @@ def test_nan_plans_are_rejected_and_the_ego_keeps_driving(sumo, tmp_path):
 
 
 def test_off_road_plan_then_fallback_returns_to_the_road(sumo, tmp_path):
-    ctl = w.OffRoadPlanner(25.0, send_steps=(0, 30))
-    r = sumo.run(w.run_job, "highway", 100, 0, str(tmp_path), ctl, {"ego_in_highway": True, "lanes": 2})
+    ctl = w.OffRoadPlanner(25.0, send_steps=(0, 30))  # 40 m to the side at once: placed there (no tracking)
+    r = sumo.run(w.run_job, "highway", 100, 0, str(tmp_path), ctl, {"ego_in_highway": True, "lanes": 2}, TELEPORT)
     ego = r["log"]["ego"]
     assert ego["y"][20] == pytest.approx(40.0) and ego["edge"][20] == ""  # off the network, as planned
     assert ego["edge"][-1] == "hw" and abs(ego["y"][-1]) < 3.2  # back on the road under SUMO
@@ -206,7 +249,8 @@ def test_one_simulation_per_process_and_robust_close(sumo, tmp_path):
 def test_collision_is_detected_once_per_contact(sumo, tmp_path):
     """Plans that put the ego onto h3 for 2 s: SUMO reports the contact every step; the bridge
     logs it once (one event, one count) with both vehicles named."""
-    r = sumo.run(w.run_job, "highway", 45, 0, str(tmp_path), w.RamPlanner("h3", 20, 40), {"ego_in_highway": True, "lanes": 2})
+    r = sumo.run(w.run_job, "highway", 45, 0, str(tmp_path), w.RamPlanner("h3", 20, 40), {"ego_in_highway": True, "lanes": 2},
+                 TELEPORT)  # placed onto h3 at once
     assert r["counters"]["collisions"] == 1
     (col,) = [e for e in r["events"] if e[1] == "collision"]
     assert col[0] == 21 and {"h3", "ego"} <= set(col[3].replace("(", " ").split())

@@ -17,7 +17,8 @@ HW = {"ego_in_highway": True, "lanes": 2}
 def test_ego_ramming_a_human_is_ego_caused_and_ssm_sees_it(sumo, tmp_path):
     """The ego planned 3 m behind h3 and 10 m/s faster: one contact, the ego SUMO's collider, attributed ego_caused in the
     counters, run.json, collisions.csv and the event; SUMO's SSM device logs the conflict with h3."""
-    r = sumo.run(w.safety_job, "highway", 45, 0, str(tmp_path), w.RearEndPlanner("h3", 20), HW, {"ssm": True})
+    r = sumo.run(w.safety_job, "highway", 45, 0, str(tmp_path), w.RearEndPlanner("h3", 20), HW,
+                 {"ssm": True, "track_plans": False})  # placed 3 m behind h3 at once (no tracking)
     c = r["counters"]
     assert (c["collisions"], c["collisions_ego_caused"], c["collisions_into_ego"], c["collisions_other"]) == (1, 1, 0, 0)
     assert r["run_json"]["counts"]["collisions_ego_caused"] == 1
@@ -36,7 +37,8 @@ def test_ego_ramming_a_human_is_ego_caused_and_ssm_sees_it(sumo, tmp_path):
 
 def test_human_running_into_the_ego_is_into_ego(sumo, tmp_path):
     """The ego placed standing 2 m ahead of h3 at speed: h3 runs into it (SUMO: h3 collider)."""
-    r = sumo.run(w.safety_job, "highway", 40, 0, str(tmp_path), w.StopInFrontPlanner("h3", 20), HW)
+    r = sumo.run(w.safety_job, "highway", 40, 0, str(tmp_path), w.StopInFrontPlanner("h3", 20), HW,
+                 {"track_plans": False})  # placed standing ahead of h3 at once
     c = r["counters"]
     assert c["collisions_into_ego"] >= 1 and c["collisions_ego_caused"] == 0
     first = r["collisions"][0]
