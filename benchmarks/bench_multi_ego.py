@@ -6,7 +6,10 @@ process per ego, one after the other on the same seed.
 Per case: whether every ego got a plan for every step (each planner's ``plans`` = steps - 1, the
 egos depart at step 1, with nothing ``superseded``, and no SUMO-driven fallback step at the
 bridge), and the state -> plan latency the bridge measures (publish of the state -> arrival of a
-plan answering it), median and p99 over every plan of every ego. Target: median <= 50 ms.
+plan answering it), median and p99 over every plan of every ego. Target: median <= 50 ms. Beside
+them the run's contacts (an ego the collider / a human into an ego) and the ego-steps whose plan
+point was out of the car's reach (a plan answering an older state; the bridge follows the plan's
+path within the car's limits instead: ``sumo_scenarios/tracking.py``) with the farthest such point.
 
 Run: ``python -m benchmarks.bench_multi_ego [--steps N] [--cases multi,threads,single]``;
 writes ``benchmarks/results/multi_ego_<pacing>.json``. Startup (loading the kernels) is not timed.
@@ -93,7 +96,10 @@ def run_case(case: str, n_egos: int, humans: int, steps: int, seed: int = 0, pac
             "plans": {e: c["plans"] for e, c in sorted(planners.items())},
             "superseded": sum(c["superseded"] for c in planners.values()),
             "solve_ms_median_per_ego": {e: c["solve_ms_median"] for e, c in sorted(planners.items())},
-            "collisions": bridge["collisions"]}
+            "collisions": bridge["collisions"], "collisions_ego_caused": bridge.get("collisions_ego_caused"),
+            "collisions_into_ego": bridge.get("collisions_into_ego"),
+            "plan_points_out_of_reach": bridge.get("plan_points_out_of_reach"),
+            "plan_jump_max_m": bridge.get("plan_jump_max_m")}
 
 
 def main(argv=None) -> dict:
@@ -109,7 +115,8 @@ def main(argv=None) -> dict:
     print(f"{args.egos} egos, {args.humans} humans, highway 4 lanes, {args.pacing}, {args.steps} steps; "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
     print(f"{'case':>8} {'procs':>5} {'every step':>10} {'median ms':>10} {'p99 ms':>8} {'superseded':>10} "
-          f"{'fallback':>8}   (target: every step, median <= {TARGET_MS:.0f} ms)")
+          f"{'fallback':>8} {'contacts (ego-caused / into ego)':>32} {'out of reach (max m)':>20}   "
+          f"(target: every step, median <= {TARGET_MS:.0f} ms)")
     out = {"cases": []}
     for case in cases:
         r = run_case(case, args.egos, args.humans, args.steps, pacing=args.pacing)
@@ -117,7 +124,10 @@ def main(argv=None) -> dict:
         med, p99 = r["latency_ms_median"], r["latency_ms_p99"]
         print(f"{case:>8} {r['processes']:>5} {'yes' if r['every_ego_every_step'] else 'NO':>10} "
               f"{med if med is not None else float('nan'):10.1f} {p99 if p99 is not None else float('nan'):8.1f} "
-              f"{r['superseded']:>10} {r['fallback_steps']:>8}   (load before {r['load_1min_before']:.1f})", flush=True)
+              f"{r['superseded']:>10} {r['fallback_steps']:>8} "
+              f"{str(r['collisions']) + ' (' + str(r['collisions_ego_caused']) + ' / ' + str(r['collisions_into_ego']) + ')':>32} "
+              f"{str(r['plan_points_out_of_reach']) + ' (' + format(r['plan_jump_max_m'] or 0.0, '.2f') + ')':>20}   "
+              f"(load before {r['load_1min_before']:.1f})", flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
     out["command"] = "python -m benchmarks.bench_multi_ego " + " ".join(argv if argv is not None else sys.argv[1:])
     path = RESULTS / f"multi_ego_{args.pacing}.json"

@@ -95,6 +95,27 @@ class WarmStart:
     merge_go: bool = False  # that plan started (or continued) the merge's lane change
 
 
+def warm_start_for(warm: WarmStart | None, step: int, max_age: int = 20) -> WarmStart | None:
+    """``warm`` (made at an earlier step) for a plan answering ``step``: itself when it answers
+    ``step - 1``; shifted on by the steps skipped in between when it is older, up to ``max_age``
+    steps (a real-time service skips the states it cannot plan in time: the last plan is still the
+    best start, and the plans that follow one another stay close); None when older or newer.
+
+    Shifted: each agent's controls by ``age - 1`` steps (the last held), ``applied`` and the
+    multipliers dropped (they belong to the step the plan answered), ``bounds_age`` counted on."""
+    if warm is None:
+        return None
+    age = step - warm.step  # 1: made at the previous step (already shifted by one)
+    if age == 1:
+        return warm
+    if not 1 < age <= max_age:
+        return None
+    k = age - 1
+    controls = {vid: np.vstack([u[k:], np.repeat(u[-1:], min(k, len(u)), axis=0)])[:len(u)]
+                for vid, u in warm.controls.items()}
+    return replace(warm, step=step - 1, controls=controls, applied={}, multipliers={}, bounds_age=warm.bounds_age + k)
+
+
 @dataclass(frozen=True)
 class PlanOutcome:
     plan: Plan

@@ -59,7 +59,7 @@ from riskgame.models.scene import HumanEstimate, WorldState
 from riskgame.solvers.lq_game import LQGame
 from riskgame.solvers.riccati import solve_riccati
 
-from .core import PlannerConfig, PlanOutcome, WarmStart, plan_step
+from .core import PlannerConfig, PlanOutcome, WarmStart, plan_step, warm_start_for
 
 __all__ = ["LaneChooser", "LaneDecision", "ego_criterion", "lq_path_cost"]
 
@@ -92,21 +92,6 @@ def ego_criterion(outcome: PlanOutcome) -> tuple[float, float]:
     if not math.isfinite(premium):
         premium = 0.0
     return path + premium, premium
-
-
-def _aged(warm: WarmStart | None, step: int, max_age: int = 20) -> WarmStart | None:
-    """A warm start made at an earlier step, shifted to answer ``step`` (None if too old or newer)."""
-    if warm is None:
-        return None
-    age = step - warm.step  # 1: made at the previous step (already shifted by one)
-    if age == 1:
-        return warm
-    if not 1 < age <= max_age:
-        return None
-    k = age - 1
-    controls = {vid: np.vstack([u[k:], np.repeat(u[-1:], min(k, len(u)), axis=0)])[:len(u)]
-                for vid, u in warm.controls.items()}
-    return replace(warm, step=step - 1, controls=controls, applied={}, multipliers={}, bounds_age=warm.bounds_age + k)
 
 
 @dataclass(frozen=True)
@@ -157,7 +142,7 @@ class LaneChooser:
     def _solve(self, state: WorldState, lane: int, estimates, horizon: int | None = None) -> PlanOutcome:
         horizon = self.config.horizon if horizon is None else horizon
         key = (lane, horizon)
-        warm = _aged(self._warm.get(key), state.step)
+        warm = warm_start_for(self._warm.get(key), state.step)
         cfg = replace(self.config, target_lane=lane, horizon=horizon)
         out = plan_step(state, self.ego_id, self.road, cfg, estimates, warm)
         if out.warm is not None:

@@ -15,7 +15,9 @@ calibration (``experiments.calibration``).
 5. the theta source estimates every human, isolated (``planner.estimates.estimate_each``): a
    failure gives the humans concerned the neutral theta with its reason, never an exception;
 6. ``plan_step`` (or a lane chooser, ``planner.lane_choice.LaneChooser``, which keeps its own
-   warm starts), warm-started from the previous step's plan if that answered ``step - 1``.
+   warm starts), warm-started from the previous plan: as it is if that answered ``step - 1``,
+   shifted on by the states skipped if it is older (``core.warm_start_for``; a real-time adapter
+   skips the states it cannot plan in time), none if it is more than 20 steps old.
 
 ``loop.finish()`` after the plan is out (published) does the warm start's bookkeeping that the
 next plan needs but this one did not: a refresh of the risk bound that is due
@@ -37,7 +39,7 @@ import numpy as np
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, WorldState
 
-from .core import PlannerConfig, PlanOutcome, WarmStart, plan_step, refresh_bounds
+from .core import PlannerConfig, PlanOutcome, WarmStart, plan_step, refresh_bounds, warm_start_for
 from .estimates import FixedTheta, ThetaSource, estimate_each
 from .history import History
 from .plausibility import StateLimits, state_problem
@@ -139,8 +141,8 @@ class PlannerLoop:
         if self.chooser is not None:
             out = self.chooser(state, estimates)
         else:
-            warm = self.warm if self.warm is not None and self.warm.step == state.step - 1 else None
-            out = plan_step(state, self.ego_id, self.road, self.config, estimates, warm)
+            out = plan_step(state, self.ego_id, self.road, self.config, estimates,
+                            warm_start_for(self.warm, state.step))
         self.warm = out.warm
         self.estimates = estimates
         self.counters.steps += 1

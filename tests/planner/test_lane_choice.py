@@ -8,7 +8,8 @@ import pytest
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import VehicleState, WorldState
 from riskgame.planner.core import PlannerConfig, plan_step
-from riskgame.planner.lane_choice import LaneChooser, _aged, ego_criterion, lq_path_cost
+from riskgame.planner.core import warm_start_for
+from riskgame.planner.lane_choice import LaneChooser, ego_criterion, lq_path_cost
 from riskgame.solvers.riccati import solve_riccati
 from riskgame.solvers.ileq import IleqSettings
 
@@ -98,10 +99,10 @@ def test_aged_warm_start_shifts():
 
     u = np.arange(10.0).reshape(5, 2)
     w = WarmStart(step=3, controls={"ego": u})
-    assert _aged(w, 4) is w
-    a = _aged(w, 6)
+    assert warm_start_for(w, 4) is w
+    a = warm_start_for(w, 6)
     assert a.step == 5 and np.array_equal(a.controls["ego"], np.vstack([u[2:], u[-1:], u[-1:]]))
-    assert _aged(w, 3) is None and _aged(w, 100) is None and _aged(None, 4) is None
+    assert warm_start_for(w, 3) is None and warm_start_for(w, 100) is None and warm_start_for(None, 4) is None
 
 
 def test_bad_arguments():

@@ -16,7 +16,7 @@ from riskgame.models.cmetric import NOT_ENOUGH_CONTEXT
 from riskgame.models.road import RoadModel
 from riskgame.models.scene import HumanEstimate, VehicleState, WorldState
 from riskgame.planner.cmetric_source import NOT_ENOUGH, CMetricTheta
-from riskgame.planner.core import PlannerConfig, plan_step
+from riskgame.planner.core import PlannerConfig, plan_step, warm_start_for
 from riskgame.planner.estimates import ConfiguredTheta, FixedTheta, estimate_each, is_neutral_fallback, neutral
 from riskgame.planner.history import History
 from riskgame.planner.loop import PlannerLoop, StateRefused
@@ -54,6 +54,27 @@ def test_the_loop_is_history_thetas_warm_start_and_plan_step():
         assert out.plan.trajectory == ref.plan.trajectory and out.plan.humans == ref.plan.humans
         assert loop.warm.step == k and len(loop.history) == k
     assert loop.estimates["h1"].theta == -1.0 and loop.counters.steps == 5
+
+
+def test_a_state_after_skipped_ones_starts_from_the_last_plan_shifted_on():
+    """A real-time service skips the states it cannot plan in time: the state after the gap is
+    planned from the last plan shifted by the steps skipped (``warm_start_for``), the same plan as
+    written out by hand, in fewer iterations than from scratch."""
+    source = ConfiguredTheta({"h1": -1.0, "h2": 2.0})
+    loop = PlannerLoop("ego", ROAD, CFG, source)
+    for k in (1, 2, 3):
+        loop.step(world(k))
+    warm = loop.warm
+    out = loop.step(world(7))  # states 4-6 skipped
+    history = History(51)
+    for k in (1, 2, 3, 7):
+        history.push(world(k))
+    shifted = warm_start_for(warm, 7)
+    assert shifted is not None and shifted.step == 6
+    ref = plan_step(world(7), "ego", ROAD, CFG, source(history, ["h1", "h2"]), shifted)
+    cold = plan_step(world(7), "ego", ROAD, CFG, source(history, ["h1", "h2"]), None)
+    assert out.plan.trajectory == ref.plan.trajectory
+    assert out.plan.solver.iterations < cold.plan.solver.iterations
 
 
 def test_a_state_not_newer_than_the_last_starts_a_new_run():
